@@ -1,0 +1,1 @@
+"""Warp kernels (signed distance, penetration, contact, Chamfer, ray casts); no torch here."""

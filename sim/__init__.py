@@ -1,0 +1,1 @@
+"""Newton grasp-holding validation."""
