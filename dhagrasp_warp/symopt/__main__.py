@@ -1,0 +1,94 @@
+"""``python -m dhagrasp_warp.symopt``: single right-hand grasps -> a dual-hand dataset folder."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from .core import SymOptConfig
+
+D = SymOptConfig()
+
+
+def parse_args(argv=None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(
+        prog="python -m dhagrasp_warp.symopt",
+        description="SymOpt (DHAGrasp Sec. III): mirror right-hand grasps across each object's pseudo-symmetry "
+                    "plane, pair every right with every mirrored left grasp, drop pairs whose hands interpenetrate, "
+                    "optimise the rest with Adam on E = l_phh E_phh + l_pho E_pho, and write a dataset folder. "
+                    "With no --grasps it runs on the built-in demo set and its shipped seed grasps. "
+                    "Rerunning with the same --out resumes: finished objects are skipped.")
+    io = p.add_argument_group("input and output")
+    io.add_argument("--grasps", help="source grasps: a dataset folder of this project (manifest.json), or a folder "
+                                     "of DexGraspNet <code>.npy files (needs --meshes and --trust-pickle)")
+    io.add_argument("--meshes", help="object meshes for DexGraspNet input: meshdata layout (<code>/coacd/"
+                                     "decomposed.obj) or a flat folder of <code>.obj|stl|ply|off|glb")
+    io.add_argument("--trust-pickle", action="store_true",
+                    help="allow reading pickled .npy files (pickles can run code: only for files you trust)")
+    io.add_argument("--out", default="out/symopt", help="dataset folder to write (default: %(default)s)")
+    io.add_argument("--objects", nargs="+", metavar="CODE", help="only these object codes")
+    io.add_argument("--max-objects", type=int, help="at most this many objects (after --objects)")
+    io.add_argument("--skip-bad", action="store_true",
+                    help="skip objects whose input is bad (listed in the manifest with the reason) instead of stopping")
+    io.add_argument("--no-progress", action="store_true", help="no progress bars")
+    run = p.add_argument_group("optimisation")
+    run.add_argument("--device", default="cpu", help="cpu or cuda[:N] (default: %(default)s)")
+    run.add_argument("--batch-size", type=int, default=D.batch_size, help="pairs per batch (default: %(default)s)")
+    run.add_argument("--seed", type=int, default=D.seed, help="seed of the surface samples (default: %(default)s)")
+    run.add_argument("--max-steps", type=int, default=D.max_steps, help="Adam steps at most per pair (default: %(default)s)")
+    run.add_argument("--lr", type=float, default=D.lr, help="Adam step size (default: %(default)s)")
+    run.add_argument("--lambda-phh", type=float, default=D.lambda_phh, help="weight of E_phh (default: %(default)s)")
+    run.add_argument("--lambda-pho", type=float, default=D.lambda_pho, help="weight of E_pho (default: %(default)s)")
+    run.add_argument("--depth-threshold", type=float, default=D.depth_threshold,
+                     help="keep a pair once no hand point is deeper than this (m) in the object or the other hand "
+                          "(default: %(default)s, the anchors' 1.5 mm)")
+    run.add_argument("--discard-depth", type=float, default=D.discard_depth,
+                     help="discard pairs whose initial hand-hand depth exceeds this (m) (default: %(default)s)")
+    run.add_argument("--source-pen", type=float, default=D.source_pen,
+                     help="drop source grasps whose DexGraspNet E_pen (object points inside the collision capsules, "
+                          "summed, m) is at least this (default: %(default)s, DexGraspNet's filter)")
+    run.add_argument("--hand-points", type=int, default=D.hand_points,
+                     help="surface points per hand for the energies (default: %(default)s)")
+    run.add_argument("--object-points", type=int, default=D.n_object_points,
+                     help="object surface samples for the mirror plane and source filter (default: %(default)s)")
+    return p.parse_args(argv)
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    from ..dataset import DatasetError
+    from .run import dataset_sources, demo_sources, dexgraspnet_sources, run_symopt
+
+    cfg = SymOptConfig(lambda_phh=args.lambda_phh, lambda_pho=args.lambda_pho, lr=args.lr, max_steps=args.max_steps,
+                       depth_threshold=args.depth_threshold, discard_depth=args.discard_depth,
+                       source_pen=args.source_pen, n_object_points=args.object_points, hand_points=args.hand_points,
+                       batch_size=args.batch_size, seed=args.seed)
+    try:
+        if args.grasps is None:
+            sources, inputs = demo_sources(args.objects), {"source": "built-in demo set"}
+        elif (Path(args.grasps) / "manifest.json").is_file():
+            sources, inputs = dataset_sources(args.grasps, args.objects), {"grasps": args.grasps}
+        else:
+            if args.meshes is None:
+                raise DatasetError(f"{args.grasps}: DexGraspNet input needs --meshes")
+            from ..hand import ShadowHand
+
+            sources = dexgraspnet_sources(args.grasps, args.meshes, args.trust_pickle, ShadowHand("right"), args.objects)
+            inputs = {"grasps": args.grasps, "meshes": args.meshes, "format": "dexgraspnet"}
+        sources = sources[: args.max_objects] if args.max_objects else sources
+        report = run_symopt(sources, args.out, cfg, device=args.device, skip_bad=args.skip_bad, inputs=inputs,
+                            progress=not args.no_progress)
+    except (DatasetError, ValueError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    t = report.totals
+    print(f"SymOpt on {args.device}: {len(report.objects)} objects, {t['sources']} sources "
+          f"({t['sources_dropped']} dropped), {t['proposals']} proposals, {t['discarded']} discarded, "
+          f"{t['optimised']} optimised, {t['kept']} kept, mean steps {t['mean_steps']:.1f}, "
+          f"{t['proposals_per_s']:.0f} proposals/s; {len(report.skipped)} skipped -> {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

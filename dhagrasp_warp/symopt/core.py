@@ -1,0 +1,222 @@
+"""SymOpt: dual-hand grasps from single right-hand grasps (paper Sec. III).
+
+For one object: drop source grasps that sink too deep to repair, find the pseudo-symmetry plane
+(:mod:`dhagrasp_warp.mirror`), mirror every right grasp into a left proposal, pair every right with
+every left grasp of the same scale, discard pairs whose hands interpenetrate too much, and
+optimise the rest with Adam on
+
+    E = lambda_phh E_phh + lambda_pho E_pho                      (paper Eq. 1-3)
+
+with both hands free, joints projected onto their limits after every step, and a per-pair early
+stop once no hand point is deeper than ``depth_threshold`` in the object or in the other hand.
+E_phh is summed both ways (left points in the right hand and right points in the left hand), so the
+output threshold holds for either hand. The dataset driver is :mod:`dhagrasp_warp.symopt.run`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+import torch
+
+from ..collision import HandCollision, e_pen
+from ..energies import HandSDF, MeshSDF
+from ..hand import ShadowHand, mirror_pose
+from ..mirror import MirrorPlane, find_mirror_plane
+from ..rotation import matrix_to_rot6d, rot6d_to_matrix
+
+
+@dataclass(frozen=True)
+class SymOptConfig:
+    """Settings of one SymOpt run (lengths in metres)."""
+
+    lambda_phh: float = 1.0
+    lambda_pho: float = 1.0
+    lr: float = 1e-3                     # Adam step on pose entries (m, rot6d units, rad)
+    max_steps: int = 200
+    depth_threshold: float = 1.5e-3      # keep: max depth of any hand point in the object / other hand
+    discard_depth: float = 1.0e-2        # drop pairs whose initial hand-hand depth exceeds this
+    source_pen: float = 1e-3             # drop sources with DexGraspNet's E_pen above this (capsules, sum)
+    n_object_points: int = 2000          # object surface samples (source filter, mirror plane)
+    hand_points: int = 1024              # surface points per hand (E_phh, E_pho)
+    batch_size: int = 1024               # pairs per optimisation batch
+    seed: int = 0
+
+    def to_json(self) -> dict:
+        return asdict(self)
+
+
+@dataclass
+class Hands:
+    """The right hand, its mirror, and their geometry prepared for the kernels (built once)."""
+
+    right: ShadowHand
+    left: ShadowHand
+    right_sdf: HandSDF
+    left_sdf: HandSDF
+    collision: HandCollision
+
+    @classmethod
+    def build(cls, cfg: SymOptConfig, device: str) -> "Hands":
+        right = ShadowHand("right", device=device, n_surface_points=cfg.hand_points, seed=cfg.seed)
+        left = ShadowHand("left", device=device, n_surface_points=cfg.hand_points, seed=cfg.seed)
+        return cls(right, left, HandSDF(right.link_meshes, device=device), HandSDF(left.link_meshes, device=device),
+                   HandCollision(right))
+
+
+def _points(hand: ShadowHand, T: torch.Tensor) -> torch.Tensor:
+    """World surface points (B, N, 3) from link transforms (B, L, 4, 4)."""
+    Tp = T[:, hand.point_link]
+    return (Tp[..., :3, :3] @ hand.local_points[:, :, None])[..., 0] + Tp[..., :3, 3]
+
+
+class PairEnergy:
+    """E_phh, E_pho and the maximum depths of dual-hand proposals against one scaled object."""
+
+    def __init__(self, hands: Hands, sdf: MeshSDF, cfg: SymOptConfig):
+        self.hands, self.sdf, self.cfg = hands, sdf, cfg
+
+    def hand_hand(self, Tr, Tl, pr, pl):
+        """Per-pair E_phh (both ways) and the deepest point of either hand in the other."""
+        d_lr = self.hands.right_sdf.depth(pl, Tr)
+        d_rl = self.hands.left_sdf.depth(pr, Tl)
+        e = d_lr.sum(-1) + d_rl.sum(-1)
+        return e, torch.maximum(d_lr.amax(-1), d_rl.amax(-1))
+
+    def __call__(self, right_pose: torch.Tensor, left_pose: torch.Tensor):
+        Tr = self.hands.right.link_transforms(right_pose)
+        Tl = self.hands.left.link_transforms(left_pose)
+        pr, pl = _points(self.hands.right, Tr), _points(self.hands.left, Tl)
+        e_phh, depth_hh = self.hand_hand(Tr, Tl, pr, pl)
+        d_o = (-self.sdf(torch.cat((pr, pl), 1))).clamp_min(0)
+        e_pho, depth_ho = d_o.sum(-1), d_o.amax(-1)
+        energy = self.cfg.lambda_phh * e_phh + self.cfg.lambda_pho * e_pho
+        return energy, e_phh, e_pho, depth_hh, depth_ho
+
+
+def _normalise(pose: torch.Tensor) -> torch.Tensor:
+    """Re-orthonormalise the rot6d block of (B, 31) poses."""
+    return torch.cat((pose[:, :3], matrix_to_rot6d(rot6d_to_matrix(pose[:, 3:9])), pose[:, 9:]), 1)
+
+
+def optimise_pairs(energy: PairEnergy, right_pose: torch.Tensor, left_pose: torch.Tensor, cfg: SymOptConfig) -> dict:
+    """Adam on E of each pair with a per-pair early stop (paper Sec. III-B). Returns numpy arrays.
+
+    Only the pairs still running are evaluated; a pair stops, frozen, at the first step where no
+    hand point is deeper than ``depth_threshold`` in the object or the other hand.
+    """
+    lo, hi = energy.hands.right.joint_lower, energy.hands.right.joint_upper
+    x = torch.cat((right_pose, left_pose), 1).detach().clone().requires_grad_(True)
+    opt = torch.optim.Adam([x], lr=cfg.lr)
+    B = len(x)
+    terms = torch.zeros(4, B, device=x.device)           # e_phh, e_pho, depth_hh, depth_ho at the last evaluation
+    init = torch.zeros(2, B, device=x.device)
+    steps = torch.zeros(B, dtype=torch.int64, device=x.device)
+    active = torch.arange(B, device=x.device)
+    for step in range(cfg.max_steps + 1):
+        e, e_phh, e_pho, d_hh, d_ho = energy(x[active, :31], x[active, 31:])
+        terms[:, active] = torch.stack((e_phh, e_pho, d_hh, d_ho)).detach()
+        if step == 0:
+            init[:] = terms[:2]
+        running = ~((d_hh <= cfg.depth_threshold) & (d_ho <= cfg.depth_threshold))
+        if step == cfg.max_steps or not bool(running.any()):
+            break
+        opt.zero_grad(set_to_none=True)
+        (e * running).sum().backward()
+        active = active[running]
+        frozen = x.detach().clone()
+        opt.step()
+        with torch.no_grad():
+            keep = torch.ones(B, dtype=torch.bool, device=x.device)
+            keep[active] = False
+            x[keep] = frozen[keep]
+            x[:, 9:31].clamp_(lo, hi)
+            x[:, 40:62].clamp_(lo, hi)
+        steps[active] += 1
+    x = x.detach()
+    kept = (terms[2] <= cfg.depth_threshold) & (terms[3] <= cfg.depth_threshold)
+    out = {
+        "right_pose": _normalise(x[:, :31]), "left_pose": _normalise(x[:, 31:]), "kept": kept, "steps": steps,
+        "e_phh_init": init[0], "e_pho_init": init[1], "e_phh": terms[0], "e_pho": terms[1],
+        "depth_hh": terms[2], "depth_ho": terms[3],
+    }
+    return {k: v.cpu().numpy() for k, v in out.items()}
+
+
+def filter_sources(hands: Hands, object_points: torch.Tensor, right_pose: torch.Tensor, cfg: SymOptConfig):
+    """DexGraspNet's own source check: E_pen (object points inside the hand's capsules) < source_pen."""
+    T = hands.right.link_transforms(right_pose)
+    pen = e_pen(hands.collision, object_points.expand(len(T), -1, -1), T)
+    return (pen < cfg.source_pen).cpu().numpy(), pen.cpu().numpy()
+
+
+def score_pairs(energy: PairEnergy, right_pose: torch.Tensor, left_pose: torch.Tensor, cfg: SymOptConfig):
+    """Initial hand-hand depth of all N x N (right i, left j) pairs, in batches -> (N, N) numpy."""
+    hands = energy.hands
+    with torch.no_grad():
+        Tr, Tl = hands.right.link_transforms(right_pose), hands.left.link_transforms(left_pose)
+        pr, pl = _points(hands.right, Tr), _points(hands.left, Tl)
+        n = len(right_pose)
+        i, j = torch.meshgrid(torch.arange(n), torch.arange(n), indexing="ij")
+        i, j = i.reshape(-1).to(Tr.device), j.reshape(-1).to(Tr.device)
+        depth = torch.cat([
+            energy.hand_hand(Tr[i[k:k + cfg.batch_size]], Tl[j[k:k + cfg.batch_size]],
+                             pr[i[k:k + cfg.batch_size]], pl[j[k:k + cfg.batch_size]])[1]
+            for k in range(0, n * n, cfg.batch_size)
+        ])
+    return depth.reshape(n, n).cpu().numpy()
+
+
+def symopt_object(obj, right_pose: np.ndarray, scale: np.ndarray, hands: Hands, cfg: SymOptConfig,
+                  device: str = "cpu", progress=None) -> tuple[dict, dict, MirrorPlane]:
+    """Run SymOpt on one object's right-hand grasps (N, 31) with their scales (N,).
+
+    ``obj`` is a normalised :class:`~dhagrasp_warp.objects.ObjectMesh`; grasp k lives in the frame of
+    ``obj.vertices * scale[k]``. Returns the kept pairs' arrays, counts, and the mirror plane.
+    """
+    surface, _, _ = obj.sample_surface(cfg.n_object_points, seed=cfg.seed)
+    plane = find_mirror_plane(surface, device=device)
+    normal = torch.as_tensor(plane.normal, dtype=torch.float32, device=device)
+    parts, counts = [], dict(sources=len(right_pose), sources_dropped=0, proposals=0, discarded=0,
+                             optimised=0, kept=0)
+    for s in np.unique(scale):
+        idx = np.flatnonzero(scale == s)
+        rp = torch.as_tensor(right_pose[idx], dtype=torch.float32, device=device)
+        sdf = MeshSDF(obj.vertices * s, obj.faces, device=device)
+        pts = torch.as_tensor(surface * s, dtype=torch.float32, device=device)[None]
+        ok, _ = filter_sources(hands, pts, rp, cfg)
+        counts["sources_dropped"] += int((~ok).sum())
+        idx, rp = idx[ok], rp[torch.as_tensor(ok, device=device)]
+        if len(idx) == 0:
+            continue
+        lp = mirror_pose(rp, normal, torch.as_tensor(plane.center * s, dtype=torch.float32, device=device))
+        energy = PairEnergy(hands, sdf, cfg)
+        depth = score_pairs(energy, rp, lp, cfg)
+        ii, jj = np.nonzero(depth <= cfg.discard_depth)
+        counts["proposals"] += depth.size
+        counts["discarded"] += depth.size - len(ii)
+        for k in range(0, len(ii), cfg.batch_size):
+            bi, bj = ii[k:k + cfg.batch_size], jj[k:k + cfg.batch_size]
+            res = optimise_pairs(energy, rp[bi], lp[bj], cfg)
+            counts["optimised"] += int((res["steps"] > 0).sum())
+            keep = res.pop("kept")
+            res.update(right_source=idx[bi], left_source=idx[bj], scale=np.full(len(bi), s, dtype=np.float32))
+            parts.append({k2: v[keep] for k2, v in res.items()})
+            if progress is not None:
+                progress(len(bi))
+    if parts:
+        arrays = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+    else:
+        arrays = _empty_arrays()
+    counts["kept"] = int(len(arrays["right_pose"]))
+    counts["mean_steps"] = float(arrays["steps"].mean()) if counts["kept"] else 0.0
+    return arrays, counts, plane
+
+
+def _empty_arrays() -> dict:
+    f = np.zeros(0, dtype=np.float32)
+    return {"right_pose": np.zeros((0, 31), np.float32), "left_pose": np.zeros((0, 31), np.float32),
+            "steps": np.zeros(0, np.int64), "e_phh_init": f, "e_pho_init": f, "e_phh": f, "e_pho": f,
+            "depth_hh": f, "depth_ho": f, "right_source": np.zeros(0, np.int64),
+            "left_source": np.zeros(0, np.int64), "scale": f}
