@@ -41,14 +41,22 @@ class MirrorPlane:
         }
 
 
-def find_mirror_plane(points: np.ndarray, device: str = "cpu") -> MirrorPlane:
-    """Pick the axis plane through the centroid of ``points`` (N, 3) with the smallest Chamfer distance."""
+def surface_centroid(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Area-weighted centroid of a triangle surface: the mean of a uniform surface sample, exactly."""
+    tri = np.asarray(vertices, dtype=np.float64)[np.asarray(faces)]
+    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    return (tri.mean(axis=1) * area[:, None]).sum(0) / area.sum()
+
+
+def find_mirror_plane(points: np.ndarray, device: str = "cpu", center: np.ndarray | None = None) -> MirrorPlane:
+    """Pick the axis plane through ``center`` (default: the centroid of ``points`` (N, 3)) whose
+    reflection of the points has the smallest Chamfer distance to them."""
     from .energies import chamfer_distance
 
     points = np.asarray(points, dtype=np.float64)
     if points.ndim != 2 or points.shape[1] != 3 or len(points) == 0:
         raise ValueError(f"find_mirror_plane expects points of shape (N, 3), got {points.shape}")
-    center = points.mean(axis=0)
+    center = points.mean(axis=0) if center is None else np.asarray(center, dtype=np.float64)
     p = torch.as_tensor(points - center, dtype=torch.float32, device=device)
     flips = 1.0 - 2.0 * torch.eye(3, device=device)  # row k flips coordinate k
     reflected = p[None] * flips[:, None, :]           # (3, N, 3)

@@ -23,7 +23,7 @@ import torch
 from ..collision import HandCollision, e_pen
 from ..energies import HandSDF, MeshSDF
 from ..hand import ShadowHand, mirror_pose
-from ..mirror import MirrorPlane, find_mirror_plane
+from ..mirror import MirrorPlane, find_mirror_plane, surface_centroid
 from ..rotation import matrix_to_rot6d, rot6d_to_matrix
 
 
@@ -176,7 +176,7 @@ def symopt_object(obj, right_pose: np.ndarray, scale: np.ndarray, hands: Hands, 
     ``obj.vertices * scale[k]``. Returns the kept pairs' arrays, counts, and the mirror plane.
     """
     surface, _, _ = obj.sample_surface(cfg.n_object_points, seed=cfg.seed)
-    plane = find_mirror_plane(surface, device=device)
+    plane = find_mirror_plane(surface, device=device, center=surface_centroid(obj.vertices, obj.faces))
     normal = torch.as_tensor(plane.normal, dtype=torch.float32, device=device)
     parts, counts = [], dict(sources=len(right_pose), sources_dropped=0, proposals=0, discarded=0,
                              optimised=0, kept=0)
