@@ -145,3 +145,43 @@ def load_grasps(path: str | Path) -> dict[str, np.ndarray]:
     if scale is None or scale.shape != (n,) or not (np.isfinite(scale) & (scale > 0)).all():
         raise DatasetError(f"{path}: 'scale' must be {n} positive finite values")
     return arrays
+
+
+def main(argv=None) -> int:
+    """``python -m dhagrasp_warp.dataset export|import``: convert to and from the anchors' .npy formats."""
+    import argparse
+    import sys
+
+    from . import interop
+
+    p = argparse.ArgumentParser(prog="python -m dhagrasp_warp.dataset",
+                                description="Convert grasp datasets between this project's folder format and the "
+                                            "anchors' pickled .npy lists (DexGraspNet: right hands; BimanGrasp: both "
+                                            "hands, left hand converted to BimanGrasp's convention, see docs/symopt.md).")
+    sub = p.add_subparsers(dest="command", required=True)
+    ex = sub.add_parser("export", help="write <out>/<code>.npy for every object of a dataset folder")
+    ex.add_argument("dataset", help="dataset folder (manifest.json)")
+    ex.add_argument("--format", required=True, choices=("dexgraspnet", "bimangrasp"))
+    ex.add_argument("--out", required=True, help="folder for the .npy files")
+    im = sub.add_parser("import", help="read a folder of <code>.npy files and their meshes into a dataset folder")
+    im.add_argument("grasps", help="folder of <code>.npy files")
+    im.add_argument("--meshes", required=True, help="meshdata layout (<code>/coacd/decomposed.obj) or flat mesh folder")
+    im.add_argument("--format", required=True, choices=("dexgraspnet", "bimangrasp"))
+    im.add_argument("--out", required=True, help="dataset folder to write")
+    im.add_argument("--trust-pickle", action="store_true", help="allow reading pickles (they can run code)")
+    args = p.parse_args(argv)
+    try:
+        if args.command == "export":
+            files = interop.export_dataset(args.dataset, args.out, args.format)
+            print(f"wrote {len(files)} {args.format} files to {args.out}")
+        else:
+            codes = interop.import_files(args.grasps, args.meshes, args.out, args.format, args.trust_pickle)
+            print(f"imported {len(codes)} objects into {args.out}")
+    except (DatasetError, ValueError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -101,3 +101,62 @@ def write_npy_list(path: str | Path, entries: list) -> None:
     arr = np.empty(len(entries), dtype=object)
     arr[:] = entries
     _atomic_write(Path(path), lambda f: np.save(f, arr, allow_pickle=True))
+
+
+def export_dataset(folder: str | Path, out: str | Path, fmt: str) -> list[Path]:
+    """Write every object of a dataset folder as ``<out>/<code>.npy`` in DexGraspNet's (right hands)
+    or BimanGrasp's (both hands) format. Returns the files written."""
+    from .dataset import Dataset
+    from .hand import ShadowHand
+
+    ds = Dataset(folder)
+    right, left = ShadowHand("right", dtype=torch.float64), ShadowHand("left", dtype=torch.float64)
+    written = []
+    for code in ds.codes:
+        g = ds.grasps(code)
+        if fmt == "dexgraspnet":
+            entries = dexgraspnet_entries(right, g["right_pose"], g["scale"])
+        elif fmt == "bimangrasp":
+            if "left_pose" not in g:
+                raise DatasetError(f"{folder}: object {code} has no left hands; BimanGrasp's format is dual-hand")
+            entries = bimangrasp_entries(right, left, g["right_pose"], g["left_pose"], g["scale"])
+        else:
+            raise ValueError(f"unknown format {fmt!r} (dexgraspnet or bimangrasp)")
+        path = Path(out) / f"{code}.npy"
+        write_npy_list(path, entries)
+        written.append(path)
+    return written
+
+
+def import_files(grasp_dir: str | Path, mesh_root: str | Path, out: str | Path, fmt: str, trust_pickle: bool) -> list[str]:
+    """Read a folder of the anchors' ``<code>.npy`` files (+ meshes) into a dataset folder ``out``."""
+    from .dataset import atomic_save_npz, write_manifest
+    from .hand import ShadowHand
+    from .objects import load_object, write_object
+    from .symopt.run import find_mesh
+
+    files = sorted(Path(grasp_dir).glob("*.npy"))
+    if not files:
+        raise DatasetError(f"{grasp_dir}: no grasp files (*.npy) found")
+    right, left = ShadowHand("right", dtype=torch.float64), ShadowHand("left", dtype=torch.float64)
+    out = Path(out)
+    (out / "objects").mkdir(parents=True, exist_ok=True)
+    objects = []
+    for path in files:
+        code = path.stem
+        if fmt == "dexgraspnet":
+            rp, scale = read_dexgraspnet(path, right, trust_pickle)
+            arrays = {"right_pose": rp.astype(np.float32)}
+        elif fmt == "bimangrasp":
+            rp, lp, scale = read_bimangrasp(path, right, left, trust_pickle)
+            arrays = {"right_pose": rp.astype(np.float32), "left_pose": lp.astype(np.float32)}
+        else:
+            raise ValueError(f"unknown format {fmt!r} (dexgraspnet or bimangrasp)")
+        write_object(load_object(find_mesh(mesh_root, code)), out / "objects" / f"{code}.obj")
+        atomic_save_npz(out / "grasps" / f"{code}.npz", scale=scale.astype(np.float32), **arrays)
+        objects.append({"code": code, "mesh": f"objects/{code}.obj", "source": str(path), "grasps": len(rp)})
+    kind = "single-hand" if fmt == "dexgraspnet" else "dual-hand"
+    write_manifest(out, {"kind": kind, "generator": f"import-{fmt}", "inputs": {"grasps": str(grasp_dir),
+                                                                              "meshes": str(mesh_root)},
+                         "objects": objects})
+    return [o["code"] for o in objects]
