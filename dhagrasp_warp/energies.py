@@ -1,0 +1,270 @@
+"""Torch front end of the Warp distance kernels: mesh signed distance, E_pho, E_phh, Chamfer.
+
+Warp arrays alias the torch tensors (``wp.from_torch``) and kernels run on torch's current stream:
+no host copies and no device synchronisation, except the optional finite check on inputs
+(``check_finite=True``, the default, reads one flag back from the device; pass False in hot loops).
+Kernels compute in float32. float64 inputs are cast to float32 on the way in; results come back
+in the input's dtype (with float32 precision). Each kernel writes the analytic gradient
+(d distance / d point, exact for the closest-point distance) next to the value in the forward
+pass; backward only scales it, except HandSDF.depth whose backward kernel also scatters into link_T.
+Double backward is not supported.
+"""
+
+import torch
+import warp as wp
+
+from dhagrasp_warp.kernels import hand_sdf, mesh_sdf, morton
+
+CHAMFER_CHUNK = 1 << 24  # pairwise distances held at once by chamfer_distance
+
+
+def _wp(t: torch.Tensor, dtype=None):
+    """Warp view of a contiguous tensor (same memory, no autograd tracking on the Warp side)."""
+    return wp.from_torch(t, dtype=dtype, requires_grad=False)
+
+
+def _host_array(x):
+    return x.detach().cpu().numpy() if isinstance(x, torch.Tensor) else x
+
+
+def _query(x, name: str, device: torch.device, check_finite: bool, ndim: int | None = None):
+    """Validate a (..., 3) float tensor on ``device``; return it float32 and contiguous."""
+    if not isinstance(x, torch.Tensor):
+        raise ValueError(f"{name}: expected a torch.Tensor, got {type(x).__name__}")
+    if x.dtype not in (torch.float32, torch.float64):
+        raise ValueError(f"{name}: expected float32 or float64, got {x.dtype}")
+    if x.dim() == 0 or x.shape[-1] != 3 or (ndim is not None and x.dim() != ndim):
+        want = "(..., 3)" if ndim is None else "(" + ", ".join(["*"] * (ndim - 1) + ["3"]) + ")"
+        raise ValueError(f"{name}: expected shape {want}, got {tuple(x.shape)}")
+    if x.device != device:
+        raise ValueError(f"{name}: tensor is on {x.device}, expected {device} (where the meshes live)")
+    if check_finite and not bool(torch.isfinite(x).all()):
+        raise ValueError(f"{name}: contains NaN or inf")
+    return x.to(torch.float32).contiguous()
+
+
+def _stream(device: torch.device):
+    return wp.stream_from_torch(device) if device.type == "cuda" else None
+
+
+def _order(points: torch.Tensor, sort: bool, group_size: int | None = None) -> torch.Tensor:
+    """(n,) int32 processing order of flat (n, 3) points: the identity, or along a Morton curve
+    (within groups of ``group_size`` consecutive points; all together by default)."""
+    n = points.shape[0]
+    if not sort or n == 0:
+        return torch.arange(n, dtype=torch.int32, device=points.device)
+    keys = torch.empty(2 * n, dtype=torch.int64, device=points.device)
+    order = torch.empty(2 * n, dtype=torch.int32, device=points.device)
+    bounds = torch.stack((points.amin(dim=0), points.amax(dim=0)))
+    morton.spatial_order(_wp(points, wp.vec3), _wp(bounds, wp.vec3), group_size or n, _wp(keys), _wp(order),
+                         stream=_stream(points.device))
+    return order[:n]
+
+
+class _KernelGradient(torch.autograd.Function):
+    """value = run(points); the kernel wrote d value / d points alongside, backward scales it."""
+
+    @staticmethod
+    def forward(ctx, points, run):
+        value, grad = run(points)
+        ctx.save_for_backward(grad)
+        return value
+
+    @staticmethod
+    @torch.autograd.function.once_differentiable
+    def backward(ctx, grad_value):
+        (grad,) = ctx.saved_tensors
+        return grad_value.reshape(grad_value.shape + (1,) * (grad.dim() - grad_value.dim())) * grad, None
+
+
+class MeshSDF:
+    """Signed distance to a triangle mesh (negative inside, winding-number sign), built once.
+
+    ``vertices`` (V, 3) and ``faces`` (F, 3) are numpy arrays or tensors; the mesh lives on ``device``
+    and every query must be on that device. ``sort_points`` processes distance queries along a
+    Morton curve (same results, more coherent BVH traversal).
+    """
+
+    def __init__(self, vertices, faces, device="cpu", check_finite: bool = True, sort_points: bool = True,
+                 name: str = "mesh"):
+        self.wp_device = wp.get_device(str(device))
+        self.device = torch.device(wp.device_to_torch(self.wp_device))
+        self.check_finite = check_finite
+        self.sort_points = sort_points
+        self.tri = mesh_sdf.build_mesh(_host_array(vertices), _host_array(faces), self.wp_device, name)
+
+    def _distance(self, points, launch):
+        x = _query(points, "points", self.device, self.check_finite)
+        flat = x.reshape(-1, 3)
+
+        def run(p):
+            dist = torch.empty(p.shape[0], dtype=torch.float32, device=self.device)
+            grad = torch.empty_like(p)
+            order = _order(p, self.sort_points)
+            launch(self.tri, _wp(p, dtype=wp.vec3), _wp(order), _wp(dist), _wp(grad, dtype=wp.vec3),
+                   stream=_stream(self.device))
+            return dist, grad
+
+        return _KernelGradient.apply(flat, run).reshape(x.shape[:-1]).to(points.dtype)
+
+    def __call__(self, points: torch.Tensor) -> torch.Tensor:
+        """(..., 3) -> (...,) signed distance, differentiable w.r.t. points."""
+        return self._distance(points, mesh_sdf.signed_distance)
+
+    def unsigned(self, points: torch.Tensor) -> torch.Tensor:
+        """(..., 3) -> (...,) unsigned distance to the surface, differentiable w.r.t. points."""
+        return self._distance(points, mesh_sdf.unsigned_distance)
+
+    def closest(self, points: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(..., 3) -> closest surface points (..., 3) and their faces' unit normals (..., 3); no grad."""
+        x = _query(points, "points", self.device, self.check_finite).reshape(-1, 3)
+        closest, normal = torch.empty_like(x), torch.empty_like(x)
+        mesh_sdf.closest_point(self.tri, _wp(x, dtype=wp.vec3), _wp(closest, dtype=wp.vec3),
+                               _wp(normal, dtype=wp.vec3), stream=_stream(self.device))
+        return closest.reshape(points.shape).to(points.dtype), normal.reshape(points.shape).to(points.dtype)
+
+    def ray_hits(self, origins: torch.Tensor, directions: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """First surface hits of rays (shapes broadcast, (..., 3)); no grad.
+
+        Returns hit points (..., 3) and distances t (...,) along the normalised directions. A miss,
+        or a zero direction, gives t = inf and hit = origin (finite): mask with ``torch.isfinite(t)``.
+        """
+        o = _query(origins, "origins", self.device, self.check_finite)
+        d = _query(directions, "directions", self.device, self.check_finite)
+        o, d = (x.contiguous() for x in torch.broadcast_tensors(o, d))
+        shape = o.shape
+        o, d = o.reshape(-1, 3), d.reshape(-1, 3)
+        hit = torch.empty_like(o)
+        t = torch.empty(o.shape[0], dtype=torch.float32, device=self.device)
+        mesh_sdf.ray_hit(self.tri, _wp(o, dtype=wp.vec3), _wp(d, dtype=wp.vec3),
+                         _wp(hit, dtype=wp.vec3), _wp(t), stream=_stream(self.device))
+        return hit.reshape(shape).to(origins.dtype), t.reshape(shape[:-1]).to(origins.dtype)
+
+
+def e_pho(sdf: MeshSDF, points: torch.Tensor) -> torch.Tensor:
+    """E_pho (DHAGrasp Eq. 2): (B, N, 3) -> (B,) sum over points inside the object of their depth.
+
+    Pass both hands' points (concatenated along N) for the paper's sum over V_r and V_l.
+    One fused launch; points outside the object's bounding box are culled. Differentiable.
+    """
+    x = _query(points, "points", sdf.device, sdf.check_finite, ndim=3)
+
+    def run(p):
+        energy = torch.zeros(p.shape[0], dtype=torch.float32, device=sdf.device)
+        grad = torch.empty_like(p)
+        order = _order(p.reshape(-1, 3), sdf.sort_points)
+        mesh_sdf.penetration_energy(sdf.tri, _wp(p, dtype=wp.vec3), _wp(order), _wp(energy),
+                                    _wp(grad, dtype=wp.vec3), stream=_stream(sdf.device))
+        return energy, grad
+
+    return _KernelGradient.apply(x, run).to(points.dtype)
+
+
+class _HandDepth(torch.autograd.Function):
+    @staticmethod
+    def forward(ctx, points, link_T, hsdf):
+        B, N = points.shape[:2]
+        depth = torch.empty(B, N, dtype=torch.float32, device=points.device)
+        link = torch.empty(B, N, dtype=torch.int32, device=points.device)
+        grad_local = torch.empty_like(points)
+        order = _order(points.reshape(-1, 3), hsdf.sort_points, group_size=N)  # per hand: shared link frames
+        hand_sdf.hand_depth(hsdf.links, _wp(points, dtype=wp.vec3), _wp(order), _wp(link_T, dtype=wp.mat44),
+                            _wp(depth), _wp(link), _wp(grad_local, dtype=wp.vec3),
+                            cull=hsdf.cull, stream=_stream(points.device))
+        ctx.hsdf = hsdf
+        ctx.save_for_backward(points, link_T, link, grad_local)
+        return depth
+
+    @staticmethod
+    @torch.autograd.function.once_differentiable
+    def backward(ctx, grad_depth):
+        points, link_T, link, grad_local = ctx.saved_tensors
+        grad_points = torch.empty_like(points)
+        grad_T = torch.zeros_like(link_T)
+        hand_sdf.hand_depth_backward(
+            ctx.hsdf.links, _wp(points, dtype=wp.vec3), _wp(link_T, dtype=wp.mat44),
+            _wp(link), _wp(grad_local, dtype=wp.vec3), _wp(grad_depth.contiguous()),
+            _wp(grad_points, dtype=wp.vec3), _wp(grad_T, dtype=wp.mat44),
+            stream=_stream(points.device))
+        return grad_points, grad_T, None
+
+
+class HandSDF:
+    """Inside-depth of points in an articulated hand: one winding-number mesh per link, in the link's frame.
+
+    ``link_meshes``: list of L ``(vertices (n, 3), faces (m, 3))`` in each link's own frame, e.g.
+    ``ShadowHand.link_meshes``. ``cull=False`` disables the per-link box culling (same result,
+    slower); ``sort_points=True`` processes each hand's points along a Morton curve (same result;
+    off by default: ShadowHand's points come grouped by link, which was faster on CPU).
+    """
+
+    def __init__(self, link_meshes, device="cpu", check_finite: bool = True, cull: bool = True,
+                 sort_points: bool = False):
+        self.wp_device = wp.get_device(str(device))
+        self.device = torch.device(wp.device_to_torch(self.wp_device))
+        self.check_finite = check_finite
+        self.cull = cull
+        self.sort_points = sort_points
+        meshes = [(_host_array(v), _host_array(f)) for v, f in link_meshes]
+        self.links = hand_sdf.build_link_meshes(meshes, self.wp_device)
+        self.num_links = len(meshes)
+
+    def depth(self, points: torch.Tensor, link_T: torch.Tensor) -> torch.Tensor:
+        """points (B, N, 3) world, link_T (B, L, 4, 4) world transforms of this hand's links -> (B, N).
+
+        Depth >= 0 inside the hand (max over containing links of the distance to that link's
+        surface), 0 outside; differentiable w.r.t. points and link_T (rigid transforms expected;
+        the world-to-link map uses R^T, see ``kernels.hand_sdf``).
+        """
+        x = _query(points, "points", self.device, self.check_finite, ndim=3)
+        T = _check_transforms(link_T, x.shape[0], self.num_links, self.device, self.check_finite)
+        return _HandDepth.apply(x, T, self).to(points.dtype)
+
+
+def _check_transforms(link_T, batch: int, num_links: int, device, check_finite: bool):
+    if not isinstance(link_T, torch.Tensor):
+        raise ValueError(f"link_T: expected a torch.Tensor, got {type(link_T).__name__}")
+    if link_T.dtype not in (torch.float32, torch.float64):
+        raise ValueError(f"link_T: expected float32 or float64, got {link_T.dtype}")
+    if tuple(link_T.shape) != (batch, num_links, 4, 4):
+        raise ValueError(f"link_T: expected shape ({batch}, {num_links}, 4, 4) to match points and the "
+                         f"hand's {num_links} links, got {tuple(link_T.shape)}")
+    if link_T.device != device:
+        raise ValueError(f"link_T: tensor is on {link_T.device}, expected {device} (where the meshes live)")
+    if check_finite and not bool(torch.isfinite(link_T).all()):
+        raise ValueError("link_T: contains NaN or inf")
+    return link_T.to(torch.float32).contiguous()
+
+
+def e_phh(hsdf: HandSDF, points: torch.Tensor, link_T: torch.Tensor) -> torch.Tensor:
+    """E_phh (DHAGrasp Eq. 1): (B,) sum over left-hand points (B, N, 3) inside the right hand of their depth.
+
+    ``hsdf`` and ``link_T`` (B, L, 4, 4) describe the right hand; differentiable w.r.t. both inputs.
+    """
+    return hsdf.depth(points, link_T).sum(dim=-1)
+
+
+def chamfer_distance(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """Symmetric Chamfer distance (B, Na, 3), (B, Nb, 3) -> (B,), plain torch (any device, differentiable).
+
+    0.5 * (mean_i min_j |a_i - b_j| + mean_j min_i |a_i - b_j|), unsquared, in the points' units.
+    Exact differences (no matmul expansion), in chunks of ``CHAMFER_CHUNK`` pairs.
+    """
+    for name, x in (("a", a), ("b", b)):
+        if not isinstance(x, torch.Tensor) or not x.is_floating_point():
+            raise ValueError(f"{name}: expected a floating-point torch.Tensor")
+        if x.dim() != 3 or x.shape[-1] != 3 or x.shape[1] == 0:
+            raise ValueError(f"{name}: expected shape (B, N, 3) with N > 0, got {tuple(x.shape)}")
+    if a.shape[0] != b.shape[0] or a.device != b.device:
+        raise ValueError(f"a, b: batch sizes and devices must match, got {tuple(a.shape)} on {a.device} "
+                         f"and {tuple(b.shape)} on {b.device}")
+    return 0.5 * (_nearest(a, b).mean(dim=1) + _nearest(b, a).mean(dim=1))
+
+
+def _nearest(a, b):
+    """(B, Na) distance from each point of a to its nearest point of b."""
+    rows = max(1, CHAMFER_CHUNK // max(1, a.shape[0] * b.shape[1]))
+    return torch.cat([
+        torch.cdist(chunk, b, compute_mode="donot_use_mm_for_euclid_dist").amin(dim=2)
+        for chunk in a.split(rows, dim=1)
+    ], dim=1)

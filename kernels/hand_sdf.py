@@ -1,0 +1,162 @@
+"""Warp kernels for the depth of points inside an articulated hand, the core of E_phh
+(DHAGrasp Eq. 1). No torch here.
+
+Each link keeps its own mesh in its own frame, built once; a pose only changes the (B, L) rigid
+transforms. A world point p is mapped to link l's frame as q = R^T (p - t) with (R, t) from
+link_T[b, l] (the transpose, not the inverse: the function is exactly that for any matrix, so the
+hand-written gradient below is exact even for non-rigid perturbations such as finite differences).
+Links whose padded local box does not contain q are culled; the depth is the largest distance to
+the surface over the links whose winding number says q is inside, 0 when none does.
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+import warp as wp
+
+from .mesh_sdf import build_mesh, distance_and_gradient, in_box
+
+wp.config.log_level = wp.LOG_WARNING  # Warp 1.19 replaced wp.config.quiet by log levels
+
+BOX_PAD = 1.0e-3  # metres added to every side of a link's local bounding box before culling
+
+
+@dataclass
+class LinkMeshes:
+    """L link meshes (local frames) and their per-link culling boxes, as device arrays."""
+
+    meshes: list  # list[TriMesh], kept alive for the ids below
+    ids: wp.array  # (L,) uint64 mesh ids
+    lower: wp.array  # (L,) vec3, padded local box
+    upper: wp.array  # (L,) vec3
+    max_dist: wp.array  # (L,) float, closest-point search radius that covers the padded box
+
+
+def build_link_meshes(link_meshes, device, name: str = "link_meshes") -> LinkMeshes:
+    """Validate and upload ``[(vertices (n, 3), faces (m, 3)), ...]`` given in each link's frame."""
+    if len(link_meshes) == 0:
+        raise ValueError(f"{name}: need at least one link mesh")
+    tris = [build_mesh(v, f, device, f"{name}[{i}]") for i, (v, f) in enumerate(link_meshes)]
+    lower = np.array([tri.lower for tri in tris], dtype=np.float32) - BOX_PAD
+    upper = np.array([tri.upper for tri in tris], dtype=np.float32) + BOX_PAD
+    max_dist = 1.01 * np.linalg.norm(upper - lower, axis=1) + 1.0e-6
+    return LinkMeshes(
+        meshes=tris,
+        ids=wp.array([tri.mesh.id for tri in tris], dtype=wp.uint64, device=device),
+        lower=wp.array(lower, dtype=wp.vec3, device=device),
+        upper=wp.array(upper, dtype=wp.vec3, device=device),
+        max_dist=wp.array(max_dist.astype(np.float32), dtype=float, device=device),
+    )
+
+
+@wp.func
+def rotation(T: wp.mat44):
+    return wp.mat33(T[0, 0], T[0, 1], T[0, 2], T[1, 0], T[1, 1], T[1, 2], T[2, 0], T[2, 1], T[2, 2])
+
+
+@wp.func
+def translation(T: wp.mat44):
+    return wp.vec3(T[0, 3], T[1, 3], T[2, 3])
+
+
+@wp.kernel
+def hand_depth_kernel(
+    ids: wp.array(dtype=wp.uint64),
+    lower: wp.array(dtype=wp.vec3),
+    upper: wp.array(dtype=wp.vec3),
+    max_dist: wp.array(dtype=float),
+    cull: int,
+    order: wp.array(dtype=wp.int32),
+    points: wp.array2d(dtype=wp.vec3),
+    link_T: wp.array2d(dtype=wp.mat44),
+    depth: wp.array2d(dtype=float),
+    link: wp.array2d(dtype=wp.int32),
+    grad_local: wp.array2d(dtype=wp.vec3),
+):
+    """depth[b, n] = max over links containing the point of its distance to that link's surface.
+
+    Also writes the deepest link (-1 if none) and d depth / dq in that link's frame. One thread per
+    point, taken in ``order`` (flat indices b * N + n, see morton.py).
+    """
+    i = order[wp.tid()]
+    b = i // points.shape[1]
+    n = i - b * points.shape[1]
+    p = points[b, n]
+    best = float(0.0)
+    best_link = int(-1)
+    best_grad = wp.vec3(0.0)
+    for l in range(ids.shape[0]):
+        T = link_T[b, l]
+        q = wp.transpose(rotation(T)) @ (p - translation(T))
+        if cull == 0 or in_box(q, lower[l], upper[l]):
+            r = wp.mesh_query_point_sign_winding_number(ids[l], q, max_dist[l])
+            if r.result and r.sign < 0.0:
+                d, outward = distance_and_gradient(ids[l], q, r.face, r.u, r.v, -1.0)
+                if d > best:
+                    best = d
+                    best_link = l
+                    best_grad = -outward
+    depth[b, n] = best
+    link[b, n] = best_link
+    grad_local[b, n] = best_grad
+
+
+@wp.kernel
+def hand_depth_backward_kernel(
+    points: wp.array2d(dtype=wp.vec3),
+    link_T: wp.array2d(dtype=wp.mat44),
+    link: wp.array2d(dtype=wp.int32),
+    grad_local: wp.array2d(dtype=wp.vec3),
+    grad_depth: wp.array2d(dtype=float),
+    grad_points: wp.array2d(dtype=wp.vec3),
+    grad_T: wp.array2d(dtype=wp.mat44),
+):
+    """Chain rule through q = R^T (p - t): dp = R g, dR = (p - t) g^T, dt = -R g (g = grad_local * dL).
+
+    ``grad_T`` must be zeroed; contributions of all points of a link are summed atomically.
+    """
+    b, n = wp.tid()
+    l = link[b, n]
+    if l < 0:
+        grad_points[b, n] = wp.vec3(0.0)
+        return
+    T = link_T[b, l]
+    R = rotation(T)
+    g = grad_local[b, n] * grad_depth[b, n]
+    gp = R @ g
+    grad_points[b, n] = gp
+    dR = wp.outer(points[b, n] - translation(T), g)
+    # fmt: off
+    dT = wp.mat44(
+        dR[0, 0], dR[0, 1], dR[0, 2], -gp[0],
+        dR[1, 0], dR[1, 1], dR[1, 2], -gp[1],
+        dR[2, 0], dR[2, 1], dR[2, 2], -gp[2],
+        0.0, 0.0, 0.0, 0.0,
+    )
+    # fmt: on
+    wp.atomic_add(grad_T, b, l, dT)
+
+
+def hand_depth(links: LinkMeshes, points, order, link_T, depth, link, grad_local, cull: bool = True, stream=None):
+    """Depth of points (B, N) inside the hand posed by link_T (B, L); see ``hand_depth_kernel``."""
+    wp.launch(
+        hand_depth_kernel,
+        dim=points.shape[0] * points.shape[1],
+        inputs=[links.ids, links.lower, links.upper, links.max_dist, int(cull), order, points, link_T],
+        outputs=[depth, link, grad_local],
+        device=links.ids.device,
+        stream=stream,
+    )
+
+
+def hand_depth_backward(links: LinkMeshes, points, link_T, link, grad_local, grad_depth, grad_points, grad_T,
+                        stream=None):
+    """Gradients of sum(grad_depth * depth) w.r.t. points and link_T (``grad_T`` zeroed by the caller)."""
+    wp.launch(
+        hand_depth_backward_kernel,
+        dim=points.shape,
+        inputs=[points, link_T, link, grad_local, grad_depth],
+        outputs=[grad_points, grad_T],
+        device=links.ids.device,
+        stream=stream,
+    )

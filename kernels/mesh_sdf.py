@@ -1,0 +1,235 @@
+"""Warp kernels on one triangle mesh: signed and unsigned distance with gradients, closest points,
+ray hits and the fused E_pho reduction (DHAGrasp Eq. 2). No torch here.
+
+Signs come from the generalised winding number (``wp.Mesh(..., support_winding_number=True)``),
+so meshes with small holes and unions of overlapping closed parts (DexGraspNet's CoACD pieces,
+unions of primitives) classify inside points correctly. Distances are to the nearest triangle.
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+import warp as wp
+
+wp.config.log_level = wp.LOG_WARNING  # Warp 1.19 replaced wp.config.quiet by log levels
+
+MAX_DIST = 1.0e6  # metres; "unbounded" closest-point search
+
+
+@dataclass
+class TriMesh:
+    """A Warp mesh with winding-number support and its axis-aligned bounds (float32, metres)."""
+
+    mesh: wp.Mesh
+    lower: wp.vec3
+    upper: wp.vec3
+    max_dist: float  # just over |upper - lower|: any point in the box is closer than this to the surface
+
+
+def check_mesh(vertices, faces, name: str) -> tuple[np.ndarray, np.ndarray]:
+    """Validate a triangle mesh on the host; return float32 (V, 3) vertices and int32 (F, 3) faces.
+
+    Raises ValueError naming ``name`` for wrong shapes or dtypes, non-finite vertices, empty meshes,
+    out-of-range indices, or a mesh whose triangles are all degenerate.
+    """
+    v = np.asarray(vertices)
+    f = np.asarray(faces)
+    if v.ndim != 2 or v.shape[1] != 3 or v.shape[0] == 0:
+        raise ValueError(f"{name}: vertices must have shape (V, 3) with V > 0, got {v.shape}")
+    if f.ndim != 2 or f.shape[1] != 3 or f.shape[0] == 0:
+        raise ValueError(f"{name}: faces must have shape (F, 3) with F > 0, got {f.shape}")
+    if not np.issubdtype(v.dtype, np.floating):
+        raise ValueError(f"{name}: vertices must be floating point, got dtype {v.dtype}")
+    if not np.issubdtype(f.dtype, np.integer):
+        raise ValueError(f"{name}: faces must be integer indices, got dtype {f.dtype}")
+    if not np.isfinite(v).all():
+        raise ValueError(f"{name}: vertices contain NaN or inf")
+    if f.min() < 0 or f.max() >= v.shape[0]:
+        raise ValueError(f"{name}: face indices must lie in [0, {v.shape[0]}), got [{f.min()}, {f.max()}]")
+    tri = v[f].astype(np.float64)
+    area2 = np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    if not (area2 > 0.0).any():
+        raise ValueError(f"{name}: all {f.shape[0]} faces are degenerate (zero area)")
+    return v.astype(np.float32), f.astype(np.int32)
+
+
+def build_mesh(vertices, faces, device, name: str = "mesh") -> TriMesh:
+    """Validate and upload a mesh once; the BVH and winding-number data live on ``device``."""
+    v, f = check_mesh(vertices, faces, name)
+    mesh = wp.Mesh(
+        points=wp.array(v, dtype=wp.vec3, device=device),
+        indices=wp.array(f.reshape(-1), dtype=wp.int32, device=device),
+        support_winding_number=True,
+    )
+    lo, hi = v.min(axis=0), v.max(axis=0)
+    return TriMesh(mesh, wp.vec3(*lo), wp.vec3(*hi), 1.01 * float(np.linalg.norm(hi - lo)) + 1.0e-6)
+
+
+@wp.func
+def in_box(p: wp.vec3, lower: wp.vec3, upper: wp.vec3):
+    return (
+        p[0] >= lower[0] and p[1] >= lower[1] and p[2] >= lower[2]
+        and p[0] <= upper[0] and p[1] <= upper[1] and p[2] <= upper[2]
+    )
+
+
+@wp.func
+def distance_and_gradient(mesh: wp.uint64, p: wp.vec3, face: int, u: float, v: float, sign: float):
+    """Distance from p to the closest point (face, u, v) and d(sign * distance)/dp.
+
+    The gradient is sign * (p - c) / |p - c|, i.e. the outward direction for a signed field;
+    on the surface itself (|p - c| = 0) it falls back to the face normal.
+    """
+    delta = p - wp.mesh_eval_position(mesh, face, u, v)
+    dist = wp.length(delta)
+    if dist > 0.0:
+        return dist, sign * delta / dist
+    return dist, wp.mesh_eval_face_normal(mesh, face)
+
+
+@wp.kernel
+def signed_distance_kernel(
+    mesh: wp.uint64,
+    order: wp.array(dtype=wp.int32),
+    points: wp.array(dtype=wp.vec3),
+    dist: wp.array(dtype=float),
+    grad: wp.array(dtype=wp.vec3),
+):
+    i = order[wp.tid()]
+    p = points[i]
+    d = float(MAX_DIST)  # kept only beyond the search radius
+    g = wp.vec3(0.0)
+    q = wp.mesh_query_point_sign_winding_number(mesh, p, MAX_DIST)
+    if q.result:
+        s = wp.where(q.sign < 0.0, -1.0, 1.0)
+        d, g = distance_and_gradient(mesh, p, q.face, q.u, q.v, s)
+        d = s * d
+    dist[i] = d
+    grad[i] = g
+
+
+@wp.kernel
+def unsigned_distance_kernel(
+    mesh: wp.uint64,
+    order: wp.array(dtype=wp.int32),
+    points: wp.array(dtype=wp.vec3),
+    dist: wp.array(dtype=float),
+    grad: wp.array(dtype=wp.vec3),
+):
+    i = order[wp.tid()]
+    p = points[i]
+    d = float(MAX_DIST)
+    g = wp.vec3(0.0)
+    q = wp.mesh_query_point_no_sign(mesh, p, MAX_DIST)
+    if q.result:
+        d, g = distance_and_gradient(mesh, p, q.face, q.u, q.v, 1.0)
+    dist[i] = d
+    grad[i] = g
+
+
+@wp.kernel
+def closest_point_kernel(
+    mesh: wp.uint64,
+    points: wp.array(dtype=wp.vec3),
+    closest: wp.array(dtype=wp.vec3),
+    normal: wp.array(dtype=wp.vec3),
+):
+    i = wp.tid()
+    c = points[i]  # kept only beyond the search radius
+    n = wp.vec3(0.0)
+    q = wp.mesh_query_point_no_sign(mesh, c, MAX_DIST)
+    if q.result:
+        c = wp.mesh_eval_position(mesh, q.face, q.u, q.v)
+        n = wp.mesh_eval_face_normal(mesh, q.face)
+    closest[i] = c
+    normal[i] = n
+
+
+@wp.kernel
+def ray_hit_kernel(
+    mesh: wp.uint64,
+    origins: wp.array(dtype=wp.vec3),
+    directions: wp.array(dtype=wp.vec3),
+    hit: wp.array(dtype=wp.vec3),
+    t: wp.array(dtype=float),
+):
+    """First hit along the normalised direction; a miss (or a zero direction) gives t = inf, hit = origin."""
+    i = wp.tid()
+    o = origins[i]
+    length = wp.length(directions[i])
+    t_hit = float(wp.inf)
+    h = o
+    if length > 0.0:
+        d = directions[i] / length
+        r = wp.mesh_query_ray(mesh, o, d, MAX_DIST)
+        if r.result:
+            t_hit = r.t
+            h = o + r.t * d
+    hit[i] = h
+    t[i] = t_hit
+
+
+@wp.kernel
+def penetration_energy_kernel(
+    mesh: wp.uint64,
+    lower: wp.vec3,
+    upper: wp.vec3,
+    max_dist: float,
+    order: wp.array(dtype=wp.int32),
+    points: wp.array2d(dtype=wp.vec3),
+    energy: wp.array(dtype=float),
+    grad: wp.array2d(dtype=wp.vec3),
+):
+    """E_pho[b] += depth of points[b, n] if inside (Eq. 2); grad = d depth / d point (0 outside).
+
+    One thread per point, taken in ``order`` (flat indices b * N + n); points outside the mesh's
+    bounding box are culled without a BVH query; ``energy`` must be zeroed.
+    """
+    i = order[wp.tid()]
+    b = i // points.shape[1]
+    n = i - b * points.shape[1]
+    p = points[b, n]
+    g = wp.vec3(0.0)
+    if in_box(p, lower, upper):
+        q = wp.mesh_query_point_sign_winding_number(mesh, p, max_dist)
+        if q.result and q.sign < 0.0:
+            d, outward = distance_and_gradient(mesh, p, q.face, q.u, q.v, -1.0)
+            wp.atomic_add(energy, b, d)
+            g = -outward
+    grad[b, n] = g
+
+
+def _launch(kernel, tri: TriMesh, dim, inputs, outputs, stream):
+    wp.launch(kernel, dim=dim, inputs=inputs, outputs=outputs, device=tri.mesh.device, stream=stream)
+
+
+def signed_distance(tri: TriMesh, points, order, dist, grad, stream=None):
+    """dist[i] = signed distance of points[i] (negative inside), grad[i] = its gradient.
+
+    ``order`` (int32, a permutation of the point indices) only sets the processing order (see morton.py).
+    """
+    _launch(signed_distance_kernel, tri, points.shape[0], [tri.mesh.id, order, points], [dist, grad], stream)
+
+
+def unsigned_distance(tri: TriMesh, points, order, dist, grad, stream=None):
+    """dist[i] = distance of points[i] to the surface, grad[i] = its gradient (``order`` as above)."""
+    _launch(unsigned_distance_kernel, tri, points.shape[0], [tri.mesh.id, order, points], [dist, grad], stream)
+
+
+def closest_point(tri: TriMesh, points: wp.array, closest: wp.array, normal: wp.array, stream=None):
+    """closest[i] = nearest surface point to points[i], normal[i] = that face's unit normal."""
+    _launch(closest_point_kernel, tri, points.shape[0], [tri.mesh.id, points], [closest, normal], stream)
+
+
+def ray_hit(tri: TriMesh, origins: wp.array, directions: wp.array, hit: wp.array, t: wp.array, stream=None):
+    """First surface hit of each ray; t is the distance (inf on a miss, then hit = origin)."""
+    _launch(ray_hit_kernel, tri, origins.shape[0], [tri.mesh.id, origins, directions], [hit, t], stream)
+
+
+def penetration_energy(tri: TriMesh, points, order, energy, grad, stream=None):
+    """E_pho per batch row of ``points`` (B, N) in one launch; ``energy`` (B,) must be zeroed.
+
+    ``order`` is a permutation of the flat indices b * N + n (see morton.py).
+    """
+    inputs = [tri.mesh.id, tri.lower, tri.upper, tri.max_dist, order, points]
+    _launch(penetration_energy_kernel, tri, points.shape[0] * points.shape[1], inputs, [energy, grad], stream)

@@ -1,0 +1,209 @@
+"""Torch wrappers: values against float64 references, gradients against finite differences,
+zero-copy and no host round trips, input validation."""
+
+import os
+
+import numpy as np
+import pytest
+import torch
+import trimesh
+import warp as wp
+from scipy.spatial import cKDTree
+from test_kernels import (TOL, box_union, points_near, random_ellipsoid, random_links, reference_hand_depth,
+                          reference_sdf)
+from torch.overrides import TorchFunctionMode
+
+from dhagrasp_warp.energies import HandSDF, MeshSDF, chamfer_distance, e_phh, e_pho
+
+# Kernels compute in float32: central differences on float64 inputs with a step of 10 um see
+# ~1e-8 m of rounding in the distance, i.e. ~1e-3 error in a unit-size gradient.
+GRADCHECK = dict(eps=1e-5, atol=5e-3, rtol=1e-2)
+
+
+def near_points(rng, v, f, n, min_dist=2e-3):
+    """Random points near a mesh at least ``min_dist`` from its surface (float64 tensor)."""
+    p = points_near(rng, v, f, 4 * n)
+    p = p[np.abs(reference_sdf(p, v, f)[0]) > min_dist][:n]
+    return torch.tensor(p, dtype=torch.float64)
+
+
+@pytest.fixture(scope="module")
+def ellipsoid():
+    rng = np.random.default_rng(10)
+    v, f = random_ellipsoid(rng)
+    return v, f, MeshSDF(v, f)
+
+
+@pytest.fixture(scope="module")
+def hand():
+    links, T = random_links(np.random.default_rng(11))
+    return links, torch.tensor(T), HandSDF(links)
+
+
+def test_mesh_sdf_values_shapes_and_dtypes(ellipsoid):
+    v, f, sdf = ellipsoid
+    p = near_points(np.random.default_rng(12), v, f, 60, min_dist=0.0)
+    ref = torch.tensor(reference_sdf(p.numpy(), v, f)[0])
+    d = sdf(p.reshape(3, 20, 3))
+    assert d.shape == (3, 20) and d.dtype == torch.float64
+    torch.testing.assert_close(d.reshape(-1), ref, atol=TOL, rtol=0)
+    torch.testing.assert_close(sdf(p.float()), ref.float(), atol=TOL, rtol=0)
+    strided = torch.stack([p, p], dim=1)[:, 1]  # non-contiguous
+    torch.testing.assert_close(sdf.unsigned(strided), ref.abs(), atol=TOL, rtol=0)
+    cp, n = sdf.closest(p)
+    torch.testing.assert_close((p - cp).norm(dim=-1), ref.abs(), atol=TOL, rtol=0)
+    torch.testing.assert_close(n.norm(dim=-1), torch.ones(len(p), dtype=torch.float64), atol=1e-5, rtol=0)
+    assert sdf(torch.zeros(0, 3)).shape == (0,)
+
+
+def test_ray_hits_broadcast_and_mask(ellipsoid):
+    v, f, sdf = ellipsoid
+    centre = torch.tensor(v.mean(0))
+    dirs = torch.randn(4, 6, 3, generator=torch.Generator().manual_seed(13), dtype=torch.float64)
+    dirs[0, 0] = 0.0
+    hit, t = sdf.ray_hits(centre, dirs)
+    assert hit.shape == (4, 6, 3) and t.shape == (4, 6)
+    mask = torch.isfinite(t)
+    assert not mask[0, 0] and mask.sum() == 23 and torch.isfinite(hit).all()
+    torch.testing.assert_close(sdf.unsigned(hit[mask]), torch.zeros(23, dtype=torch.float64), atol=TOL, rtol=0)
+
+
+def test_mesh_sdf_gradients_match_finite_differences(ellipsoid):
+    v, f, sdf = ellipsoid
+    p = near_points(np.random.default_rng(14), v, f, 24).requires_grad_()
+    assert torch.autograd.gradcheck(sdf, (p,), **GRADCHECK)
+    assert torch.autograd.gradcheck(sdf.unsigned, (p,), **GRADCHECK)
+
+
+def test_e_pho_value_and_gradient():
+    rng = np.random.default_rng(15)
+    v, f = box_union(rng)
+    sdf = MeshSDF(v, f)
+    p = torch.stack([near_points(rng, v, f, 40) for _ in range(3)])
+    ref = torch.tensor([np.maximum(-reference_sdf(x, v, f)[0], 0).sum() for x in p.numpy()])
+    assert (ref > 0).all()
+    torch.testing.assert_close(e_pho(sdf, p), ref, atol=40 * TOL, rtol=0)
+    assert torch.autograd.gradcheck(lambda x: e_pho(sdf, x), (p.requires_grad_(),), **GRADCHECK)
+    assert torch.equal(e_pho(sdf, p), e_pho(sdf, p))  # deterministic on CPU
+
+
+def test_hand_depth_and_e_phh(hand):
+    links, T, hsdf = hand
+    rng = np.random.default_rng(16)
+    p = torch.tensor(rng.uniform(-0.05, 0.05, (T.shape[0], 200, 3)))
+    ref = torch.tensor(np.stack([reference_hand_depth(p[b].numpy(), links, T[b].numpy()) for b in range(len(p))]))
+    depth = hsdf.depth(p, T)
+    assert depth.shape == (2, 200) and depth.dtype == torch.float64 and (depth > 0).sum() > 60
+    torch.testing.assert_close(depth, ref, atol=TOL, rtol=0)
+    torch.testing.assert_close(e_phh(hsdf, p, T), ref.sum(-1), atol=200 * TOL, rtol=0)
+
+
+def test_hand_depth_gradients_wrt_points_and_link_T(hand):
+    links, T, hsdf = hand
+    rng = np.random.default_rng(17)
+    p = rng.uniform(-0.05, 0.05, (2, 400, 3))
+    ref = np.stack([reference_hand_depth(p[b], links, T[b].numpy()) for b in range(2)])
+    inside = np.stack([np.flatnonzero(ref[b] > 2e-3)[:12] for b in range(2)])  # deep enough for FD
+    p = torch.tensor(np.take_along_axis(p, inside[..., None], axis=1)).requires_grad_()
+    T = T.clone().requires_grad_()
+    assert torch.autograd.gradcheck(hsdf.depth, (p, T), **GRADCHECK)
+    hsdf.depth(p, T).sum().backward()
+    assert T.grad.abs().sum() > 0 and torch.all(T.grad[..., 3, :] == 0)
+
+
+def test_chamfer_distance_matches_kdtree():
+    g = torch.Generator().manual_seed(18)
+    a = torch.rand(2, 300, 3, generator=g, dtype=torch.float64)
+    b = torch.rand(2, 200, 3, generator=g, dtype=torch.float64)
+    ref = [0.5 * (cKDTree(y).query(x)[0].mean() + cKDTree(x).query(y)[0].mean()) for x, y in zip(a.numpy(), b.numpy())]
+    torch.testing.assert_close(chamfer_distance(a, b), torch.tensor(ref), atol=1e-12, rtol=0)
+    torch.testing.assert_close(chamfer_distance(a, a.flip(1)), torch.zeros(2, dtype=torch.float64))
+    a.requires_grad_()
+    chamfer_distance(a, b).sum().backward()
+    assert torch.isfinite(a.grad).all() and a.grad.abs().sum() > 0
+
+
+def test_warp_views_share_memory_and_no_host_round_trip(ellipsoid, hand):
+    v, f, _ = ellipsoid
+    t = torch.zeros(5, 3)
+    w = wp.from_torch(t, dtype=wp.vec3)
+    assert w.ptr == t.data_ptr() and w.device == wp.get_device("cpu")
+    w.fill_(wp.vec3(1.0, 2.0, 3.0))
+    assert t[4].tolist() == [1.0, 2.0, 3.0]  # Warp wrote into the tensor's memory
+
+    sdf = MeshSDF(v, f, check_finite=False)
+    links, T, _ = hand
+    hsdf = HandSDF(links, check_finite=False)
+    p = near_points(np.random.default_rng(19), v, f, 32).reshape(2, 16, 3).float().requires_grad_()
+    T = T.float().requires_grad_()
+    host_reads = {torch.Tensor.cpu, torch.Tensor.numpy, torch.Tensor.item, torch.Tensor.tolist, torch.Tensor.__bool__,
+                  torch.Tensor.__float__, torch.Tensor.__int__}
+
+    class Record(TorchFunctionMode):
+        calls = []
+
+        def __torch_function__(self, func, types, args=(), kwargs=None):
+            self.calls.append(func)
+            return func(*args, **(kwargs or {}))
+
+    # the mode sees the Python-level calls of the forward passes, the profiler also the backward ones
+    with Record() as record, torch.profiler.profile(activities=[torch.profiler.ProfilerActivity.CPU]) as prof:
+        loss = sdf(p).sum() + e_pho(sdf, p).sum() + e_phh(hsdf, p, T).sum() + sdf.unsigned(p).sum()
+        loss.backward()
+        sdf.ray_hits(p, p)
+        sdf.closest(p)
+    assert len(record.calls) > 20 and not host_reads.intersection(record.calls)
+    ops = {event.name for event in prof.events()}
+    assert "aten::mul" in ops and not ops.intersection({"aten::item", "aten::_local_scalar_dense", "aten::_to_copy"})
+    assert p.grad.device == p.device and T.grad.device == T.device
+
+
+def test_morton_ordering_does_not_change_results(ellipsoid, hand):
+    v, f, sdf = ellipsoid
+    links, T, hsdf = hand
+    p = torch.tensor(np.random.default_rng(21).uniform(-0.06, 0.06, (2, 500, 3)), dtype=torch.float32)
+    plain, sorted_hand = MeshSDF(v, f, sort_points=False), HandSDF(links, sort_points=True)
+    assert torch.equal(sdf(p), plain(p)) and torch.equal(sdf.unsigned(p), plain.unsigned(p))
+    assert torch.equal(hsdf.depth(p, T.float()), sorted_hand.depth(p, T.float()))
+    torch.testing.assert_close(e_pho(sdf, p), e_pho(plain, p), atol=1e-6, rtol=0)  # summation order differs
+
+
+@pytest.mark.skipif(not (torch.cuda.is_available() and wp.is_cuda_available()), reason="needs CUDA")
+def test_cuda_matches_cpu(ellipsoid):
+    v, f, cpu = ellipsoid
+    gpu = MeshSDF(v, f, device="cuda:0")
+    p = near_points(np.random.default_rng(20), v, f, 64).float()
+    q = p.cuda().requires_grad_()
+    d = gpu(q)
+    d.sum().backward()
+    assert d.device == q.device and q.grad.device == q.device
+    torch.testing.assert_close(d.cpu(), cpu(p), atol=TOL, rtol=0)
+    torch.testing.assert_close(e_pho(gpu, q[None]).cpu(), e_pho(cpu, p[None]), atol=64 * TOL, rtol=0)
+
+
+def _raises_before_launch(message, fn, *args):
+    with pytest.raises(ValueError, match=message) as info:
+        fn(*args)
+    warp_dir = os.path.dirname(wp.__file__)
+    assert not any(str(entry.path).startswith(warp_dir) for entry in info.traceback)
+
+
+def test_bad_inputs_raise_value_error_before_launch(ellipsoid, hand):
+    _, _, sdf = ellipsoid
+    links, T, hsdf = hand
+    p = torch.zeros(2, 4, 3)
+    _raises_before_launch("points: expected shape", sdf, torch.zeros(4, 2))
+    _raises_before_launch("points: expected float32 or float64", sdf, torch.zeros(4, 3, dtype=torch.int64))
+    _raises_before_launch("points: expected a torch.Tensor", sdf, np.zeros((4, 3)))
+    _raises_before_launch("points: contains NaN", sdf, torch.tensor([[0.0, float("nan"), 0.0]]))
+    _raises_before_launch("directions: contains NaN or inf", sdf.ray_hits, p, torch.full_like(p, float("inf")))
+    _raises_before_launch(r"points: expected shape \(\*, \*, 3\)", e_pho, sdf, torch.zeros(4, 3))
+    _raises_before_launch(r"link_T: expected shape \(2, 3, 4, 4\)", hsdf.depth, p, T[:, :2])
+    _raises_before_launch("link_T: expected float32", hsdf.depth, p, T.int())
+    _raises_before_launch("link_T: contains NaN", hsdf.depth, p, torch.full_like(T, float("nan")))
+    _raises_before_launch("points: contains NaN", e_phh, hsdf, torch.full_like(p, float("nan")), T)
+    _raises_before_launch(r"a: expected shape \(B, N, 3\)", chamfer_distance, torch.zeros(2, 0, 3), p)
+    _raises_before_launch("batch sizes", chamfer_distance, p, p[:1])
+    box = trimesh.creation.box()
+    _raises_before_launch("mesh: faces must have shape", MeshSDF, box.vertices, np.zeros((0, 3), dtype=int))
+    _raises_before_launch(r"link_meshes\[0\]: vertices", HandSDF, [(np.zeros((0, 3)), box.faces)])
