@@ -1,0 +1,135 @@
+"""Grasp-holding validation throughput: batched Newton worlds vs MuJoCo C, and solver agreement.
+
+    python benchmarks/bench_validate.py --device cuda --worlds 512,2048,8192
+    python benchmarks/bench_validate.py --device cpu            # small defaults
+    python benchmarks/bench_validate.py --dataset DIR --device cuda --agreement 72
+
+Trials come from ``--dataset`` (its first object's grasps, repeated to fill the worlds) or, by
+default, from jittered two-palm pinches of a 4 cm box (some hold, some slip). Table 1: trials/s of
+one batched model per world count (build and run timed apart; the first, compiling run is a
+warm-up) and of MuJoCo C on one CPU core for the same trials. Table 2 (``--agreement N``): verdicts
+of each Newton solver against MuJoCo C on N trials.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+from dhagrasp_warp.sim.hand_model import MIRROR
+from dhagrasp_warp.sim.scene import BatchedScene, SimSettings, TrialBatch, object_geometry
+from dhagrasp_warp.sim.validate import _outcomes, read_dataset, trial_batch
+
+FRICTIONS = (0.5, 1.0, 1.5, 2.0, 2.5, 3.0)
+
+
+def pinch_trials(n_grasps: int, seed: int = 0):
+    """A 4 cm box between two palms, palm placement and finger angles jittered per grasp."""
+    import trimesh
+
+    rng = np.random.default_rng(seed)
+    S = np.diag([-1.0, 1.0, 1.0])
+    R = np.array([[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+    right, left = [], []
+    for _ in range(n_grasps):
+        t = np.array([0.0301, -0.011, -0.038]) + rng.normal(0.0, [0.002, 0.005, 0.005])
+        q = np.clip(rng.normal(0.0, 0.1, 22), 0.0, 0.3)
+        right.append(np.concatenate([t, R[:, 0], R[:, 1], q]))
+        RL = S @ R @ MIRROR
+        left.append(np.concatenate([S @ t, RL[:, 0], RL[:, 1], q]))
+    box = trimesh.creation.box(extents=[0.04] * 3)
+    return box.vertices, box.faces, np.array(right), np.array(left)
+
+
+def load_trials(dataset: str | None, n_grasps: int, density: float):
+    if dataset is None:
+        v, f, right, left = pinch_trials(n_grasps)
+        return object_geometry(v, f, density), right, left
+    gs = read_dataset(dataset)[0]
+    rows = np.flatnonzero(gs.scale == gs.scale[0])
+    take = rows[np.arange(n_grasps) % len(rows)]
+    left = None if gs.left_pose is None else gs.left_pose[take]
+    return object_geometry(gs.vertices * gs.scale[0], gs.faces, density, gs.code), gs.right_pose[take], left
+
+
+def time_newton(geometry, trials: TrialBatch, settings: SimSettings, device: str):
+    import warp as wp
+
+    t0 = time.perf_counter()
+    scene = BatchedScene(geometry, trials, settings, device)
+    wp.synchronize_device(device)
+    t1 = time.perf_counter()
+    poses, touch = scene.run()
+    wp.synchronize_device(device)
+    return t1 - t0, time.perf_counter() - t1, poses, touch
+
+
+def time_mujoco_c(geometry, trials: TrialBatch, settings: SimSettings):
+    from dhagrasp_warp.sim.reference import MujocoReference
+
+    t0 = time.perf_counter()
+    poses, touch = MujocoReference(geometry, trials.sides, settings).run(trials)
+    return time.perf_counter() - t0, poses, touch
+
+
+def subset(trials: TrialBatch, n: int) -> TrialBatch:
+    k = slice(0, n)
+    return TrialBatch(trials.right_pose[k], None if trials.left_pose is None else trials.left_pose[k],
+                      trials.gravity_dir[k], trials.friction[k], trials.right_target[k],
+                      None if trials.left_target is None else trials.left_target[k])
+
+
+def main(argv=None) -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--device", default="cpu")
+    p.add_argument("--worlds", default=None,
+                   help="comma-separated world counts (default: 36 on cpu, 576,2304,9216 on cuda)")
+    p.add_argument("--dataset", default=None)
+    p.add_argument("--duration", type=float, default=None, help="seconds per trial (default 2; 0.25 on cpu)")
+    p.add_argument("--mujoco-c-trials", type=int, default=36, help="trials timed in MuJoCo C")
+    p.add_argument("--agreement", type=int, default=0, help="trials for the solver-agreement table (0: skip)")
+    p.add_argument("--solvers", default="mujoco,xpbd")
+    p.add_argument("--no-graph", action="store_true", help="step eagerly on CUDA (no CUDA graph)")
+    args = p.parse_args(argv)
+
+    cpu = args.device == "cpu"
+    worlds = [int(w) for w in (args.worlds or ("36" if cpu else "576,2304,9216")).split(",")]
+    duration = args.duration if args.duration is not None else (0.25 if cpu else 2.0)
+    settings = SimSettings(duration=duration, cuda_graph=not args.no_graph)
+    n_grasps = -(-max(worlds + [args.agreement, args.mujoco_c_trials]) // (6 * len(FRICTIONS)))
+    geometry, right, left = load_trials(args.dataset, n_grasps, settings.density)
+    all_trials = trial_batch(right, left, FRICTIONS)
+    print(f"{len(geometry.hulls)} object hulls, {'two hands' if left is not None else 'one hand'}, "
+          f"{settings.steps} steps of {settings.dt * 1e3:.2f} ms per trial")
+
+    warm_up = SimSettings(duration=settings.dt * 4, cuda_graph=settings.cuda_graph)
+    time_newton(geometry, subset(all_trials, 6), warm_up, args.device)  # compiles the kernels
+    print("| backend | device | worlds | build s | run s | trials/s |\n|---|---|---|---|---|---|")
+    for w in worlds:
+        build, run, _, _ = time_newton(geometry, subset(all_trials, w), settings, args.device)
+        print(f"| newton mujoco_warp | {args.device} | {w} | {build:.1f} | {run:.2f} | {w / run:.1f} |", flush=True)
+    n = min(args.mujoco_c_trials, all_trials.world_count)
+    run, _, _ = time_mujoco_c(geometry, subset(all_trials, n), settings)
+    print(f"| MuJoCo C (1 core) | cpu | 1 x {n} | - | {run:.2f} | {n / run:.1f} |")
+
+    if args.agreement:
+        trials = subset(all_trials, args.agreement)
+        _, ref_poses, ref_touch = time_mujoco_c(geometry, trials, settings)
+        ref_moved, ref_turned = _outcomes(ref_poses, geometry.com)
+        ref_ours = (ref_moved < settings.max_translation) & (ref_turned < settings.max_rotation_deg)
+        print("\n| solver | trials | ours agrees % | anchors agrees % | median abs. diff. displacement mm | trials/s |")
+        print("|---|---|---|---|---|---|")
+        for solver in args.solvers.split(","):
+            s = SimSettings(duration=duration, solver=solver, cuda_graph=not args.no_graph)
+            _, run, poses, touch = time_newton(geometry, trials, s, args.device)
+            moved, turned = _outcomes(poses, geometry.com)
+            ours = (moved < s.max_translation) & (turned < s.max_rotation_deg)
+            diff = np.nanmedian(np.abs(moved - ref_moved)) * 1e3 if np.isfinite(moved).any() else float("nan")
+            print(f"| {solver} | {len(ours)} | {100 * np.mean(ours == ref_ours):.1f} | "
+                  f"{100 * np.mean(touch == ref_touch):.1f} | {diff:.2f} | {len(ours) / run:.1f} |", flush=True)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,332 @@
+"""A batched Newton model of grasp-holding trials: one world per (grasp, gravity direction, friction).
+
+Every world holds the fixed-base right hand, optionally the fixed-base left hand (the mirrored MJCF
+of :mod:`.hand_model`), and the object as a free body whose collision geometry is the convex hulls
+of its connected components. All worlds share one object mesh and scale (Newton's MuJoCo solver
+needs structurally identical worlds); hand placements, joint targets, friction and gravity differ
+per world and are written into the finalised model's arrays.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import warp as wp
+
+from .hand_model import finger_joint_names, hand_mjcf
+
+wp.config.quiet = True
+
+POSE_DIM = 31
+DIRECTIONS = np.array([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]], dtype=np.float64)
+DIRECTION_NAMES = ("+x", "-x", "+y", "-y", "+z", "-z")
+SOLVERS = ("mujoco", "xpbd", "featherstone")
+MIN_FRICTION = 1.01e-5  # just above MuJoCo's mjMINMU (1e-5) in float32: friction 0 is simulated as this
+
+
+@dataclass
+class SimSettings:
+    """Protocol settings (BimanGrasp / DexGraspNet, see docs/validation.md)."""
+
+    frame_dt: float = 1.0 / 60.0
+    substeps: int = 8  # 2.1 ms steps: MuJoCo needs dt <= timeconst / 2 for the stiff contacts
+    duration: float = 2.0
+    gravity: float = 9.81
+    density: float = 1000.0
+    drive_ke: float = 1000.0  # joint position-drive stiffness [N m / rad]
+    drive_kd: float = 0.0
+    squeeze: float = 0.0  # DexGraspNet's squeeze depth [m] (1e-3 there); 0 keeps the grasp's angles
+    contact_ke: float = 62500.0  # with contact_kd: MuJoCo solref ~ (0.004, 1)
+    contact_kd: float = 500.0
+    impratio: float = 10.0
+    iterations: int = 100  # MuJoCo's defaults: at 20 / 10 the C solver fails to converge on squeezes
+    ls_iterations: int = 50
+    nconmax: int = 256  # contacts per world (multi-point convex contacts: up to 4 per geom pair)
+    njmax: int = 1024  # constraint rows per world (3 per elliptic contact, joint limits)
+    solver: str = "mujoco"  # "mujoco" (mujoco_warp, MuJoCo contacts) or "xpbd" / "featherstone" (Newton contacts)
+    xpbd_iterations: int = 10
+    cuda_graph: bool = True  # on CUDA, replay captured steps (turn off if a solver syncs with the host)
+    max_translation: float = 0.02  # our verdict: moved less than 2 cm ...
+    max_rotation_deg: float = 15.0  # ... and turned less than 15 degrees
+    contact_tolerance: float = 1e-3  # anchors' verdict: a hand geom within 1 mm of the object
+    contact_gap: float = 2e-3  # contacts are detected this far out (Newton's default, 10 cm, floods MuJoCo)
+
+    def __post_init__(self):
+        if self.solver not in SOLVERS:
+            raise ValueError(f"unknown solver {self.solver!r}; expected one of {SOLVERS}")
+        for name in ("frame_dt", "duration", "gravity", "density", "contact_ke", "contact_kd"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"SimSettings.{name} must be positive, got {getattr(self, name)}")
+        if self.substeps < 1 or self.squeeze < 0:
+            raise ValueError(f"SimSettings: substeps must be >= 1 and squeeze >= 0, got {self.substeps}, {self.squeeze}")
+
+    @property
+    def dt(self) -> float:
+        return self.frame_dt / self.substeps
+
+    @property
+    def steps(self) -> int:
+        return int(round(self.duration / self.dt))
+
+
+@dataclass
+class ObjectGeometry:
+    """Convex pieces of an object in physical units (object frame) and its rigid-body inertia."""
+
+    hulls: list[tuple[np.ndarray, np.ndarray]]
+    mass: float
+    com: np.ndarray
+    inertia: np.ndarray  # about the centre of mass
+
+
+@dataclass
+class TrialBatch:
+    """One world per row: hand poses (palm frame in the object frame), joint targets, gravity, friction."""
+
+    right_pose: np.ndarray  # (W, 31)
+    left_pose: np.ndarray | None  # (W, 31) or None for single-hand grasps
+    gravity_dir: np.ndarray  # (W, 3) unit vectors in the object frame
+    friction: np.ndarray  # (W,)
+    right_target: np.ndarray | None = None  # (W, 22) drive targets; default: the pose's joints
+    left_target: np.ndarray | None = None
+
+    def __post_init__(self):
+        if self.right_target is None:
+            self.right_target = self.right_pose[:, 9:]
+        if self.left_pose is not None and self.left_target is None:
+            self.left_target = self.left_pose[:, 9:]
+
+    @property
+    def world_count(self) -> int:
+        return len(self.right_pose)
+
+    @property
+    def sides(self) -> tuple[str, ...]:
+        return ("right",) if self.left_pose is None else ("right", "left")
+
+
+@wp.kernel
+def hand_object_touch_kernel(
+    contact_count: wp.array(dtype=wp.int32),
+    shape0: wp.array(dtype=wp.int32),
+    shape1: wp.array(dtype=wp.int32),
+    point0: wp.array(dtype=wp.vec3),
+    point1: wp.array(dtype=wp.vec3),
+    normal: wp.array(dtype=wp.vec3),
+    margin0: wp.array(dtype=float),
+    margin1: wp.array(dtype=float),
+    shape_body: wp.array(dtype=wp.int32),
+    shape_world: wp.array(dtype=wp.int32),
+    shape_is_object: wp.array(dtype=wp.int32),
+    body_q: wp.array(dtype=wp.transform),
+    tolerance: float,
+    touching: wp.array(dtype=wp.int32),
+):
+    """Flag the world of every hand-object contact whose separation is at most ``tolerance``."""
+    i = wp.tid()
+    if i >= contact_count[0]:
+        return
+    a = shape0[i]
+    b = shape1[i]
+    if a < 0 or b < 0 or shape_is_object[a] == shape_is_object[b]:
+        return
+    pa = point0[i]
+    pb = point1[i]
+    if shape_body[a] >= 0:
+        pa = wp.transform_point(body_q[shape_body[a]], pa)
+    if shape_body[b] >= 0:
+        pb = wp.transform_point(body_q[shape_body[b]], pb)
+    separation = wp.dot(normal[i], pb - pa) - margin0[i] - margin1[i]
+    if separation <= tolerance:
+        touching[shape_world[a]] = 1
+
+
+def object_geometry(vertices: np.ndarray, faces: np.ndarray, density: float, name: str = "object") -> ObjectGeometry:
+    """Convex hulls of the mesh's connected components, and the mass properties of their union.
+
+    Overlapping components count their overlap twice in the mass; a non-convex component is
+    replaced by its hull (decompose such meshes beforehand, e.g. DexGraspNet's coacd pieces).
+    """
+    import trimesh
+
+    mesh = trimesh.Trimesh(np.asarray(vertices, np.float64), np.asarray(faces, np.int64), process=True)
+    if len(mesh.faces) == 0:
+        raise ValueError(f"{name}: mesh has no faces")
+    parts = mesh.split(only_watertight=False) if mesh.body_count > 1 else [mesh]
+    hulls = [p.convex_hull for p in parts if len(p.vertices) >= 4]
+    hulls = [h for h in hulls if h.volume > 1e-12]
+    if not hulls:
+        raise ValueError(f"{name}: no component of the mesh encloses a volume")
+    masses = np.array([density * h.volume for h in hulls])
+    coms = np.array([h.center_mass for h in hulls])
+    com = (masses[:, None] * coms).sum(0) / masses.sum()
+    inertia = np.zeros((3, 3))
+    for m, c, h in zip(masses, coms, hulls):
+        d = c - com
+        inertia += density * h.moment_inertia + m * (d @ d * np.eye(3) - np.outer(d, d))
+    pieces = [(np.asarray(h.vertices), np.asarray(h.faces)) for h in hulls]
+    return ObjectGeometry(pieces, float(masses.sum()), com, inertia)
+
+
+def pose_transforms(poses: np.ndarray) -> np.ndarray:
+    """(W, 31) poses -> (W, 7) Warp transforms (p, quat xyzw) of the palm frames; rot6d = R's first two columns."""
+    import torch
+    from scipy.spatial.transform import Rotation
+
+    from ..rotation import rot6d_to_matrix
+
+    R = rot6d_to_matrix(torch.from_numpy(np.asarray(poses[:, 3:9], np.float64))).numpy()
+    return np.concatenate([poses[:, :3], Rotation.from_matrix(R).as_quat()], axis=1)
+
+
+def _hand_builder(side: str, settings: SimSettings):
+    import newton
+    from newton.solvers import SolverMuJoCo
+
+    b = newton.ModelBuilder()
+    SolverMuJoCo.register_custom_attributes(b)
+    b.default_shape_cfg.ke = settings.contact_ke
+    b.default_shape_cfg.kd = settings.contact_kd
+    b.rigid_gap = settings.contact_gap
+    b.add_mjcf(str(hand_mjcf(side)), floating=False, parse_visuals=False, enable_self_collisions=False)
+    for j in range(b.joint_count):
+        if b.joint_type[j] == newton.JointType.REVOLUTE:
+            d = b.joint_qd_start[j]
+            b.joint_target_mode[d] = int(newton.JointTargetMode.POSITION)
+            b.joint_target_ke[d] = settings.drive_ke
+            b.joint_target_kd[d] = settings.drive_kd
+    return b
+
+
+def _world_builder(geometry: ObjectGeometry, sides: tuple[str, ...], settings: SimSettings):
+    import newton
+    from newton.solvers import SolverMuJoCo
+
+    b = newton.ModelBuilder()
+    SolverMuJoCo.register_custom_attributes(b)
+    for side in sides:
+        b.add_builder(_hand_builder(side, settings), label_prefix=side)
+    body = b.add_body(
+        mass=geometry.mass, com=wp.vec3(*geometry.com), inertia=wp.mat33(*geometry.inertia.ravel()),
+        lock_inertia=True, label="object",
+    )
+    cfg = newton.ModelBuilder.ShapeConfig(density=0.0, ke=settings.contact_ke, kd=settings.contact_kd,
+                                          gap=settings.contact_gap)
+    for i, (v, f) in enumerate(geometry.hulls):
+        mesh = newton.Mesh(v.astype(np.float32), f.astype(np.int32).ravel(), compute_inertia=False)
+        b.add_shape_convex_hull(body, mesh=mesh, cfg=cfg, label=f"object_hull{i}")
+    return b, body
+
+
+class BatchedScene:
+    """The finalised Newton model of a :class:`TrialBatch`, its solver and states (allocated once)."""
+
+    def __init__(self, geometry: ObjectGeometry, trials: TrialBatch, settings: SimSettings, device=None):
+        import newton
+
+        self.settings, self.trials = settings, trials
+        self.device = wp.get_device(device)
+        template, self.object_body_local = _world_builder(geometry, trials.sides, settings)
+        builder = newton.ModelBuilder()
+        builder.replicate(template, trials.world_count)
+        self.model = builder.finalize(device=self.device)
+        self._bodies_per_world = template.body_count
+        self._write_trials(template)
+        self.state_0, self.state_1 = self.model.state(), self.model.state()
+        self.control = self.model.control()
+        newton.eval_fk(self.model, self.model.joint_q, self.model.joint_qd, self.state_0)
+        self.solver = _make_solver(self.model, settings)
+        # SolverMuJoCo finds its own contacts; the others take Newton's, refreshed every step
+        self.pipeline = None if settings.solver == "mujoco" else newton.CollisionPipeline(self.model)
+        self.contacts = None if self.pipeline is None else self.pipeline.contacts()
+        body = self.model.shape_body.numpy()
+        is_object = (body >= 0) & (body % self._bodies_per_world == self.object_body_local)
+        self._shape_is_object = wp.array(is_object.astype(np.int32), dtype=wp.int32, device=self.device)
+        self._touching = wp.zeros(trials.world_count, dtype=wp.int32, device=self.device)
+
+    def _write_trials(self, template) -> None:
+        """Per-world palm placements, joint angles and targets, friction and gravity."""
+        import newton
+
+        m, t, W = self.model, self.trials, self.trials.world_count
+        X_p = m.joint_X_p.numpy().reshape(W, template.joint_count, 7)
+        q = m.joint_q.numpy().reshape(W, -1)
+        target = m.joint_target_q.numpy().reshape(W, -1)
+        lower = m.joint_limit_lower.numpy().reshape(W, -1)
+        upper = m.joint_limit_upper.numpy().reshape(W, -1)
+        labels = template.joint_label
+        for side, pose, goal in zip(t.sides, (t.right_pose, t.left_pose), (t.right_target, t.left_target)):
+            mine = [j for j, label in enumerate(labels) if label.startswith(f"{side}/")]
+            root = next(j for j in mine if template.joint_type[j] == newton.JointType.FIXED)
+            X_p[:, root] = pose_transforms(pose)
+            for k, name in enumerate(finger_joint_names()):
+                j = next(j for j in mine if labels[j].endswith("/" + name))
+                qi, di = template.joint_q_start[j], template.joint_qd_start[j]
+                q[:, qi] = np.clip(pose[:, 9 + k], lower[:, di], upper[:, di])
+                target[:, qi] = np.clip(goal[:, k], lower[:, di], upper[:, di])
+        m.joint_X_p.assign(X_p.reshape(-1, 7))
+        m.joint_q.assign(q.ravel())
+        m.joint_target_q.assign(target.ravel())
+        mu = np.repeat(np.maximum(t.friction, MIN_FRICTION).astype(np.float32), template.shape_count)
+        m.shape_material_mu.assign(mu)
+        m.set_gravity((t.gravity_dir * self.settings.gravity).astype(np.float32))
+
+    def run(self) -> tuple[np.ndarray, np.ndarray]:
+        """Simulate ``settings.duration`` seconds: (W, 7) final object transforms and (W,) contact flags."""
+        pairs, odd = divmod(self.settings.steps, 2)
+        if self.device.is_cuda and self.settings.cuda_graph and pairs > 0:  # replay two steps as one CUDA graph (the state swap cancels out)
+            with wp.ScopedCapture(device=self.device) as capture:  # records, does not run
+                self._steps(2)
+            for _ in range(pairs):
+                wp.capture_launch(capture.graph)
+        else:
+            self._steps(2 * pairs)
+        self._steps(odd)
+        return self.object_poses(), self.touching()
+
+    def _steps(self, n: int) -> None:
+        for _ in range(n):
+            self.state_0.clear_forces()
+            if self.pipeline is not None:
+                self.pipeline.collide(self.state_0, self.contacts)
+            self.solver.step(self.state_0, self.state_1, self.control, self.contacts, self.settings.dt)
+            self.state_0, self.state_1 = self.state_1, self.state_0
+
+    def touching(self) -> np.ndarray:
+        """(W,) whether some hand geom is within ``contact_tolerance`` of the object (the anchors' rule)."""
+        import newton
+
+        pipeline = newton.CollisionPipeline(self.model)
+        contacts = pipeline.contacts()
+        pipeline.collide(self.state_0, contacts)
+        self._touching.zero_()
+        wp.launch(
+            hand_object_touch_kernel, dim=contacts.rigid_contact_max, device=self.device,
+            inputs=[contacts.rigid_contact_count, contacts.rigid_contact_shape0, contacts.rigid_contact_shape1,
+                    contacts.rigid_contact_point0, contacts.rigid_contact_point1, contacts.rigid_contact_normal,
+                    contacts.rigid_contact_margin0, contacts.rigid_contact_margin1, self.model.shape_body,
+                    self.model.shape_world, self._shape_is_object, self.state_0.body_q,
+                    self.settings.contact_tolerance],
+            outputs=[self._touching],
+        )
+        return self._touching.numpy().astype(bool)
+
+    def object_poses(self) -> np.ndarray:
+        """(W, 7) object transforms (p, quat xyzw) in the object frame."""
+        body_q = self.state_0.body_q.numpy().reshape(self.trials.world_count, self._bodies_per_world, 7)
+        return body_q[:, self.object_body_local]
+
+
+def _make_solver(model, settings: SimSettings):
+    from newton.solvers import SolverFeatherstone, SolverMuJoCo, SolverXPBD
+
+    if settings.solver == "xpbd":
+        return SolverXPBD(model, iterations=settings.xpbd_iterations)
+    if settings.solver == "featherstone":
+        return SolverFeatherstone(model)
+    return SolverMuJoCo(  # "mujoco": mujoco_warp with MuJoCo's own (multi-point convex) contacts
+        model, cone="elliptic", impratio=settings.impratio, integrator="implicitfast",
+        iterations=settings.iterations, ls_iterations=settings.ls_iterations, use_mujoco_contacts=True,
+        nconmax=settings.nconmax, njmax=settings.njmax, enable_multiccd=True,
+    )

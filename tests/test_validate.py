@@ -1,0 +1,247 @@
+"""Newton grasp-holding validation: mirrored hand model, pinch trials against MuJoCo C, bad input, report."""
+
+import json
+
+import numpy as np
+import pytest
+import trimesh
+
+from dhagrasp_warp.sim.hand_model import MIRROR, finger_joint_names, hand_mjcf
+from dhagrasp_warp.sim.scene import DIRECTIONS, SimSettings
+from dhagrasp_warp.sim.validate import ValidationResult, read_dataset, trial_batch, validate_dataset
+
+HALF = 0.02  # a 4 cm box
+PALM_FRONT = 0.0111  # half thickness of the palm collision boxes: the palm's front face is y = -PALM_FRONT
+S = np.diag([-1.0, 1.0, 1.0])  # the object's symmetry plane x = 0
+
+
+def pinch_poses(gap: float, penetration: float = 0.001):
+    """Right palm on the box's +x face, left palm (its mirror through x = 0) on the -x face, fingers straight.
+
+    The palm's y axis points along +x (its front, -y, faces the box), fingers up (+z); the box centre
+    sits at palm (x, z) = (-0.011, 0.038), clear of the thumb.
+    """
+    R = np.array([[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+    t = np.array([HALF - penetration + PALM_FRONT + gap, -0.011, -0.038])
+    RL, tl = S @ R @ MIRROR, S @ t
+    right = np.concatenate([t, R[:, 0], R[:, 1], np.zeros(22)])
+    left = np.concatenate([tl, RL[:, 0], RL[:, 1], np.zeros(22)])
+    return right, left
+
+
+def write_dataset(folder, objects: dict, write_meshes: bool = True):
+    """A dataset folder: {code: (trimesh, right (N,31), left (N,31) or None, scale (N,))}."""
+    (folder / "objects").mkdir(parents=True)
+    (folder / "grasps").mkdir()
+    entries = []
+    for code, (mesh, right, left, scale) in objects.items():
+        if write_meshes:
+            mesh.export(folder / "objects" / f"{code}.obj")
+        arrays = {"right_pose": right, "scale": scale} | ({} if left is None else {"left_pose": left})
+        np.savez(folder / "grasps" / f"{code}.npz", **arrays)
+        entries.append({"code": code, "mesh": f"objects/{code}.obj"})
+    manifest = {"format": "dhagrasp-warp-dataset", "version": 1, "objects": entries}
+    (folder / "manifest.json").write_text(json.dumps(manifest))
+    return folder
+
+
+def test_left_model_is_the_reflection_of_the_right():
+    import mujoco
+
+    right = mujoco.MjModel.from_xml_path(str(hand_mjcf("right")))
+    left = mujoco.MjModel.from_xml_path(str(hand_mjcf("left")))
+    assert right.njnt == left.njnt == 22 and right.ngeom == left.ngeom and right.nbody == left.nbody
+    assert [right.joint(j).name for j in range(22)] == finger_joint_names("left") == finger_joint_names()
+    np.testing.assert_array_equal(right.jnt_range, left.jnt_range)
+    np.testing.assert_array_equal(right.geom_size, left.geom_size)
+    assert not np.allclose(right.jnt_axis, left.jnt_axis)  # the axes really are mirrored
+    dr, dl = mujoco.MjData(right), mujoco.MjData(left)
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        q = rng.uniform(right.jnt_range[:, 0], right.jnt_range[:, 1])
+        dr.qpos[:], dl.qpos[:] = q, q  # same angle values
+        mujoco.mj_kinematics(right, dr)
+        mujoco.mj_kinematics(left, dl)
+        np.testing.assert_allclose(dl.geom_xpos, dr.geom_xpos @ MIRROR, atol=1e-12)
+        np.testing.assert_allclose(dl.xpos, dr.xpos @ MIRROR, atol=1e-12)
+        for g in range(right.ngeom):
+            Rr, Rl = dr.geom_xmat[g].reshape(3, 3), dl.geom_xmat[g].reshape(3, 3)
+            np.testing.assert_allclose(Rl, MIRROR @ Rr @ MIRROR, atol=1e-12)
+    # no forearm, wrist or visual geoms; every geom is a collision primitive
+    names = [right.geom(g).name for g in range(right.ngeom)]
+    assert all(n.startswith("robot0:C_") for n in names) and "robot0:C_forearm" not in names
+
+
+@pytest.fixture(scope="module")
+def pinch_dataset(tmp_path_factory):
+    box = trimesh.creation.box(extents=[2 * HALF] * 3)
+    near, far = pinch_poses(0.0), pinch_poses(0.10)
+    right = np.stack([near[0], far[0]])
+    left = np.stack([near[1], far[1]])
+    return write_dataset(tmp_path_factory.mktemp("pinch"), {"box": (box, right, left, np.ones(2))})
+
+
+FAST = SimSettings(duration=0.25)  # 120 steps of 2.1 ms: long enough to drop 30 cm
+
+
+@pytest.fixture(scope="module")
+def pinch_results(pinch_dataset):
+    newton = validate_dataset(pinch_dataset, [0.0, 1.0], FAST, device="cpu")
+    reference = validate_dataset(pinch_dataset, [0.0, 1.0], FAST, backend="mujoco-c")
+    return newton, reference
+
+
+def test_pinch_holds_at_friction_one_and_far_hands_drop(pinch_results):
+    newton, _ = pinch_results
+    ours, anchors = newton.ours, newton.anchors  # (grasp, friction, direction)
+    assert ours[0, 1].all() and anchors[0, 1].all()  # the pinch holds in all six directions at mu = 1
+    assert newton.displacement[0, 1].max() < 1e-3
+    assert not ours[1].any()  # hands 10 cm away: the object falls in every direction
+    assert (newton.displacement[1] > 0.05).all()
+    assert newton.success("ours").tolist() == [[False, True], [False, False]]
+
+
+def test_pinch_needs_friction_where_gravity_is_tangential(pinch_results):
+    newton, _ = pinch_results
+    tangential = np.abs(DIRECTIONS[:, 0]) == 0  # +-y, +-z lie in the palm planes
+    assert not newton.ours[0, 0, tangential].any()
+    assert (newton.displacement[0, 0, tangential] > 0.05).all()
+
+
+def test_newton_agrees_with_mujoco_c(pinch_results):
+    newton, reference = pinch_results
+    np.testing.assert_array_equal(newton.ours, reference.ours)
+    np.testing.assert_array_equal(newton.anchors, reference.anchors)
+    held = newton.displacement < 0.02
+    np.testing.assert_allclose(newton.displacement[held], reference.displacement[held], atol=2e-3)
+    np.testing.assert_allclose(newton.displacement, reference.displacement, rtol=0.05, atol=0.01)
+
+
+def test_bad_datasets_raise_clear_errors(tmp_path):
+    from dhagrasp_warp.dataset import DatasetError
+
+    box = trimesh.creation.box(extents=[0.04] * 3)
+    right, left = pinch_poses(0.0)
+    no_mesh = write_dataset(tmp_path / "no_mesh", {"box": (box, right[None], left[None], np.ones(1))},
+                            write_meshes=False)
+    with pytest.raises(DatasetError, match="mesh of object 'box' is missing"):
+        read_dataset(no_mesh)
+    empty = write_dataset(tmp_path / "empty", {})
+    with pytest.raises(DatasetError, match="no objects"):
+        read_dataset(empty)
+    no_grasps = write_dataset(tmp_path / "no_grasps", {"box": (box, np.zeros((0, 31)), None, np.ones(0))})
+    with pytest.raises(DatasetError, match="no grasps"):
+        read_dataset(no_grasps)
+    with pytest.raises(DatasetError, match="manifest"):
+        read_dataset(tmp_path)
+    ok = write_dataset(tmp_path / "ok", {"box": (box, right[None], left[None], np.ones(1))})
+    with pytest.raises(ValueError, match="frictions"):
+        validate_dataset(ok, [-1.0])
+    with pytest.raises(ValueError, match="max_worlds"):
+        validate_dataset(ok, [1.0], max_worlds=4)
+    with pytest.raises(ValueError, match="unknown solver"):
+        SimSettings(solver="physx")
+    with pytest.raises(ValueError, match="duration"):
+        SimSettings(duration=0.0)
+
+
+def test_trial_order_verdicts_and_report(tmp_path):
+    from dhagrasp_warp.sim.report import summary_table, write_report
+
+    right = np.random.default_rng(1).normal(size=(2, 31))
+    batch = trial_batch(right, None, [0.5, 1.0])
+    assert batch.world_count == 24 and batch.sides == ("right",)
+    np.testing.assert_array_equal(batch.right_pose[11], right[0])
+    np.testing.assert_array_equal(batch.right_pose[12], right[1])
+    np.testing.assert_array_equal(batch.friction[:12], [0.5] * 6 + [1.0] * 6)
+    np.testing.assert_array_equal(batch.gravity_dir[6:12], DIRECTIONS)
+
+    shape = (4, 2, 6)
+    moved = np.zeros(shape)
+    turned = np.zeros(shape)
+    contact = np.ones(shape, bool)
+    moved[1, 0, 3] = 0.03  # grasp 1 slides 3 cm at mu 0.5 in one direction
+    turned[2, :, 0] = 20.0  # grasp 2 spins at both frictions
+    contact[3, 1, 5] = False  # grasp 3 loses contact at mu 1
+    result = ValidationResult(["a"] * 4, np.arange(4), np.array([0.5, 1.0]), moved, turned, contact, SimSettings(),
+                              wall_time=2.0)
+    assert result.success("ours").tolist() == [[True, True], [False, True], [False, False], [True, True]]
+    assert result.success("anchors").tolist() == [[True, True], [True, True], [True, True], [True, False]]
+    table = write_report(result, tmp_path / "out")
+    assert table == summary_table(result)
+    assert "| 50.00 | 75.00 |" in table and "| 100.00 | 75.00 |" in table
+    record = json.loads((tmp_path / "out" / "validation.json").read_text())
+    assert record["trials"] == 48 and record["trials_per_s"] == 24.0
+    assert record["success_percent"]["ours"] == [50.0, 75.0]
+    with np.load(tmp_path / "out" / "trials.npz") as z:
+        np.testing.assert_array_equal(z["ours"], result.ours)
+    assert (tmp_path / "out" / "success.png").stat().st_size > 1000
+
+
+def test_cli_writes_the_report(pinch_dataset, tmp_path, capsys):
+    from dhagrasp_warp.validate import main
+
+    out = tmp_path / "report"
+    assert main([str(pinch_dataset), "--backend", "mujoco-c", "--friction", "1.0", "--duration", "0.1",
+                 "--out", str(out)]) == 0
+    assert "| 50.00 |" in capsys.readouterr().out  # the pinch holds, the far pair drops
+    assert {p.name for p in out.iterdir()} == {"trials.npz", "summary.md", "success.png", "validation.json"}
+    with pytest.raises(SystemExit) as exc:
+        main([str(tmp_path / "nowhere")])
+    assert exc.value.code == 2 and "no manifest.json" in capsys.readouterr().err
+
+
+def test_squeeze_pushes_a_touching_link_one_millimetre_in():
+    import mujoco
+
+    from dhagrasp_warp.sim.reference import MujocoReference
+    from dhagrasp_warp.sim.scene import object_geometry
+    from dhagrasp_warp.sim.squeeze import squeeze_poses
+
+    # a box 0.5 mm in front (-y) of the straight index fingertip capsule (radius 7.05 mm, palm at identity)
+    box = trimesh.creation.box(extents=[0.01, 0.01, 0.01])
+    box.apply_translation([0.033, -0.00705 - 0.0005 - 0.005, 0.181])
+    geometry = object_geometry(box.vertices, box.faces, 1000.0)
+    pose = np.concatenate([np.zeros(3), [1.0, 0, 0, 0, 1.0, 0], np.zeros(22)])[None]  # straight fingers
+    squeezed, _ = squeeze_poses(geometry, pose, None, depth=1e-3, reach=1.5e-3)
+    changed = np.flatnonzero(np.abs(squeezed[0, 9:] - pose[0, 9:]) > 1e-9)
+    assert set(changed) == {1, 2, 3}  # only the index finger flexes (FFJ2, FFJ1, FFJ0)
+    assert (squeezed[0, 10:13] > 0).all()
+
+    ref = MujocoReference(geometry, ("right",), SimSettings())
+    m, d = ref.model, ref.data
+    tip = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "right/robot0:C_ffdistal")
+    distances = []
+    for q in (pose[0, 9:], squeezed[0, 9:]):
+        d.qpos[m.jnt_qposadr[ref.hand_joints[0]]] = q
+        mujoco.mj_kinematics(m, d)
+        distances.append(mujoco.mj_geomDistance(m, d, tip, int(ref.object_geoms[0]), 0.01, np.zeros(6)))
+    assert distances[0] == pytest.approx(5e-4, abs=1e-4)  # it really starts 0.5 mm away ...
+    assert distances[1] - distances[0] == pytest.approx(-1e-3, abs=1.5e-4)  # ... and ends 0.5 mm inside
+
+
+@pytest.mark.parametrize("side", ["right", "left"])
+def test_simulated_hands_match_the_project_hand_model(side):
+    """The generated MJCF, placed by a pose, has the link frames of ``dhagrasp_warp.hand.ShadowHand``."""
+    import mujoco
+    import torch
+    from scipy.spatial.transform import Rotation
+
+    from dhagrasp_warp.hand import ShadowHand
+
+    hand = ShadowHand(side, device="cpu", dtype=torch.float64)
+    m = mujoco.MjModel.from_xml_path(str(hand_mjcf(side)))
+    d = mujoco.MjData(m)
+    rng = np.random.default_rng(2)
+    R = Rotation.random(random_state=3).as_matrix()
+    q = rng.uniform(m.jnt_range[:, 0], m.jnt_range[:, 1])
+    pose = np.concatenate([rng.normal(0, 0.1, 3), R[:, 0], R[:, 1], q])
+    m.body_pos[1] = pose[:3]
+    m.body_quat[1] = np.roll(Rotation.from_matrix(R).as_quat(), 1)
+    d.qpos[:] = q
+    mujoco.mj_kinematics(m, d)
+    X = hand.link_transforms(torch.from_numpy(pose)[None])[0].numpy()
+    for k, name in enumerate(hand.link_names):
+        b = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, name)
+        np.testing.assert_allclose(X[k, :3, 3], d.xpos[b], atol=1e-9, err_msg=name)
+        np.testing.assert_allclose(X[k, :3, :3], d.xmat[b].reshape(3, 3), atol=1e-9, err_msg=name)
