@@ -1,0 +1,433 @@
+"""Single-hand seed grasps for any mesh, DexGraspNet's formulation on the project's Warp kernels.
+
+``python -m dhagrasp_warp.seed MESH... | --demo  --out DIR [--format dexgraspnet] [--pack FILE]``
+
+For each object (at its physical size, vertices * scale): hands start around it (the grasp pocket
+a few centimetres from its convex hull, palm facing it, joints near a relaxed grasp, jittered),
+then a search minimises the energy of :mod:`dhagrasp_warp.seed_energy`, in rounds of ``batch``
+hands until ``min_kept`` are kept; grasps that meet DexGraspNet's thresholds (E_pen < 1 mm,
+E_dis < 5 mm) are kept. Two searches (docs/seed.md compares them):
+
+- ``adam`` (default): Adam on the pose; the discrete contact choice by annealed Metropolis
+  switching, many proposals per step scored on E_fc + w_dis E_dis from one candidate query,
+  new contacts drawn preferring candidates near the surface.
+- ``anneal``: DexGraspNet's search, one coupled proposal per step (an RMS-scaled gradient step and
+  random contact switches) accepted by the Metropolis rule under a falling temperature.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+
+import numpy as np
+import torch
+
+from .hand import ShadowHand
+from .seed_energy import SeedEnergy, contact_points, initial_poses, measure
+
+
+@dataclass(frozen=True)
+class SeedConfig:
+    """Settings of one seed run (lengths in metres, angles in radians)."""
+
+    batch: int = 32                  # hands optimised together per object and round
+    steps: int = 300                 # search steps per round (DexGraspNet: 6000)
+    method: str = "adam"             # "adam" or "anneal" (DexGraspNet's coupled MALA-like steps)
+    n_contacts: int = 4
+    lr: float = 5e-3                 # adam: first learning rate, cosine decay to lr_end
+    lr_end: float = 1e-4
+    step_size: float = 5e-3          # anneal: first step in units of the running gradient RMS
+    step_decay: float = 0.95 ** 120  # anneal: last / first step size (DexGraspNet's over 6000)
+    rms_decay: float = 0.98
+    temperature: float = 18.0
+    temperature_decay: float = 0.95 ** 200  # last / first temperature (DexGraspNet's over 6000)
+    switch_probability: float = 0.5  # per contact and proposal
+    switch_proposals: int = 8        # adam: contact-switch proposals per step
+    switch_scale: float = 5e-3       # adam: new contacts drawn with weight exp(-distance / scale)
+    standoff: tuple[float, float] = (0.02, 0.05)  # grasp pocket to hull surface at the start
+    cone: float = math.radians(20.0)              # jitter of the approach direction
+    joint_jitter: float = 0.1
+    max_pen: float = 1e-3            # keep: DexGraspNet's E_pen (sum of depths, m)
+    max_dis: float = 5e-3            # keep: E_dis (sum over contacts, m)
+    max_fc: float = 0.5              # keep: E_fc (ours, as max_spen; inf for DexGraspNet's rule, docs/seed.md)
+    max_spen: float = 2e-3           # keep: E_spen (sum of sphere overlaps, m)
+    object_points: int = 2000        # object surface samples for the E_pen measure
+    min_kept: int = 0                # restart with a new batch until this many are kept ...
+    max_rounds: int = 1              # ... or this many rounds ran
+    seed: int = 0
+
+    def to_json(self) -> dict:
+        return asdict(self)
+
+
+def _schedule(config: SeedConfig, k: int) -> tuple[float, float]:
+    """Temperature and step size of step k: geometric from the first to the last value."""
+    f = k / max(config.steps, 1)
+    return (config.temperature * config.temperature_decay ** f,
+            config.step_size * config.step_decay ** f)
+
+
+def _switch(energy: SeedEnergy, contacts, config: SeedConfig, g: torch.Generator):
+    """Each contact replaced by a random candidate with ``switch_probability``."""
+    new = torch.randint(len(energy.candidates.link), contacts.shape, generator=g, device=contacts.device)
+    switch = torch.rand(contacts.shape, generator=g, device=contacts.device) < config.switch_probability
+    return torch.where(switch, new, contacts)
+
+
+def _metropolis(e, new_e, T: float, g: torch.Generator) -> torch.Tensor:
+    """Accept (B,) with probability min(1, exp((e - new_e) / T))."""
+    return torch.rand(e.shape, generator=g, device=e.device) < torch.exp((e - new_e) / T)
+
+
+def _energy_and_grad(energy: SeedEnergy, pose, contacts):
+    pose = pose.detach().requires_grad_(True)
+    e = energy.total(energy.terms(pose, contacts))
+    (grad,) = torch.autograd.grad(e.sum(), pose)
+    return e.detach(), grad
+
+
+def anneal(energy: SeedEnergy, pose, contacts, config: SeedConfig, g: torch.Generator, progress=None):
+    """DexGraspNet's search: each step proposes pose - s_k grad / (rms + 1e-6) (rms the running
+    RMS of the gradient over the batch) together with switched contacts, and accepts both per hand
+    by the Metropolis rule at temperature T_k. Returns the final poses and contacts."""
+    e, grad = _energy_and_grad(energy, pose, contacts)
+    rms2 = grad.square().mean(0)
+    for k in range(config.steps):
+        T, s = _schedule(config, k)
+        rms2 = config.rms_decay * rms2 + (1 - config.rms_decay) * grad.square().mean(0)
+        new_pose = pose - s * grad / (rms2.sqrt() + 1e-6)
+        new_contacts = _switch(energy, contacts, config, g)
+        new_e, new_grad = _energy_and_grad(energy, new_pose, new_contacts)
+        accept = _metropolis(e, new_e, T, g)
+        pose = torch.where(accept[:, None], new_pose, pose)
+        contacts = torch.where(accept[:, None], new_contacts, contacts)
+        e = torch.where(accept, new_e, e)
+        grad = torch.where(accept[:, None], new_grad, grad)
+        if progress is not None:
+            progress(1)
+    return pose, contacts
+
+
+def adam_search(energy: SeedEnergy, pose, contacts, config: SeedConfig, g: torch.Generator, progress=None):
+    """Adam on the pose (learning rate ``lr`` -> ``lr_end``, cosine; joints projected onto their
+    limits) with the contacts chosen by annealed Metropolis switching: every step draws
+    ``switch_proposals`` contact sets (each contact switched with ``switch_probability``), scores
+    them on E_fc + w_dis E_dis in one query (no gradient), and runs them through the Metropolis
+    rule at temperature T_k one after the other. Returns the final poses and contacts."""
+    hand = energy.hand
+    B, n = contacts.shape
+    pose = pose.detach().clone().requires_grad_(True)
+    opt = torch.optim.Adam([pose], lr=config.lr)
+    for k in range(config.steps):
+        T, _ = _schedule(config, k)
+        frames = hand.link_frames(pose)
+        terms = energy.terms_at(frames, pose, contacts)
+        opt.zero_grad()
+        energy.total(terms).sum().backward()
+        with torch.no_grad():
+            frames = tuple(f.detach() for f in frames)
+            state = energy.candidate_state(frames)
+            P = config.switch_proposals
+            if config.switch_scale > 0:
+                w = torch.exp(-(state[2] - state[2].amin(1, keepdim=True)) / config.switch_scale)
+                new = torch.multinomial(w, P * n, replacement=True, generator=g).reshape(B, P, n)
+            else:
+                new = torch.randint(len(energy.candidates.link), (B, P, n), generator=g, device=pose.device)
+            switch = torch.rand(B, P, n, generator=g, device=pose.device) < config.switch_probability
+            proposals = torch.where(switch, new, contacts[:, None])
+            proposal_e = energy.contact_energy_of(state, proposals)
+            e = energy.contact_energy_of(state, contacts[:, None])[:, 0]
+            for j in range(config.switch_proposals):
+                accept = _metropolis(e, proposal_e[:, j], T, g)
+                contacts = torch.where(accept[:, None], proposals[:, j], contacts)
+                e = torch.where(accept, proposal_e[:, j], e)
+        opt.param_groups[0]["lr"] = config.lr_end + 0.5 * (config.lr - config.lr_end) * (
+            1 + math.cos(math.pi * k / config.steps))
+        opt.step()
+        with torch.no_grad():
+            pose[:, 9:] = torch.maximum(torch.minimum(pose[:, 9:], hand.joint_upper), hand.joint_lower)
+        if progress is not None:
+            progress(1)
+    return pose.detach(), contacts
+
+
+SEARCH = {"adam": adam_search, "anneal": anneal}
+
+
+@dataclass
+class SeedResult:
+    """All optimised hands of one object: ``pose`` (B, 31), ``contact_points`` (B, n, 3) (the
+    selected contacts on the hand, object frame), ``measures`` (name -> (B,)), ``kept`` (B,) bool,
+    ``rounds`` run and wall ``seconds``."""
+
+    code: str
+    scale: float
+    pose: np.ndarray
+    contact_points: np.ndarray
+    measures: dict[str, np.ndarray]
+    kept: np.ndarray
+    rounds: int = 1
+    seconds: float = 0.0
+
+    def kept_arrays(self) -> dict[str, np.ndarray]:
+        """The kept grasps as a grasp file's arrays: right_pose, scale, and each measure."""
+        k = self.kept
+        return {"right_pose": self.pose[k], "scale": np.full(int(k.sum()), self.scale, dtype=self.pose.dtype),
+                "contact_points": self.contact_points[k], **{name: m[k] for name, m in self.measures.items()}}
+
+
+def keep(measures: dict, config: SeedConfig):
+    """The keep rule (B,) bool: E_pen < max_pen, E_dis < max_dis (DexGraspNet's), E_fc < max_fc,
+    E_spen < max_spen (ours)."""
+    return ((measures["E_pen"] < config.max_pen) & (measures["E_dis"] < config.max_dis)
+            & (measures["E_fc"] < config.max_fc) & (measures["E_spen"] < config.max_spen))
+
+
+def check_config(config: SeedConfig, what: str = "seed config") -> None:
+    """Raise ValueError naming the first bad setting."""
+    if config.method not in SEARCH:
+        raise ValueError(f"{what}: method must be one of {sorted(SEARCH)}, got {config.method!r}")
+    for name in ("batch", "n_contacts", "object_points", "max_rounds"):
+        if getattr(config, name) < 1:
+            raise ValueError(f"{what}: {name} must be >= 1, got {getattr(config, name)}")
+    if config.steps < 0 or config.switch_proposals < 0 or config.min_kept < 0:
+        raise ValueError(f"{what}: steps, switch_proposals and min_kept must be >= 0")
+    if not 0 < config.standoff[0] <= config.standoff[1]:
+        raise ValueError(f"{what}: standoff must be (lo, hi) with 0 < lo <= hi, got {config.standoff}")
+
+
+def synthesize(obj, config: SeedConfig = SeedConfig(), hand: ShadowHand | None = None,
+               progress=None) -> SeedResult:
+    """Seed grasps of one ``ObjectMesh``, used at its physical size (vertices * scale): rounds of
+    ``batch`` hands, until ``min_kept`` are kept or ``max_rounds`` ran. ``hand`` (a right
+    ``ShadowHand``, default one on the CPU) sets the device; ``progress(n)`` is called per step."""
+    import time
+
+    from .collision import HandCollision
+
+    import warnings
+
+    check_config(config, obj.code)
+    if not (isinstance(obj.scale, (int, float, np.floating)) and math.isfinite(obj.scale) and obj.scale > 0):
+        raise ValueError(f"{obj.code}: scale must be a positive finite number, got {obj.scale!r}")
+    size = float(np.ptp(obj.vertices, axis=0).max() * obj.scale)
+    if not 0.005 <= size <= 1.0:
+        warnings.warn(f"{obj.code}: the object is {size:.3g} m across (vertices * scale, metres); a hand "
+                      f"grasps 5 mm - 1 m objects: check the mesh units or pass --scale", stacklevel=2)
+    hand = hand or ShadowHand()
+    if hand.side != "right":
+        raise ValueError(f"{obj.code}: seed grasps are right-hand grasps, got a {hand.side} hand")
+    start = time.perf_counter()
+    vertices = obj.vertices * obj.scale
+    energy = SeedEnergy(hand, vertices, obj.faces, name=obj.code)
+    collision = HandCollision(hand)
+    points, _, _ = obj.sample_surface(config.object_points, seed=config.seed)
+    points = torch.as_tensor(points * obj.scale, dtype=hand.dtype, device=hand.device)
+    g = torch.Generator(device=hand.device).manual_seed(config.seed)
+    poses, points_on_hand, measures, n_kept, rounds = [], [], [], 0, 0
+    while rounds < config.max_rounds and (rounds == 0 or n_kept < config.min_kept):
+        pose = initial_poses(hand, vertices, config.batch, g, config.standoff, config.cone, config.joint_jitter)
+        contacts = torch.randint(len(energy.candidates.link), (config.batch, config.n_contacts),
+                                 generator=g, device=hand.device)
+        pose, contacts = SEARCH[config.method](energy, pose, contacts, config, g, progress)
+        pose = hand.clamp_joints(pose)
+        m = measure(energy, collision, points, pose, contacts)
+        poses.append(pose)
+        points_on_hand.append(contact_points(hand.link_frames(pose), energy.candidates, contacts).detach())
+        measures.append(m)
+        n_kept += int(keep(m, config).sum())
+        rounds += 1
+    m = {k: torch.cat([r[k] for r in measures]).cpu().numpy() for k in measures[0]}
+    kept = keep(m, config)
+    return SeedResult(obj.code, float(obj.scale), torch.cat(poses).cpu().numpy(),
+                      torch.cat(points_on_hand).cpu().numpy(), m, kept, rounds, time.perf_counter() - start)
+
+
+# ------------------------------------------------------------------------------ dataset output
+
+def quality(obj, hand: ShadowHand, pose: np.ndarray) -> dict:
+    """Mean Q1 and diversity sigma (mean distance of corresponding hand vertices, m) of grasps."""
+    from .energies import MeshSDF
+    from .metrics import diversity, hand_object, q1_batch
+
+    if len(pose) == 0:
+        return {"q1_mean": None, "diversity": None}
+    p = torch.as_tensor(pose, dtype=hand.dtype, device=hand.device)
+    sdf = MeshSDF(obj.vertices, obj.faces, hand.device, name=obj.code)
+    q1 = q1_batch([hand_object(hand, sdf, p, torch.full((len(p),), obj.scale, device=hand.device))])
+    sigma = diversity(hand.mesh(p)[0])
+    return {"q1_mean": float(q1.mean()), "diversity": None if math.isnan(sigma) else sigma}
+
+
+def run_seeds(objects, out, config: SeedConfig = SeedConfig(), device="cpu", inputs: dict | None = None,
+              progress: bool = True) -> list[dict]:
+    """Seed grasps of every ``ObjectMesh`` into the single-hand dataset folder ``out``
+    (``objects/<code>.obj``, ``grasps/<code>.npz`` with right_pose, scale and the measures,
+    ``grasps/<code>.json`` its manifest entry). Resumes: an object whose entry exists is skipped.
+    Returns the manifest's object entries."""
+    import json
+    import time
+    from pathlib import Path
+
+    from tqdm import tqdm
+
+    from .dataset import atomic_save_npz, atomic_write_text, write_manifest
+    from .objects import write_object
+    from .symopt.run import versions
+
+    check_config(config)
+    out = Path(out)
+    objects = list(objects)
+    codes = [o.code for o in objects]
+    if len(set(codes)) != len(codes):
+        raise ValueError(f"object codes must be unique, got {codes}")
+    hand = ShadowHand(device=device)
+    start = time.perf_counter()
+    for obj in tqdm(objects, desc="objects", unit="obj", disable=not progress):
+        entry_path = out / "grasps" / f"{obj.code}.json"
+        if entry_path.is_file():
+            continue
+        steps = config.steps * config.max_rounds
+        with tqdm(total=steps, desc=obj.code, unit="step", leave=False, disable=not progress) as bar:
+            result = synthesize(obj, config, hand, progress=bar.update)
+        arrays = result.kept_arrays()
+        k = result.kept
+        entry = {"code": obj.code, "mesh": f"objects/{obj.code}.obj", "source": obj.source,
+                 "category": obj.category, "scale": result.scale, "grasps": int(k.sum()),
+                 "tried": len(k), "rounds": result.rounds, "seconds": result.seconds,
+                 "max_pen_visual": float(result.measures["pen_visual"][k].max(initial=0.0)),
+                 **quality(obj, hand, arrays["right_pose"])}
+        (out / "objects").mkdir(parents=True, exist_ok=True)
+        write_object(obj, out / "objects" / f"{obj.code}.obj")
+        atomic_save_npz(out / "grasps" / f"{obj.code}.npz", **arrays)
+        atomic_write_text(entry_path, json.dumps(entry, indent=2))
+    entries = [json.loads((out / "grasps" / f"{c}.json").read_text()) for c in codes]
+    totals = {"objects": len(entries), "grasps": sum(e["grasps"] for e in entries),
+              "tried": sum(e["tried"] for e in entries), "seconds": sum(e["seconds"] for e in entries)}
+    write_manifest(out, {"kind": "single-hand", "generator": "seed", "inputs": inputs or {},
+                         "config": config.to_json(), "versions": versions(), "device": str(device),
+                         "totals": totals, "wall_time": time.perf_counter() - start, "objects": entries})
+    return entries
+
+
+DEMO_SEEDS = "data/demo_seeds.npz"
+PACKED = ("right_pose", "scale", "E_fc", "E_dis", "E_pen", "E_spen", "E_joints", "pen_visual")
+
+
+def pack_seeds(folder, path, command: str = "") -> None:
+    """Pack a seed dataset folder's grasps into one npz, keys ``<code>.<array>`` (float32), and
+    write ``<path>.json``: the command that made it, settings, versions, machine, per-object counts."""
+    import json
+    import os
+    import platform
+    from pathlib import Path
+
+    from .dataset import Dataset, atomic_save_npz, atomic_write_text
+
+    ds = Dataset(folder)
+    arrays = {f"{code}.{k}": np.asarray(v, np.float32) for code in ds.codes
+              for k, v in ds.grasps(code).items() if k in PACKED}
+    atomic_save_npz(path, **arrays)
+    m = ds.manifest
+    keys = ("code", "category", "scale", "grasps", "tried", "rounds", "seconds", "q1_mean", "diversity",
+            "max_pen_visual")
+    info = {"format": "dhagrasp-warp-packed-seeds", "version": 1, "command": command,
+            "machine": {"cpus": os.cpu_count(), "torch_threads": torch.get_num_threads(),
+                        "platform": platform.platform()},
+            **{k: m[k] for k in ("config", "versions", "device", "totals", "wall_time")},
+            "objects": [{k: o.get(k) for k in keys} for o in m["objects"]]}
+    atomic_write_text(Path(path).with_suffix(".json"), json.dumps(info, indent=2))
+    for written in (path, Path(path).with_suffix(".json")):
+        os.chmod(written, 0o644)  # package data: the atomic writes create 0600 files
+
+
+def load_demo_seeds(path=None) -> dict[str, dict[str, np.ndarray]]:
+    """The shipped seed grasps of the demo set (``demo_objects()``): code -> {right_pose (N, 31),
+    scale (N,), E_fc, E_dis, E_pen, E_spen, E_joints, pen_visual}. ``path``: another packed file."""
+    from importlib import resources
+
+    from .dataset import DatasetError, check_poses
+
+    path = path or resources.files("dhagrasp_warp").joinpath(DEMO_SEEDS)
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            arrays = {k: z[k] for k in z.files}
+    except (OSError, ValueError) as e:
+        raise DatasetError(f"{path}: unreadable packed seed file ({e})") from e
+    seeds: dict[str, dict[str, np.ndarray]] = {}
+    for key, value in arrays.items():
+        code, _, name = key.rpartition(".")
+        if not code:
+            raise DatasetError(f"{path}: key {key!r} is not '<code>.<array>'")
+        seeds.setdefault(code, {})[name] = value
+    for code, s in seeds.items():
+        if "right_pose" not in s or "scale" not in s:
+            raise DatasetError(f"{path}: object {code!r} lacks right_pose or scale")
+        if len(check_poses(s["right_pose"], f"{path} {code}.right_pose")) != len(s["scale"]):
+            raise DatasetError(f"{path}: object {code!r} has {len(s['right_pose'])} poses and {len(s['scale'])} scales")
+    return seeds
+
+
+# ------------------------------------------------------------------------------------------ CLI
+
+def main(argv=None) -> int:
+    import argparse
+    import sys
+    from pathlib import Path
+
+    p = argparse.ArgumentParser(prog="python -m dhagrasp_warp.seed", description=__doc__.split("\n")[0])
+    p.add_argument("meshes", nargs="*", help="mesh files or DexGraspNet meshdata folders")
+    p.add_argument("--demo", nargs="?", const="all", default=None,
+                   help="the built-in demo set (demo_objects()), or a comma-separated list of its codes")
+    p.add_argument("--out", required=True, help="output dataset folder (resumed if it exists)")
+    p.add_argument("--scale", type=float, default=None, help="physical scale of every mesh (default: its own)")
+    p.add_argument("--format", choices=("project", "dexgraspnet"), default="project",
+                   help="dexgraspnet: also write OUT/dexgraspnet/<code>.npy (pickled qpos lists)")
+    p.add_argument("--pack", default=None, help="also pack all grasps into this npz (+ .json settings)")
+    p.add_argument("--device", default="cpu")
+    p.add_argument("--threads", type=int, default=None, help="torch CPU threads")
+    for f in SeedConfig.__dataclass_fields__.values():
+        if isinstance(f.default, (int, float, str)):
+            p.add_argument("--" + f.name.replace("_", "-"), type=type(f.default), default=f.default,
+                           help=f"SeedConfig.{f.name} (default {f.default:g})" if not isinstance(f.default, str)
+                           else f"SeedConfig.{f.name} (default {f.default})")
+    args = p.parse_args(argv)
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    from .dataset import DatasetError
+    from .objects import MeshError, load_object
+
+    try:
+        config = SeedConfig(**{k: getattr(args, k) for k in SeedConfig.__dataclass_fields__ if hasattr(args, k)})
+        objects = [load_object(m, scale=args.scale) for m in args.meshes]
+        if args.demo:
+            from .demo import demo_objects
+
+            demo = {o.code: o for o in demo_objects()}
+            codes = list(demo) if args.demo == "all" else args.demo.split(",")
+            unknown = [c for c in codes if c not in demo]
+            if unknown:
+                raise ValueError(f"--demo: unknown codes {unknown} (known: {', '.join(demo)})")
+            objects += [demo[c] for c in codes]
+        if not objects:
+            raise ValueError("no objects: give mesh paths or --demo")
+        entries = run_seeds(objects, args.out, config, args.device,
+                            inputs={"meshes": args.meshes, "demo": args.demo, "scale": args.scale})
+        if args.format == "dexgraspnet":
+            from .interop import export_dataset
+
+            export_dataset(args.out, Path(args.out) / "dexgraspnet", "dexgraspnet")
+        if args.pack:
+            command = "python -m dhagrasp_warp.seed " + " ".join(argv if argv is not None else sys.argv[1:])
+            pack_seeds(args.out, args.pack, command)
+    except (MeshError, DatasetError, ValueError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    for e in entries:
+        print(f"{e['code']}: {e['grasps']}/{e['tried']} kept, {e['seconds']:.1f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
