@@ -42,6 +42,7 @@ class SymOptConfig:
     hand_points: int = 1024              # surface points per hand (E_phh, E_pho)
     batch_size: int = 1024               # pairs per optimisation batch
     seed: int = 0
+    max_sources: int | None = None       # use only the first N source grasps of an object
 
     def to_json(self) -> dict:
         return asdict(self)
@@ -175,6 +176,7 @@ def symopt_object(obj, right_pose: np.ndarray, scale: np.ndarray, hands: Hands, 
     ``obj`` is a normalised :class:`~dhagrasp_warp.objects.ObjectMesh`; grasp k lives in the frame of
     ``obj.vertices * scale[k]``. Returns the kept pairs' arrays, counts, and the mirror plane.
     """
+    right_pose, scale = right_pose[:cfg.max_sources], scale[:cfg.max_sources]
     surface, _, _ = obj.sample_surface(cfg.n_object_points, seed=cfg.seed)
     plane = find_mirror_plane(surface, device=device, center=surface_centroid(obj.vertices, obj.faces))
     normal = torch.as_tensor(plane.normal, dtype=torch.float32, device=device)

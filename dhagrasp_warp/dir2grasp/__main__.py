@@ -1,0 +1,116 @@
+"""``python -m dhagrasp_warp.dir2grasp train DATA --out CKPT`` and ``predict DATA --dir2grasp CKPT --out DIR``.
+
+train: fit Dir2Grasp on a dual-hand dataset folder (SymOpt output). ``--no-translation-scaling``
+and ``--no-maps`` (L_con = L_part = 0) are the paper's ablations.
+predict: for every grasp of a dataset folder, generate a grasp from that grasp's own affordance
+directions (its contact labels) and write the results as a dataset folder, ready for
+``python -m dhagrasp_warp.evaluate`` (held-out objects: ``--objects``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from dataclasses import replace
+
+import numpy as np
+
+
+def parse_args(argv=None) -> argparse.Namespace:
+    from .model import Dir2GraspConfig
+    from .train import TrainConfig
+    from .tta import TTAConfig
+
+    p = argparse.ArgumentParser(prog="python -m dhagrasp_warp.dir2grasp", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = p.add_subparsers(dest="command", required=True)
+    t = sub.add_parser("train", help="train a Dir2Grasp checkpoint")
+    t.add_argument("data", help="dual-hand dataset folder")
+    t.add_argument("--out", required=True, help="checkpoint file to write")
+    t.add_argument("--epochs", type=int, default=TrainConfig.epochs)
+    t.add_argument("--batch-size", type=int, default=TrainConfig.batch_size)
+    t.add_argument("--lr", type=float, default=TrainConfig.lr)
+    t.add_argument("--points", type=int, default=Dir2GraspConfig.n_points, help="object points per sample")
+    t.add_argument("--width", type=int, default=Dir2GraspConfig.width)
+    t.add_argument("--hand-points", type=int, default=TrainConfig.hand_points)
+    t.add_argument("--no-translation-scaling", action="store_true", help="regress tau, not tau / d")
+    t.add_argument("--no-maps", action="store_true", help="drop L_con and L_part")
+    q = sub.add_parser("predict", help="regenerate a dataset's grasps from their own directions")
+    q.add_argument("data", help="dual-hand dataset folder")
+    q.add_argument("--dir2grasp", required=True, help="checkpoint")
+    q.add_argument("--out", required=True, help="dataset folder to write")
+    q.add_argument("--no-tta", action="store_true")
+    q.add_argument("--tta-steps", type=int, default=TTAConfig.steps)
+    for s in (t, q):
+        s.add_argument("--objects", nargs="+", help="object codes (default: all)")
+        s.add_argument("--device", default="cpu")
+        s.add_argument("--seed", type=int, default=0)
+    return p.parse_args(argv)
+
+
+def predict(data, model, out, codes=None, tta=None, device="cpu", seed: int = 0) -> int:
+    """Write one generated grasp per grasp of ``data`` (from its own D, M) to the dataset folder ``out``."""
+    import torch
+
+    from ..dataset import Dataset, atomic_save_npz, write_manifest
+    from ..generate import generate
+    from ..objects import write_object
+    from .train import build_training_set
+
+    ds = Dataset(data)
+    entries, total = [], 0
+    for code in codes or ds.codes:
+        ts = build_training_set(data, model.cfg.n_points, device, [code], seed)
+        obj = ds.load_object(code)
+        arrays = {k: [] for k in ("right_pose", "left_pose", "scale", "e_t_init", "e_t")}
+        for c in range(len(ts.codes)):
+            idx = torch.nonzero(ts.cloud == c)[:, 0]
+            s = ts.scale[c]
+            gen = generate(replace(obj, scale=s), ts.directions[idx], ts.mask[idx], model, tta, device, seed)
+            for k in arrays:
+                arrays[k].append(np.full(len(idx), s, np.float32) if k == "scale" else getattr(gen, k))
+        write_object(obj, f"{out}/objects/{code}.obj")
+        atomic_save_npz(f"{out}/grasps/{code}.npz", **{k: np.concatenate(v) for k, v in arrays.items()})
+        n = int(sum(len(v) for v in arrays["scale"]))
+        entries.append({"code": code, "mesh": f"objects/{code}.obj", "category": ds.objects[code].get("category"),
+                        "kept": n})
+        total += n
+    write_manifest(out, {"kind": "dual-hand", "generator": "dir2grasp", "inputs": {"data": str(data)},
+                         "tta": None if tta is None else tta.to_json(), "objects": entries})
+    return total
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    from .model import Dir2Grasp, Dir2GraspConfig
+    from .tta import TTAConfig
+
+    try:
+        if args.command == "train":
+            from .losses import LossConfig
+            from .train import TrainConfig, build_training_set, train
+
+            model_cfg = Dir2GraspConfig(n_points=args.points, width=args.width,
+                                        scale_translation=not args.no_translation_scaling)
+            loss_cfg = LossConfig(lambda_con=0.0, lambda_part=0.0) if args.no_maps else LossConfig()
+            cfg = TrainConfig(epochs=args.epochs, batch_size=args.batch_size, lr=args.lr,
+                              hand_points=args.hand_points, seed=args.seed)
+            ts = build_training_set(args.data, args.points, args.device, args.objects, args.seed, progress=True)
+            model, history = train(ts, model_cfg, loss_cfg, cfg, args.device, progress=True)
+            model.save(args.out, model.meta)
+            print(f"trained on {len(ts)} grasps of {len(set(ts.codes))} objects; last epoch "
+                  f"{json.dumps({k: round(v, 5) for k, v in history[-1].items()})}; wrote {args.out}")
+        else:
+            model = Dir2Grasp.load(args.dir2grasp, args.device)
+            tta = None if args.no_tta else TTAConfig(steps=args.tta_steps)
+            n = predict(args.data, model, args.out, args.objects, tta, args.device, args.seed)
+            print(f"wrote {n} grasps to {args.out}")
+    except ValueError as e:  # DatasetError, MeshError and bad checkpoints are ValueErrors
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,129 @@
+"""Dir2Grasp training losses (DHAGrasp Sec. IV-B2) and the penetration energy shared with test-time adaptation.
+
+    L_2 = lambda_con L_con + lambda_part L_part + lambda_hand L_hand + lambda_pen L_pen
+
+- L_con = mean_i w_i |C_i - C^_i| with w_i = 1 + lambda_w C_i (ContactGen's weighted contact loss),
+- L_part = cross-entropy of the part map P (7 classes: six hand parts and none),
+- L_hand = |tau' - tau'^| + lambda_ori L_geo(R, R^) + lambda_pose |theta - theta^| + lambda_V mean |V - V^|
+  (Euclidean norms per hand, per hand-surface point for V; L_geo the rotation angle of R^T R^),
+- L_pen = E_pho(V_r + V_l) + E_phh(V_l in the right hand) (paper Eq. 1-2) on the predicted hands.
+
+Every term is averaged over the batch and the two hands.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import torch
+import torch.nn.functional as F
+
+from ..energies import HandSDF, MeshSDF, e_pho, e_phh
+from ..hand import ShadowHand
+from ..rotation import rot6d_to_matrix
+from .model import N_CLASSES, Dir2GraspOutput
+
+
+@dataclass(frozen=True)
+class LossConfig:
+    """Weights of L_2 and of L_hand's terms."""
+
+    lambda_con: float = 1.0
+    lambda_part: float = 1.0
+    lambda_hand: float = 1.0
+    lambda_pen: float = 0.1
+    lambda_w: float = 5.0     # contact weight w_i = 1 + lambda_w c_i
+    lambda_ori: float = 1.0
+    lambda_pose: float = 1.0
+    lambda_V: float = 10.0    # per metre of mean hand-point error
+
+    def to_json(self) -> dict:
+        return asdict(self)
+
+
+@dataclass
+class DualHands:
+    """Right hand, its mirrored left hand (same surface points index by index) and the right hand's SDF."""
+
+    right: ShadowHand
+    left: ShadowHand
+    right_sdf: HandSDF
+
+    @classmethod
+    def build(cls, n_points: int = 1024, device="cpu", seed: int = 0) -> "DualHands":
+        right = ShadowHand("right", device=device, n_surface_points=n_points, seed=seed)
+        left = ShadowHand("left", device=device, n_surface_points=n_points, seed=seed)
+        return cls(right, left, HandSDF(right.link_meshes, device=device, check_finite=False))
+
+    def points(self, poses: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(B, 2, 31) -> right and left surface points, (B, Nh, 3) each."""
+        return self.right.surface_points(poses[:, 0]), self.left.surface_points(poses[:, 1])
+
+
+def _norm(x: torch.Tensor) -> torch.Tensor:
+    """Euclidean norm over the last axis with a finite gradient at 0."""
+    return (x.square().sum(-1) + 1e-12).sqrt()
+
+
+def geodesic(Ra: torch.Tensor, Rb: torch.Tensor) -> torch.Tensor:
+    """(..., 3, 3) x 2 -> (...,) rotation angle of Ra^T Rb (rad)."""
+    cos = ((Ra.transpose(-1, -2) @ Rb).diagonal(dim1=-2, dim2=-1).sum(-1) - 1.0) / 2.0
+    return torch.acos(cos.clamp(-1.0 + 1e-6, 1.0 - 1e-6))
+
+
+def l_con(contact: torch.Tensor, target: torch.Tensor, lambda_w: float) -> torch.Tensor:
+    """L_con: weighted L1 contact-map error, contact and target (B, N, 2)."""
+    return ((1.0 + lambda_w * target) * (contact - target).abs()).mean()
+
+
+def l_part(logits: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """L_part: cross-entropy of part logits (B, N, 2, 7) against classes (B, N, 2)."""
+    return F.cross_entropy(logits.reshape(-1, N_CLASSES), target.reshape(-1))
+
+
+def l_hand(out: Dir2GraspOutput, target_pose: torch.Tensor, hands: DualHands, cfg: LossConfig,
+           pred_points=None) -> dict[str, torch.Tensor]:
+    """L_hand's terms for target poses (B, 2, 31); translation compared as predicted (tau / d or tau)."""
+    tau = target_pose[..., :3]
+    tau_t = tau / out.diameter[:, None, None] if out.scale_translation else tau
+    pred = pred_points if pred_points is not None else hands.points(out.poses())
+    true = hands.points(target_pose)
+    terms = {
+        "trans": _norm(out.translation - tau_t).mean(),
+        "geo": geodesic(out.rotation, rot6d_to_matrix(target_pose[..., 3:9])).mean(),
+        "joints": _norm(out.joints - target_pose[..., 9:]).mean(),
+        "verts": 0.5 * sum(_norm(p - t).mean() for p, t in zip(pred, true)),
+    }
+    terms["hand"] = terms["trans"] + cfg.lambda_ori * terms["geo"] + cfg.lambda_pose * terms["joints"] \
+        + cfg.lambda_V * terms["verts"]
+    return terms
+
+
+def e_pen(hands: DualHands, sdf: MeshSDF, poses: torch.Tensor, points=None) -> torch.Tensor:
+    """E_pen = E_pho + E_phh (DHAGrasp Eq. 1-2, L_pen of Sec. IV-B2): (B, 2, 31) on one object -> (B,)."""
+    pr, pl = points if points is not None else hands.points(poses)
+    T_r = hands.right.link_transforms(poses[:, 0])
+    return e_pho(sdf, torch.cat((pr, pl), 1)) + e_phh(hands.right_sdf, pl, T_r)
+
+
+def dir2grasp_loss(out: Dir2GraspOutput, contact: torch.Tensor, part: torch.Tensor, pose: torch.Tensor,
+                   sdfs: list[MeshSDF], cloud: torch.Tensor, hands: DualHands,
+                   cfg: LossConfig) -> tuple[torch.Tensor, dict[str, float]]:
+    """L_2 of a batch: targets contact (B, N, 2), part (B, N, 2), pose (B, 2, 31); ``cloud`` (B,) picks
+    each sample's object SDF from ``sdfs`` for L_pen. Returns the loss and its terms as floats."""
+    pred_pose = out.poses()
+    pred_points = hands.points(pred_pose)
+    terms = l_hand(out, pose, hands, cfg, pred_points)
+    terms["con"] = l_con(out.contact, contact, cfg.lambda_w)
+    terms["part"] = l_part(out.part_logits, part)
+    pen = torch.zeros(len(pose), dtype=pred_pose.dtype, device=pred_pose.device)
+    if cfg.lambda_pen:
+        for c in torch.unique(cloud).tolist():
+            idx = torch.nonzero(cloud == c)[:, 0]
+            pen = pen.index_put((idx,), e_pen(hands, sdfs[c], pred_pose[idx],
+                                              (pred_points[0][idx], pred_points[1][idx])))
+    terms["pen"] = pen.mean()
+    total = cfg.lambda_con * terms["con"] + cfg.lambda_part * terms["part"] + cfg.lambda_hand * terms["hand"] \
+        + cfg.lambda_pen * terms["pen"]
+    terms["total"] = total
+    return total, {k: float(v.detach()) for k, v in terms.items()}

@@ -1,0 +1,135 @@
+"""Dir2Grasp training on a dual-hand dataset folder (a SymOpt output; no text needed).
+
+:func:`build_training_set` samples each object (at each grasp scale) once and labels every grasp
+with its contact map C, part map P and affordance directions D, M (:mod:`dhagrasp_warp.contact`);
+:func:`train` fits the model with Adam on L_2 (:mod:`.losses`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from ..contact import ContactConfig, ContactModel
+from ..dataset import Dataset, DatasetError
+from ..energies import MeshSDF
+from .losses import DualHands, LossConfig, dir2grasp_loss
+from .model import Dir2Grasp, Dir2GraspConfig, object_diameter
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Optimiser settings."""
+
+    epochs: int = 100
+    batch_size: int = 32
+    lr: float = 1e-3
+    hand_points: int = 1024  # hand surface points for L_hand's V and L_pen
+    seed: int = 0
+
+    def to_json(self) -> dict:
+        return asdict(self)
+
+
+@dataclass
+class TrainingSet:
+    """S object clouds (one per object and scale) and G labelled dual-hand grasps on them."""
+
+    codes: list[str]  # (S,) object code of each cloud
+    scale: list[float]  # (S,) object scale of each cloud
+    meshes: list[tuple[np.ndarray, np.ndarray]]  # (S,) physical vertices, faces
+    points: torch.Tensor  # (S, N, 3) physical surface samples
+    normals: torch.Tensor  # (S, N, 3)
+    diameter: torch.Tensor  # (S,) d
+    cloud: torch.Tensor  # (G,) int64 cloud of each grasp
+    pose: torch.Tensor  # (G, 2, 31) right, left
+    contact: torch.Tensor  # (G, N, 2)
+    part: torch.Tensor  # (G, N, 2) int64
+    directions: torch.Tensor  # (G, 2, 6, 3)
+    mask: torch.Tensor  # (G, 2, 6) bool
+    meta: dict = field(default_factory=dict)
+
+    def __len__(self) -> int:
+        return len(self.cloud)
+
+
+def build_training_set(folder, n_points: int = 2048, device="cpu", codes=None, seed: int = 0,
+                       contact_cfg: ContactConfig = ContactConfig(), chunk: int = 256,
+                       progress: bool = False) -> TrainingSet:
+    """Label every dual-hand grasp of the dataset folder (objects ``codes``, default all)."""
+    ds = Dataset(folder)
+    codes = list(codes) if codes else ds.codes
+    hands = DualHands.build(n_points=64, device=device, seed=seed)  # the contact model needs no surface points
+    right, left = ContactModel(hands.right, contact_cfg), ContactModel(hands.left, contact_cfg)
+    out = {k: [] for k in ("codes", "scale", "meshes", "points", "normals", "diameter", "cloud", "pose", "contact",
+                           "part", "directions", "mask")}
+    for code in tqdm(codes, desc="labelling", unit="obj", disable=not progress):
+        grasps = ds.grasps(code)
+        if "left_pose" not in grasps:
+            raise DatasetError(f"{folder}: object {code} has no left_pose (Dir2Grasp needs a dual-hand dataset)")
+        obj = ds.load_object(code)
+        pts, nrm, _ = obj.sample_surface(n_points, seed=seed)
+        for s in np.unique(grasps["scale"]):
+            idx = np.flatnonzero(grasps["scale"] == s)
+            p = torch.as_tensor(pts * s, dtype=torch.float32, device=device)
+            n = torch.as_tensor(nrm, dtype=torch.float32, device=device)
+            c = len(out["codes"])
+            out["codes"].append(code)
+            out["scale"].append(float(s))
+            out["meshes"].append((obj.vertices * s, obj.faces))
+            out["points"].append(p)
+            out["normals"].append(n)
+            out["diameter"].append(object_diameter(obj.vertices * s))
+            for k in range(0, len(idx), chunk):
+                rp = torch.as_tensor(grasps["right_pose"][idx[k:k + chunk]], dtype=torch.float32, device=device)
+                lp = torch.as_tensor(grasps["left_pose"][idx[k:k + chunk]], dtype=torch.float32, device=device)
+                hr, hl = right(rp, p, n), left(lp, p, n)
+                out["cloud"].append(torch.full((len(rp),), c, dtype=torch.long, device=device))
+                out["pose"].append(torch.stack((rp, lp), 1))
+                out["contact"].append(torch.stack((hr.contact, hl.contact), -1))
+                out["part"].append(torch.stack((hr.part, hl.part), -1))
+                out["directions"].append(torch.stack((hr.directions, hl.directions), 1))
+                out["mask"].append(torch.stack((hr.mask, hl.mask), 1))
+    if not out["cloud"]:
+        raise DatasetError(f"{folder}: no grasps to train on (objects {codes})")
+    return TrainingSet(
+        codes=out["codes"], scale=out["scale"], meshes=out["meshes"], points=torch.stack(out["points"]),
+        normals=torch.stack(out["normals"]),
+        diameter=torch.tensor(out["diameter"], dtype=torch.float32, device=device),
+        **{k: torch.cat(out[k]) for k in ("cloud", "pose", "contact", "part", "directions", "mask")},
+        meta={"dataset": str(folder), "n_points": n_points, "seed": seed, "contact": contact_cfg.to_json()})
+
+
+def train(ts: TrainingSet, model_cfg: Dir2GraspConfig = Dir2GraspConfig(), loss_cfg: LossConfig = LossConfig(),
+          cfg: TrainConfig = TrainConfig(), device="cpu", progress: bool = False) -> tuple[Dir2Grasp, list[dict]]:
+    """Fit a Dir2Grasp on ``ts`` (its tensors must live on ``device``). Returns the model and the
+    mean loss terms of every epoch."""
+    if ts.points.shape[1] != model_cfg.n_points:
+        raise ValueError(f"training set has {ts.points.shape[1]} points per object, model expects {model_cfg.n_points}")
+    torch.manual_seed(cfg.seed)
+    model = Dir2Grasp(model_cfg).to(device)
+    hands = DualHands.build(cfg.hand_points, device=device, seed=cfg.seed)
+    sdfs = [MeshSDF(v, f, device=device, check_finite=False) for v, f in ts.meshes]
+    opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
+    g = torch.Generator().manual_seed(cfg.seed)
+    history = []
+    for epoch in tqdm(range(cfg.epochs), desc="epochs", disable=not progress):
+        order = torch.randperm(len(ts), generator=g).to(device)
+        sums: dict[str, float] = {}
+        for k in range(0, len(ts), cfg.batch_size):
+            b = order[k:k + cfg.batch_size]
+            c = ts.cloud[b]
+            out = model(ts.points[c], ts.normals[c], ts.directions[b], ts.mask[b], ts.diameter[c])
+            loss, terms = dir2grasp_loss(out, ts.contact[b], ts.part[b], ts.pose[b], sdfs, c, hands, loss_cfg)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            for name, v in terms.items():
+                sums[name] = sums.get(name, 0.0) + v * len(b)
+        history.append({"epoch": epoch, **{n: v / len(ts) for n, v in sums.items()}})
+    model.eval()
+    model.meta = {"train": cfg.to_json(), "loss": loss_cfg.to_json(), "data": ts.meta, "history": history[-1:]}
+    return model, history

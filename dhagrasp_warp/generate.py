@@ -1,0 +1,172 @@
+"""Text to dual-hand grasps (DHAGrasp Sec. IV-B): Text2Dir -> Dir2Grasp -> test-time adaptation.
+
+    python -m dhagrasp_warp.generate --object demo-bottle-000 \\
+        --text "hold the bottle body with the right hand and twist the lid with the left" -n 8 --out DIR \\
+        --text2dir T2D_CKPT --dir2grasp D2G_CKPT [--device cuda] [--no-tta]
+
+``--object`` is a demo code or a mesh file / DexGraspNet meshdata folder (physical size: vertices
+times the mesh's scale, ``--scale`` overrides it). Text2Dir samples n affordance directions D, M
+for the text on the unit-normalised object; Dir2Grasp turns each into a dual-hand grasp on the
+physical object; TTA polishes them (``--no-tta`` skips it). DIR becomes a dataset folder
+(:mod:`dhagrasp_warp.dataset`: manifest.json, objects/<code>.obj, grasps/<code>.npz with the poses,
+directions, masks and E_T) plus ``scene.usda`` (all grasps in a grid) and ``render/grasp_<i>.png``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from .dir2grasp.losses import DualHands
+from .dir2grasp.model import Dir2Grasp, object_diameter
+from .dir2grasp.tta import TTAConfig, TTAEnergy, adapt
+
+
+@dataclass
+class Generation:
+    """n generated dual-hand grasps on one physical object (object frame, metres)."""
+
+    right_pose: np.ndarray  # (n, 31)
+    left_pose: np.ndarray  # (n, 31)
+    directions: np.ndarray  # (n, 2, 6, 3) the D they were generated from
+    mask: np.ndarray  # (n, 2, 6)
+    e_t_init: np.ndarray  # (n,) E_T before TTA (of the Dir2Grasp output, joints clamped)
+    e_t: np.ndarray  # (n,) E_T of the returned poses
+
+
+def load_target(name: str, scale: float | None = None):
+    """A demo code (demo-<category>-<variant>) or a mesh path, with ``scale`` overriding its size."""
+    from .demo import demo_object
+    from .objects import load_object
+
+    obj = demo_object(name) if name.startswith("demo-") and not Path(name).exists() else load_object(name)
+    if scale is not None:
+        if not scale > 0:
+            raise ValueError(f"--scale must be > 0, got {scale}")
+        obj = replace(obj, scale=float(scale))
+    return obj
+
+
+def normalisation(obj) -> tuple[np.ndarray, float]:
+    """Centre and size s of the physical object such that (x - centre) / s has radius 1/1.03 (the
+    normalisation Text2Dir expects; for a DexGraspNet-normalised mesh, centre 0 and s = scale)."""
+    v = obj.vertices * obj.scale
+    centre = 0.5 * (v.max(0) + v.min(0))
+    return centre, 1.03 * float(np.linalg.norm(v - centre, axis=1).max())
+
+
+def generate(obj, directions, mask, model: Dir2Grasp, tta: TTAConfig | None = TTAConfig(), device="cpu",
+             seed: int = 0, hand_points: int = 1024) -> Generation:
+    """One grasp per row of directions (n, 2, 6, 3) and mask (n, 2, 6) on ``obj`` at its physical size."""
+    from .energies import MeshSDF
+
+    directions = torch.as_tensor(directions, dtype=torch.float32, device=device)
+    mask = torch.as_tensor(mask, device=device) >= 0.5
+    n = len(directions)
+    if directions.shape != (n, 2, 6, 3) or mask.shape != (n, 2, 6) or n == 0:
+        raise ValueError(f"directions must be (n > 0, 2, 6, 3) and mask (n, 2, 6), got "
+                         f"{tuple(directions.shape)} and {tuple(mask.shape)}")
+    physical = obj.vertices * obj.scale
+    pts, nrm, _ = obj.sample_surface(model.cfg.n_points, seed=seed)
+    points = torch.as_tensor(pts * obj.scale, dtype=torch.float32, device=device)
+    normals = torch.as_tensor(nrm, dtype=torch.float32, device=device)
+    d = torch.full((n,), object_diameter(physical), dtype=torch.float32, device=device)
+    with torch.no_grad():
+        out = model(points.expand(n, -1, -1), normals.expand(n, -1, -1), directions, mask, d)
+    hands = DualHands.build(hand_points, device=device, seed=seed)
+    energy = TTAEnergy(hands, MeshSDF(physical, obj.faces, device=device, name=obj.code), points.mean(0),
+                       tta or TTAConfig(steps=0))
+    res = adapt(energy, out.poses(), directions, mask)
+    poses = res.poses.detach().cpu().numpy()
+    return Generation(right_pose=poses[:, 0], left_pose=poses[:, 1], directions=directions.cpu().numpy(),
+                      mask=mask.cpu().numpy(), e_t_init=res.e_t_init.cpu().numpy(), e_t=res.e_t.cpu().numpy())
+
+
+def sample_directions(obj, text: str, n: int, text2dir, seed: int = 0):
+    """Text2Dir's n (D, M) for ``text`` on ``obj`` (normalised points, log of its size)."""
+    centre, s = normalisation(obj)
+    pts, _, _ = obj.sample_surface(max(2048, text2dir.cfg.n_points), seed=seed)
+    unit = (pts * obj.scale - centre) / s
+    D, M = text2dir.sample(unit, float(np.log(s)), text, n=n, seed=seed)
+    return D, M
+
+
+def write_generation(out, obj, gen: Generation, meta: dict, renders: int = 4) -> dict:
+    """Write the dataset folder, ``scene.usda`` and up to ``renders`` PNGs; returns their paths."""
+    from .dataset import atomic_save_npz, write_manifest
+    from .hand import ShadowHand
+    from .objects import write_object
+    from .render import render_grasp
+    from .scenes import export_grasps
+
+    out = Path(out)
+    code = obj.code
+    n = len(gen.right_pose)
+    write_object(obj, out / "objects" / f"{code}.obj")
+    atomic_save_npz(out / "grasps" / f"{code}.npz", right_pose=gen.right_pose, left_pose=gen.left_pose,
+                    scale=np.full(n, obj.scale, np.float32),
+                    right_directions=gen.directions[:, 0], left_directions=gen.directions[:, 1],
+                    right_mask=gen.mask[:, 0], left_mask=gen.mask[:, 1], e_t_init=gen.e_t_init, e_t=gen.e_t)
+    write_manifest(out, {"kind": "dual-hand", "generator": "dhagrasp", **meta,
+                         "objects": [{"code": code, "mesh": f"objects/{code}.obj", "category": obj.category,
+                                      "kept": n}]})
+    paths = {"dataset": str(out), "scene": export_grasps(out / "scene.usda", obj, gen.right_pose, gen.left_pose)}
+    right, left = ShadowHand("right"), ShadowHand("left")
+    (out / "render").mkdir(exist_ok=True)
+    paths["renders"] = [
+        render_grasp(obj, [(right, torch.as_tensor(gen.right_pose[i])), (left, torch.as_tensor(gen.left_pose[i]))],
+                     out / "render" / f"grasp_{i:04d}.png", title=f"{code} grasp {i}")
+        for i in range(min(renders, n))]
+    return paths
+
+
+def parse_args(argv=None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(prog="python -m dhagrasp_warp.generate", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--object", required=True, help="demo code (demo-<category>-<variant>) or mesh path")
+    p.add_argument("--text", required=True, help="what each hand should hold, any wording")
+    p.add_argument("-n", type=int, default=8, help="grasps to generate")
+    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--text2dir", default="text2dir-ckpt", help="Text2Dir checkpoint (file or folder)")
+    p.add_argument("--dir2grasp", default="dir2grasp.pt", help="Dir2Grasp checkpoint")
+    p.add_argument("--scale", type=float, help="object size factor (default: the mesh's own scale)")
+    p.add_argument("--device", default="cpu")
+    p.add_argument("--no-tta", action="store_true", help="skip test-time adaptation")
+    p.add_argument("--tta-steps", type=int, default=TTAConfig.steps)
+    p.add_argument("--renders", type=int, default=4, help="PNGs to draw (the first grasps)")
+    p.add_argument("--seed", type=int, default=0)
+    return p.parse_args(argv)
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    try:
+        from .text2dir import Text2Dir, parse_text
+
+        if args.n < 1:
+            raise ValueError(f"-n must be >= 1, got {args.n}")
+        template = parse_text(args.text)
+        obj = load_target(args.object, args.scale)
+        text2dir = Text2Dir.load(args.text2dir, args.device)
+        dir2grasp = Dir2Grasp.load(args.dir2grasp, args.device)
+        D, M = sample_directions(obj, args.text, args.n, text2dir, args.seed)
+        tta = None if args.no_tta else TTAConfig(steps=args.tta_steps)
+        gen = generate(obj, D, M, dir2grasp, tta, args.device, args.seed)
+        meta = {"text": args.text, "template": template, "text2dir": args.text2dir, "dir2grasp": args.dir2grasp,
+                "tta": None if tta is None else tta.to_json(), "seed": args.seed, "device": args.device}
+        paths = write_generation(args.out, obj, gen, meta, args.renders)
+    except ValueError as e:  # ParseError, MeshError, DatasetError and bad checkpoints are ValueErrors
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    print(f"{args.n} grasps of {obj.code} for {template!r}: E_T {gen.e_t_init.mean():.4g} -> {gen.e_t.mean():.4g}")
+    print(f"wrote {paths['dataset']} (dataset), {paths['scene']}, {len(paths['renders'])} PNG(s)")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

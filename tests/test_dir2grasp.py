@@ -1,0 +1,227 @@
+"""Dir2Grasp: a tiny model overfits a few grasps; losses against independent references; TTA lowers E_T
+on every grasp, re-measured with trimesh in float64; checkpoints and bad inputs."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+import trimesh
+from scipy.spatial.transform import Rotation
+
+from dhagrasp_warp.dataset import atomic_save_npz, write_manifest
+from dhagrasp_warp.demo import SYMMETRY_AXIS, demo_object
+from dhagrasp_warp.dir2grasp import (Dir2Grasp, Dir2GraspConfig, Dir2GraspOutput, DualHands, LossConfig, TTAConfig,
+                                     TTAEnergy, TrainConfig, adapt, build_training_set, object_diameter, train)
+from dhagrasp_warp.dir2grasp.losses import geodesic, l_hand
+from dhagrasp_warp.energies import MeshSDF
+from dhagrasp_warp.hand import mirror_pose
+from dhagrasp_warp.mirror import surface_centroid
+from dhagrasp_warp.objects import write_object
+from dhagrasp_warp.seed import load_demo_seeds
+
+CODE = "demo-bottle-000"
+TINY = Dir2GraspConfig(n_points=256, width=32, centres=(64, 16), neighbours=16)
+
+
+@pytest.fixture(autouse=True)
+def one_thread():
+    """Two-core CI: one torch thread is ~10x faster for these small tensors than two contending ones."""
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+def make_dataset(folder: Path, codes=(CODE,), k: int = 3) -> Path:
+    """A small dual-hand dataset: shipped right-hand seeds and their mirror images as left hands."""
+    seeds = load_demo_seeds()
+    entries = []
+    for code in codes:
+        obj = demo_object(code)
+        right = torch.as_tensor(seeds[code]["right_pose"][:k], dtype=torch.float32)
+        scale = seeds[code]["scale"][:k].astype(np.float32)
+        centre = torch.as_tensor(surface_centroid(obj.vertices, obj.faces) * scale[0], dtype=torch.float32)
+        left = mirror_pose(right, torch.eye(3)[SYMMETRY_AXIS[obj.category]], centre)
+        write_object(obj, folder / "objects" / f"{code}.obj")
+        atomic_save_npz(folder / "grasps" / f"{code}.npz", right_pose=right.numpy(), left_pose=left.numpy(),
+                        scale=scale)
+        entries.append({"code": code, "mesh": f"objects/{code}.obj", "category": obj.category})
+    write_manifest(folder, {"kind": "dual-hand", "objects": entries})
+    return folder
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory):
+    return make_dataset(tmp_path_factory.mktemp("d2g"))
+
+
+@pytest.fixture(scope="module")
+def tset(dataset):
+    return build_training_set(dataset, n_points=TINY.n_points)
+
+
+@pytest.fixture(scope="module")
+def hands():
+    return DualHands.build(256)
+
+
+def test_training_set_labels(tset):
+    assert len(tset) == 3 and tset.pose.shape == (3, 2, 31)
+    assert tset.contact.shape == (3, 256, 2) and tset.part.shape == (3, 256, 2)
+    assert bool(tset.mask.any(-1).all()), "every seed hand touches the object"
+    norms = tset.directions.norm(dim=-1)
+    assert torch.allclose(norms[tset.mask], torch.ones(()), atol=1e-5) and bool((norms[~tset.mask] == 0).all())
+    v = tset.meshes[0][0]
+    brute = np.sqrt(((v[:, None] - v[None]) ** 2).sum(-1)).max()
+    assert tset.diameter[0].item() == pytest.approx(brute, rel=1e-6)
+    assert object_diameter(v) == pytest.approx(brute, rel=1e-12)
+
+
+def test_tiny_model_overfits_a_few_grasps(tset, hands):
+    torch.manual_seed(1)
+    init = Dir2Grasp(TINY)
+    c = tset.cloud
+    with torch.no_grad():
+        before = init(tset.points[c], tset.normals[c], tset.directions, tset.mask, tset.diameter[c])
+    model, history = train(tset, TINY, LossConfig(), TrainConfig(epochs=250, batch_size=4, lr=2e-3, hand_points=256))
+    first, last = history[0], history[-1]
+    assert last["total"] < 0.2 * first["total"]
+    with torch.no_grad():
+        out = model(tset.points[c], tset.normals[c], tset.directions, tset.mask, tset.diameter[c])
+    for o, bound in ((before, None), (out, 0.01)):
+        pred, true = hands.points(o.poses()), hands.points(tset.pose)
+        err = max(float((p - t).norm(dim=-1).mean()) for p, t in zip(pred, true))
+        if bound is None:
+            assert err > 0.05  # untrained hands are centimetres off ...
+        else:
+            assert err < bound  # ... trained ones within 1 cm on average, both hands
+    acc = (out.part_logits.argmax(-1) == tset.part).float().mean()
+    assert acc > 0.9
+    assert float((out.contact - tset.contact).abs().mean()) < 0.5 * float((before.contact - tset.contact).abs().mean())
+
+
+def test_translation_scaling_and_outputs(tset):
+    torch.manual_seed(0)
+    c = tset.cloud
+    args = (tset.points[c], tset.normals[c], tset.directions, tset.mask, tset.diameter[c])
+    for scaled in (True, False):
+        model = Dir2Grasp(Dir2GraspConfig(**{**TINY.to_json(), "scale_translation": scaled}))
+        with torch.no_grad():
+            out = model(*args)
+        want = out.translation * tset.diameter[c][:, None, None] if scaled else out.translation
+        assert torch.allclose(out.poses()[..., :3], want)
+        R = out.rotation
+        assert torch.allclose(R.transpose(-1, -2) @ R, torch.eye(3).expand_as(R), atol=1e-5)
+        assert torch.allclose(torch.linalg.det(R), torch.ones(()), atol=1e-5)
+        assert out.part_logits.shape == (3, 256, 2, 7) and bool(((out.contact > 0) & (out.contact < 1)).all())
+
+
+def test_geodesic_and_l_hand_against_references(tset, hands):
+    rng = np.random.default_rng(3)
+    Ra, Rb = Rotation.random(16, random_state=rng), Rotation.random(16, random_state=rng)
+    ref = (Ra.inv() * Rb).magnitude()
+    got = geodesic(torch.as_tensor(Ra.as_matrix()), torch.as_tensor(Rb.as_matrix())).numpy()
+    np.testing.assert_allclose(got, ref, atol=1e-5)
+    # a prediction equal to the target has zero L_hand; moving one palm by delta shows up as |delta| / d
+    pose = tset.pose
+    d = tset.diameter[tset.cloud]
+
+    def output(p):
+        return Dir2GraspOutput(part_logits=None, contact=None, translation=p[..., :3] / d[:, None, None],
+                               rot6d=p[..., 3:9], joints=p[..., 9:], diameter=d, scale_translation=True)
+
+    terms = l_hand(output(pose), pose, hands, LossConfig())
+    assert all(float(terms[k]) < 1e-5 for k in ("trans", "joints", "verts")) and float(terms["geo"]) < 2e-3
+    moved = pose.clone()
+    moved[:, 0, 0] += 0.01
+    terms = l_hand(output(moved), pose, hands, LossConfig())
+    np.testing.assert_allclose(float(terms["trans"]), float((0.5 * 0.01 / d).mean()), rtol=1e-4)
+    np.testing.assert_allclose(float(terms["verts"]), 0.5 * 0.01, rtol=1e-4)
+
+
+def _reference_e_t(obj_v, obj_f, poses, hit_dirs, valid, centre, hands):
+    """E_con and E_D re-measured in float64: trimesh closest points and trimesh ray casts."""
+    mesh = trimesh.Trimesh(obj_v, obj_f, process=False)
+    pr, pl = (p.double().numpy() for p in hands.points(poses))
+    tips = hands.right.fingertip_mask.numpy()
+    part = hands.right.point_part.numpy()
+    e_con, e_d = [], []
+    for b in range(len(pr)):
+        con, dd = 0.0, 0.0
+        for h, pts in enumerate((pr[b], pl[b])):
+            con += trimesh.proximity.closest_point(mesh, pts[tips])[1].mean()
+            ks = [k for k in range(6) if valid[b, h, k]]
+            dists = []
+            for k in ks:
+                loc, _, _ = mesh.ray.intersects_location([centre], [hit_dirs[b, h, k]])
+                first = loc[np.argmin(np.linalg.norm(loc - centre, axis=1))]
+                dists.append(np.linalg.norm(pts[part == k] - first, axis=1).min())
+            dd += np.mean(dists) if dists else 0.0
+        e_con.append(con)
+        e_d.append(dd)
+    return np.array(e_con), np.array(e_d)
+
+
+def test_tta_lowers_e_t_on_every_grasp(tset, hands):
+    rng = np.random.default_rng(5)
+    obj_v, obj_f = tset.meshes[0]
+    sdf = MeshSDF(obj_v, obj_f)
+    centre = tset.points[0].mean(0)
+    poses = tset.pose.repeat(2, 1, 1).clone()
+    poses[..., :3] += torch.as_tensor(rng.normal(0, 0.01, (6, 2, 3)), dtype=torch.float32)
+    poses[..., 9:] += torch.as_tensor(rng.normal(0, 0.1, (6, 2, 22)), dtype=torch.float32)
+    D, M = tset.directions.repeat(2, 1, 1, 1), tset.mask.repeat(2, 1, 1)
+    energy = TTAEnergy(hands, sdf, centre, TTAConfig(steps=15, lr=1e-3))
+    res = adapt(energy, poses, D, M)
+    assert bool((res.e_t < res.e_t_init).all()), (res.e_t, res.e_t_init)
+    lo, hi = hands.right.joint_lower, hands.right.joint_upper
+    assert bool(((res.poses[..., 9:] >= lo - 1e-6) & (res.poses[..., 9:] <= hi + 1e-6)).all())
+    _, valid = energy.targets(D, M)
+    e_con, e_d = _reference_e_t(obj_v, obj_f, res.poses, D.double().numpy(), valid.numpy(),
+                                centre.double().numpy(), hands)
+    np.testing.assert_allclose(res.terms["E_con"].numpy(), e_con, rtol=1e-3, atol=1e-6)
+    np.testing.assert_allclose(res.terms["E_D"].numpy(), e_d, rtol=1e-3, atol=1e-6)
+    again = adapt(energy, poses, D, M)
+    assert torch.equal(again.poses, res.poses)  # same inputs, same result on CPU
+
+
+def test_checkpoint_round_trip_and_bad_files(tset, tmp_path):
+    torch.manual_seed(0)
+    model = Dir2Grasp(TINY).eval()
+    path = tmp_path / "d2g.pt"
+    model.save(path, {"note": "tiny"})
+    loaded = Dir2Grasp.load(path)
+    c = tset.cloud
+    args = (tset.points[c], tset.normals[c], tset.directions, tset.mask, tset.diameter[c])
+    with torch.no_grad():
+        assert torch.equal(model(*args).poses(), loaded(*args).poses())
+    assert loaded.cfg == TINY and loaded.meta == {"note": "tiny"}
+    with pytest.raises(ValueError, match="not found"):
+        Dir2Grasp.load(tmp_path / "missing.pt")
+    (tmp_path / "junk.pt").write_bytes(b"not a checkpoint")
+    with pytest.raises(ValueError, match="junk.pt"):
+        Dir2Grasp.load(tmp_path / "junk.pt")
+
+
+def test_bad_inputs_name_the_problem(tset, tmp_path):
+    model = Dir2Grasp(TINY)
+    c = tset.cloud
+    good = dict(points=tset.points[c], normals=tset.normals[c], directions=tset.directions, mask=tset.mask,
+                diameter=tset.diameter[c])
+    for name, bad, msg in (("directions", tset.directions[:, :1], "directions: expected shape"),
+                           ("diameter", -tset.diameter[c], "diameter: must be > 0"),
+                           ("points", tset.points[c] * float("nan"), "points: contains NaN")):
+        with pytest.raises(ValueError, match=msg):
+            model(**{**good, name: bad})
+    with pytest.raises(ValueError, match="n_points >= centres"):
+        Dir2GraspConfig(n_points=32, centres=(64, 16))
+    single = tmp_path / "single"
+    write_manifest(single, {"objects": [{"code": CODE}]})
+    write_object(demo_object(CODE), single / "objects" / f"{CODE}.obj")
+    atomic_save_npz(single / "grasps" / f"{CODE}.npz", right_pose=tset.pose[:, 0].numpy(),
+                    scale=np.ones(3, np.float32))
+    with pytest.raises(ValueError, match="no left_pose"):
+        build_training_set(single, n_points=64)

@@ -1,0 +1,114 @@
+"""``python -m dhagrasp_warp.generate`` end to end on a demo object with tiny checkpoints made here:
+Text2Dir through its training API, Dir2Grasp through ``python -m dhagrasp_warp.dir2grasp train``."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from dhagrasp_warp.dataset import Dataset
+from dhagrasp_warp.demo import demo_object
+from dhagrasp_warp.dir2grasp import Dir2Grasp, TTAConfig
+from dhagrasp_warp.dir2grasp.__main__ import main as dir2grasp_main
+from dhagrasp_warp.generate import generate, main as generate_main, normalisation
+from dhagrasp_warp.scenes import validate_stage
+from test_dir2grasp import CODE, make_dataset
+
+TEXT = "hold the bottle body with the right hand and twist the lid with the left"
+
+
+@pytest.fixture(autouse=True)
+def one_thread():
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+@pytest.fixture(scope="module")
+def checkpoints(tmp_path_factory):
+    from dhagrasp_warp.text2dir import Text2DirConfig, Vocabulary
+    from dhagrasp_warp.text2dir.train import LabelledData, TrainConfig, train
+
+    root = tmp_path_factory.mktemp("gen")
+    data = make_dataset(root / "data")
+    d2g = root / "d2g.pt"
+    assert dir2grasp_main(["train", str(data), "--out", str(d2g), "--epochs", "2", "--batch-size", "3",
+                           "--points", "512", "--width", "16", "--hand-points", "128"]) == 0
+    obj = demo_object(CODE)
+    surface = torch.as_tensor(obj.sample_surface(256, seed=0)[0], dtype=torch.float32)[None]
+    rng = np.random.default_rng(0)
+    D = rng.normal(size=(4, 2, 6, 3))
+    D /= np.linalg.norm(D, axis=-1, keepdims=True)
+    M = (rng.random((4, 2, 6)) < 0.7).astype(np.float32)
+    labelled = LabelledData(surface, torch.zeros(4, dtype=torch.long), torch.full((4,), float(np.log(obj.scale))),
+                            ["right bottle body, left bottle lid"] * 4,
+                            torch.as_tensor(D * M[..., None], dtype=torch.float32), torch.as_tensor(M),
+                            Vocabulary.demo(), [CODE])
+    t2d = root / "t2d"
+    train(labelled, t2d, Text2DirConfig(width=32, layers=1, point_groups=8, point_k=16, n_points=64, steps=8),
+          TrainConfig(epochs=2, batch_size=4, n_surface=256), progress=False)
+    return t2d, d2g
+
+
+def test_generate_end_to_end(checkpoints, tmp_path, capsys):
+    t2d, d2g = checkpoints
+    out = tmp_path / "out"
+    argv = ["--object", CODE, "--text", TEXT, "-n", "3", "--out", str(out), "--text2dir", str(t2d),
+            "--dir2grasp", str(d2g), "--tta-steps", "5", "--renders", "1"]
+    assert generate_main(argv) == 0
+    assert "right bottle body, left bottle lid" in capsys.readouterr().out
+    ds = Dataset(out)
+    assert ds.codes == [CODE] and ds.manifest["text"] == TEXT
+    g = ds.grasps(CODE)
+    assert g["right_pose"].shape == (3, 31) and g["left_pose"].shape == (3, 31)
+    np.testing.assert_allclose(g["scale"], demo_object(CODE).scale, rtol=1e-6)
+    assert g["right_directions"].shape == (3, 6, 3) and bool((g["e_t"] <= g["e_t_init"]).all())
+    assert np.isfinite(g["e_t"]).all()
+    assert ds.load_object(CODE).faces.shape == demo_object(CODE).faces.shape
+    assert validate_stage(str(out / "scene.usda")) == []
+    png = out / "render" / "grasp_0000.png"
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and not (out / "render" / "grasp_0001.png").exists()
+    # same seed, same grasps
+    again = tmp_path / "again"
+    assert generate_main([*argv[:7], str(again), *argv[8:], "--renders", "0"]) == 0
+    np.testing.assert_array_equal(Dataset(again).grasps(CODE)["left_pose"], g["left_pose"])
+
+
+def test_generate_from_given_directions_with_and_without_tta(checkpoints):
+    _, d2g = checkpoints
+    model = Dir2Grasp.load(d2g)
+    obj = demo_object(CODE)
+    D = torch.zeros(2, 2, 6, 3)
+    D[:, 0, :, 0], D[:, 1, :, 0] = 1.0, -1.0  # right hand on +x, left on -x
+    M = torch.ones(2, 2, 6)
+    raw = generate(obj, D, M, model, None)
+    tuned = generate(obj, D, M, model, TTAConfig(steps=10))
+    np.testing.assert_array_equal(raw.e_t, raw.e_t_init)
+    np.testing.assert_allclose(tuned.e_t_init, raw.e_t_init, rtol=1e-5)
+    assert bool((tuned.e_t < tuned.e_t_init).all())
+    centre, s = normalisation(obj)
+    assert s == pytest.approx(obj.scale, rel=1e-6) and np.abs(centre).max() < 1e-9
+
+
+def test_generate_bad_inputs(checkpoints, tmp_path, capsys):
+    t2d, d2g = checkpoints
+    base = ["-n", "2", "--out", str(tmp_path / "x"), "--text2dir", str(t2d), "--dir2grasp", str(d2g)]
+    assert generate_main(["--object", CODE, "--text", "juggle it", *base]) == 2
+    assert "error:" in capsys.readouterr().err
+    assert generate_main(["--object", str(tmp_path / "nope.obj"), "--text", TEXT, *base]) == 2
+    assert "nope.obj" in capsys.readouterr().err
+    assert generate_main(["--object", CODE, "--text", TEXT, *base[:-1], str(tmp_path / "none.pt")]) == 2
+    assert "none.pt" in capsys.readouterr().err
+    assert not (tmp_path / "x").exists()
+
+
+def test_predict_regenerates_a_dataset(checkpoints, tmp_path):
+    _, d2g = checkpoints
+    data = make_dataset(tmp_path / "data", k=2)
+    out = tmp_path / "pred"
+    assert dir2grasp_main(["predict", str(data), "--dir2grasp", str(d2g), "--out", str(out), "--tta-steps", "3"]) == 0
+    g = Dataset(out).grasps(CODE)
+    assert g["left_pose"].shape == (2, 31) and bool((g["e_t"] <= g["e_t_init"]).all())
+    np.testing.assert_allclose(g["scale"], Dataset(data).grasps(CODE)["scale"], rtol=1e-6)
