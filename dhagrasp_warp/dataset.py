@@ -126,18 +126,26 @@ class Dataset:
         return self.objects[code]
 
 
-def load_grasps(path: str | Path) -> dict[str, np.ndarray]:
-    """Read one object's grasp file (no pickles) and validate its poses and scales."""
+def read_npz(path: str | Path, keys: tuple[str, ...] = ()) -> dict[str, np.ndarray]:
+    """All arrays of an .npz file (no pickles); a missing file, a bad file or a missing key is named."""
     path = Path(path)
     if not path.is_file():
-        raise DatasetError(f"{path}: grasp file is missing")
+        raise DatasetError(f"{path}: file is missing")
     try:
         with np.load(path, allow_pickle=False) as z:
             arrays = {k: z[k] for k in z.files}
     except (ValueError, OSError) as e:
-        raise DatasetError(f"{path}: unreadable grasp file ({e})") from e
-    if "right_pose" not in arrays:
-        raise DatasetError(f"{path}: missing key 'right_pose'")
+        raise DatasetError(f"{path}: unreadable ({e})") from e
+    missing = [k for k in keys if k not in arrays]
+    if missing:
+        raise DatasetError(f"{path}: missing key(s) {missing}")
+    return arrays
+
+
+def load_grasps(path: str | Path) -> dict[str, np.ndarray]:
+    """Read one object's grasp file (no pickles) and validate its poses and scales."""
+    path = Path(path)
+    arrays = read_npz(path, ("right_pose",))
     n = len(check_poses(arrays["right_pose"], f"{path} right_pose"))
     if "left_pose" in arrays and len(check_poses(arrays["left_pose"], f"{path} left_pose")) != n:
         raise DatasetError(f"{path}: left_pose and right_pose have different lengths")

@@ -112,9 +112,11 @@ def anneal(energy: SeedEnergy, pose, contacts, config: SeedConfig, g: torch.Gene
 def adam_search(energy: SeedEnergy, pose, contacts, config: SeedConfig, g: torch.Generator, progress=None):
     """Adam on the pose (learning rate ``lr`` -> ``lr_end``, cosine; joints projected onto their
     limits) with the contacts chosen by annealed Metropolis switching: every step draws
-    ``switch_proposals`` contact sets (each contact switched with ``switch_probability``), scores
-    them on E_fc + w_dis E_dis in one query (no gradient), and runs them through the Metropolis
-    rule at temperature T_k one after the other. Returns the final poses and contacts."""
+    ``switch_proposals`` contact sets (each contact switched with ``switch_probability`` to a
+    candidate drawn with weight exp(-distance to the object / ``switch_scale``), uniformly if that
+    is 0), scores them on E_fc + w_dis E_dis from one query of all candidates (no gradient), and
+    runs them through the Metropolis rule at temperature T_k one after the other. Returns the
+    final poses and contacts."""
     hand = energy.hand
     B, n = contacts.shape
     pose = pose.detach().clone().requires_grad_(True)
@@ -387,6 +389,9 @@ def main(argv=None) -> int:
     p.add_argument("--pack", default=None, help="also pack all grasps into this npz (+ .json settings)")
     p.add_argument("--device", default="cpu")
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads")
+    p.add_argument("--ray", nargs="?", const="local", metavar="ADDRESS",
+                   help="one Ray task per object (a GPU each with --device cuda, else a CPU core), on this machine "
+                        "or the cluster at ADDRESS; see docs/scale-out.md")
     for f in SeedConfig.__dataclass_fields__.values():
         if isinstance(f.default, (int, float, str)):
             p.add_argument("--" + f.name.replace("_", "-"), type=type(f.default), default=f.default,
@@ -412,8 +417,18 @@ def main(argv=None) -> int:
             objects += [demo[c] for c in codes]
         if not objects:
             raise ValueError("no objects: give mesh paths or --demo")
-        entries = run_seeds(objects, args.out, config, args.device,
-                            inputs={"meshes": args.meshes, "demo": args.demo, "scale": args.scale})
+        inputs = {"meshes": args.meshes, "demo": args.demo, "scale": args.scale}
+        if args.ray:
+            from .distributed import TaskFailures, init_ray, seed_ray
+
+            init_ray(args.ray)
+            try:
+                entries = seed_ray(objects, args.out, config, args.device, inputs)
+            except TaskFailures as e:
+                print(f"error: {e}", file=sys.stderr)
+                return 1
+        else:
+            entries = run_seeds(objects, args.out, config, args.device, inputs)
         if args.format == "dexgraspnet":
             from .interop import export_dataset
 

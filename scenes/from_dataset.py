@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from dhagrasp_warp.dataset import Dataset, DatasetError, check_poses
+from dhagrasp_warp.dataset import Dataset, DatasetError, check_poses, read_npz
 
 from .export import export_grasps, write_trajectory, write_validation
 
@@ -56,24 +56,10 @@ def select(spec, n: int, what: str) -> np.ndarray:
     return idx
 
 
-def _load_npz(path: Path, keys: tuple[str, ...]) -> dict:
-    if not path.is_file():
-        raise DatasetError(f"{path}: file is missing")
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            arrays = {k: z[k] for k in z.files}
-    except (ValueError, OSError) as e:
-        raise DatasetError(f"{path}: unreadable ({e})") from e
-    missing = [k for k in keys if k not in arrays]
-    if missing:
-        raise DatasetError(f"{path}: missing keys {missing}")
-    return arrays
-
-
 def load_trajectory(path) -> dict:
     """A SymOpt trajectory file, shapes checked (see the module docstring)."""
     path = Path(path)
-    t = _load_npz(path, ("right_pose", "left_pose", "pair_index"))
+    t = read_npz(path, ("right_pose", "left_pose", "pair_index"))
     for side in ("right_pose", "left_pose"):
         if t[side].ndim != 3:
             raise DatasetError(f"{path}: {side} must be (T, K, 31), got {t[side].shape}")
@@ -122,7 +108,7 @@ def export_dataset(folder, out, code: str, grasps=0, trajectory: bool = False, m
     if motion is not None:
         if len(idx) != 1:
             raise ValueError(f"a motion file replays one grasp; {len(idx)} were chosen")
-        m = _load_npz(Path(motion), ("object_positions", "object_quats"))
+        m = read_npz(Path(motion), ("object_positions", "object_quats"))
         g = int(idx[0])
         return write_validation(out, obj, data["right_pose"][g], None if left is None else left[g],
                                 m["object_positions"], m["object_quats"], data["scale"][g],

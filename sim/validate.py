@@ -205,6 +205,10 @@ def main(argv=None) -> int:
     p.add_argument("--squeeze", type=float, default=0.0, help="DexGraspNet's squeeze depth in m, e.g. 0.001")
     p.add_argument("--solver", choices=("mujoco", "xpbd", "featherstone"), default="mujoco",
                    help="Newton solver (docs/validation.md: mujoco agrees with MuJoCo C)")
+    p.add_argument("--ray", nargs="?", const="local", metavar="ADDRESS",
+                   help="one Ray task per --chunk grasps (a GPU each where the cluster has GPUs), on this machine or "
+                        "the cluster at ADDRESS; finished chunks are kept in OUT/parts-*/ and a rerun does the rest")
+    p.add_argument("--chunk", type=int, default=64, help="grasps per Ray task (default: %(default)s)")
     args = p.parse_args(argv)
 
     from tqdm import tqdm
@@ -215,12 +219,22 @@ def main(argv=None) -> int:
         settings = SimSettings(duration=args.duration, substeps=args.substeps, density=args.density,
                                iterations=args.iterations, solver=args.solver, squeeze=args.squeeze,
                                cuda_graph=not args.no_graph)
-        with tqdm(unit="grasp", desc="validating") as bar:
-            result = validate_dataset(args.dataset, args.friction, settings, args.device, args.max_worlds,
-                                      args.limit, args.backend, bar.update)
+        out = args.out or f"{args.dataset.rstrip('/')}/validation"
+        if args.ray:
+            from ..distributed import TaskFailures, init_ray, validate_ray
+
+            init_ray(args.ray)
+            try:
+                result = validate_ray(args.dataset, out, args.friction, settings, args.device, args.max_worlds,
+                                      args.limit, args.backend, args.chunk)
+            except TaskFailures as e:
+                p.exit(1, f"error: {e}\n")
+        else:
+            with tqdm(unit="grasp", desc="validating") as bar:
+                result = validate_dataset(args.dataset, args.friction, settings, args.device, args.max_worlds,
+                                          args.limit, args.backend, bar.update)
     except ValueError as e:  # DatasetError, MeshError and bad arguments: a message, not a traceback
         p.exit(2, f"error: {e}\n")
-    out = args.out or f"{args.dataset.rstrip('/')}/validation"
     table = write_report(result, out)
     print(table)
     print(f"wrote {out}/")

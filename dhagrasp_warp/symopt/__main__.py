@@ -29,9 +29,13 @@ def parse_args(argv=None) -> argparse.Namespace:
     io.add_argument("--out", default="out/symopt", help="dataset folder to write (default: %(default)s)")
     io.add_argument("--objects", nargs="+", metavar="CODE", help="only these object codes")
     io.add_argument("--max-objects", type=int, help="at most this many objects (after --objects)")
+    io.add_argument("--max-sources", type=int, help="use only the first N source grasps of each object (quick looks)")
     io.add_argument("--skip-bad", action="store_true",
                     help="skip objects whose input is bad (listed in the manifest with the reason) instead of stopping")
     io.add_argument("--no-progress", action="store_true", help="no progress bars")
+    io.add_argument("--ray", nargs="?", const="local", metavar="ADDRESS",
+                    help="one Ray task per object (a GPU each with --device cuda, else a CPU core): on this machine, "
+                         "or on the cluster at ADDRESS (e.g. auto, ray://head:10001); see docs/scale-out.md")
     run = p.add_argument_group("optimisation")
     run.add_argument("--device", default="cpu", help="cpu or cuda[:N] (default: %(default)s)")
     run.add_argument("--batch-size", type=int, default=D.batch_size, help="pairs per batch (default: %(default)s)")
@@ -63,7 +67,7 @@ def main(argv=None) -> int:
     cfg = SymOptConfig(lambda_phh=args.lambda_phh, lambda_pho=args.lambda_pho, lr=args.lr, max_steps=args.max_steps,
                        depth_threshold=args.depth_threshold, discard_depth=args.discard_depth,
                        source_pen=args.source_pen, n_object_points=args.object_points, hand_points=args.hand_points,
-                       batch_size=args.batch_size, seed=args.seed)
+                       batch_size=args.batch_size, seed=args.seed, max_sources=args.max_sources)
     try:
         if args.grasps is None:
             sources, inputs = demo_sources(args.objects), {"source": "built-in demo set"}
@@ -77,8 +81,19 @@ def main(argv=None) -> int:
             sources = dexgraspnet_sources(args.grasps, args.meshes, args.trust_pickle, ShadowHand("right"), args.objects)
             inputs = {"grasps": args.grasps, "meshes": args.meshes, "format": "dexgraspnet"}
         sources = sources[: args.max_objects] if args.max_objects else sources
-        report = run_symopt(sources, args.out, cfg, device=args.device, skip_bad=args.skip_bad, inputs=inputs,
-                            progress=not args.no_progress)
+        if args.ray:
+            from ..distributed import TaskFailures, init_ray, symopt_ray
+
+            init_ray(args.ray)
+            try:
+                report = symopt_ray(sources, args.out, cfg, device=args.device, skip_bad=args.skip_bad,
+                                    inputs=inputs, progress=not args.no_progress)
+            except TaskFailures as e:
+                print(f"error: {e}", file=sys.stderr)
+                return 1
+        else:
+            report = run_symopt(sources, args.out, cfg, device=args.device, skip_bad=args.skip_bad, inputs=inputs,
+                                progress=not args.no_progress)
     except (DatasetError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

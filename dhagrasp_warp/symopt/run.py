@@ -69,28 +69,45 @@ def run_symopt(sources: Iterable[Source], out: str | Path, cfg: SymOptConfig, de
         if _entry_path(out, src.code).is_file():
             continue
         try:
-            obj, right_pose, scale = src.load()
-            right_pose = check_poses(right_pose, f"object {src.code} ({src.origin})")
-            scale = np.asarray(scale, dtype=np.float64)
-            if len(right_pose) == 0:
-                raise DatasetError(f"object {src.code} ({src.origin}): no grasps")
-        except (DatasetError, ValueError, OSError) as e:
+            obj, arrays, entry = _process_object(src, hands, cfg, device, progress)
+        except BAD_INPUT as e:
             if not skip_bad:
                 raise
             report.skipped.append({"code": src.code, "reason": str(e)})
             continue
-        t0 = time.perf_counter()
-        n_pairs = len(right_pose) ** 2
-        with tqdm(total=n_pairs, desc=src.code, unit="pair", leave=False, disable=not progress) as bar:
-            arrays, counts, plane = symopt_object(obj, right_pose, scale, hands, cfg, device, progress=bar.update)
-        entry = {"code": src.code, "mesh": f"objects/{src.code}.obj", "source": src.origin,
-                 "category": getattr(obj, "category", None), **counts, "mirror_plane": plane.to_json(),
-                 "seconds": time.perf_counter() - t0}
         _write_object(out, obj, src.code, arrays, entry)
-        overall.set_postfix(kept=counts["kept"])
+        overall.set_postfix(kept=entry["kept"])
+    return finish_run(out, report, cfg, device, inputs, time.perf_counter() - start)
+
+
+BAD_INPUT = (DatasetError, ValueError, OSError)
+
+
+def _process_object(src: Source, hands: Hands, cfg: SymOptConfig, device: str, progress: bool = False):
+    """Load one source and run SymOpt on it -> (object, arrays, manifest entry); bad input raises BAD_INPUT.
+
+    The one per-object step of both the local loop and the Ray tasks (:mod:`dhagrasp_warp.distributed`)."""
+    obj, right_pose, scale = src.load()
+    right_pose = check_poses(right_pose, f"object {src.code} ({src.origin})")
+    scale = np.asarray(scale, dtype=np.float64)
+    if len(right_pose) == 0:
+        raise DatasetError(f"object {src.code} ({src.origin}): no grasps")
+    t0 = time.perf_counter()
+    n_pairs = len(right_pose) ** 2
+    with tqdm(total=n_pairs, desc=src.code, unit="pair", leave=False, disable=not progress) as bar:
+        arrays, counts, plane = symopt_object(obj, right_pose, scale, hands, cfg, device, progress=bar.update)
+    entry = {"code": src.code, "mesh": f"objects/{src.code}.obj", "source": src.origin,
+             "category": getattr(obj, "category", None), **counts, "mirror_plane": plane.to_json(),
+             "seconds": time.perf_counter() - t0}
+    return obj, arrays, entry
+
+
+def finish_run(out: Path, report: RunReport, cfg: SymOptConfig, device: str, inputs: dict | None,
+               wall_time: float) -> RunReport:
+    """Rebuild the manifest from the per-object entries on disk, fill ``report``'s totals, return it."""
     report.objects = [json.loads(p.read_text()) for p in sorted((out / "grasps").glob("*.json"))] \
         if (out / "grasps").is_dir() else []
-    report.wall_time = time.perf_counter() - start
+    report.wall_time = wall_time
     keys = ("sources", "sources_dropped", "proposals", "discarded", "optimised", "kept")
     report.totals = {k: int(sum(o[k] for o in report.objects)) for k in keys}
     seconds = sum(o["seconds"] for o in report.objects)
