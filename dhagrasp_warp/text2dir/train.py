@@ -1,0 +1,187 @@
+"""Training Text2Dir on a labelled dataset (``python -m dhagrasp_warp.labels`` output, DualHands-Sem).
+
+Per object: ``n_surface`` surface samples of the normalised mesh (seeded); per grasp: the label
+text (the template), log(scale), D = [right_directions, left_directions] and M from the masks.
+Each step draws a batch of grasps and ``cfg.n_points`` of its object's samples at random.
+The run writes ``OUT/text2dir.pt`` (weights, config, vocabulary), ``OUT/config.json``,
+``OUT/loss.csv`` and ``OUT/loss.png``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from ..dataset import Dataset, DatasetError, atomic_save_npz, atomic_write_text, write_manifest
+from .model import Text2Dir, Text2DirConfig
+from .parser import Vocabulary
+
+GRASP_KEYS = ("label", "scale", "right_directions", "right_mask", "left_directions", "left_mask")
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Optimisation settings of one run."""
+
+    epochs: int = 200
+    batch_size: int = 64
+    lr: float = 3e-4
+    weight_decay: float = 1e-4
+    n_surface: int = 2048  # surface samples kept per object
+    seed: int = 0
+
+    def __post_init__(self):
+        if self.epochs < 1 or self.batch_size < 1 or self.lr <= 0 or self.n_surface < 1:
+            raise ValueError(f"TrainConfig: epochs, batch_size, n_surface must be >= 1 and lr > 0, got {self}")
+
+
+@dataclass
+class LabelledData:
+    """Training arrays of a labelled dataset, all on one device."""
+
+    surface: torch.Tensor  # (O, S, 3) normalised object samples
+    obj: torch.Tensor  # (G,) object index of each grasp
+    log_scale: torch.Tensor  # (G,)
+    texts: list[str]  # (G,) formatted labels
+    D: torch.Tensor  # (G, 2, 6, 3)
+    M: torch.Tensor  # (G, 2, 6) float 0/1
+    vocabulary: Vocabulary
+    codes: list[str]
+
+    def __len__(self) -> int:
+        return len(self.texts)
+
+
+def load_labelled(folder: str | Path, n_surface: int = 2048, seed: int = 0, codes: list[str] | None = None,
+                  device="cpu") -> LabelledData:
+    """Read the labelled grasps of ``folder`` (only ``codes`` if given); raises DatasetError on missing keys."""
+    ds = Dataset(folder)
+    codes = list(codes or ds.codes)
+    surface, obj, log_scale, texts, D, M, parts = [], [], [], [], [], [], {}
+    for i, code in enumerate(codes):
+        g = ds.grasps(code)
+        missing = [k for k in GRASP_KEYS if k not in g]
+        if missing:
+            raise DatasetError(f"{ds.folder / 'grasps' / (code + '.npz')}: missing {', '.join(missing)} "
+                               f"(not a labelled dataset: run python -m dhagrasp_warp.labels)")
+        keep = np.flatnonzero(g["label"] != "")
+        o = ds.load_object(code)
+        entry = ds.objects[code]
+        category = entry.get("category") or o.category
+        if not category or not o.part_names:
+            raise DatasetError(f"{ds.folder}: object {code!r} has no category or part names")
+        parts.setdefault(category, tuple(o.part_names))
+        surface.append(o.sample_surface(n_surface, seed=seed)[0])
+        obj.append(np.full(len(keep), i))
+        log_scale.append(np.log(g["scale"][keep]))
+        texts += [str(t) for t in g["label"][keep]]
+        D.append(np.stack((g["right_directions"][keep], g["left_directions"][keep]), axis=1))
+        M.append(np.stack((g["right_mask"][keep], g["left_mask"][keep]), axis=1))
+    if not texts:
+        raise DatasetError(f"{ds.folder}: no labelled grasps")
+    t = lambda a, dt=torch.float32: torch.as_tensor(np.concatenate(a) if isinstance(a, list) else a, dtype=dt, device=device)
+    return LabelledData(t(np.stack(surface)), t(obj, torch.long), t(log_scale), texts, t(D), t(M),
+                        Vocabulary(parts), codes)
+
+
+def train(data: LabelledData, out: str | Path, model_cfg: Text2DirConfig = Text2DirConfig(),
+          cfg: TrainConfig = TrainConfig(), progress: bool = True) -> tuple[Text2Dir, list[dict]]:
+    """Train a Text2Dir model on ``data``; writes the checkpoint, config, loss log and plot to ``out``."""
+    from tqdm import tqdm
+
+    dev = data.D.device
+    torch.manual_seed(cfg.seed)
+    model = Text2Dir(model_cfg, data.vocabulary).to(dev)
+    opt = torch.optim.AdamW([p for p in model.parameters() if p.requires_grad], lr=cfg.lr,
+                            weight_decay=cfg.weight_decay)
+    g = torch.Generator(device=dev).manual_seed(cfg.seed)
+    steps_per_epoch = math.ceil(len(data) / cfg.batch_size)
+    sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, cfg.epochs * steps_per_epoch)
+    history = []
+    bar = tqdm(range(cfg.epochs), desc="text2dir", unit="epoch", disable=not progress)
+    for epoch in bar:
+        order = torch.randperm(len(data), device=dev, generator=g)
+        sums = {"loss": 0.0, "dir": 0.0, "mask": 0.0}
+        for b in range(steps_per_epoch):
+            idx = order[b * cfg.batch_size:(b + 1) * cfg.batch_size]
+            pick = torch.randint(0, data.surface.shape[1], (len(idx), model_cfg.n_points), device=dev, generator=g)
+            points = data.surface[data.obj[idx][:, None], pick]
+            losses = model.loss(points, data.log_scale[idx], [data.texts[i] for i in idx.tolist()],
+                                data.D[idx], data.M[idx], generator=g)
+            opt.zero_grad(set_to_none=True)
+            losses["loss"].backward()
+            opt.step()
+            sched.step()
+            for k in sums:
+                sums[k] += losses[k].item() * len(idx) / len(data)
+        history.append({"epoch": epoch, **sums})
+        bar.set_postfix(loss=f"{sums['loss']:.4f}")
+    write_run(model, out, model_cfg, cfg, data, history)
+    return model, history
+
+
+def write_run(model: Text2Dir, out, model_cfg: Text2DirConfig, cfg: TrainConfig, data: LabelledData,
+              history: list[dict]) -> None:
+    out = Path(out)
+    info = {"train": asdict(cfg), "codes": data.codes, "grasps": len(data), "final_loss": history[-1]["loss"]}
+    model.save(out / "text2dir.pt", extra=info)
+    atomic_write_text(out / "config.json", json.dumps({"model": asdict(model_cfg), **info}, indent=2))
+    atomic_write_text(out / "loss.csv", "epoch,loss,dir,mask\n" + "".join(
+        f"{h['epoch']},{h['loss']:.6g},{h['dir']:.6g},{h['mask']:.6g}\n" for h in history))
+    plot_loss(history, out / "loss.png")
+
+
+def plot_loss(history: list[dict], path: str | Path) -> None:
+    """Log-scale plot of L1 and its two branches per epoch."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    epochs = [h["epoch"] for h in history]
+    for key, label in (("loss", "L1"), ("dir", "direction branch"), ("mask", "mask branch")):
+        ax.plot(epochs, [h[key] for h in history], label=label)
+    ax.set_yscale("log")
+    ax.set_xlabel("epoch")
+    ax.set_ylabel("loss (mean squared noise error)")
+    ax.set_title("Text2Dir training")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def predict_dataset(model: Text2Dir, src: str | Path, dst: str | Path, codes: list[str] | None = None,
+                    guidance: float | None = None, seed: int = 0) -> dict:
+    """Copy the labelled dataset ``src`` to ``dst`` with ``right/left_directions`` and ``_mask``
+    replaced by Text2Dir samples for each grasp's label (one draw per grasp, at the median log scale
+    of the grasps sharing that label), so ``python -m dhagrasp_warp.evaluate DST`` reports dir_s / dir_d."""
+    from ..objects import write_object
+
+    ds, dst = Dataset(src), Path(dst)
+    entries = []
+    for code in codes or ds.codes:
+        g, obj = ds.grasps(code), ds.load_object(code)
+        missing = [k for k in GRASP_KEYS if k not in g]
+        if missing:
+            raise DatasetError(f"{ds.folder / 'grasps' / (code + '.npz')}: missing {', '.join(missing)}")
+        points = obj.sample_surface(4 * model.cfg.n_points, seed=seed)[0]
+        arrays = dict(g)
+        for label in sorted(set(g["label"].tolist()) - {""}):
+            rows = np.flatnonzero(g["label"] == label)
+            D, M = model.sample(points, float(np.median(np.log(g["scale"][rows]))), label, len(rows), guidance, seed)
+            for h, side in enumerate(("right", "left")):
+                arrays[f"{side}_directions"][rows] = D[:, h].cpu().numpy()
+                arrays[f"{side}_mask"][rows] = M[:, h].cpu().numpy() >= 0.5
+        write_object(obj, dst / "objects" / f"{code}.obj")
+        atomic_save_npz(dst / "grasps" / f"{code}.npz", **arrays)
+        entries.append({**ds.objects[code], "mesh": f"objects/{code}.obj"})
+    manifest = {"kind": "text2dir-predictions", "inputs": {"dataset": str(src)}, "objects": entries}
+    write_manifest(dst, manifest)
+    return manifest
