@@ -17,8 +17,8 @@ a few palm points.
 E_pen in the search is a surrogate on spheres along the primitives (``collision_spheres``): the sum
 over spheres of max(0, radius - sdf(centre)), B x K Warp closest-point queries per step. DexGraspNet's
 own measure (object surface points inside the primitives, ``collision.e_pen``) tests B x M x G
-point-primitive pairs, 20x slower on the CPU here; ``measure`` evaluates it exactly for the keep
-filter and the stored E_pen.
+point-primitive pairs, six times the cost of a whole search step on the CPU here (docs/seed.md);
+``measure`` evaluates it exactly for the keep filter and the stored E_pen.
 """
 
 from __future__ import annotations

@@ -3,6 +3,7 @@ kinematics of the collision primitives, numpy point-primitive distances, trimesh
 the energy terms against explicit formulas, bad input, the CLI and the shipped demo seeds."""
 
 import json
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -182,6 +183,8 @@ def test_bad_input_is_reported(hand, bulb, tmp_path, capsys):
         synthesize(bulb, SeedConfig(batch=0), hand)
     with pytest.raises(ValueError, match="left"):
         synthesize(bulb, SMALL, ShadowHand("left"))
+    with pytest.warns(UserWarning, match="units"):  # a mesh in millimetres, say
+        synthesize(replace(bulb, scale=bulb.scale * 1000), SeedConfig(batch=1, steps=0), hand)
     missing = tmp_path / "nope.obj"
     assert main([str(missing), "--out", str(tmp_path / "out")]) == 2
     assert str(missing) in capsys.readouterr().err
