@@ -70,6 +70,23 @@ def _json_default(x):
     raise TypeError(f"not JSON serialisable: {type(x).__name__}")
 
 
+RUN_PACKAGES = ("dhagrasp-warp", "warp-lang", "torch", "numpy", "trimesh")
+
+
+def versions(packages: tuple[str, ...] = RUN_PACKAGES) -> dict[str, str]:
+    """Installed versions of ``packages`` (distribution names) and Python, for a run's manifest."""
+    import platform
+    from importlib.metadata import PackageNotFoundError, version
+
+    out = {"python": platform.python_version()}
+    for name in packages:
+        try:
+            out[name] = version(name)
+        except PackageNotFoundError:
+            out[name] = "missing"
+    return out
+
+
 def check_poses(poses: np.ndarray, what: str) -> np.ndarray:
     """Validate a (N, 31) pose array; ``what`` names its origin in the error."""
     poses = np.asarray(poses)

@@ -188,7 +188,7 @@ def format_tables(rows: list[dict], title: str) -> str:
                      f"{f(r['pen_rl_vol'], '.3f'):>11} | {f(r['sigma_r'], '.3f'):>8}{f(r['sigma_l'], '.3f'):>8}"
                      f"{f(sta, '.3f'):>10}")
     head = f"{'split':<10} | {'dir_s':>7}{'dir_d':>7}{'grasp_s':>9}{'grasp_d':>9}"
-    lines += ["", f"Table IV - semantic correctness", head, "-" * len(head)]
+    lines += ["", "Table IV - semantic correctness", head, "-" * len(head)]
     for r in rows:
         pct = [f(100 * r[k], '.1f') + ("%" if np.isfinite(r[k]) else "") for k in ("dir_s", "dir_d", "grasp_s", "grasp_d")]
         lines.append(f"{r['split']:<10} | {pct[0]:>7}{pct[1]:>7}{pct[2]:>9}{pct[3]:>9}")

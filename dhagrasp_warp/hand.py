@@ -30,7 +30,7 @@ import importlib.util
 import math
 import os
 from enum import IntEnum
-from typing import Iterable, Mapping, Sequence
+from typing import Mapping
 
 import numpy as np
 import torch
@@ -49,7 +49,6 @@ __all__ = [
     "WRIST_TRANSLATION_NAMES",
     "WRIST_ROTATION_NAMES",
     "HandPart",
-    "LINK_PARTS",
     "FINGERTIP_LINKS",
     "MIRROR_M",
     "POSE_DIM",

@@ -276,7 +276,7 @@ def run_seeds(objects, out, config: SeedConfig = SeedConfig(), device="cpu", inp
 
     from .dataset import atomic_save_npz, atomic_write_text, write_manifest
     from .objects import write_object
-    from .symopt.run import versions
+    from .dataset import versions
 
     check_config(config)
     out = Path(out)

@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 import json
-import platform
 from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
+
+from dhagrasp_warp.dataset import versions
 
 from .scene import DIRECTION_NAMES
 from .validate import ValidationResult
@@ -30,18 +31,6 @@ def summary_table(result: ValidationResult) -> str:
         "| anchors (contact remains) | " + " | ".join(f"{r:.2f}" for r in rates["anchors"]) + " |",
     ]
     return "\n".join([head, rule, *rows]) + f"\n\n{len(result.codes)} grasps, {result.trial_count} trials"
-
-
-def versions() -> dict[str, str]:
-    from importlib.metadata import PackageNotFoundError, version
-
-    out = {"python": platform.python_version()}
-    for name in ("dhagrasp-warp", "newton", "warp-lang", "mujoco", "mujoco-warp", "numpy"):
-        try:
-            out[name] = version(name)
-        except PackageNotFoundError:
-            out[name] = "missing"
-    return out
 
 
 def save_plot(result: ValidationResult, path) -> None:
@@ -87,7 +76,7 @@ def write_report(result: ValidationResult, folder) -> str:
         "device": result.device,
         "wall_time_s": result.wall_time,
         "trials_per_s": result.trial_count / result.wall_time if result.wall_time > 0 else None,
-        "versions": versions(),
+        "versions": versions(("dhagrasp-warp", "newton", "warp-lang", "mujoco", "mujoco-warp", "numpy")),
     }
     atomic_write_text(folder / "validation.json", json.dumps(record, indent=2))
     return table

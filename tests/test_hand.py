@@ -1,7 +1,6 @@
 """ShadowHand: kinematics against MuJoCo's own, the exact left mirror, qpos I/O, gradients."""
 
 import copy
-import math
 import os
 import xml.etree.ElementTree as ET
 

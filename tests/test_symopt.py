@@ -13,7 +13,7 @@ from dhagrasp_warp.dataset import Dataset, DatasetError, atomic_save_npz, write_
 from dhagrasp_warp.demo import demo_object
 from dhagrasp_warp.hand import ShadowHand
 from dhagrasp_warp.mirror import find_mirror_plane
-from dhagrasp_warp.objects import ObjectMesh, write_object
+from dhagrasp_warp.objects import write_object
 from dhagrasp_warp.render import default_pose
 from dhagrasp_warp.symopt import SymOptConfig, dataset_sources, dexgraspnet_sources, run_symopt
 from dhagrasp_warp.symopt.__main__ import main as symopt_main
@@ -97,7 +97,7 @@ def test_counts_add_up_and_manifest(run):
         assert entry["mirror_plane"]["axis"] in "xyz"
     assert report.totals["kept"] == sum(o["kept"] for o in ds.manifest["objects"]) > 0
     assert ds.manifest["config"]["depth_threshold"] == CFG.depth_threshold
-    assert "warp" in ds.manifest["versions"]
+    assert "warp-lang" in ds.manifest["versions"]
 
 
 def test_kept_pairs_meet_thresholds_independently(run):

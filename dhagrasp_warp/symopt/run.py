@@ -9,7 +9,6 @@ manifest is always rebuilt from the per-object entries.
 from __future__ import annotations
 
 import json
-import platform
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -18,8 +17,7 @@ from typing import Callable, Iterable
 import numpy as np
 from tqdm import tqdm
 
-from .. import __version__
-from ..dataset import DatasetError, atomic_save_npz, atomic_write_text, check_poses, write_manifest
+from ..dataset import DatasetError, atomic_save_npz, atomic_write_text, check_poses, versions, write_manifest
 from ..objects import write_object
 from .core import Hands, SymOptConfig, symopt_object
 
@@ -41,15 +39,6 @@ class RunReport:
     skipped: list = field(default_factory=list)
     totals: dict = field(default_factory=dict)
     wall_time: float = 0.0
-
-
-def versions() -> dict:
-    import torch
-    import trimesh
-    import warp
-
-    return {"dhagrasp_warp": __version__, "warp": warp.__version__, "torch": torch.__version__,
-            "numpy": np.__version__, "trimesh": trimesh.__version__, "python": platform.python_version()}
 
 
 def _entry_path(out: Path, code: str) -> Path:
