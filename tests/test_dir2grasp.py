@@ -26,13 +26,7 @@ CODE = "demo-bottle-000"
 TINY = Dir2GraspConfig(n_points=256, width=32, centres=(64, 16), neighbours=16)
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    """Two-core CI: one torch thread is ~10x faster for these small tensors than two contending ones."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 def make_dataset(folder: Path, codes=(CODE,), k: int = 3) -> Path:

@@ -18,12 +18,7 @@ from test_dir2grasp import CODE, make_dataset
 TEXT = "hold the bottle body with the right hand and twist the lid with the left"
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 @pytest.fixture(scope="module")

@@ -149,13 +149,6 @@ def write_labelled(folder, seed=0):
 TINY = Text2DirConfig(width=64, heads=4, layers=1, n_points=128, point_groups=8, point_k=16, steps=50)
 
 
-@pytest.fixture(scope="module")
-def one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)  # tiny models run faster on one thread than on two contended ones
-    yield
-    torch.set_num_threads(n)
-
 
 @pytest.fixture(scope="module")
 def trained(tmp_path_factory, one_thread):
