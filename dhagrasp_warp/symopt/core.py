@@ -175,7 +175,10 @@ def symopt_object(obj, right_pose: np.ndarray, scale: np.ndarray, hands: Hands, 
 
     ``obj`` is a normalised :class:`~dhagrasp_warp.objects.ObjectMesh`; grasp k lives in the frame of
     ``obj.vertices * scale[k]``. Returns the kept pairs' arrays, counts, and the mirror plane.
+    ``progress(n)`` is told of every same-scale pair as it is dropped, discarded or optimised
+    (:func:`pair_total` of them in all).
     """
+    tick = progress or (lambda n: None)
     right_pose, scale = right_pose[:cfg.max_sources], scale[:cfg.max_sources]
     surface, _, _ = obj.sample_surface(cfg.n_object_points, seed=cfg.seed)
     plane = find_mirror_plane(surface, device=device, center=surface_centroid(obj.vertices, obj.faces))
@@ -184,12 +187,14 @@ def symopt_object(obj, right_pose: np.ndarray, scale: np.ndarray, hands: Hands, 
                              optimised=0, kept=0)
     for s in np.unique(scale):
         idx = np.flatnonzero(scale == s)
+        n_scale = len(idx)
         rp = torch.as_tensor(right_pose[idx], dtype=torch.float32, device=device)
         sdf = MeshSDF(obj.vertices * s, obj.faces, device=device)
         pts = torch.as_tensor(surface * s, dtype=torch.float32, device=device)[None]
         ok, _ = filter_sources(hands, pts, rp, cfg)
         counts["sources_dropped"] += int((~ok).sum())
         idx, rp = idx[ok], rp[torch.as_tensor(ok, device=device)]
+        tick(n_scale ** 2 - len(idx) ** 2)
         if len(idx) == 0:
             continue
         lp = mirror_pose(rp, normal, torch.as_tensor(plane.center * s, dtype=torch.float32, device=device))
@@ -198,6 +203,7 @@ def symopt_object(obj, right_pose: np.ndarray, scale: np.ndarray, hands: Hands, 
         ii, jj = np.nonzero(depth <= cfg.discard_depth)
         counts["proposals"] += depth.size
         counts["discarded"] += depth.size - len(ii)
+        tick(depth.size - len(ii))
         for k in range(0, len(ii), cfg.batch_size):
             bi, bj = ii[k:k + cfg.batch_size], jj[k:k + cfg.batch_size]
             res = optimise_pairs(energy, rp[bi], lp[bj], cfg)
@@ -205,8 +211,7 @@ def symopt_object(obj, right_pose: np.ndarray, scale: np.ndarray, hands: Hands, 
             keep = res.pop("kept")
             res.update(right_source=idx[bi], left_source=idx[bj], scale=np.full(len(bi), s, dtype=np.float32))
             parts.append({k2: v[keep] for k2, v in res.items()})
-            if progress is not None:
-                progress(len(bi))
+            tick(len(bi))
     if parts:
         arrays = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
     else:
@@ -214,6 +219,12 @@ def symopt_object(obj, right_pose: np.ndarray, scale: np.ndarray, hands: Hands, 
     counts["kept"] = int(len(arrays["right_pose"]))
     counts["mean_steps"] = float(arrays["steps"].mean()) if counts["kept"] else 0.0
     return arrays, counts, plane
+
+
+def pair_total(scale: np.ndarray, cfg: SymOptConfig) -> int:
+    """Same-scale (right, left) pairs of an object's sources, before any filter."""
+    _, n = np.unique(np.asarray(scale)[:cfg.max_sources], return_counts=True)
+    return int((n.astype(np.int64) ** 2).sum())
 
 
 def _empty_arrays() -> dict:

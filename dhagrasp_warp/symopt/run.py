@@ -19,7 +19,7 @@ from tqdm import tqdm
 
 from ..dataset import DatasetError, atomic_save_npz, atomic_write_text, check_poses, versions, write_manifest
 from ..objects import write_object
-from .core import Hands, SymOptConfig, symopt_object
+from .core import Hands, SymOptConfig, pair_total, symopt_object
 
 
 @dataclass
@@ -82,8 +82,7 @@ def _process_object(src: Source, hands: Hands, cfg: SymOptConfig, device: str, p
     if len(right_pose) == 0:
         raise DatasetError(f"object {src.code} ({src.origin}): no grasps")
     t0 = time.perf_counter()
-    n_pairs = len(right_pose) ** 2
-    with tqdm(total=n_pairs, desc=src.code, unit="pair", leave=False, disable=not progress) as bar:
+    with tqdm(total=pair_total(scale, cfg), desc=src.code, unit="pair", leave=False, disable=not progress) as bar:
         arrays, counts, plane = symopt_object(obj, right_pose, scale, hands, cfg, device, progress=bar.update)
     entry = {"code": src.code, "mesh": f"objects/{src.code}.obj", "source": src.origin,
              "category": getattr(obj, "category", None), **counts, "mirror_plane": plane.to_json(),
