@@ -30,7 +30,7 @@ class SimSettings:
     """Protocol settings (BimanGrasp / DexGraspNet, see docs/validation.md)."""
 
     frame_dt: float = 1.0 / 60.0
-    substeps: int = 8  # 2.1 ms steps: MuJoCo needs dt <= timeconst / 2 for the stiff contacts
+    substeps: int = 16  # 1.04 ms steps: at 8 (2.1 ms) grasps starting in contact went unstable at high friction
     duration: float = 2.0
     gravity: float = 9.81
     density: float = 1000.0
