@@ -60,12 +60,42 @@ def translation(T: wp.mat44):
 
 
 @wp.kernel
+def hand_bounds_kernel(
+    lower: wp.array(dtype=wp.vec3),
+    upper: wp.array(dtype=wp.vec3),
+    link_T: wp.array2d(dtype=wp.mat44),
+    hand_lower: wp.array(dtype=wp.vec3),
+    hand_upper: wp.array(dtype=wp.vec3),
+):
+    """World box of posed hand b: the union of its links' padded local boxes, each rotated into the world."""
+    b = wp.tid()
+    lo = wp.vec3(1.0e30)
+    hi = wp.vec3(-1.0e30)
+    for l in range(lower.shape[0]):
+        T = link_T[b, l]
+        R = rotation(T)
+        c = R @ (0.5 * (lower[l] + upper[l])) + translation(T)
+        h = 0.5 * (upper[l] - lower[l])
+        e = wp.vec3(
+            wp.abs(R[0, 0]) * h[0] + wp.abs(R[0, 1]) * h[1] + wp.abs(R[0, 2]) * h[2],
+            wp.abs(R[1, 0]) * h[0] + wp.abs(R[1, 1]) * h[1] + wp.abs(R[1, 2]) * h[2],
+            wp.abs(R[2, 0]) * h[0] + wp.abs(R[2, 1]) * h[1] + wp.abs(R[2, 2]) * h[2],
+        )
+        lo = wp.min(lo, c - e)
+        hi = wp.max(hi, c + e)
+    hand_lower[b] = lo
+    hand_upper[b] = hi
+
+
+@wp.kernel
 def hand_depth_kernel(
     ids: wp.array(dtype=wp.uint64),
     lower: wp.array(dtype=wp.vec3),
     upper: wp.array(dtype=wp.vec3),
     max_dist: wp.array(dtype=float),
     cull: int,
+    hand_lower: wp.array(dtype=wp.vec3),
+    hand_upper: wp.array(dtype=wp.vec3),
     order: wp.array(dtype=wp.int32),
     points: wp.array2d(dtype=wp.vec3),
     link_T: wp.array2d(dtype=wp.mat44),
@@ -76,7 +106,8 @@ def hand_depth_kernel(
     """depth[b, n] = max over links containing the point of its distance to that link's surface.
 
     Also writes the deepest link (-1 if none) and d depth / dq in that link's frame. One thread per
-    point, taken in ``order`` (flat indices b * N + n, see morton.py).
+    point, taken in ``order`` (flat indices b * N + n, see morton.py). With culling, a point outside
+    the whole hand's world box skips the link loop.
     """
     i = order[wp.tid()]
     b = i // points.shape[1]
@@ -85,6 +116,11 @@ def hand_depth_kernel(
     best = float(0.0)
     best_link = int(-1)
     best_grad = wp.vec3(0.0)
+    if cull != 0 and not in_box(p, hand_lower[b], hand_upper[b]):
+        depth[b, n] = best
+        link[b, n] = best_link
+        grad_local[b, n] = best_grad
+        return
     for l in range(ids.shape[0]):
         T = link_T[b, l]
         q = wp.transpose(rotation(T)) @ (p - translation(T))
@@ -139,10 +175,17 @@ def hand_depth_backward_kernel(
 
 def hand_depth(links: LinkMeshes, points, order, link_T, depth, link, grad_local, cull: bool = True, stream=None):
     """Depth of points (B, N) inside the hand posed by link_T (B, L); see ``hand_depth_kernel``."""
+    device = links.ids.device
+    hand_lower = wp.empty(points.shape[0], dtype=wp.vec3, device=device)
+    hand_upper = wp.empty(points.shape[0], dtype=wp.vec3, device=device)
+    if cull:
+        wp.launch(hand_bounds_kernel, dim=points.shape[0], inputs=[links.lower, links.upper, link_T],
+                  outputs=[hand_lower, hand_upper], device=device, stream=stream)
     wp.launch(
         hand_depth_kernel,
         dim=points.shape[0] * points.shape[1],
-        inputs=[links.ids, links.lower, links.upper, links.max_dist, int(cull), order, points, link_T],
+        inputs=[links.ids, links.lower, links.upper, links.max_dist, int(cull), hand_lower, hand_upper, order,
+                points, link_T],
         outputs=[depth, link, grad_local],
         device=links.ids.device,
         stream=stream,
