@@ -1,27 +1,112 @@
 #!/usr/bin/env bash
-# The GPU-machine runs behind docs/performance.md, one stage per device call (each < 10 min).
+# The GPU-machine runs behind docs/performance.md and docs/results.md.
 # Prerequisite: ../shared/device/README.md's wheel staging, with this checkout installed into
 # /tmp/site; a DexGraspNet sample folder (dataset/, meshdata/) at $DGN for the real-data rows.
-#   bash benchmarks/gpu.sh kernels|symopt|validate|sample
+#
+#   setsid nohup bash benchmarks/gpu.sh all >/dev/null 2>&1 </dev/null &   # every stage, in order
+#   bash benchmarks/gpu.sh collect 540      # wait up to 540 s, then pack $RES into $OUT/res.tgz
+#   bash benchmarks/gpu.sh STAGE            # one stage (see the functions below)
+#
+# `all` runs in the background so that it outlives one device call (10 min at most); a chain of
+# `collect` calls keeps the machine warm and brings back what is finished so far. Timed stages run
+# one at a time; only the untimed ones (Table II validation, model training) overlap.
+# SMOKE=1 runs every stage on the CPU with tiny sizes (checks this script, not the numbers).
 set -uo pipefail
 export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1
-OUT=${OUT:-/tmp/out}; DGN=${DGN:-.dgn}
-mkdir -p "$OUT"
-nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader | tee -a "$OUT/gpu.txt"
+RES=${RES:-/tmp/res}; DGN=${DGN:-.dgn}; RUNS=${RUNS:-/tmp/runs}
+mkdir -p "$RES" "$RUNS"
+if [ -n "${SMOKE:-}" ]; then
+  DEV=cpu; S=1
+else
+  DEV=cuda; S=0
+fi
+pick() { if [ "$S" = 1 ]; then echo "$2"; else echo "$1"; fi; }   # pick GPU_VALUE SMOKE_VALUE
+log() { echo "[$(date +%T)] $*" | tee -a "$RES/log.txt"; }
+stage() {  # stage NAME SECONDS CMD... : run with a time limit, log its end, never stop the chain
+  local name=$1 limit=$2; shift 2
+  log "start $name"
+  timeout "$limit" "$@" >"$RES/$name.txt" 2>&1
+  log "end $name rc=$?"
+}
+CATS=$(pick "USBstick bottle flashlight hammer headphones knife lightbulb lock pistol" "bottle")
+TRAIN=$(for c in $CATS; do printf 'demo-%s-000 demo-%s-001 ' $c $c; done)
+HELD=$(for c in $CATS; do printf 'demo-%s-002 ' $c; done)
+
+symopt_bench() {
+  stage bench_symopt_dgn "$(pick 240 400)" python benchmarks/bench_symopt.py --device $DEV $(pick cpu "") \
+    --dexgraspnet "$DGN/dataset" "$DGN/meshdata" --objects 4 --sources $(pick 120 6) --cpu-sources 8
+  stage bench_symopt_demo "$(pick 200 300)" python benchmarks/bench_symopt.py --device $DEV --objects 2 \
+    --sources $(pick 200 6)
+}
+symopt_data() {
+  stage symopt_dgn "$(pick 150 400)" python -m dhagrasp_warp.symopt --grasps "$DGN/dataset" --meshes "$DGN/meshdata" \
+    --trust-pickle --device $DEV --batch-size 4096 --out "$RUNS/dgn_symopt" --no-progress $(pick "" "--max-sources 4")
+  stage symopt_demo "$(pick 240 400)" python -m dhagrasp_warp.symopt --device $DEV --batch-size 4096 \
+    --out "$RUNS/symopt" --no-progress $(pick "" "--objects demo-bottle-000 demo-bottle-001 demo-bottle-002 --max-sources 4")
+}
+seed_bench() {
+  stage bench_seed "$(pick 200 300)" python benchmarks/bench_seed.py --device $DEV --batch $(pick 512 8) \
+    --objects demo-bottle-000,demo-pistol-000 --runs $(pick adam:300,anneal:300,anneal:6000 adam:20)
+}
+kernel_bench() {
+  stage bench_kernels "$(pick 150 300)" python benchmarks/bench_kernels.py --device $DEV $(pick "" "--proposals 2 --subdivisions 2 --repeat 1")
+}
+validate_bench() {
+  stage bench_validate "$(pick 420 300)" python benchmarks/bench_validate.py --device $DEV \
+    --worlds $(pick 576,2304,9216 12) --mujoco-c-trials $(pick 72 6) $(pick "" "--duration 0.05")
+}
+learned() {  # Text2Dir and Dir2Grasp on the demo SymOpt data: train on variants 000/001, test on 002
+  local m=$(pick 3.5 0.05) d=$RUNS/symopt
+  stage labels 240 python -m dhagrasp_warp.labels "$d" "$RUNS/sem" --device $DEV --quiet
+  stage train_t2d 400 python -m dhagrasp_warp.text2dir train "$RUNS/sem" --out "$RES/t2d" --device $DEV \
+    --epochs 2000 --max-minutes $m --codes $TRAIN --quiet &
+  stage train_d2g 400 python -m dhagrasp_warp.dir2grasp train "$d" --out "$RES/d2g.pt" --device $DEV \
+    --epochs 2000 --max-minutes $m --objects $TRAIN &
+  stage train_d2g_notau 400 python -m dhagrasp_warp.dir2grasp train "$d" --out "$RES/d2g_notau.pt" \
+    --device $DEV --epochs 2000 --max-minutes $m --objects $TRAIN --no-translation-scaling &
+  wait
+  stage predict_t2d 200 python -m dhagrasp_warp.text2dir predict "$RUNS/sem" --checkpoint "$RES/t2d" \
+    --out "$RUNS/t2d_pred" --codes $HELD --device $DEV &
+  stage predict_d2g 300 python -m dhagrasp_warp.dir2grasp predict "$d" --dir2grasp "$RES/d2g.pt" \
+    --out "$RUNS/d2g_tta" --objects $HELD --device $DEV &
+  stage predict_d2g_notta 200 python -m dhagrasp_warp.dir2grasp predict "$d" --dir2grasp "$RES/d2g.pt" \
+    --out "$RUNS/d2g_notta" --objects $HELD --device $DEV --no-tta &
+  stage predict_d2g_notau 300 python -m dhagrasp_warp.dir2grasp predict "$d" --dir2grasp "$RES/d2g_notau.pt" \
+    --out "$RUNS/d2g_notau" --objects $HELD --device $DEV &
+  wait
+  for p in t2d_pred d2g_tta d2g_notta d2g_notau symopt; do
+    stage "eval_$p" 200 python -m dhagrasp_warp.evaluate "$RUNS/$p" --out "$RES/eval_$p" --device $DEV \
+      --codes $HELD --max-grasps $(pick 40 4) --quiet &
+  done
+  wait
+}
+table2() {  # Table II: the friction sweep on the SymOpt datasets (untimed)
+  stage validate_dgn "$(pick 400 300)" python -m dhagrasp_warp.validate "$RUNS/dgn_symopt" --device $DEV \
+    --out "$RES/validate_dgn" $(pick "" "--duration 0.05 --limit 1")
+  stage validate_demo "$(pick 400 300)" python -m dhagrasp_warp.validate "$RUNS/symopt" --device $DEV \
+    --out "$RES/validate_demo" --limit $(pick 30 1) $(pick "" "--duration 0.05")
+}
+
 case "$1" in
-  kernels)
-    python -m pytest -q tests/test_energies.py tests/test_kernels.py -k cuda 2>&1 | tail -3
-    python benchmarks/bench_kernels.py --device cuda 2>&1 | tee "$OUT/bench_kernels.txt" ;;
-  symopt)
-    python benchmarks/bench_symopt.py --device cuda cpu --dexgraspnet "$DGN/dataset" "$DGN/meshdata" \
-      --objects 4 --sources 250 --cpu-sources 16 2>&1 | tee "$OUT/bench_symopt_dgn.txt"
-    [ -n "${DEMO:-}" ] && python benchmarks/bench_symopt.py --device cuda --objects 3 --sources 200 2>&1 \
-      | tee "$OUT/bench_symopt_demo.txt" ;;
-  validate)
-    python benchmarks/bench_validate.py --device cuda --worlds ${WORLDS:-576,2304,9216} 2>&1 | tee "$OUT/bench_validate.txt" ;;
-  sample)
-    python -m dhagrasp_warp.symopt --grasps "$DGN/dataset" --meshes "$DGN/meshdata" --trust-pickle --device cuda \
-      --out /tmp/dgn_symopt --no-progress 2>&1 | tail -5 | tee "$OUT/symopt_sample.txt"
-    python -c "import json; m=json.load(open('/tmp/dgn_symopt/manifest.json')); [print(o['code'], {k: o[k] for k in ('sources','sources_dropped','proposals','discarded','optimised','kept','mean_steps','seconds')}, o['mirror_plane']['axis']) for o in m['objects']]" | tee -a "$OUT/symopt_sample.txt"
-    python -m dhagrasp_warp.validate /tmp/dgn_symopt --device cuda --out "$OUT/validate_sample" ${VALIDATE_ARGS:-} 2>&1 | tail -20 ;;
+  all)
+    rm -f "$RES/DONE"
+    nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader >"$RES/gpu.txt" 2>&1
+    # Newton / mujoco_warp kernels compile for minutes on a fresh machine: do it beside the SymOpt
+    # stages (CPU-bound compiler vs GPU-bound SymOpt), so bench_validate finds a warm kernel cache.
+    stage warm_validate 900 python benchmarks/bench_validate.py --device $DEV --worlds 6 --duration 0.05 \
+      --mujoco-c-trials 1 &
+    warm=$!
+    symopt_bench; symopt_data
+    wait $warm
+    seed_bench; validate_bench; kernel_bench
+    learned & table2; wait
+    log "all done"; touch "$RES/DONE" ;;
+  collect)
+    end=$((SECONDS + ${2:-540}))
+    while [ ! -e "$RES/DONE" ] && [ $SECONDS -lt $end ]; do sleep 5; done
+    cp -r "$RUNS/dgn_symopt/manifest.json" "$RES/dgn_symopt_manifest.json" 2>/dev/null
+    cp -r "$RUNS/symopt/manifest.json" "$RES/symopt_manifest.json" 2>/dev/null
+    tar czf "${OUT:-/tmp/out}/res.tgz" -C "$RES" . && ls -la "${OUT:-/tmp/out}"
+    cat "$RES/log.txt"; for f in "$RES"/*.txt; do echo "== $f"; tail -n 15 "$f"; done ;;
+  *) "$1" ;;
 esac

@@ -175,7 +175,7 @@ def _candidate_cells(box_a, box_b, origin: torch.Tensor, spacing: float) -> torc
         return torch.zeros(0, 3, dtype=torch.long, device=origin.device)
     first = torch.floor((lo[ok] - origin) / spacing).long().clamp_min(0)
     last = torch.ceil((hi[ok] - origin) / spacing).long()
-    size = last.amax(0) + 1  # cells per axis; a linear index makes the union a 1-D unique
+    size = (last.amax(0) + 1).cpu()  # cells per axis; a linear index makes the union a 1-D unique
     keys = [(torch.arange(int(f[0]), int(e[0]))[:, None, None] * size[1]
              + torch.arange(int(f[1]), int(e[1]))[None, :, None]) * size[2]
             + torch.arange(int(f[2]), int(e[2]))[None, None, :] for f, e in zip(first.cpu(), last.cpu())]

@@ -29,6 +29,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     t.add_argument("data", help="dual-hand dataset folder")
     t.add_argument("--out", required=True, help="checkpoint file to write")
     t.add_argument("--epochs", type=int, default=TrainConfig.epochs)
+    t.add_argument("--max-minutes", type=float, help="stop after the epoch that passes this wall time")
     t.add_argument("--batch-size", type=int, default=TrainConfig.batch_size)
     t.add_argument("--lr", type=float, default=TrainConfig.lr)
     t.add_argument("--points", type=int, default=Dir2GraspConfig.n_points, help="object points per sample")
@@ -95,7 +96,7 @@ def main(argv=None) -> int:
                                         scale_translation=not args.no_translation_scaling)
             loss_cfg = LossConfig(lambda_con=0.0, lambda_part=0.0) if args.no_maps else LossConfig()
             cfg = TrainConfig(epochs=args.epochs, batch_size=args.batch_size, lr=args.lr,
-                              hand_points=args.hand_points, seed=args.seed)
+                              hand_points=args.hand_points, seed=args.seed, max_minutes=args.max_minutes)
             ts = build_training_set(args.data, args.points, args.device, args.objects, args.seed, progress=True)
             model, history = train(ts, model_cfg, loss_cfg, cfg, args.device, progress=True)
             model.save(args.out, model.meta)

@@ -7,6 +7,7 @@ with its contact map C, part map P and affordance directions D, M (:mod:`dhagras
 
 from __future__ import annotations
 
+import time
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
@@ -29,6 +30,7 @@ class TrainConfig:
     lr: float = 1e-3
     hand_points: int = 1024  # hand surface points for L_hand's V and L_pen
     seed: int = 0
+    max_minutes: float | None = None  # stop after the epoch that passes this wall time (None: run all epochs)
 
     def to_json(self) -> dict:
         return asdict(self)
@@ -116,7 +118,10 @@ def train(ts: TrainingSet, model_cfg: Dir2GraspConfig = Dir2GraspConfig(), loss_
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
     g = torch.Generator().manual_seed(cfg.seed)
     history = []
+    start = time.perf_counter()
     for epoch in tqdm(range(cfg.epochs), desc="epochs", disable=not progress):
+        if cfg.max_minutes is not None and time.perf_counter() - start > 60 * cfg.max_minutes:
+            break
         order = torch.randperm(len(ts), generator=g).to(device)
         sums: dict[str, float] = {}
         for k in range(0, len(ts), cfg.batch_size):
@@ -131,5 +136,5 @@ def train(ts: TrainingSet, model_cfg: Dir2GraspConfig = Dir2GraspConfig(), loss_
                 sums[name] = sums.get(name, 0.0) + v * len(b)
         history.append({"epoch": epoch, **{n: v / len(ts) for n, v in sums.items()}})
     model.eval()
-    model.meta = {"train": cfg.to_json(), "loss": loss_cfg.to_json(), "data": ts.meta, "history": history[-1:]}
+    model.meta = {"train": cfg.to_json(), "epochs_run": len(history), "loss": loss_cfg.to_json(), "data": ts.meta, "history": history[-1:]}
     return model, history

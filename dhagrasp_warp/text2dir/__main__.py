@@ -23,6 +23,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     t.add_argument("--out", required=True, help="checkpoint folder (text2dir.pt, config.json, loss.csv, loss.png)")
     t.add_argument("--device", default="cpu")
     t.add_argument("--epochs", type=int, default=TrainConfig.epochs)
+    t.add_argument("--max-minutes", type=float, help="stop after the epoch that passes this wall time")
     t.add_argument("--batch-size", type=int, default=TrainConfig.batch_size)
     t.add_argument("--lr", type=float, default=TrainConfig.lr)
     t.add_argument("--seed", type=int, default=0)
@@ -72,7 +73,8 @@ def main(argv=None) -> int:
         if args.command == "train":
             from .train import load_labelled, train
 
-            cfg = TrainConfig(epochs=args.epochs, batch_size=args.batch_size, lr=args.lr, seed=args.seed)
+            cfg = TrainConfig(epochs=args.epochs, batch_size=args.batch_size, lr=args.lr, seed=args.seed,
+                              max_minutes=args.max_minutes)
             model_cfg = Text2DirConfig(text_encoder=args.text_encoder, width=args.width, layers=args.layers,
                                        steps=args.steps)
             data = load_labelled(args.data, cfg.n_surface, cfg.seed, args.codes, args.device)

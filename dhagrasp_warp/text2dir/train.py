@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import math
+import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -34,6 +35,7 @@ class TrainConfig:
     weight_decay: float = 1e-4
     n_surface: int = 2048  # surface samples kept per object
     seed: int = 0
+    max_minutes: float | None = None  # stop after the epoch that passes this wall time (None: run all epochs)
 
     def __post_init__(self):
         if self.epochs < 1 or self.batch_size < 1 or self.lr <= 0 or self.n_surface < 1:
@@ -103,8 +105,11 @@ def train(data: LabelledData, out: str | Path, model_cfg: Text2DirConfig = Text2
     steps_per_epoch = math.ceil(len(data) / cfg.batch_size)
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, cfg.epochs * steps_per_epoch)
     history = []
+    start = time.perf_counter()
     bar = tqdm(range(cfg.epochs), desc="text2dir", unit="epoch", disable=not progress)
     for epoch in bar:
+        if cfg.max_minutes is not None and time.perf_counter() - start > 60 * cfg.max_minutes:
+            break
         order = torch.randperm(len(data), device=dev, generator=g)
         sums = {"loss": 0.0, "dir": 0.0, "mask": 0.0}
         for b in range(steps_per_epoch):
@@ -128,7 +133,8 @@ def train(data: LabelledData, out: str | Path, model_cfg: Text2DirConfig = Text2
 def write_run(model: Text2Dir, out, model_cfg: Text2DirConfig, cfg: TrainConfig, data: LabelledData,
               history: list[dict]) -> None:
     out = Path(out)
-    info = {"train": asdict(cfg), "codes": data.codes, "grasps": len(data), "final_loss": history[-1]["loss"]}
+    info = {"train": asdict(cfg), "epochs_run": len(history), "codes": data.codes, "grasps": len(data),
+            "final_loss": history[-1]["loss"]}
     model.save(out / "text2dir.pt", extra=info)
     atomic_write_text(out / "config.json", json.dumps({"model": asdict(model_cfg), **info}, indent=2))
     atomic_write_text(out / "loss.csv", "epoch,loss,dir,mask\n" + "".join(
