@@ -106,7 +106,9 @@ case "$1" in
     while [ ! -e "$RES/DONE" ] && [ $SECONDS -lt $end ]; do sleep 5; done
     cp -r "$RUNS/dgn_symopt/manifest.json" "$RES/dgn_symopt_manifest.json" 2>/dev/null
     cp -r "$RUNS/symopt/manifest.json" "$RES/symopt_manifest.json" 2>/dev/null
-    tar czf "${OUT:-/tmp/out}/res.tgz" -C "$RES" . && ls -la "${OUT:-/tmp/out}"
+    tar czf "${OUT:-/tmp/out}/res.tgz" --exclude='*.pt' -C "$RES" .   # checkpoints (~13 MB) apart:
+    (cd "$RES" && find . -name '*.pt' | tar cf "${OUT:-/tmp/out}/models.tar" -T -)   # 16 MiB a file
+    ls -la "${OUT:-/tmp/out}"
     cat "$RES/log.txt"; for f in "$RES"/*.txt; do echo "== $f"; tail -n 15 "$f"; done ;;
   *) "$1" ;;
 esac
