@@ -12,7 +12,7 @@
 # one at a time; only the untimed ones (Table II validation, model training) overlap.
 # SMOKE=1 runs every stage on the CPU with tiny sizes (checks this script, not the numbers).
 set -uo pipefail
-export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1
+export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1 PYTHONSAFEPATH=1  # -m must not import ./dhagrasp_warp
 RES=${RES:-/tmp/res}; DGN=${DGN:-.dgn}; RUNS=${RUNS:-/tmp/runs}
 mkdir -p "$RES" "$RUNS"
 if [ -n "${SMOKE:-}" ]; then
@@ -40,7 +40,7 @@ symopt_bench() {
 }
 symopt_data() {
   stage symopt_dgn "$(pick 150 400)" python -m dhagrasp_warp.symopt --grasps "$DGN/dataset" --meshes "$DGN/meshdata" \
-    --trust-pickle --device $DEV --batch-size 4096 --out "$RUNS/dgn_symopt" --no-progress $(pick "" "--max-sources 4")
+    --trust-pickle --device $DEV --batch-size 4096 --out "$RUNS/dgn_symopt" --no-progress --max-sources $(pick 100 4)
   stage symopt_demo "$(pick 240 400)" python -m dhagrasp_warp.symopt --device $DEV --batch-size 4096 \
     --out "$RUNS/symopt" --no-progress $(pick "" "--objects demo-bottle-000 demo-bottle-001 demo-bottle-002 --max-sources 4")
 }
@@ -53,10 +53,10 @@ kernel_bench() {
 }
 validate_bench() {
   stage bench_validate "$(pick 420 300)" python benchmarks/bench_validate.py --device $DEV \
-    --worlds $(pick 576,2304,9216 12) --mujoco-c-trials $(pick 72 6) $(pick "" "--duration 0.05")
+    --worlds $(pick 576,2304,4608 12) --mujoco-c-trials $(pick 72 6) $(pick "" "--duration 0.05")
 }
 learned() {  # Text2Dir and Dir2Grasp on the demo SymOpt data: train on variants 000/001, test on 002
-  local m=$(pick 3.5 0.05) d=$RUNS/symopt
+  local m=$(pick 2.5 0.05) d=$RUNS/symopt
   stage labels 240 python -m dhagrasp_warp.labels "$d" "$RUNS/sem" --device $DEV --quiet
   stage train_t2d 400 python -m dhagrasp_warp.text2dir train "$RUNS/sem" --out "$RES/t2d" --device $DEV \
     --epochs 2000 --max-minutes $m --codes $TRAIN --quiet &
@@ -84,7 +84,7 @@ table2() {  # Table II: the friction sweep on the SymOpt datasets (untimed)
   stage validate_dgn "$(pick 400 300)" python -m dhagrasp_warp.validate "$RUNS/dgn_symopt" --device $DEV \
     --out "$RES/validate_dgn" $(pick "" "--duration 0.05 --limit 1")
   stage validate_demo "$(pick 400 300)" python -m dhagrasp_warp.validate "$RUNS/symopt" --device $DEV \
-    --out "$RES/validate_demo" --limit $(pick 30 1) $(pick "" "--duration 0.05")
+    --out "$RES/validate_demo" --limit $(pick 12 1) $(pick "" "--duration 0.05")
 }
 
 case "$1" in
@@ -96,10 +96,10 @@ case "$1" in
     stage warm_validate 900 python benchmarks/bench_validate.py --device $DEV --worlds 6 --duration 0.05 \
       --mujoco-c-trials 1 &
     warm=$!
-    symopt_bench; symopt_data
+    symopt_data
+    learned
     wait $warm
-    seed_bench; validate_bench; kernel_bench
-    learned & table2; wait
+    validate_bench; table2
     log "all done"; touch "$RES/DONE" ;;
   collect)
     end=$((SECONDS + ${2:-540}))
