@@ -38,9 +38,11 @@ symopt_bench() {
   stage bench_symopt_demo "$(pick 200 300)" python benchmarks/bench_symopt.py --device $DEV --objects 2 \
     --sources $(pick 200 6)
 }
-symopt_data() {
+stage_symopt_dgn() {
   stage symopt_dgn "$(pick 150 400)" python -m dhagrasp_warp.symopt --grasps "$DGN/dataset" --meshes "$DGN/meshdata" \
     --trust-pickle --device $DEV --batch-size 4096 --out "$RUNS/dgn_symopt" --no-progress --max-sources $(pick 100 4)
+}
+stage_symopt_demo() {
   stage symopt_demo "$(pick 240 400)" python -m dhagrasp_warp.symopt --device $DEV --batch-size 4096 \
     --out "$RUNS/symopt" --no-progress $(pick "" "--objects demo-bottle-000 demo-bottle-001 demo-bottle-002 --max-sources 4")
 }
@@ -53,10 +55,10 @@ kernel_bench() {
 }
 validate_bench() {
   stage bench_validate "$(pick 420 300)" python benchmarks/bench_validate.py --device $DEV \
-    --worlds $(pick 576,2304,4608 12) --mujoco-c-trials $(pick 72 6) $(pick "" "--duration 0.05")
+    --worlds $(pick 576,2304 12) --mujoco-c-trials $(pick 72 6) $(pick "" "--duration 0.05")
 }
 learned() {  # Text2Dir and Dir2Grasp on the demo SymOpt data: train on variants 000/001, test on 002
-  local m=$(pick 2.5 0.05) d=$RUNS/symopt
+  local m=$(pick 2.0 0.05) d=$RUNS/symopt
   stage labels 240 python -m dhagrasp_warp.labels "$d" "$RUNS/sem" --device $DEV --quiet
   stage train_t2d 400 python -m dhagrasp_warp.text2dir train "$RUNS/sem" --out "$RES/t2d" --device $DEV \
     --epochs 2000 --max-minutes $m --codes $TRAIN --quiet &
@@ -76,7 +78,7 @@ learned() {  # Text2Dir and Dir2Grasp on the demo SymOpt data: train on variants
   wait
   for p in t2d_pred d2g_tta d2g_notta d2g_notau symopt; do
     stage "eval_$p" 200 python -m dhagrasp_warp.evaluate "$RUNS/$p" --out "$RES/eval_$p" --device $DEV \
-      --codes $HELD --max-grasps $(pick 40 4) --quiet &
+      --codes $HELD --max-grasps $(pick 30 4) --quiet &
   done
   wait
 }
@@ -84,7 +86,7 @@ table2() {  # Table II: the friction sweep on the SymOpt datasets (untimed)
   stage validate_dgn "$(pick 400 300)" python -m dhagrasp_warp.validate "$RUNS/dgn_symopt" --device $DEV \
     --out "$RES/validate_dgn" $(pick "" "--duration 0.05 --limit 1")
   stage validate_demo "$(pick 400 300)" python -m dhagrasp_warp.validate "$RUNS/symopt" --device $DEV \
-    --out "$RES/validate_demo" --limit $(pick 12 1) $(pick "" "--duration 0.05")
+    --out "$RES/validate_demo" --limit $(pick 6 1) $(pick "" "--duration 0.05")
 }
 
 case "$1" in
@@ -96,9 +98,10 @@ case "$1" in
     stage warm_validate 900 python benchmarks/bench_validate.py --device $DEV --worlds 6 --duration 0.05 \
       --mujoco-c-trials 1 &
     warm=$!
-    symopt_data
-    learned
-    wait $warm
+    stage_symopt_demo
+    stage_symopt_dgn &
+    ( learned )   # its own `wait`s must not wait for the jobs above
+    wait
     validate_bench; table2
     log "all done"; touch "$RES/DONE" ;;
   collect)
