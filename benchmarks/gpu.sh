@@ -58,7 +58,7 @@ validate_bench() {
     --worlds $(pick 576,2304 12) --mujoco-c-trials $(pick 72 6) $(pick "" "--duration 0.05")
 }
 learned() {  # Text2Dir and Dir2Grasp on the demo SymOpt data: train on variants 000/001, test on 002
-  local m=$(pick 2.0 0.05) d=$RUNS/symopt
+  local m=$(pick 1.5 0.05) d=$RUNS/symopt
   stage labels 240 python -m dhagrasp_warp.labels "$d" "$RUNS/sem" --device $DEV --quiet
   stage train_t2d 400 python -m dhagrasp_warp.text2dir train "$RUNS/sem" --out "$RES/t2d" --device $DEV \
     --epochs 2000 --max-minutes $m --codes $TRAIN --quiet &
