@@ -19,21 +19,32 @@ import torch
 from dhagrasp_warp.symopt import Hands, SymOptConfig, symopt_object
 
 
-def demo_inputs(n_objects: int, n_sources: int, seed: int):
-    """(object, right_pose, scale) of the first demo objects, seeds jittered up to ``n_sources`` grasps."""
+def demo_inputs(n_objects: int, n_sources: int, seed: int, cfg: SymOptConfig):
+    """(object, right_pose, scale) of the first demo objects: their shipped seed grasps, jittered,
+    ``n_sources`` of them that pass SymOpt's source filter (so that N x N proposals are made)."""
     from dhagrasp_warp.demo import demo_objects
     from dhagrasp_warp.seed import load_demo_seeds
+    from dhagrasp_warp.symopt.core import filter_sources
 
     seeds = load_demo_seeds()
+    hands = Hands.build(cfg, "cpu")
     rng = np.random.default_rng(seed)
     out = []
     for obj in [o for o in demo_objects() if o.code in seeds][:n_objects]:
         pose, scale = seeds[obj.code]["right_pose"], seeds[obj.code]["scale"]
-        k = rng.integers(0, len(pose), n_sources)
-        jitter = np.zeros((n_sources, 31), np.float32)
-        jitter[:, :3] = rng.normal(0, 1e-3, (n_sources, 3))
-        jitter[:, 9:] = rng.normal(0, 0.02, (n_sources, 22))
-        out.append((obj, pose[k] + jitter, scale[k]))
+        k = rng.integers(0, len(pose), 8 * n_sources)
+        jitter = np.zeros((len(k), 31), np.float32)
+        jitter[:, :3] = rng.normal(0, 5e-4, (len(k), 3))
+        jitter[:, 9:] = rng.normal(0, 0.01, (len(k), 22))
+        cand, cand_scale = pose[k] + jitter, scale[k]
+        surface = obj.sample_surface(cfg.n_object_points, seed=cfg.seed)[0]
+        ok = np.zeros(len(k), bool)
+        for s in np.unique(cand_scale):
+            rows = np.flatnonzero(cand_scale == s)
+            pts = torch.as_tensor(surface * s, dtype=torch.float32)[None]
+            ok[rows] = filter_sources(hands, pts, torch.as_tensor(cand[rows]), cfg)[0]
+        take = np.flatnonzero(ok)[:n_sources]
+        out.append((obj, cand[take], cand_scale[take]))
     return out
 
 
@@ -83,7 +94,7 @@ def main():
     for device in a.device:
         n = a.cpu_sources if device == "cpu" else a.sources
         inputs = (dexgraspnet_inputs(*a.dexgraspnet, a.objects, n) if a.dexgraspnet
-                  else demo_inputs(a.objects, n, seed=0))
+                  else demo_inputs(a.objects, n, seed=0, cfg=cfg))
         rows += run(inputs, cfg, device)
     name = torch.cuda.get_device_name() if torch.cuda.is_available() else "no GPU"
     print(f"\nSymOpt benchmark ({name}; hand points {cfg.hand_points}, max steps {cfg.max_steps}, "

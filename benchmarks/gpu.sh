@@ -99,10 +99,14 @@ case "$1" in
       --mujoco-c-trials 1 &
     warm=$!
     stage_symopt_demo
-    stage_symopt_dgn &
-    ( learned )   # its own `wait`s must not wait for the jobs above
+    stage bench_symopt_demo "$(pick 150 300)" python benchmarks/bench_symopt.py --device $DEV --objects 1 \
+      --sources $(pick 200 6)
+    ( learned ) &   # untimed; shares the GPU with the validation benchmark (a lower bound then)
+    wait $warm
+    validate_bench
+    stage validate_demo 300 python -m dhagrasp_warp.validate "$RUNS/symopt" --device $DEV \
+      --out "$RES/validate_demo" --limit $(pick 6 1) $(pick "" "--duration 0.05")
     wait
-    validate_bench; table2
     log "all done"; touch "$RES/DONE" ;;
   collect)
     end=$((SECONDS + ${2:-540}))
