@@ -7,6 +7,12 @@ link_T[b, l] (the transpose, not the inverse: the function is exactly that for a
 hand-written gradient below is exact even for non-rigid perturbations such as finite differences).
 Links whose padded local box does not contain q are culled; the depth is the largest distance to
 the surface over the links whose winding number says q is inside, 0 when none does.
+
+Each link also keeps its signed distance s on a grid of step h over its box, computed once. Away
+from mesh holes s is 1-Lipschitz, so for the nearest node n, s(n) - |q - n| <= s(q) <= s(n) + |q - n|:
+when the depth bound |q - n| - s(n) cannot beat the deepest link so far (in particular, when q is
+surely outside) the link is skipped, and when q is surely inside the cheaper unsigned query gives
+its depth. The result is the same as without the grid.
 """
 
 from dataclasses import dataclass
@@ -14,25 +20,32 @@ from dataclasses import dataclass
 import numpy as np
 import warp as wp
 
-from .mesh_sdf import build_mesh, distance_and_gradient, in_box
+from .mesh_sdf import build_mesh, distance_and_gradient, in_box, signed_distance
 
 wp.config.log_level = wp.LOG_WARNING  # Warp 1.19 replaced wp.config.quiet by log levels
 
 BOX_PAD = 1.0e-3  # metres added to every side of a link's local bounding box before culling
+GRID_SPACING = 2.0e-3  # metres between the nodes of a link's distance grid
+GRID_TOL = 1.0e-5  # metres of slack on the grid bound (float32 rounding)
+NO_BOUND = -1.0e6  # grid values below this carry no bound (nodes near a mesh hole)
 
 
 @dataclass
 class LinkMeshes:
-    """L link meshes (local frames) and their per-link culling boxes, as device arrays."""
+    """L link meshes (local frames), their per-link culling boxes and distance grids, as device arrays."""
 
     meshes: list  # list[TriMesh], kept alive for the ids below
     ids: wp.array  # (L,) uint64 mesh ids
-    lower: wp.array  # (L,) vec3, padded local box
+    lower: wp.array  # (L,) vec3, padded local box (also the grid's first node)
     upper: wp.array  # (L,) vec3
     max_dist: wp.array  # (L,) float, closest-point search radius that covers the padded box
+    grid: wp.array  # (sum of node counts,) float, signed distance at the nodes, links one after another
+    grid_offset: wp.array  # (L,) int32, index of link l's first node in ``grid``
+    grid_dims: wp.array  # (L,) vec3i, nodes per axis
+    grid_spacing: float
 
 
-def build_link_meshes(link_meshes, device, name: str = "link_meshes") -> LinkMeshes:
+def build_link_meshes(link_meshes, device, name: str = "link_meshes", grid_spacing: float = GRID_SPACING) -> LinkMeshes:
     """Validate and upload ``[(vertices (n, 3), faces (m, 3)), ...]`` given in each link's frame."""
     if len(link_meshes) == 0:
         raise ValueError(f"{name}: need at least one link mesh")
@@ -40,13 +53,60 @@ def build_link_meshes(link_meshes, device, name: str = "link_meshes") -> LinkMes
     lower = np.array([tri.lower for tri in tris], dtype=np.float32) - BOX_PAD
     upper = np.array([tri.upper for tri in tris], dtype=np.float32) + BOX_PAD
     max_dist = 1.01 * np.linalg.norm(upper - lower, axis=1) + 1.0e-6
+    dims = (np.floor((upper - lower) / grid_spacing) + 2).astype(np.int32)  # last node at or past upper
+    grids = [_link_grid(tri, v, f, lo, d, grid_spacing, device) for tri, lo, d, (v, f) in zip(tris, lower, dims, link_meshes)]
+    offset = np.concatenate([[0], np.cumsum([len(g) for g in grids])[:-1]]).astype(np.int32)
     return LinkMeshes(
         meshes=tris,
         ids=wp.array([tri.mesh.id for tri in tris], dtype=wp.uint64, device=device),
         lower=wp.array(lower, dtype=wp.vec3, device=device),
         upper=wp.array(upper, dtype=wp.vec3, device=device),
         max_dist=wp.array(max_dist.astype(np.float32), dtype=float, device=device),
+        grid=wp.array(np.concatenate(grids), dtype=float, device=device),
+        grid_offset=wp.array(offset, dtype=wp.int32, device=device),
+        grid_dims=wp.array(dims, dtype=wp.vec3i, device=device),
+        grid_spacing=float(grid_spacing),
     )
+
+
+def holes(vertices, faces, step: float = 5.0e-4) -> list[tuple[np.ndarray, float]]:
+    """The mesh's holes (boundary edges, of one face each after merging duplicate vertices, grouped
+    into connected loops): per hole, points every ``step`` along it (K, 3) and its perimeter (m)."""
+    import trimesh
+
+    mesh = trimesh.Trimesh(np.asarray(vertices, np.float64), np.asarray(faces), process=True)
+    edges = mesh.edges_sorted[trimesh.grouping.group_rows(mesh.edges_sorted, require_count=1)]
+    out = []
+    for loop in trimesh.graph.connected_components(edges, min_len=1):
+        seg = mesh.vertices[edges[np.isin(edges[:, 0], loop)]]
+        length = np.linalg.norm(seg[:, 1] - seg[:, 0], axis=1)
+        pts = [a + t[:, None] * (b - a) for (a, b), n in zip(seg, np.ceil(length / step).astype(int) + 1)
+               for t in [np.linspace(0.0, 1.0, n)]]
+        out.append((np.concatenate(pts), float(length.sum())))
+    return out
+
+
+def _link_grid(tri, vertices, faces, lower, dims, spacing: float, device) -> np.ndarray:
+    """Signed distance (negative inside) at the (i, j, k) nodes lower + spacing * (i, j, k), k fastest.
+
+    The winding-number sign of a mesh with holes flips off the surface on a cap spanning each
+    hole, where s jumps; nodes closer to a hole than half its perimeter plus a cell and 1 mm get
+    ``2 * NO_BOUND`` (no bound there).
+    """
+    count = int(np.prod(dims))
+    ijk = np.stack(np.meshgrid(*[np.arange(n) for n in dims], indexing="ij"), -1).reshape(-1, 3)
+    nodes = (lower + spacing * ijk).astype(np.float32)
+    dist = wp.empty(count, dtype=float, device=device)
+    signed_distance(tri, wp.array(nodes, dtype=wp.vec3, device=device),
+                    wp.array(np.arange(count, dtype=np.int32), device=device), dist,
+                    wp.empty(count, dtype=wp.vec3, device=device))
+    values = dist.numpy()
+    from scipy.spatial import cKDTree
+
+    for points, perimeter in holes(vertices, faces):
+        reach = 0.5 * perimeter + spacing * np.sqrt(3.0) + 1.0e-3
+        values[cKDTree(points).query(nodes, distance_upper_bound=reach)[0] < reach] = 2.0 * NO_BOUND
+    return values
 
 
 @wp.func
@@ -87,12 +147,41 @@ def hand_bounds_kernel(
     hand_upper[b] = hi
 
 
+@wp.func
+def nearest_node(grid: wp.array(dtype=float), offset: int, dims: wp.vec3i, spacing: float, lower: wp.vec3,
+                 q: wp.vec3):
+    """(s(n), |q - n|) for the grid node n nearest to local point q (in the link's box).
+
+    With s 1-Lipschitz: s(n) - |q - n| <= s(q) <= s(n) + |q - n| (negative inside).
+    """
+    f = (q - lower) / spacing
+    i = wp.clamp(int(wp.floor(f[0] + 0.5)), 0, dims[0] - 1)
+    j = wp.clamp(int(wp.floor(f[1] + 0.5)), 0, dims[1] - 1)
+    k = wp.clamp(int(wp.floor(f[2] + 0.5)), 0, dims[2] - 1)
+    node = lower + spacing * wp.vec3(float(i), float(j), float(k))
+    return grid[offset + (i * dims[1] + j) * dims[2] + k], wp.length(q - node)
+
+
+@wp.func
+def closest_if_inside(mesh: wp.uint64, q: wp.vec3, max_dist: float, known_inside: int):
+    """(q is inside, face, u, v of its closest surface point); the winding number only when not known."""
+    if known_inside != 0:
+        c = wp.mesh_query_point_no_sign(mesh, q, max_dist)
+        return c.result, c.face, c.u, c.v
+    r = wp.mesh_query_point_sign_winding_number(mesh, q, max_dist)
+    return r.result and r.sign < 0.0, r.face, r.u, r.v
+
+
 @wp.kernel
 def hand_depth_kernel(
     ids: wp.array(dtype=wp.uint64),
     lower: wp.array(dtype=wp.vec3),
     upper: wp.array(dtype=wp.vec3),
     max_dist: wp.array(dtype=float),
+    grid: wp.array(dtype=float),
+    grid_offset: wp.array(dtype=wp.int32),
+    grid_dims: wp.array(dtype=wp.vec3i),
+    grid_spacing: float,
     cull: int,
     hand_lower: wp.array(dtype=wp.vec3),
     hand_upper: wp.array(dtype=wp.vec3),
@@ -107,7 +196,8 @@ def hand_depth_kernel(
 
     Also writes the deepest link (-1 if none) and d depth / dq in that link's frame. One thread per
     point, taken in ``order`` (flat indices b * N + n, see morton.py). With culling, a point outside
-    the whole hand's world box skips the link loop.
+    the whole hand's world box skips the link loop, and a link whose grid bound cannot beat the
+    current best skips its query.
     """
     i = order[wp.tid()]
     b = i // points.shape[1]
@@ -125,9 +215,17 @@ def hand_depth_kernel(
         T = link_T[b, l]
         q = wp.transpose(rotation(T)) @ (p - translation(T))
         if cull == 0 or in_box(q, lower[l], upper[l]):
-            r = wp.mesh_query_point_sign_winding_number(ids[l], q, max_dist[l])
-            if r.result and r.sign < 0.0:
-                d, outward = distance_and_gradient(ids[l], q, r.face, r.u, r.v, -1.0)
+            inside = int(0)  # 1: the grid proves q inside, so the unsigned query suffices
+            if cull != 0:
+                s_n, r_n = nearest_node(grid, grid_offset[l], grid_dims[l], grid_spacing, lower[l], q)
+                if s_n > NO_BOUND:  # not near a hole
+                    if r_n - s_n + GRID_TOL <= best:  # depth(q) <= r_n - s_n cannot beat best
+                        continue
+                    if s_n + r_n < -GRID_TOL:
+                        inside = 1
+            hit, face, u, v = closest_if_inside(ids[l], q, max_dist[l], inside)
+            if hit:
+                d, outward = distance_and_gradient(ids[l], q, face, u, v, -1.0)
                 if d > best:
                     best = d
                     best_link = l
@@ -184,8 +282,8 @@ def hand_depth(links: LinkMeshes, points, order, link_T, depth, link, grad_local
     wp.launch(
         hand_depth_kernel,
         dim=points.shape[0] * points.shape[1],
-        inputs=[links.ids, links.lower, links.upper, links.max_dist, int(cull), hand_lower, hand_upper, order,
-                points, link_T],
+        inputs=[links.ids, links.lower, links.upper, links.max_dist, links.grid, links.grid_offset, links.grid_dims,
+                links.grid_spacing, int(cull), hand_lower, hand_upper, order, points, link_T],
         outputs=[depth, link, grad_local],
         device=links.ids.device,
         stream=stream,

@@ -283,6 +283,55 @@ def test_hand_depth_matches_world_frame_reference_with_and_without_culling_in_an
         np.testing.assert_array_equal(a, b)
 
 
+def test_link_grid_bounds_the_signed_distance_on_real_hand_links():
+    """The grid's premise: s(n) - |q - n| <= s(q) <= s(n) + |q - n| for the nearest node n (float64 s),
+    on real ShadowHand links with and without holes, at random points and points next to the holes."""
+    from dhagrasp_warp.hand import ShadowHand
+
+    rng = np.random.default_rng(11)
+    links = [ShadowHand("right").link_meshes[k] for k in (2, 13, 20)]  # a finger with a hole, closed, a part with a hole
+    built = hand_sdf.build_link_meshes(links, DEVICE)
+    h, lower, dims = built.grid_spacing, built.lower.numpy(), built.grid_dims.numpy()
+    grid, offset = built.grid.numpy(), built.grid_offset.numpy()
+    assert [len(hand_sdf.holes(v, f)) > 0 for v, f in links] == [True, False, True]
+    for k, (v, f) in enumerate(links):
+        upper = lower[k] + h * (dims[k] - 1)
+        edge = np.concatenate([pts for pts, _ in hand_sdf.holes(v, f)] + [np.zeros((0, 3))])
+        near = edge[rng.integers(0, len(edge), 100)] + rng.normal(0, 2e-3, (100, 3)) if len(edge) else edge
+        q = np.clip(np.concatenate([rng.uniform(lower[k], upper, (150, 3)), near]), lower[k], upper)
+        ijk = np.clip(np.floor((q - lower[k]) / h + 0.5).astype(int), 0, dims[k] - 1)
+        s_n = grid[offset[k] + (ijk[:, 0] * dims[k][1] + ijk[:, 1]) * dims[k][2] + ijk[:, 2]]
+        r = np.linalg.norm(q - (lower[k] + h * ijk), axis=1)
+        s_q = reference_sdf(q, v, f)[0]
+        bounded = s_n > hand_sdf.NO_BOUND
+        assert bounded.sum() > 100 and (s_q[bounded] < 0).any() and (s_q[bounded] > 0).any()
+        assert np.all(s_n - r <= s_q + 1e-5, where=bounded) and np.all(s_q <= s_n + r + 1e-5, where=bounded)
+
+
+def test_link_meshes_with_holes_keep_exact_depths():
+    rng = np.random.default_rng(12)
+    box = trimesh.creation.box((0.03, 0.02, 0.02))
+    open_box = (np.asarray(box.vertices), np.asarray(box.faces)[2:])  # one side removed
+    union = box_union(rng)
+    assert len(hand_sdf.holes(*open_box)) == 1 and hand_sdf.holes(*union) == []
+    built = hand_sdf.build_link_meshes([open_box, union], DEVICE)
+    assert (built.grid.numpy()[: built.grid_offset.numpy()[1]] < hand_sdf.NO_BOUND).all()
+    assert (built.grid.numpy()[built.grid_offset.numpy()[1]:] > hand_sdf.NO_BOUND).all()
+    T = np.tile(np.eye(4), (1, 2, 1, 1))
+    p = rng.uniform(-0.03, 0.03, (1, 400, 3))
+    P = wp.array(p.astype(np.float32), dtype=wp.vec3, device=DEVICE)
+    TT = wp.array(T.astype(np.float32), dtype=wp.mat44, device=DEVICE)
+    out = []
+    for cull in (True, False):
+        depth = wp.zeros((1, 400), dtype=float, device=DEVICE)
+        link = wp.zeros((1, 400), dtype=wp.int32, device=DEVICE)
+        grad = wp.zeros((1, 400), dtype=wp.vec3, device=DEVICE)
+        hand_sdf.hand_depth(built, P, wp.array(np.arange(400, dtype=np.int32)), TT, depth, link, grad, cull=cull)
+        out.append(depth.numpy())
+    np.testing.assert_array_equal(out[0], out[1])
+    np.testing.assert_allclose(out[0][0], reference_hand_depth(p[0], [open_box, union], T[0]), atol=TOL)
+
+
 def test_build_link_meshes_names_the_bad_link():
     box = trimesh.creation.box()
     with pytest.raises(ValueError, match=r"link_meshes\[1\]"):
