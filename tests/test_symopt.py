@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -16,26 +17,33 @@ from dhagrasp_warp.mirror import find_mirror_plane
 from dhagrasp_warp.objects import write_object
 from dhagrasp_warp.render import default_pose
 from dhagrasp_warp.symopt import SymOptConfig, dataset_sources, dexgraspnet_sources, run_symopt
+from dhagrasp_warp.symopt.core import pair_total
 from dhagrasp_warp.symopt.__main__ import main as symopt_main
 
 CFG = SymOptConfig(hand_points=256, n_object_points=500, max_steps=60, lr=1e-3, batch_size=64)
 CODES = ("demo-bottle-000", "demo-flashlight-000")
 
 
+def _offset_poses(obj, hand, rng):
+    """Right hands 7 mm off ``obj`` (at ``obj.scale``; fingers flexed toward it) from its +x and +y sides, jittered."""
+    poses = []
+    for axis in (0, 1):
+        p = default_pose(obj, hand, axis=axis, gap=0.007).numpy()
+        for _ in range(2):
+            q = p.copy()
+            q[:3] += rng.normal(0, 0.003, 3)
+            poses.append(q)
+    return poses
+
+
 def _sources(folder, codes=CODES):
-    """A single-hand dataset: right hands 7 mm off each object (fingers flexed toward it) from its +x and +y sides, jittered."""
+    """A single-hand dataset of :func:`_offset_poses` on each object."""
     hand = ShadowHand("right")
     rng = np.random.default_rng(0)
     entries = []
     for code in codes:
         obj = demo_object(code)
-        poses = []
-        for axis in (0, 1):
-            p = default_pose(obj, hand, axis=axis, gap=0.007).numpy()
-            for _ in range(2):
-                q = p.copy()
-                q[:3] += rng.normal(0, 0.003, 3)
-                poses.append(q)
+        poses = _offset_poses(obj, hand, rng)
         write_object(obj, folder / "objects" / f"{code}.obj")
         atomic_save_npz(folder / "grasps" / f"{code}.npz", right_pose=np.array(poses, np.float32),
                         scale=np.full(len(poses), obj.scale, np.float32))
@@ -211,12 +219,75 @@ def test_optimiser_pulls_a_penetrating_pair_apart():
     hands = Hands.build(CFG, "cpu")
     rp = default_pose(obj, hands.right, axis=0, gap=0.0)[None].float()          # fingers sink into the bottle
     lp = mirror_pose(rp, torch.tensor([1.0, 0.0, 0.0]), torch.zeros(3))
-    energy = PairEnergy(hands, MeshSDF(obj.vertices * obj.scale, obj.faces), CFG)
+    scale = torch.tensor([obj.scale], dtype=torch.float32)
+    energy = PairEnergy(hands, MeshSDF(obj.vertices, obj.faces), CFG)
     cfg = SymOptConfig(**{**CFG.to_json(), "max_steps": 150})
-    res = optimise_pairs(energy, rp, lp, cfg)
-    assert res["depth_ho"][0] <= cfg.depth_threshold < energy(rp, lp)[4].item()
+    res = optimise_pairs(energy, rp, lp, scale, cfg)
+    assert res["depth_ho"][0] <= cfg.depth_threshold < energy(rp, lp, scale)[4].item()
     assert res["kept"][0] and res["steps"][0] > 0
     assert res["e_pho"][0] < res["e_pho_init"][0]
     lo, hi = hands.right.joint_lower.numpy(), hands.right.joint_upper.numpy()
     for pose in (res["right_pose"][0], res["left_pose"][0]):
         assert (pose[9:] >= lo - 1e-6).all() and (pose[9:] <= hi + 1e-6).all()
+
+
+SMALL = SymOptConfig(hand_points=128, n_object_points=300, max_steps=20, batch_size=5)
+SCALES = (1.0, 1.1)                                     # x the bottle's own scale
+
+
+@pytest.fixture(scope="module")
+def bottle_hands():
+    from dhagrasp_warp.symopt import Hands
+
+    return demo_object("demo-bottle-000"), Hands.build(SMALL, "cpu")
+
+
+def test_pair_energy_at_per_pair_scales_matches_scaled_meshes(bottle_hands, one_thread):
+    from dhagrasp_warp.energies import MeshSDF
+    from dhagrasp_warp.hand import mirror_pose
+    from dhagrasp_warp.symopt import PairEnergy
+
+    obj, hands = bottle_hands
+    scales = [obj.scale * f for f in SCALES for _ in (0, 1)]
+    rp = torch.stack([default_pose(replace(obj, scale=s), hands.right, axis=k % 2, gap=0.0).float()   # fingers sink
+                      for k, s in enumerate(scales)])
+    lp = mirror_pose(rp, torch.tensor([1.0, 0.0, 0.0]), torch.zeros(3))
+    scale = torch.tensor(scales, dtype=torch.float32)
+    _, _, e_pho, _, depth_ho = PairEnergy(hands, MeshSDF(obj.vertices, obj.faces), SMALL)(rp, lp, scale)
+    assert (e_pho > 1e-3).all()
+    for f in SCALES:
+        rows = torch.nonzero(scale == np.float32(obj.scale * f))[:, 0]
+        ref = PairEnergy(hands, MeshSDF(obj.vertices * obj.scale * f, obj.faces), SMALL)
+        _, _, e_ref, _, d_ref = ref(rp[rows], lp[rows], torch.ones(len(rows)))
+        torch.testing.assert_close(e_pho[rows], e_ref, atol=1e-6, rtol=0)
+        torch.testing.assert_close(depth_ho[rows], d_ref, atol=1e-6, rtol=0)
+
+
+def test_symopt_object_optimises_all_scales_in_shared_batches(bottle_hands, one_thread):
+    from dhagrasp_warp.symopt import symopt_object
+
+    obj, hands = bottle_hands
+    rng = np.random.default_rng(1)
+    pose = np.array([p for f in SCALES for p in _offset_poses(replace(obj, scale=obj.scale * f), hands.right, rng)],
+                    np.float32)
+    scale = np.repeat(np.float32([obj.scale * f for f in SCALES]), len(pose) // len(SCALES))
+    ticks = []
+    out, counts, _ = symopt_object(obj, pose, scale, hands, SMALL, progress=ticks.append)
+    assert sum(ticks) == pair_total(scale, SMALL) >= counts["proposals"]
+    assert counts["kept"] == len(out["right_pose"]) <= counts["proposals"] - counts["discarded"]
+    assert counts["optimised"] <= counts["proposals"] - counts["discarded"]
+    np.testing.assert_array_equal(out["scale"], scale[out["right_source"]])
+    np.testing.assert_array_equal(out["scale"], scale[out["left_source"]])
+    # each scale alone gives the same kept pairs: a pair's trajectory does not depend on its batch-mates
+    for s in np.unique(scale):
+        rows = np.flatnonzero(scale == s)
+        alone, n, _ = symopt_object(obj, pose[rows], scale[rows], hands, SMALL)
+        mine = out["scale"] == s
+        assert mine.sum() == n["kept"] > 0
+        for key in ("right_source", "left_source"):
+            np.testing.assert_array_equal(rows[alone[key]], out[key][mine])
+        np.testing.assert_array_equal(alone["steps"], out["steps"][mine])
+        for key in ("right_pose", "left_pose", "e_pho", "depth_hh", "depth_ho"):
+            np.testing.assert_allclose(alone[key], out[key][mine], atol=1e-6)
+        if s == scale[0]:
+            assert (n["proposals"] - n["discarded"]) % SMALL.batch_size            # a batch held both scales

@@ -3,7 +3,7 @@
 For one object: drop source grasps that sink too deep to repair, find the pseudo-symmetry plane
 (:mod:`dhagrasp_warp.mirror`), mirror every right grasp into a left proposal, pair every right with
 every left grasp of the same scale, discard pairs whose hands interpenetrate too much, and
-optimise the rest with Adam on
+optimise the rest of all scales together, in shared batches, with Adam on
 
     E = lambda_phh E_phh + lambda_pho E_pho                      (paper Eq. 1-3)
 
@@ -73,7 +73,10 @@ def _points(hand: ShadowHand, T: torch.Tensor) -> torch.Tensor:
 
 
 class PairEnergy:
-    """E_phh, E_pho and the maximum depths of dual-hand proposals against one scaled object."""
+    """E_phh, E_pho and the maximum depths of dual-hand proposals against one object at per-pair scales.
+
+    ``sdf`` is the object's unit-scale (normalised) mesh; pair b's object is that mesh times scale[b].
+    """
 
     def __init__(self, hands: Hands, sdf: MeshSDF, cfg: SymOptConfig):
         self.hands, self.sdf, self.cfg = hands, sdf, cfg
@@ -85,12 +88,18 @@ class PairEnergy:
         e = d_lr.sum(-1) + d_rl.sum(-1)
         return e, torch.maximum(d_lr.amax(-1), d_rl.amax(-1))
 
-    def __call__(self, right_pose: torch.Tensor, left_pose: torch.Tensor):
+    def hand_object(self, points: torch.Tensor, scale: torch.Tensor) -> torch.Tensor:
+        """Depth (B, N) of points (B, N, 3) in the object scaled by scale (B,): sdf_s(p) = s sdf_1(p / s)."""
+        s = scale[:, None]
+        return (-(s * self.sdf(points / s[..., None]))).clamp_min(0)
+
+    def __call__(self, right_pose: torch.Tensor, left_pose: torch.Tensor, scale: torch.Tensor):
+        """E (Eq. 1-3), E_phh, E_pho, depth_hh, depth_ho (each (B,)) of pose pairs (B, 31) at object scales (B,)."""
         Tr = self.hands.right.link_transforms(right_pose)
         Tl = self.hands.left.link_transforms(left_pose)
         pr, pl = _points(self.hands.right, Tr), _points(self.hands.left, Tl)
         e_phh, depth_hh = self.hand_hand(Tr, Tl, pr, pl)
-        d_o = (-self.sdf(torch.cat((pr, pl), 1))).clamp_min(0)
+        d_o = self.hand_object(torch.cat((pr, pl), 1), scale)
         e_pho, depth_ho = d_o.sum(-1), d_o.amax(-1)
         energy = self.cfg.lambda_phh * e_phh + self.cfg.lambda_pho * e_pho
         return energy, e_phh, e_pho, depth_hh, depth_ho
@@ -101,11 +110,15 @@ def _normalise(pose: torch.Tensor) -> torch.Tensor:
     return torch.cat((pose[:, :3], matrix_to_rot6d(rot6d_to_matrix(pose[:, 3:9])), pose[:, 9:]), 1)
 
 
-def optimise_pairs(energy: PairEnergy, right_pose: torch.Tensor, left_pose: torch.Tensor, cfg: SymOptConfig) -> dict:
-    """Adam on E of each pair with a per-pair early stop (paper Sec. III-B). Returns numpy arrays.
+def optimise_pairs(energy: PairEnergy, right_pose: torch.Tensor, left_pose: torch.Tensor, scale: torch.Tensor,
+                   cfg: SymOptConfig) -> dict:
+    """Adam on E of each pair (poses (B, 31), object scales (B,)) with a per-pair early stop (paper
+    Sec. III-B). Returns numpy arrays.
 
     Only the pairs still running are evaluated; a pair stops, frozen, at the first step where no
-    hand point is deeper than ``depth_threshold`` in the object or the other hand.
+    hand point is deeper than ``depth_threshold`` in the object or the other hand. Adam is
+    element-wise and a pair's E depends only on its own poses and scale, so its trajectory does not
+    depend on its batch-mates.
     """
     lo, hi = energy.hands.right.joint_lower, energy.hands.right.joint_upper
     x = torch.cat((right_pose, left_pose), 1).detach().clone().requires_grad_(True)
@@ -116,7 +129,7 @@ def optimise_pairs(energy: PairEnergy, right_pose: torch.Tensor, left_pose: torc
     steps = torch.zeros(B, dtype=torch.int64, device=x.device)
     active = torch.arange(B, device=x.device)
     for step in range(cfg.max_steps + 1):
-        e, e_phh, e_pho, d_hh, d_ho = energy(x[active, :31], x[active, 31:])
+        e, e_phh, e_pho, d_hh, d_ho = energy(x[active, :31], x[active, 31:], scale[active])
         terms[:, active] = torch.stack((e_phh, e_pho, d_hh, d_ho)).detach()
         if step == 0:
             init[:] = terms[:2]
@@ -174,51 +187,61 @@ def symopt_object(obj, right_pose: np.ndarray, scale: np.ndarray, hands: Hands, 
     """Run SymOpt on one object's right-hand grasps (N, 31) with their scales (N,).
 
     ``obj`` is a normalised :class:`~dhagrasp_warp.objects.ObjectMesh`; grasp k lives in the frame of
-    ``obj.vertices * scale[k]``. Returns the kept pairs' arrays, counts, and the mirror plane.
-    ``progress(n)`` is told of every same-scale pair as it is dropped, discarded or optimised
-    (:func:`pair_total` of them in all).
+    ``obj.vertices * scale[k]``. Sources are filtered and paired per scale; the surviving pairs of
+    all scales are then optimised in shared batches. Returns the kept pairs' arrays, counts, and
+    the mirror plane. ``progress(n)`` is told of every same-scale pair as it is dropped, discarded
+    or optimised (:func:`pair_total` of them in all).
     """
     tick = progress or (lambda n: None)
     right_pose, scale = right_pose[:cfg.max_sources], scale[:cfg.max_sources]
     surface, _, _ = obj.sample_surface(cfg.n_object_points, seed=cfg.seed)
     plane = find_mirror_plane(surface, device=device, center=surface_centroid(obj.vertices, obj.faces))
     normal = torch.as_tensor(plane.normal, dtype=torch.float32, device=device)
-    parts, counts = [], dict(sources=len(right_pose), sources_dropped=0, proposals=0, discarded=0,
-                             optimised=0, kept=0)
+    counts = dict(sources=len(right_pose), sources_dropped=0, proposals=0, discarded=0, optimised=0, kept=0)
+    energy = PairEnergy(hands, MeshSDF(obj.vertices, obj.faces, device=device), cfg)
+    rp = torch.as_tensor(right_pose, dtype=torch.float32, device=device)
+    lp = torch.zeros_like(rp)                            # mirrors of the sources that pass the filter
+    pairs = [np.zeros((2, 0), np.int64)]                 # (2, P_s) source rows (right, left) of each scale
     for s in np.unique(scale):
         idx = np.flatnonzero(scale == s)
-        n_scale = len(idx)
-        rp = torch.as_tensor(right_pose[idx], dtype=torch.float32, device=device)
-        sdf = MeshSDF(obj.vertices * s, obj.faces, device=device)
         pts = torch.as_tensor(surface * s, dtype=torch.float32, device=device)[None]
-        ok, _ = filter_sources(hands, pts, rp, cfg)
+        ok, _ = filter_sources(hands, pts, rp[idx], cfg)
         counts["sources_dropped"] += int((~ok).sum())
-        idx, rp = idx[ok], rp[torch.as_tensor(ok, device=device)]
-        tick(n_scale ** 2 - len(idx) ** 2)
+        tick(len(idx) ** 2 - int(ok.sum()) ** 2)
+        idx = idx[ok]
         if len(idx) == 0:
             continue
-        lp = mirror_pose(rp, normal, torch.as_tensor(plane.center * s, dtype=torch.float32, device=device))
-        energy = PairEnergy(hands, sdf, cfg)
-        depth = score_pairs(energy, rp, lp, cfg)
+        lp[idx] = mirror_pose(rp[idx], normal, torch.as_tensor(plane.center * s, dtype=torch.float32, device=device))
+        depth = score_pairs(energy, rp[idx], lp[idx], cfg)
         ii, jj = np.nonzero(depth <= cfg.discard_depth)
         counts["proposals"] += depth.size
         counts["discarded"] += depth.size - len(ii)
         tick(depth.size - len(ii))
-        for k in range(0, len(ii), cfg.batch_size):
-            bi, bj = ii[k:k + cfg.batch_size], jj[k:k + cfg.batch_size]
-            res = optimise_pairs(energy, rp[bi], lp[bj], cfg)
-            counts["optimised"] += int((res["steps"] > 0).sum())
-            keep = res.pop("kept")
-            res.update(right_source=idx[bi], left_source=idx[bj], scale=np.full(len(bi), s, dtype=np.float32))
-            parts.append({k2: v[keep] for k2, v in res.items()})
-            tick(len(bi))
-    if parts:
-        arrays = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
-    else:
-        arrays = _empty_arrays()
+        pairs.append(np.stack((idx[ii], idx[jj])))
+    arrays = _optimise_batches(energy, rp, lp, scale, np.concatenate(pairs, 1), cfg, counts, tick)
     counts["kept"] = int(len(arrays["right_pose"]))
     counts["mean_steps"] = float(arrays["steps"].mean()) if counts["kept"] else 0.0
     return arrays, counts, plane
+
+
+def _optimise_batches(energy: PairEnergy, rp: torch.Tensor, lp: torch.Tensor, scale: np.ndarray, pairs: np.ndarray,
+                      cfg: SymOptConfig, counts: dict, tick) -> dict:
+    """Optimise pairs (2, P) of source rows, of any scales, in batches of ``batch_size``; the kept pairs' arrays.
+
+    Mixing scales in a batch changes no result (see :func:`optimise_pairs`) and saves the GPU the
+    per-step latency of one batch per scale.
+    """
+    scale_t = torch.as_tensor(scale, dtype=torch.float32, device=rp.device)
+    parts = []
+    for k in range(0, pairs.shape[1], cfg.batch_size):
+        bi, bj = pairs[:, k:k + cfg.batch_size]
+        res = optimise_pairs(energy, rp[bi], lp[bj], scale_t[bi], cfg)
+        counts["optimised"] += int((res["steps"] > 0).sum())
+        keep = res.pop("kept")
+        res.update(right_source=bi, left_source=bj, scale=scale[bi].astype(np.float32))
+        parts.append({key: v[keep] for key, v in res.items()})
+        tick(len(bi))
+    return {key: np.concatenate([p[key] for p in parts]) for key in parts[0]} if parts else _empty_arrays()
 
 
 def pair_total(scale: np.ndarray, cfg: SymOptConfig) -> int:
