@@ -4,7 +4,8 @@
     python benchmarks/bench_kernels.py --device cpu             # small sizes
 
 Queries are ShadowHand surface points (``dhagrasp_warp.hand``) of random poses around a ~20k-face
-noisy sphere (5 cm). Every row is forward + backward (gradient w.r.t. the points, and for E_phh
+noisy sphere (5 cm), and, for E_phh, also the 400 mirrored pairs of one demo object's seed grasps
+(the hands close together, as in SymOpt). Every row is forward + backward (gradient w.r.t. the points, and for E_phh
 also w.r.t. link_T). "torch" is a dense plain-torch implementation of the same function
 (point-triangle distance, exact winding-number sign, autograd), timed on a subset of the queries
 and chunked to bound memory; "cpu" is the Warp kernel on the CPU with ``--cpu-proposals``.
@@ -41,6 +42,26 @@ def random_poses(hand: ShadowHand, batch: int, seed: int) -> torch.Tensor:
 
 
 # ---------------------------------------------------------------- plain torch reference
+
+
+def symopt_pairs(right: ShadowHand, left: ShadowHand, n: int):
+    """Left points and right link transforms of the n x n SymOpt pairs of demo-bottle-000's shipped
+    seeds (hands close together, as E_phh sees them in SymOpt)."""
+    from dhagrasp_warp.demo import demo_objects
+    from dhagrasp_warp.mirror import find_mirror_plane, surface_centroid
+    from dhagrasp_warp.seed import load_demo_seeds
+
+    obj = next(o for o in demo_objects() if o.code == "demo-bottle-000")
+    seeds = load_demo_seeds()[obj.code]
+    dev = right.joint_lower.device
+    rp = torch.as_tensor(seeds["right_pose"][:n], device=dev)
+    s = float(seeds["scale"][0])
+    plane = find_mirror_plane(obj.sample_surface(2000, seed=0)[0], center=surface_centroid(obj.vertices, obj.faces))
+    lp = mirror_pose(rp, torch.as_tensor(plane.normal, dtype=torch.float32, device=dev),
+                     torch.as_tensor(plane.center * s, dtype=torch.float32, device=dev))
+    i, j = (k.reshape(-1) for k in torch.meshgrid(torch.arange(len(rp)), torch.arange(len(rp)), indexing="ij"))
+    with torch.no_grad():
+        return left.surface_points(lp[j]).contiguous(), right.link_transforms(rp[i]).contiguous()
 
 
 def triangle_data(tris: torch.Tensor):
@@ -168,6 +189,8 @@ def main():
     unsorted = MeshSDF(v, f, device=device, sort_points=False)
     hsdf = HandSDF(right.link_meshes, device=device)
     hsdf_sorted = HandSDF(right.link_meshes, device=device, sort_points=True)
+    hsdf_no_grid = HandSDF(right.link_meshes, device=device, grid_spacing=None)
+    pair_points, pair_T = symopt_pairs(right, left, 20)
     bt, nt = max(1, Nt // N), min(Nt, N)  # whole proposals, or the first points of one
     # name: (device, queries, step, kind); kind pairs each Warp row with its torch and cpu rows
     cases = {
@@ -177,6 +200,12 @@ def main():
         "E_phh + grad (points, link_T)": (device, B * N, lambda: warp_e_phh_step(hsdf, left_points, link_T), "phh"),
         "  same, Morton-sorted queries": (device, B * N, lambda: warp_e_phh_step(hsdf_sorted, left_points, link_T),
                                           "phh"),
+        "  same, no distance grids": (device, B * N, lambda: warp_e_phh_step(hsdf_no_grid, left_points, link_T),
+                                      "phh"),
+        "E_phh, 400 SymOpt pairs": (device, pair_points.shape[0] * N,
+                                    lambda: warp_e_phh_step(hsdf, pair_points, pair_T), "pairs"),
+        "  same, no distance grids ": (device, pair_points.shape[0] * N,
+                                       lambda: warp_e_phh_step(hsdf_no_grid, pair_points, pair_T), "pairs"),
         "torch signed distance + grad": (device, bt * nt, lambda: torch_sdf_with_grad(
             points[:bt, :nt].reshape(-1, 3), object_tri, args.pairs), "torch sdf"),
         "torch E_phh + grad": (device, bt * nt, lambda: torch_e_phh_with_grad(

@@ -193,20 +193,22 @@ class HandSDF:
     """Inside-depth of points in an articulated hand: one winding-number mesh per link, in the link's frame.
 
     ``link_meshes``: list of L ``(vertices (n, 3), faces (m, 3))`` in each link's own frame, e.g.
-    ``ShadowHand.link_meshes``. ``cull=False`` disables the per-link box culling (same result,
-    slower); ``sort_points=True`` processes each hand's points along a Morton curve (same result;
-    off by default: ShadowHand's points come grouped by link, which was faster on CPU).
+    ``ShadowHand.link_meshes``. ``cull=False`` disables the per-link box culling and the distance
+    grids (same result, slower); ``grid_spacing`` is the step of the per-link distance grids that
+    skip needless queries (None: none; see ``kernels.hand_sdf``); ``sort_points=True`` processes each
+    hand's points along a Morton curve (same result; off by default: ShadowHand's points come grouped
+    by link, which was faster on CPU).
     """
 
     def __init__(self, link_meshes, device="cpu", check_finite: bool = True, cull: bool = True,
-                 sort_points: bool = False):
+                 sort_points: bool = False, grid_spacing: float | None = hand_sdf.GRID_SPACING):
         self.wp_device = wp.get_device(str(device))
         self.device = torch.device(wp.device_to_torch(self.wp_device))
         self.check_finite = check_finite
         self.cull = cull
         self.sort_points = sort_points
         meshes = [(_host_array(v), _host_array(f)) for v, f in link_meshes]
-        self.links = hand_sdf.build_link_meshes(meshes, self.wp_device)
+        self.links = hand_sdf.build_link_meshes(meshes, self.wp_device, grid_spacing=grid_spacing)
         self.num_links = len(meshes)
 
     def depth(self, points: torch.Tensor, link_T: torch.Tensor) -> torch.Tensor:

@@ -15,6 +15,8 @@ surely outside) the link is skipped, and when q is surely inside the cheaper uns
 its depth. The result is the same as without the grid.
 """
 
+from __future__ import annotations
+
 from dataclasses import dataclass
 
 import numpy as np
@@ -45,16 +47,23 @@ class LinkMeshes:
     grid_spacing: float
 
 
-def build_link_meshes(link_meshes, device, name: str = "link_meshes", grid_spacing: float = GRID_SPACING) -> LinkMeshes:
-    """Validate and upload ``[(vertices (n, 3), faces (m, 3)), ...]`` given in each link's frame."""
+def build_link_meshes(link_meshes, device, name: str = "link_meshes",
+                      grid_spacing: float | None = GRID_SPACING) -> LinkMeshes:
+    """Validate and upload ``[(vertices (n, 3), faces (m, 3)), ...]`` given in each link's frame
+    (``grid_spacing=None``: no distance grids, every link in its box is queried)."""
     if len(link_meshes) == 0:
         raise ValueError(f"{name}: need at least one link mesh")
     tris = [build_mesh(v, f, device, f"{name}[{i}]") for i, (v, f) in enumerate(link_meshes)]
     lower = np.array([tri.lower for tri in tris], dtype=np.float32) - BOX_PAD
     upper = np.array([tri.upper for tri in tris], dtype=np.float32) + BOX_PAD
     max_dist = 1.01 * np.linalg.norm(upper - lower, axis=1) + 1.0e-6
-    dims = (np.floor((upper - lower) / grid_spacing) + 2).astype(np.int32)  # last node at or past upper
-    grids = [_link_grid(tri, v, f, lo, d, grid_spacing, device) for tri, lo, d, (v, f) in zip(tris, lower, dims, link_meshes)]
+    if grid_spacing is None:
+        dims = np.ones((len(tris), 3), dtype=np.int32)
+        grids = [np.full(1, 2.0 * NO_BOUND, dtype=np.float32) for _ in tris]
+    else:
+        dims = (np.floor((upper - lower) / grid_spacing) + 2).astype(np.int32)  # last node at or past upper
+        grids = [_link_grid(tri, v, f, lo, d, grid_spacing, device)
+                 for tri, lo, d, (v, f) in zip(tris, lower, dims, link_meshes)]
     offset = np.concatenate([[0], np.cumsum([len(g) for g in grids])[:-1]]).astype(np.int32)
     return LinkMeshes(
         meshes=tris,
@@ -65,7 +74,7 @@ def build_link_meshes(link_meshes, device, name: str = "link_meshes", grid_spaci
         grid=wp.array(np.concatenate(grids), dtype=float, device=device),
         grid_offset=wp.array(offset, dtype=wp.int32, device=device),
         grid_dims=wp.array(dims, dtype=wp.vec3i, device=device),
-        grid_spacing=float(grid_spacing),
+        grid_spacing=float(grid_spacing or 1.0),
     )
 
 
