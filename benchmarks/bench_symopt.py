@@ -16,7 +16,8 @@ import time
 import numpy as np
 import torch
 
-from dhagrasp_warp.symopt import Hands, SymOptConfig, symopt_object
+from dhagrasp_warp.dual_hands import DualHands
+from dhagrasp_warp.symopt import SymOptConfig, symopt_object
 
 
 def demo_inputs(n_objects: int, n_sources: int, seed: int, cfg: SymOptConfig):
@@ -27,7 +28,7 @@ def demo_inputs(n_objects: int, n_sources: int, seed: int, cfg: SymOptConfig):
     from dhagrasp_warp.symopt.core import filter_sources
 
     seeds = load_demo_seeds()
-    hands = Hands.build(cfg, "cpu")
+    hands = DualHands.build(cfg.hand_points, "cpu", cfg.seed)
     rng = np.random.default_rng(seed)
     out = []
     for obj in [o for o in demo_objects() if o.code in seeds][:n_objects]:
@@ -60,7 +61,7 @@ def dexgraspnet_inputs(grasps: str, meshes: str, n_objects: int, n_sources: int)
 
 
 def run(inputs, cfg: SymOptConfig, device: str):
-    hands = Hands.build(cfg, device)
+    hands = DualHands.build(cfg.hand_points, device, cfg.seed)
     obj, pose, scale = inputs[0]
     symopt_object(obj, pose[:8], scale[:8], hands, cfg, device)          # warm-up: kernel compile, caches
     rows = []

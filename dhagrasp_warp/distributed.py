@@ -101,9 +101,9 @@ def _cancel_pending(refs) -> None:
 @functools.lru_cache(maxsize=1)
 def _hands(cfg, device: str):
     """The hands of a worker process, built once per config and device (Ray reuses workers)."""
-    from .symopt.core import Hands
+    from .dual_hands import DualHands
 
-    return Hands.build(cfg, device)
+    return DualHands.build(cfg.hand_points, device, cfg.seed)
 
 
 def _symopt_task(src, cfg, device: str):

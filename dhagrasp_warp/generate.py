@@ -22,9 +22,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from .dir2grasp.losses import DualHands
 from .dir2grasp.model import Dir2Grasp, object_diameter
 from .dir2grasp.tta import TTAConfig, TTAEnergy, adapt
+from .dual_hands import DualHands
 
 
 @dataclass

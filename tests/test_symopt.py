@@ -213,10 +213,11 @@ def test_missing_joint_and_nan_are_named_and_skip_bad_continues(tmp_path):
 def test_optimiser_pulls_a_penetrating_pair_apart():
     from dhagrasp_warp.energies import MeshSDF
     from dhagrasp_warp.hand import mirror_pose
-    from dhagrasp_warp.symopt import Hands, PairEnergy, optimise_pairs
+    from dhagrasp_warp.dual_hands import DualHands
+    from dhagrasp_warp.symopt import PairEnergy, optimise_pairs
 
     obj = demo_object("demo-bottle-000")
-    hands = Hands.build(CFG, "cpu")
+    hands = DualHands.build(CFG.hand_points, "cpu", CFG.seed)
     rp = default_pose(obj, hands.right, axis=0, gap=0.0)[None].float()          # fingers sink into the bottle
     lp = mirror_pose(rp, torch.tensor([1.0, 0.0, 0.0]), torch.zeros(3))
     scale = torch.tensor([obj.scale], dtype=torch.float32)
@@ -237,9 +238,9 @@ SCALES = (1.0, 1.1)                                     # x the bottle's own sca
 
 @pytest.fixture(scope="module")
 def bottle_hands():
-    from dhagrasp_warp.symopt import Hands
+    from dhagrasp_warp.dual_hands import DualHands
 
-    return demo_object("demo-bottle-000"), Hands.build(SMALL, "cpu")
+    return demo_object("demo-bottle-000"), DualHands.build(SMALL.hand_points, "cpu", SMALL.seed)
 
 
 def test_pair_energy_at_per_pair_scales_matches_scaled_meshes(bottle_hands, one_thread):

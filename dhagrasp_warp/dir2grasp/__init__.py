@@ -8,7 +8,8 @@
 See docs/dir2grasp.md.
 """
 
-from .losses import DualHands, LossConfig, dir2grasp_loss, e_pen
+from ..dual_hands import DualHands
+from .losses import LossConfig, dir2grasp_loss, e_pen
 from .model import Dir2Grasp, Dir2GraspConfig, Dir2GraspOutput, object_diameter
 from .train import TrainConfig, TrainingSet, build_training_set, train
 from .tta import TTAConfig, TTAEnergy, TTAResult, adapt

@@ -18,8 +18,8 @@ from dataclasses import asdict, dataclass
 import torch
 import torch.nn.functional as F
 
-from ..energies import HandSDF, MeshSDF, e_pho, e_phh
-from ..hand import ShadowHand
+from ..dual_hands import DualHands
+from ..energies import MeshSDF, e_pho, e_phh
 from ..rotation import rot6d_to_matrix
 from .model import N_CLASSES, Dir2GraspOutput
 
@@ -39,25 +39,6 @@ class LossConfig:
 
     def to_json(self) -> dict:
         return asdict(self)
-
-
-@dataclass
-class DualHands:
-    """Right hand, its mirrored left hand (same surface points index by index) and the right hand's SDF."""
-
-    right: ShadowHand
-    left: ShadowHand
-    right_sdf: HandSDF
-
-    @classmethod
-    def build(cls, n_points: int = 1024, device="cpu", seed: int = 0) -> "DualHands":
-        right = ShadowHand("right", device=device, n_surface_points=n_points, seed=seed)
-        left = ShadowHand("left", device=device, n_surface_points=n_points, seed=seed)
-        return cls(right, left, HandSDF(right.link_meshes, device=device, check_finite=False))
-
-    def points(self, poses: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """(B, 2, 31) -> right and left surface points, (B, Nh, 3) each."""
-        return self.right.surface_points(poses[:, 0]), self.left.surface_points(poses[:, 1])
 
 
 def _norm(x: torch.Tensor) -> torch.Tensor:

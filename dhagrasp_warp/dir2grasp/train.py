@@ -17,7 +17,8 @@ from tqdm import tqdm
 from ..contact import ContactConfig, ContactModel
 from ..dataset import Dataset, DatasetError
 from ..energies import MeshSDF
-from .losses import DualHands, LossConfig, dir2grasp_loss
+from ..dual_hands import DualHands
+from .losses import LossConfig, dir2grasp_loss
 from .model import Dir2Grasp, Dir2GraspConfig, object_diameter
 
 

@@ -21,7 +21,8 @@ import torch
 from ..contact import NUM_PARTS
 from ..energies import MeshSDF
 from ..rotation import matrix_to_rot6d, rot6d_to_matrix
-from .losses import DualHands, e_pen
+from ..dual_hands import DualHands
+from .losses import e_pen
 
 
 @dataclass(frozen=True)

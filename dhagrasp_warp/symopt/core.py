@@ -20,8 +20,9 @@ from dataclasses import asdict, dataclass
 import numpy as np
 import torch
 
-from ..collision import HandCollision, e_pen
-from ..energies import HandSDF, MeshSDF
+from ..collision import e_pen
+from ..dual_hands import DualHands
+from ..energies import MeshSDF
 from ..hand import ShadowHand, mirror_pose
 from ..mirror import MirrorPlane, find_mirror_plane, surface_centroid
 from ..rotation import matrix_to_rot6d, rot6d_to_matrix
@@ -48,24 +49,6 @@ class SymOptConfig:
         return asdict(self)
 
 
-@dataclass
-class Hands:
-    """The right hand, its mirror, and their geometry prepared for the kernels (built once)."""
-
-    right: ShadowHand
-    left: ShadowHand
-    right_sdf: HandSDF
-    left_sdf: HandSDF
-    collision: HandCollision
-
-    @classmethod
-    def build(cls, cfg: SymOptConfig, device: str) -> "Hands":
-        right = ShadowHand("right", device=device, n_surface_points=cfg.hand_points, seed=cfg.seed)
-        left = ShadowHand("left", device=device, n_surface_points=cfg.hand_points, seed=cfg.seed)
-        return cls(right, left, HandSDF(right.link_meshes, device=device), HandSDF(left.link_meshes, device=device),
-                   HandCollision(right))
-
-
 def _points(hand: ShadowHand, T: torch.Tensor) -> torch.Tensor:
     """World surface points (B, N, 3) from link transforms (B, L, 4, 4)."""
     Tp = T[:, hand.point_link]
@@ -78,7 +61,7 @@ class PairEnergy:
     ``sdf`` is the object's unit-scale (normalised) mesh; pair b's object is that mesh times scale[b].
     """
 
-    def __init__(self, hands: Hands, sdf: MeshSDF, cfg: SymOptConfig):
+    def __init__(self, hands: DualHands, sdf: MeshSDF, cfg: SymOptConfig):
         self.hands, self.sdf, self.cfg = hands, sdf, cfg
 
     def hand_hand(self, Tr, Tl, pr, pl):
@@ -158,7 +141,7 @@ def optimise_pairs(energy: PairEnergy, right_pose: torch.Tensor, left_pose: torc
     return {k: v.cpu().numpy() for k, v in out.items()}
 
 
-def filter_sources(hands: Hands, object_points: torch.Tensor, right_pose: torch.Tensor, cfg: SymOptConfig):
+def filter_sources(hands: DualHands, object_points: torch.Tensor, right_pose: torch.Tensor, cfg: SymOptConfig):
     """DexGraspNet's own source check: E_pen (object points inside the hand's capsules) < source_pen."""
     T = hands.right.link_transforms(right_pose)
     pen = e_pen(hands.collision, object_points.expand(len(T), -1, -1), T)
@@ -182,7 +165,7 @@ def score_pairs(energy: PairEnergy, right_pose: torch.Tensor, left_pose: torch.T
     return depth.reshape(n, n).cpu().numpy()
 
 
-def symopt_object(obj, right_pose: np.ndarray, scale: np.ndarray, hands: Hands, cfg: SymOptConfig,
+def symopt_object(obj, right_pose: np.ndarray, scale: np.ndarray, hands: DualHands, cfg: SymOptConfig,
                   device: str = "cpu", progress=None) -> tuple[dict, dict, MirrorPlane]:
     """Run SymOpt on one object's right-hand grasps (N, 31) with their scales (N,).
 
@@ -198,7 +181,7 @@ def symopt_object(obj, right_pose: np.ndarray, scale: np.ndarray, hands: Hands, 
     plane = find_mirror_plane(surface, device=device, center=surface_centroid(obj.vertices, obj.faces))
     normal = torch.as_tensor(plane.normal, dtype=torch.float32, device=device)
     counts = dict(sources=len(right_pose), sources_dropped=0, proposals=0, discarded=0, optimised=0, kept=0)
-    energy = PairEnergy(hands, MeshSDF(obj.vertices, obj.faces, device=device), cfg)
+    energy = PairEnergy(hands, MeshSDF(obj.vertices, obj.faces, device=device, check_finite=False), cfg)
     rp = torch.as_tensor(right_pose, dtype=torch.float32, device=device)
     lp = torch.zeros_like(rp)                            # mirrors of the sources that pass the filter
     pairs = [np.zeros((2, 0), np.int64)]                 # (2, P_s) source rows (right, left) of each scale

@@ -19,7 +19,8 @@ from tqdm import tqdm
 
 from ..dataset import DatasetError, atomic_save_npz, atomic_write_text, check_poses, versions, write_manifest
 from ..objects import write_object
-from .core import Hands, SymOptConfig, pair_total, symopt_object
+from ..dual_hands import DualHands
+from .core import SymOptConfig, pair_total, symopt_object
 
 
 @dataclass
@@ -52,7 +53,7 @@ def run_symopt(sources: Iterable[Source], out: str | Path, cfg: SymOptConfig, de
     sources = list(sources)
     report = RunReport()
     start = time.perf_counter()
-    hands = Hands.build(cfg, device)
+    hands = DualHands.build(cfg.hand_points, device, cfg.seed)
     overall = tqdm(sources, desc="objects", unit="obj", disable=not progress)
     for src in overall:
         if _entry_path(out, src.code).is_file():
@@ -72,7 +73,7 @@ def run_symopt(sources: Iterable[Source], out: str | Path, cfg: SymOptConfig, de
 BAD_INPUT = (DatasetError, ValueError, OSError)
 
 
-def _process_object(src: Source, hands: Hands, cfg: SymOptConfig, device: str, progress: bool = False):
+def _process_object(src: Source, hands: DualHands, cfg: SymOptConfig, device: str, progress: bool = False):
     """Load one source and run SymOpt on it -> (object, arrays, manifest entry); bad input raises BAD_INPUT.
 
     The one per-object step of both the local loop and the Ray tasks (:mod:`dhagrasp_warp.distributed`)."""

@@ -1,0 +1,43 @@
+"""Both hands of a dual-hand grasp: the right ShadowHand, its exact mirror and their geometry for
+the kernels (built once, shared by SymOpt, Dir2Grasp's losses and test-time adaptation)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cached_property
+
+import torch
+
+from .collision import HandCollision
+from .energies import HandSDF
+from .hand import ShadowHand
+
+
+@dataclass
+class DualHands:
+    """Right hand, its mirrored left hand (same surface points index by index) and both hands' SDFs.
+
+    The SDFs skip the per-call NaN check (each one is a host-device sync): their link transforms come
+    from the forward kinematics of poses checked where they enter.
+    """
+
+    right: ShadowHand
+    left: ShadowHand
+    right_sdf: HandSDF
+    left_sdf: HandSDF
+
+    @classmethod
+    def build(cls, n_points: int = 1024, device="cpu", seed: int = 0) -> "DualHands":
+        right = ShadowHand("right", device=device, n_surface_points=n_points, seed=seed)
+        left = ShadowHand("left", device=device, n_surface_points=n_points, seed=seed)
+        return cls(right, left, HandSDF(right.link_meshes, device=device, check_finite=False),
+                   HandSDF(left.link_meshes, device=device, check_finite=False))
+
+    @cached_property
+    def collision(self) -> HandCollision:
+        """The right hand's collision capsules (DexGraspNet's E_pen), built on first use."""
+        return HandCollision(self.right)
+
+    def points(self, poses: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(B, 2, 31) -> right and left surface points, (B, Nh, 3) each."""
+        return self.right.surface_points(poses[:, 0]), self.left.surface_points(poses[:, 1])
