@@ -9,7 +9,8 @@
 #
 # `all` runs in the background so that it outlives one device call (10 min at most); a chain of
 # `collect` calls keeps the machine warm and brings back what is finished so far. Timed stages run
-# one at a time; only the untimed ones (Table II validation, model training) overlap.
+# one at a time (only the Newton compile runs beside the first ones, on the CPU); the untimed ones
+# (Table II validation, model training) overlap. The whole chain needs ~25 minutes of a warm GPU.
 # SMOKE=1 runs every stage on the CPU with tiny sizes (checks this script, not the numbers).
 set -uo pipefail
 export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1 PYTHONSAFEPATH=1  # -m must not import ./dhagrasp_warp
@@ -32,11 +33,11 @@ CATS=$(pick "USBstick bottle flashlight hammer headphones knife lightbulb lock p
 TRAIN=$(for c in $CATS; do printf 'demo-%s-000 demo-%s-001 ' $c $c; done)
 HELD=$(for c in $CATS; do printf 'demo-%s-002 ' $c; done)
 
-symopt_bench() {
-  stage bench_symopt_dgn "$(pick 240 400)" python benchmarks/bench_symopt.py --device $DEV $(pick cpu "") \
-    --dexgraspnet "$DGN/dataset" "$DGN/meshdata" --objects 4 --sources $(pick 120 6) --cpu-sources 8
-  stage bench_symopt_demo "$(pick 200 300)" python benchmarks/bench_symopt.py --device $DEV --objects 2 \
+symopt_bench() {  # the issue's setting (200 sources that pass the filter), then the real sample
+  stage bench_symopt_demo "$(pick 150 300)" python benchmarks/bench_symopt.py --device $DEV --objects 1 \
     --sources $(pick 200 6)
+  stage bench_symopt_dgn "$(pick 150 400)" python benchmarks/bench_symopt.py --device $DEV \
+    --dexgraspnet "$DGN/dataset" "$DGN/meshdata" --objects 4 --sources $(pick 100 6) --cpu-sources 6
 }
 stage_symopt_dgn() {
   stage symopt_dgn "$(pick 150 400)" python -m dhagrasp_warp.symopt --grasps "$DGN/dataset" --meshes "$DGN/meshdata" \
@@ -48,7 +49,7 @@ stage_symopt_demo() {
 }
 seed_bench() {
   stage bench_seed "$(pick 200 300)" python benchmarks/bench_seed.py --device $DEV --batch $(pick 512 8) \
-    --objects demo-bottle-000,demo-pistol-000 --runs $(pick adam:300,anneal:300,anneal:6000 adam:20)
+    --objects demo-bottle-000 --runs $(pick adam:300,anneal:6000 adam:20)
 }
 kernel_bench() {
   stage bench_kernels "$(pick 150 300)" python benchmarks/bench_kernels.py --device $DEV $(pick "" "--proposals 2 --subdivisions 2 --repeat 1")
@@ -58,7 +59,7 @@ validate_bench() {
     --worlds $(pick 576,2304 12) --mujoco-c-trials $(pick 72 6) $(pick "" "--duration 0.05")
 }
 learned() {  # Text2Dir and Dir2Grasp on the demo SymOpt data: train on variants 000/001, test on 002
-  local m=$(pick 1.5 0.05) d=$RUNS/symopt
+  local m=$(pick 4 0.05) d=$RUNS/symopt
   stage labels 240 python -m dhagrasp_warp.labels "$d" "$RUNS/sem" --device $DEV --quiet
   stage train_t2d 400 python -m dhagrasp_warp.text2dir train "$RUNS/sem" --out "$RES/t2d" --device $DEV \
     --epochs 2000 --max-minutes $m --codes $TRAIN --quiet &
@@ -86,26 +87,26 @@ table2() {  # Table II: the friction sweep on the SymOpt datasets (untimed)
   stage validate_dgn "$(pick 400 300)" python -m dhagrasp_warp.validate "$RUNS/dgn_symopt" --device $DEV \
     --out "$RES/validate_dgn" $(pick "" "--duration 0.05 --limit 1")
   stage validate_demo "$(pick 400 300)" python -m dhagrasp_warp.validate "$RUNS/symopt" --device $DEV \
-    --out "$RES/validate_demo" --limit $(pick 6 1) $(pick "" "--duration 0.05")
+    --out "$RES/validate_demo" --limit $(pick 12 1) $(pick "" "--duration 0.05")
 }
 
 case "$1" in
   all)
     rm -f "$RES/DONE"
+    # a machine taken back between the staging calls comes back bare: stop at once, not per stage
+    python -c "import warp, newton, dhagrasp_warp.kernels" 2>"$RES/imports.txt" || { log "imports failed"; touch "$RES/DONE"; exit 1; }
     nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader >"$RES/gpu.txt" 2>&1
     # Newton / mujoco_warp kernels compile for minutes on a fresh machine: do it beside the SymOpt
     # stages (CPU-bound compiler vs GPU-bound SymOpt), so bench_validate finds a warm kernel cache.
     stage warm_validate 900 python benchmarks/bench_validate.py --device $DEV --worlds 6 --duration 0.05 \
       --mujoco-c-trials 1 &
     warm=$!
+    symopt_bench; kernel_bench
     stage_symopt_demo
-    stage bench_symopt_demo "$(pick 150 300)" python benchmarks/bench_symopt.py --device $DEV --objects 1 \
-      --sources $(pick 200 6)
-    ( learned ) &   # untimed; shares the GPU with the validation benchmark (a lower bound then)
     wait $warm
-    validate_bench
-    stage validate_demo 300 python -m dhagrasp_warp.validate "$RUNS/symopt" --device $DEV \
-      --out "$RES/validate_demo" --limit $(pick 6 1) $(pick "" "--duration 0.05")
+    validate_bench; seed_bench
+    ( learned ) &   # untimed from here on: training beside the Table II sweeps
+    stage_symopt_dgn; table2
     wait
     log "all done"; touch "$RES/DONE" ;;
   collect)
