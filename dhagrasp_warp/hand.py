@@ -116,10 +116,16 @@ def hand_asset_dir() -> str:
     return os.path.join(list(spec.submodule_search_locations)[0], "envs", "assets")
 
 
+def robot0_xml() -> str:
+    """Path of gymnasium-robotics' ``hand/reach.xml``, the model file of the robot0 ShadowHand."""
+    return os.path.join(hand_asset_dir(), "hand", "reach.xml")
+
+
 @functools.lru_cache(maxsize=1)
-def _robot0_model() -> MJCFModel:
-    path = os.path.join(hand_asset_dir(), "hand", "reach.xml")
-    return load_mjcf(path).subtree(ROOT_BODY)
+def kinematic_tree() -> MJCFModel:
+    """The right hand's bodies, joints and geoms from the palm down (parsed ``robot0_xml()``,
+    bodies in depth-first order, parents before children), as plain structs of arrays."""
+    return load_mjcf(robot0_xml()).subtree(ROOT_BODY)
 
 
 @functools.lru_cache(maxsize=None)
@@ -180,7 +186,7 @@ class ShadowHand:
         self.device = torch.device(device)
         self.dtype = dtype
         self.joint_names = list(JOINT_NAMES)
-        model = _robot0_model()
+        model = kinematic_tree()
         mirror = side == "left"
         Mx = MIRROR_M
 

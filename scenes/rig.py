@@ -16,7 +16,6 @@ with proper rigid transforms throughout.
 from __future__ import annotations
 
 import functools
-import os
 from dataclasses import dataclass
 
 import numpy as np
@@ -77,12 +76,12 @@ def hand_rig(side: str = "right") -> HandRig:
     """The articulation of ``ShadowHand(side)`` (cached per side)."""
     import torch
 
-    from dhagrasp_warp._mjcf import load_mjcf, mat_to_quat, quat_to_mat
-    from dhagrasp_warp.hand import JOINT_NAMES, ROOT_BODY, ShadowHand, hand_asset_dir
+    from dhagrasp_warp._mjcf import mat_to_quat, quat_to_mat
+    from dhagrasp_warp.hand import JOINT_NAMES, ShadowHand, kinematic_tree, robot0_xml
 
     hand = ShadowHand(side, n_surface_points=1, dtype=torch.float64)
-    xml = os.path.join(hand_asset_dir(), "hand", "reach.xml")
-    bodies = load_mjcf(xml).subtree(ROOT_BODY).bodies
+    xml = robot0_xml()
+    bodies = kinematic_tree().bodies
     full_names = [b.name for b in bodies]
     link = {n: i for i, n in enumerate(hand.link_names)}
     column = {n: i for i, n in enumerate(JOINT_NAMES)}

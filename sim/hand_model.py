@@ -35,12 +35,9 @@ _FORMAT_VERSION = "2"
 
 def source_mjcf() -> pathlib.Path:
     """Path of gymnasium-robotics' ``robot.xml`` (the DexGraspNet / OpenAI ShadowHand)."""
-    import importlib.util
+    from dhagrasp_warp.hand import hand_asset_dir
 
-    spec = importlib.util.find_spec("gymnasium_robotics")
-    if spec is None or spec.origin is None:
-        raise ImportError("gymnasium-robotics is not installed; it ships the ShadowHand MJCF (robot.xml)")
-    path = pathlib.Path(spec.origin).parent / "envs" / "assets" / "hand" / "robot.xml"
+    path = pathlib.Path(hand_asset_dir()) / "hand" / "robot.xml"
     if not path.is_file():
         raise FileNotFoundError(f"ShadowHand MJCF not found at {path}")
     return path
