@@ -12,6 +12,9 @@
 # one at a time (only the Newton compile runs beside the first ones, on the CPU); the untimed ones
 # (Table II validation, model training) overlap. The whole chain needs ~25 minutes of a warm GPU.
 # SMOKE=1 runs every stage on the CPU with tiny sizes (checks this script, not the numbers).
+# Seen on 2026-12-13: a machine can be taken back between the staging calls and the next call then
+# lands on a bare one (start again at call 1); the cold Newton compile takes ~4.5 min; the SymOpt
+# and seeding stages take ~2 min each.
 set -uo pipefail
 export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1 PYTHONSAFEPATH=1  # -m must not import ./dhagrasp_warp
 RES=${RES:-/tmp/res}; DGN=${DGN:-.dgn}; RUNS=${RUNS:-/tmp/runs}
