@@ -60,8 +60,9 @@ def dexgraspnet_inputs(grasps: str, meshes: str, n_objects: int, n_sources: int)
     return out
 
 
-def run(inputs, cfg: SymOptConfig, device: str):
-    hands = DualHands.build(cfg.hand_points, device, cfg.seed)
+def run(inputs, cfg: SymOptConfig, device: str, grids: bool = True):
+    hands = DualHands.build(cfg.hand_points, device, cfg.seed, **({} if grids else {"grid_spacing": None}))
+    label = device if grids else f"{device}, no grids"
     obj, pose, scale = inputs[0]
     symopt_object(obj, pose[:8], scale[:8], hands, cfg, device)          # warm-up: kernel compile, caches
     rows = []
@@ -75,7 +76,7 @@ def run(inputs, cfg: SymOptConfig, device: str):
             torch.cuda.synchronize()
         dt = time.perf_counter() - t0
         mem = torch.cuda.max_memory_allocated() / 2**20 if device.startswith("cuda") else float("nan")
-        rows.append(dict(device=device, object=obj.code, seconds=dt, rate=counts["proposals"] / dt, mem=mem, **counts))
+        rows.append(dict(device=label, object=obj.code, seconds=dt, rate=counts["proposals"] / dt, mem=mem, **counts))
     return rows
 
 
@@ -89,6 +90,8 @@ def main():
     p.add_argument("--batch-size", type=int, default=4096)
     p.add_argument("--hand-points", type=int, default=SymOptConfig.hand_points)
     p.add_argument("--dexgraspnet", nargs=2, metavar=("GRASPS", "MESHES"), help="use a DexGraspNet folder instead")
+    p.add_argument("--no-grids-baseline", action="store_true",
+                   help="also time each device with E_phh's distance grids off (the kernels' baseline)")
     a = p.parse_args()
     cfg = SymOptConfig(max_steps=a.max_steps, batch_size=a.batch_size, hand_points=a.hand_points)
     rows = []
@@ -97,21 +100,23 @@ def main():
         inputs = (dexgraspnet_inputs(*a.dexgraspnet, a.objects, n) if a.dexgraspnet
                   else demo_inputs(a.objects, n, seed=0, cfg=cfg))
         rows += run(inputs, cfg, device)
+        if a.no_grids_baseline:
+            rows += run(inputs, cfg, device, grids=False)
     name = torch.cuda.get_device_name() if torch.cuda.is_available() else "no GPU"
     print(f"\nSymOpt benchmark ({name}; hand points {cfg.hand_points}, max steps {cfg.max_steps}, "
           f"batch {cfg.batch_size})")
-    head = f"{'device':8} {'object':34} {'src':>5} {'proposals':>9} {'discard':>7} {'optim':>6} {'kept':>6} " \
+    head = f"{'device':16} {'object':34} {'src':>5} {'proposals':>9} {'discard':>7} {'optim':>6} {'kept':>6} " \
            f"{'steps':>6} {'s':>7} {'prop/s':>9} {'MiB':>7}"
     print(head + "\n" + "-" * len(head))
     for r in rows:
-        print(f"{r['device']:8} {r['object']:34} {r['sources']:5d} {r['proposals']:9d} {r['discarded']:7d} "
-              f"{r['optimised']:6d} {r['kept']:6d} {r['mean_steps']:6.1f} {r['seconds']:7.2f} {r['rate']:9.0f} "
+        print(f"{r['device']:16} {r['object']:34} {r['sources']:5d} {r['proposals']:9d} {r['discarded']:7d} "
+              f"{r['optimised']:6d} {r['kept']:6d} {r['mean_steps']:6.1f} {r['seconds']:7.2f} {r['rate']:9.1f} "
               f"{r['mem']:7.0f}")
+    labels = list(dict.fromkeys(r["device"] for r in rows))
     per_device = {d: sum(r["proposals"] for r in rows if r["device"] == d) /
-                  sum(r["seconds"] for r in rows if r["device"] == d) for d in a.device}
-    base = a.device[0]
+                  sum(r["seconds"] for r in rows if r["device"] == d) for d in labels}
     for d, rate in per_device.items():
-        print(f"{d}: {rate:.0f} proposals/s overall ({rate / per_device[base]:.2f}x {base})")
+        print(f"{d}: {rate:.0f} proposals/s overall ({rate / per_device[labels[0]]:.2f}x {labels[0]})")
 
 
 if __name__ == "__main__":

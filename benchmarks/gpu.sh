@@ -37,8 +37,8 @@ TRAIN=$(for c in $CATS; do printf 'demo-%s-000 demo-%s-001 ' $c $c; done)
 HELD=$(for c in $CATS; do printf 'demo-%s-002 ' $c; done)
 
 symopt_bench() {  # the setting (200 sources that pass the filter), then the real sample
-  stage bench_symopt_demo "$(pick 150 300)" python benchmarks/bench_symopt.py --device $DEV --objects 1 \
-    --sources $(pick 200 6)
+  stage bench_symopt_demo "$(pick 300 400)" python benchmarks/bench_symopt.py --device $DEV --objects 1 \
+    --sources $(pick 200 6) --no-grids-baseline
   stage bench_symopt_dgn "$(pick 150 400)" python benchmarks/bench_symopt.py --device $DEV \
     --dexgraspnet "$DGN/dataset" "$DGN/meshdata" --objects 4 --sources $(pick 100 6) --cpu-sources 6
 }

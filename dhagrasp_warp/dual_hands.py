@@ -11,6 +11,7 @@ import torch
 from .collision import HandCollision
 from .energies import HandSDF
 from .hand import ShadowHand
+from .kernels.hand_sdf import GRID_SPACING
 
 
 @dataclass
@@ -27,11 +28,14 @@ class DualHands:
     left_sdf: HandSDF
 
     @classmethod
-    def build(cls, n_points: int = 1024, device="cpu", seed: int = 0) -> "DualHands":
+    def build(cls, n_points: int = 1024, device="cpu", seed: int = 0,
+              grid_spacing: float | None = GRID_SPACING) -> "DualHands":
+        """``grid_spacing``: of the SDFs' distance grids (None: none; same results, slower)."""
         right = ShadowHand("right", device=device, n_surface_points=n_points, seed=seed)
         left = ShadowHand("left", device=device, n_surface_points=n_points, seed=seed)
-        return cls(right, left, HandSDF(right.link_meshes, device=device, check_finite=False),
-                   HandSDF(left.link_meshes, device=device, check_finite=False))
+        sdf = [HandSDF(h.link_meshes, device=device, check_finite=False, grid_spacing=grid_spacing)
+               for h in (right, left)]
+        return cls(right, left, *sdf)
 
     @cached_property
     def collision(self) -> HandCollision:
