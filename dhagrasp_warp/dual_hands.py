@@ -18,29 +18,36 @@ from .kernels.hand_sdf import GRID_SPACING
 class DualHands:
     """Right hand, its mirrored left hand (same surface points index by index) and both hands' SDFs.
 
-    The SDFs skip the per-call NaN check (each one is a host-device sync): their link transforms come
-    from the forward kinematics of poses checked where they enter.
+    The SDFs and the capsules are built on first use (Dir2Grasp needs only the right hand's SDF);
+    the SDFs skip the per-call NaN check (each one is a host-device sync): their link transforms
+    come from the forward kinematics of poses checked where they enter.
     """
 
     right: ShadowHand
     left: ShadowHand
-    right_sdf: HandSDF
-    left_sdf: HandSDF
+    grid_spacing: float | None = GRID_SPACING  # of the SDFs' distance grids (None: none; same results, slower)
 
     @classmethod
     def build(cls, n_points: int = 1024, device="cpu", seed: int = 0,
               grid_spacing: float | None = GRID_SPACING) -> "DualHands":
-        """``grid_spacing``: of the SDFs' distance grids (None: none; same results, slower)."""
-        right = ShadowHand("right", device=device, n_surface_points=n_points, seed=seed)
-        left = ShadowHand("left", device=device, n_surface_points=n_points, seed=seed)
-        sdf = [HandSDF(h.link_meshes, device=device, check_finite=False, grid_spacing=grid_spacing)
-               for h in (right, left)]
-        return cls(right, left, *sdf)
+        return cls(ShadowHand("right", device=device, n_surface_points=n_points, seed=seed),
+                   ShadowHand("left", device=device, n_surface_points=n_points, seed=seed), grid_spacing)
+
+    @cached_property
+    def right_sdf(self) -> HandSDF:
+        return self._sdf(self.right)
+
+    @cached_property
+    def left_sdf(self) -> HandSDF:
+        return self._sdf(self.left)
 
     @cached_property
     def collision(self) -> HandCollision:
-        """The right hand's collision capsules (DexGraspNet's E_pen), built on first use."""
+        """The right hand's collision capsules (DexGraspNet's E_pen)."""
         return HandCollision(self.right)
+
+    def _sdf(self, hand: ShadowHand) -> HandSDF:
+        return HandSDF(hand.link_meshes, device=hand.device, check_finite=False, grid_spacing=self.grid_spacing)
 
     def points(self, poses: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(B, 2, 31) -> right and left surface points, (B, Nh, 3) each."""
