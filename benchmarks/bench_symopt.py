@@ -17,6 +17,7 @@ import numpy as np
 import torch
 
 from dhagrasp_warp.dual_hands import DualHands
+from dhagrasp_warp.kernels.hand_sdf import GRID_SPACING
 from dhagrasp_warp.symopt import SymOptConfig, symopt_object
 
 
@@ -61,7 +62,7 @@ def dexgraspnet_inputs(grasps: str, meshes: str, n_objects: int, n_sources: int)
 
 
 def run(inputs, cfg: SymOptConfig, device: str, grids: bool = True):
-    hands = DualHands.build(cfg.hand_points, device, cfg.seed, **({} if grids else {"grid_spacing": None}))
+    hands = DualHands.build(cfg.hand_points, device, cfg.seed, GRID_SPACING if grids else None)
     label = device if grids else f"{device}, no grids"
     obj, pose, scale = inputs[0]
     symopt_object(obj, pose[:8], scale[:8], hands, cfg, device)          # warm-up: kernel compile, caches
