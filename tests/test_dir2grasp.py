@@ -212,6 +212,8 @@ def test_bad_inputs_name_the_problem(tset, tmp_path):
             model(**{**good, name: bad})
     with pytest.raises(ValueError, match="n_points >= centres"):
         Dir2GraspConfig(n_points=32, centres=(64, 16))
+    with pytest.raises(ValueError, match="max_minutes must be > 0"):
+        TrainConfig(max_minutes=-1.0)
     single = tmp_path / "single"
     write_manifest(single, {"objects": [{"code": CODE}]})
     write_object(demo_object(CODE), single / "objects" / f"{CODE}.obj")

@@ -219,6 +219,11 @@ def test_bad_inputs_give_clear_errors(trained, tmp_path):
     write_manifest(unlabelled, {"objects": [{"code": "demo-bottle-000", "mesh": "objects/demo-bottle-000.obj"}]})
     with pytest.raises(DatasetError, match="missing label, right_directions"):
         load_labelled(unlabelled)
+    with pytest.raises(ValueError, match="max_minutes must be > 0"):
+        TrainConfig(max_minutes=0)
+    _, history = train(data, tmp_path / "budget", TINY, TrainConfig(epochs=50, batch_size=8, max_minutes=1e-9),
+                       progress=False)
+    assert len(history) == 1  # a time budget still trains the epoch that passes it
 
 
 def test_command_line_train_and_sample(trained, tmp_path, capsys):

@@ -33,6 +33,10 @@ class TrainConfig:
     seed: int = 0
     max_minutes: float | None = None  # stop after the epoch that passes this wall time (None: run all epochs)
 
+    def __post_init__(self):
+        if self.max_minutes is not None and not self.max_minutes > 0:
+            raise ValueError(f"TrainConfig: max_minutes must be > 0 (or None), got {self.max_minutes}")
+
     def to_json(self) -> dict:
         return asdict(self)
 
@@ -121,8 +125,6 @@ def train(ts: TrainingSet, model_cfg: Dir2GraspConfig = Dir2GraspConfig(), loss_
     history = []
     start = time.perf_counter()
     for epoch in tqdm(range(cfg.epochs), desc="epochs", disable=not progress):
-        if cfg.max_minutes is not None and time.perf_counter() - start > 60 * cfg.max_minutes:
-            break
         order = torch.randperm(len(ts), generator=g).to(device)
         sums: dict[str, float] = {}
         for k in range(0, len(ts), cfg.batch_size):
@@ -136,6 +138,8 @@ def train(ts: TrainingSet, model_cfg: Dir2GraspConfig = Dir2GraspConfig(), loss_
             for name, v in terms.items():
                 sums[name] = sums.get(name, 0.0) + v * len(b)
         history.append({"epoch": epoch, **{n: v / len(ts) for n, v in sums.items()}})
+        if cfg.max_minutes is not None and time.perf_counter() - start > 60 * cfg.max_minutes:
+            break
     model.eval()
     model.meta = {"train": cfg.to_json(), "epochs_run": len(history), "loss": loss_cfg.to_json(), "data": ts.meta, "history": history[-1:]}
     return model, history

@@ -40,6 +40,8 @@ class TrainConfig:
     def __post_init__(self):
         if self.epochs < 1 or self.batch_size < 1 or self.lr <= 0 or self.n_surface < 1:
             raise ValueError(f"TrainConfig: epochs, batch_size, n_surface must be >= 1 and lr > 0, got {self}")
+        if self.max_minutes is not None and not self.max_minutes > 0:
+            raise ValueError(f"TrainConfig: max_minutes must be > 0 (or None), got {self.max_minutes}")
 
 
 @dataclass
@@ -108,8 +110,6 @@ def train(data: LabelledData, out: str | Path, model_cfg: Text2DirConfig = Text2
     start = time.perf_counter()
     bar = tqdm(range(cfg.epochs), desc="text2dir", unit="epoch", disable=not progress)
     for epoch in bar:
-        if cfg.max_minutes is not None and time.perf_counter() - start > 60 * cfg.max_minutes:
-            break
         order = torch.randperm(len(data), device=dev, generator=g)
         sums = {"loss": 0.0, "dir": 0.0, "mask": 0.0}
         for b in range(steps_per_epoch):
@@ -126,6 +126,8 @@ def train(data: LabelledData, out: str | Path, model_cfg: Text2DirConfig = Text2
                 sums[k] += losses[k].item() * len(idx) / len(data)
         history.append({"epoch": epoch, **sums})
         bar.set_postfix(loss=f"{sums['loss']:.4f}")
+        if cfg.max_minutes is not None and time.perf_counter() - start > 60 * cfg.max_minutes:
+            break
     write_run(model, out, model_cfg, cfg, data, history)
     return model, history
 
