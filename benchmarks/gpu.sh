@@ -9,8 +9,9 @@
 #
 # `all` runs in the background so that it outlives one device call (10 min at most); a chain of
 # `collect` calls keeps the machine warm and brings back what is finished so far. Timed stages run
-# one at a time (only the Newton compile runs beside the first ones, on the CPU); the untimed ones
-# (Table II validation, model training) overlap. The whole chain needs ~25 minutes of a warm GPU.
+# one at a time (only the Newton compile runs beside the first SymOpt run, on the CPU); the untimed
+# ones (Table II validation, model training) overlap. The stages still missing a GPU figure come
+# first (validation, training); the SymOpt, kernel and seeding benchmarks, measured before, last. The whole chain needs ~25 minutes of a warm GPU.
 # SMOKE=1 runs every stage on the CPU with tiny sizes (checks this script, not the numbers).
 # Seen on 2026-12-13: a machine can be taken back between the staging calls and the next call then
 # lands on a bare one (start again at call 1); the cold Newton compile takes ~4.5 min; the SymOpt
@@ -99,18 +100,18 @@ case "$1" in
     # a machine taken back between the staging calls comes back bare: stop at once, not per stage
     python -c "import warp, newton, dhagrasp_warp.kernels" 2>"$RES/imports.txt" || { log "imports failed"; touch "$RES/DONE"; exit 1; }
     nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader >"$RES/gpu.txt" 2>&1
-    # Newton / mujoco_warp kernels compile for minutes on a fresh machine: do it beside the SymOpt
-    # stages (CPU-bound compiler vs GPU-bound SymOpt), so bench_validate finds a warm kernel cache.
+    # Newton / mujoco_warp kernels compile for minutes on a fresh machine: do it beside the
+    # demo SymOpt run (CPU-bound compiler vs GPU-bound SymOpt), so bench_validate finds a warm cache.
     stage warm_validate 900 python benchmarks/bench_validate.py --device $DEV --worlds 6 --duration 0.05 \
       --mujoco-c-trials 1 &
     warm=$!
-    symopt_bench; kernel_bench
-    stage_symopt_demo
+    stage_symopt_demo   # the training data of `learned`
     wait $warm
-    validate_bench; seed_bench
+    validate_bench
     ( learned ) &   # untimed from here on: training beside the Table II sweeps
     stage_symopt_dgn; table2
     wait
+    symopt_bench; kernel_bench; seed_bench   # timed again, alone on the GPU (figures exist from earlier runs)
     log "all done"; touch "$RES/DONE" ;;
   collect)
     end=$((SECONDS + ${2:-540}))
