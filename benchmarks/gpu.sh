@@ -15,7 +15,7 @@
 # SMOKE=1 runs every stage on the CPU with tiny sizes (checks this script, not the numbers).
 # Seen on 2026-12-13: a machine can be taken back between the staging calls and the next call then
 # lands on a bare one (start again at call 1); the cold Newton compile takes ~4.5 min; the SymOpt
-# and seeding stages take ~2 min each.
+# and seeding stages take ~2 min each. Session 3 (one H100): the whole chain ran in 23 min.
 set -uo pipefail
 export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1 PYTHONSAFEPATH=1  # -m must not import ./dhagrasp_warp
 RES=${RES:-/tmp/res}; DGN=${DGN:-.dgn}; RUNS=${RUNS:-/tmp/runs}
@@ -100,6 +100,9 @@ case "$1" in
     # a machine taken back between the staging calls comes back bare: stop at once, not per stage
     python -c "import warp, newton, dhagrasp_warp.kernels" 2>"$RES/imports.txt" || { log "imports failed"; touch "$RES/DONE"; exit 1; }
     nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader >"$RES/gpu.txt" 2>&1
+    # each device call refreshes the working tree and drops ignored paths it does not carry (.dgn):
+    # keep a copy outside it for the stages that run after the first call has ended
+    if [ -d "$DGN" ]; then rm -rf /tmp/dgn && cp -r "$DGN" /tmp/dgn && DGN=/tmp/dgn; fi
     # Newton / mujoco_warp kernels compile for minutes on a fresh machine: do it beside the
     # demo SymOpt run (CPU-bound compiler vs GPU-bound SymOpt), so bench_validate finds a warm cache.
     stage warm_validate 900 python benchmarks/bench_validate.py --device $DEV --worlds 6 --duration 0.05 \
