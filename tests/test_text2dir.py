@@ -226,6 +226,21 @@ def test_bad_inputs_give_clear_errors(trained, tmp_path):
     assert len(history) == 1  # a time budget still trains the epoch that passes it
 
 
+def test_a_stopped_run_resumes_to_the_uninterrupted_result(trained, tmp_path):
+    data = trained[0]
+    cfg = TrainConfig(epochs=4, batch_size=4, lr=3e-3)
+    whole, h_whole = train(data, tmp_path / "whole", TINY, cfg, progress=False)
+    _, h_first = train(data, tmp_path / "cut", TINY, TrainConfig(epochs=4, batch_size=4, lr=3e-3, max_minutes=1e-9),
+                       progress=False)
+    assert len(h_first) == 1 and (tmp_path / "cut" / "resume.pt").is_file()
+    resumed, h_resumed = train(data, tmp_path / "cut", TINY, cfg, progress=False, resume=True)
+    assert h_resumed == h_whole  # same losses to the last bit, on the CPU
+    for a, b in zip(whole.state_dict().values(), resumed.state_dict().values()):
+        assert torch.equal(a, b)
+    with pytest.raises(ValueError, match="other settings.*train differ"):
+        train(data, tmp_path / "cut", TINY, TrainConfig(epochs=5, batch_size=4, lr=3e-3), progress=False, resume=True)
+
+
 def test_command_line_train_and_sample(trained, tmp_path, capsys):
     data, _, out, *_ = trained
     folder = out.parent

@@ -24,6 +24,10 @@ def parse_args(argv=None) -> argparse.Namespace:
     t.add_argument("--device", default="cpu")
     t.add_argument("--epochs", type=int, default=TrainConfig.epochs)
     t.add_argument("--max-minutes", type=float, help="stop after the epoch that passes this wall time")
+    t.add_argument("--resume", action="store_true",
+                   help="go on from OUT/resume.pt (written every --checkpoint-minutes) with the same settings")
+    t.add_argument("--checkpoint-minutes", type=float, default=TrainConfig.checkpoint_minutes,
+                   help="how often OUT/resume.pt is rewritten (default: %(default)s)")
     t.add_argument("--batch-size", type=int, default=TrainConfig.batch_size)
     t.add_argument("--lr", type=float, default=TrainConfig.lr)
     t.add_argument("--seed", type=int, default=0)
@@ -74,11 +78,11 @@ def main(argv=None) -> int:
             from .train import load_labelled, train
 
             cfg = TrainConfig(epochs=args.epochs, batch_size=args.batch_size, lr=args.lr, seed=args.seed,
-                              max_minutes=args.max_minutes)
+                              max_minutes=args.max_minutes, checkpoint_minutes=args.checkpoint_minutes)
             model_cfg = Text2DirConfig(text_encoder=args.text_encoder, width=args.width, layers=args.layers,
                                        steps=args.steps)
             data = load_labelled(args.data, cfg.n_surface, cfg.seed, args.codes, args.device)
-            _, history = train(data, args.out, model_cfg, cfg, progress=not args.quiet)
+            _, history = train(data, args.out, model_cfg, cfg, progress=not args.quiet, resume=args.resume)
             print(f"{len(data)} grasps on {len(data.codes)} objects, final L1 {history[-1]['loss']:.4g} -> {args.out}")
         elif args.command == "predict":
             from .model import Text2Dir

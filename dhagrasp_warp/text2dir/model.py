@@ -13,7 +13,6 @@ Hand order [right, left]; parts in :class:`dhagrasp_warp.hand.HandPart` order.
 from __future__ import annotations
 
 import math
-import os
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 
@@ -21,6 +20,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from ..dataset import _atomic_write
 from .encoders import make_text_encoder
 from .parser import TemplateParser, Vocabulary
 from .points import PatchPointNet
@@ -231,13 +231,11 @@ class Text2Dir(nn.Module):
     def save(self, path: str | Path, extra: dict | None = None) -> Path:
         """Write the weights, config and vocabulary to ``path`` (a .pt file), atomically."""
         path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(f".{path.name}.tmp")
-        torch.save({"format": FORMAT, "version": VERSION, "config": asdict(self.cfg),
-                    "vocabulary": {c: list(p) for c, p in self.vocabulary.parts.items()},
-                    "state_dict": {k: v.detach().cpu() for k, v in self.state_dict().items()},
-                    "extra": extra or {}}, tmp)
-        os.replace(tmp, path)
+        state = {"format": FORMAT, "version": VERSION, "config": asdict(self.cfg),
+                 "vocabulary": {c: list(p) for c, p in self.vocabulary.parts.items()},
+                 "state_dict": {k: v.detach().cpu() for k, v in self.state_dict().items()},
+                 "extra": extra or {}}
+        _atomic_write(path, lambda f: torch.save(state, f))
         return path
 
     @classmethod

@@ -4,7 +4,8 @@ Per object: ``n_surface`` surface samples of the normalised mesh (seeded); per g
 text (the template), log(scale), D = [right_directions, left_directions] and M from the masks.
 Each step draws a batch of grasps and ``cfg.n_points`` of its object's samples at random.
 The run writes ``OUT/text2dir.pt`` (weights, config, vocabulary), ``OUT/config.json``,
-``OUT/loss.csv`` and ``OUT/loss.png``.
+``OUT/loss.csv`` and ``OUT/loss.png``, and keeps ``OUT/resume.pt`` (every ``checkpoint_minutes`` and
+at the end) so that ``resume=True`` goes on from there after a kill or a ``max_minutes`` stop.
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ import numpy as np
 import torch
 
 from ..dataset import Dataset, DatasetError, atomic_save_npz, atomic_write_text, write_manifest
+from ..resume import TrainingState
 from .model import Text2Dir, Text2DirConfig
 from .parser import Vocabulary
 
@@ -36,6 +38,7 @@ class TrainConfig:
     n_surface: int = 2048  # surface samples kept per object
     seed: int = 0
     max_minutes: float | None = None  # stop after the epoch that passes this wall time (None: run all epochs)
+    checkpoint_minutes: float = 5.0  # how often OUT/resume.pt is rewritten
 
     def __post_init__(self):
         if self.epochs < 1 or self.batch_size < 1 or self.lr <= 0 or self.n_surface < 1:
@@ -94,8 +97,9 @@ def load_labelled(folder: str | Path, n_surface: int = 2048, seed: int = 0, code
 
 
 def train(data: LabelledData, out: str | Path, model_cfg: Text2DirConfig = Text2DirConfig(),
-          cfg: TrainConfig = TrainConfig(), progress: bool = True) -> tuple[Text2Dir, list[dict]]:
-    """Train a Text2Dir model on ``data``; writes the checkpoint, config, loss log and plot to ``out``."""
+          cfg: TrainConfig = TrainConfig(), progress: bool = True, resume: bool = False) -> tuple[Text2Dir, list[dict]]:
+    """Train a Text2Dir model on ``data``; writes the checkpoint, config, loss log and plot to ``out``.
+    ``resume``: go on from ``out/resume.pt`` (same settings; ``max_minutes`` counts from the restart)."""
     from tqdm import tqdm
 
     dev = data.D.device
@@ -106,9 +110,14 @@ def train(data: LabelledData, out: str | Path, model_cfg: Text2DirConfig = Text2
     g = torch.Generator(device=dev).manual_seed(cfg.seed)
     steps_per_epoch = math.ceil(len(data) / cfg.batch_size)
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, cfg.epochs * steps_per_epoch)
-    history = []
+    settings = {"model": asdict(model_cfg), "train": {**asdict(cfg), "max_minutes": None, "checkpoint_minutes": None},
+                "codes": data.codes, "grasps": len(data)}
+    saver = TrainingState(Path(out) / "resume.pt", settings, g, cfg.checkpoint_minutes,
+                          model=model, optimiser=opt, scheduler=sched)
+    history = saver.load() if resume and saver.path.exists() else []
     start = time.perf_counter()
-    bar = tqdm(range(cfg.epochs), desc="text2dir", unit="epoch", disable=not progress)
+    bar = tqdm(range(len(history), cfg.epochs), desc="text2dir", unit="epoch", disable=not progress,
+               initial=len(history), total=cfg.epochs)
     for epoch in bar:
         order = torch.randperm(len(data), device=dev, generator=g)
         sums = {"loss": 0.0, "dir": 0.0, "mask": 0.0}
@@ -128,6 +137,8 @@ def train(data: LabelledData, out: str | Path, model_cfg: Text2DirConfig = Text2
         bar.set_postfix(loss=f"{sums['loss']:.4f}")
         if cfg.max_minutes is not None and time.perf_counter() - start > 60 * cfg.max_minutes:
             break
+        saver.save_if_due(history)
+    saver.save(history)
     write_run(model, out, model_cfg, cfg, data, history)
     return model, history
 
