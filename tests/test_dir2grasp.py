@@ -15,8 +15,8 @@ from dhagrasp_warp.dataset import atomic_save_npz, write_manifest
 from dhagrasp_warp.demo import SYMMETRY_AXIS, demo_object
 from dhagrasp_warp.dir2grasp import (Dir2Grasp, Dir2GraspConfig, Dir2GraspOutput, DualHands, LossConfig, TTAConfig,
                                      TTAEnergy, TrainConfig, adapt, build_training_set, object_diameter, train)
-from dhagrasp_warp.dir2grasp.losses import geodesic, l_hand
-from dhagrasp_warp.energies import MeshSDF
+from dhagrasp_warp.dir2grasp.losses import geodesic, l_hand, l_pen
+from dhagrasp_warp.energies import MeshSDF, e_phh, e_pho
 from dhagrasp_warp.hand import mirror_pose
 from dhagrasp_warp.mirror import surface_centroid
 from dhagrasp_warp.objects import write_object
@@ -82,6 +82,7 @@ def test_tiny_model_overfits_a_few_grasps(tset, hands):
         before = init(tset.points[c], tset.normals[c], tset.directions, tset.mask, tset.diameter[c])
     model, history = train(tset, TINY, LossConfig(), TrainConfig(epochs=250, batch_size=4, lr=2e-3, hand_points=256))
     first, last = history[0], history[-1]
+    assert all(type(v) is float for k, v in last.items() if k != "epoch")
     assert last["total"] < 0.2 * first["total"]
     with torch.no_grad():
         out = model(tset.points[c], tset.normals[c], tset.directions, tset.mask, tset.diameter[c])
@@ -111,6 +112,34 @@ def test_translation_scaling_and_outputs(tset):
         assert torch.allclose(R.transpose(-1, -2) @ R, torch.eye(3).expand_as(R), atol=1e-5)
         assert torch.allclose(torch.linalg.det(R), torch.ones(()), atol=1e-5)
         assert out.part_logits.shape == (3, 256, 2, 7) and bool(((out.contact > 0) & (out.contact < 1)).all())
+
+
+def test_precomputed_centres_give_the_same_output(tset):
+    torch.manual_seed(0)
+    model = Dir2Grasp(TINY)
+    c = tset.cloud
+    args = (tset.points[c], tset.normals[c], tset.directions, tset.mask, tset.diameter[c])
+    centres = model.centres(tset.points)  # once per cloud, as train() does
+    assert centres[0].shape == (1, 64) and centres[1].shape == (1, 16)
+    with torch.no_grad():
+        assert torch.equal(model(*args).poses(), model(*args, tuple(x[c] for x in centres)).poses())
+
+
+def test_l_pen_takes_each_sample_on_its_own_object(tset, hands):
+    v, f = tset.meshes[0]
+    sdfs = [MeshSDF(v, f), MeshSDF(1.5 * v, f)]  # the larger copy swallows more of the hands
+    poses = tset.pose.repeat(2, 1, 1).requires_grad_()
+    cloud = torch.tensor([1, 0, 1, 0, 1, 0])  # pose b on both objects: rows b and b + 3
+    pr, pl = hands.points(poses)
+    got = l_pen(hands, sdfs, cloud, poses, (pr, pl))
+    T = hands.right.link_transforms(poses[:, 0])
+    want = torch.cat([e_pho(sdfs[c], torch.cat((pr[b:b + 1], pl[b:b + 1]), 1))
+                      + e_phh(hands.right_sdf, pl[b:b + 1], T[b:b + 1]) for b, c in enumerate(cloud.tolist())])
+    torch.testing.assert_close(got, want, rtol=1e-5, atol=1e-7)
+    assert bool((got[:3] != got[3:]).all()) and bool(got.max() > 0)
+    grad, = torch.autograd.grad(got.sum(), poses, retain_graph=True)  # the points are shared
+    grad_want, = torch.autograd.grad(want.sum(), poses)
+    torch.testing.assert_close(grad, grad_want, rtol=1e-4, atol=1e-6)
 
 
 def test_geodesic_and_l_hand_against_references(tset, hands):

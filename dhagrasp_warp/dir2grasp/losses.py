@@ -62,13 +62,21 @@ def l_part(logits: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
     return F.cross_entropy(logits.reshape(-1, N_CLASSES), target.reshape(-1))
 
 
+def hand_points(hands: DualHands, pred_pose: torch.Tensor, target_pose: torch.Tensor) -> tuple[tuple, tuple]:
+    """Surface points V (right, left) of the predicted and V^ of the target poses (B, 2, 31), each hand's
+    kinematics run once on both: ((B, Nh, 3) x 2, (B, Nh, 3) x 2)."""
+    B = len(pred_pose)
+    pr, pl = hands.points(torch.cat((pred_pose, target_pose)))
+    return (pr[:B], pl[:B]), (pr[B:], pl[B:])
+
+
 def l_hand(out: Dir2GraspOutput, target_pose: torch.Tensor, hands: DualHands, cfg: LossConfig,
-           pred_points=None) -> dict[str, torch.Tensor]:
-    """L_hand's terms for target poses (B, 2, 31); translation compared as predicted (tau / d or tau)."""
+           points=None) -> dict[str, torch.Tensor]:
+    """L_hand's terms for target poses (B, 2, 31); translation compared as predicted (tau / d or tau);
+    ``points``: :func:`hand_points` of the predicted and target poses (computed here when None)."""
     tau = target_pose[..., :3]
     tau_t = tau / out.diameter[:, None, None] if out.scale_translation else tau
-    pred = pred_points if pred_points is not None else hands.points(out.poses())
-    true = hands.points(target_pose)
+    pred, true = points if points is not None else hand_points(hands, out.poses(), target_pose)
     terms = {
         "trans": _norm(out.translation - tau_t).mean(),
         "geo": geodesic(out.rotation, rot6d_to_matrix(target_pose[..., 3:9])).mean(),
@@ -80,31 +88,41 @@ def l_hand(out: Dir2GraspOutput, target_pose: torch.Tensor, hands: DualHands, cf
     return terms
 
 
+def l_pen(hands: DualHands, sdfs: list[MeshSDF], cloud: torch.Tensor, poses: torch.Tensor, points) -> torch.Tensor:
+    """L_pen = E_pho + E_phh (DHAGrasp Eq. 1-2) per sample (B,) of poses (B, 2, 31) with their surface points
+    (right, left), sample b on the object ``sdfs[cloud[b]]``: E_phh in one kernel set for the whole batch,
+    E_pho in one per object. ``cloud`` (B,) int64 is read on the host (passed on the device: one sync)."""
+    pr, pl = points
+    phh = e_phh(hands.right_sdf, pl, hands.right.link_transforms(poses[:, 0]))
+    host = cloud.cpu()
+    objects = torch.unique(host).tolist()
+    rows = [torch.nonzero(host == c)[:, 0] for c in objects]
+    order = torch.cat(rows).to(pl.device, non_blocking=True)  # the batch grouped by object
+    both = torch.cat((pr, pl), 1).index_select(0, order).split([len(r) for r in rows])
+    pho = torch.cat([e_pho(sdfs[c], x) for c, x in zip(objects, both)])
+    return torch.zeros_like(phh).index_copy(0, order, pho) + phh
+
+
 def e_pen(hands: DualHands, sdf: MeshSDF, poses: torch.Tensor, points=None) -> torch.Tensor:
-    """E_pen = E_pho + E_phh (DHAGrasp Eq. 1-2, L_pen of Sec. IV-B2): (B, 2, 31) on one object -> (B,)."""
-    pr, pl = points if points is not None else hands.points(poses)
-    T_r = hands.right.link_transforms(poses[:, 0])
-    return e_pho(sdf, torch.cat((pr, pl), 1)) + e_phh(hands.right_sdf, pl, T_r)
+    """E_pen = E_pho + E_phh (DHAGrasp Eq. 1-2; L_pen on one object, for test-time adaptation): (B, 2, 31) -> (B,)."""
+    points = points if points is not None else hands.points(poses)
+    return l_pen(hands, [sdf], torch.zeros(len(poses), dtype=torch.long), poses, points)
 
 
 def dir2grasp_loss(out: Dir2GraspOutput, contact: torch.Tensor, part: torch.Tensor, pose: torch.Tensor,
                    sdfs: list[MeshSDF], cloud: torch.Tensor, hands: DualHands,
-                   cfg: LossConfig) -> tuple[torch.Tensor, dict[str, float]]:
+                   cfg: LossConfig) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
     """L_2 of a batch: targets contact (B, N, 2), part (B, N, 2), pose (B, 2, 31); ``cloud`` (B,) picks
-    each sample's object SDF from ``sdfs`` for L_pen. Returns the loss and its terms as floats."""
+    each sample's object SDF from ``sdfs`` for L_pen (best on the host, see :func:`l_pen`). Returns the
+    loss and its terms as detached 0-d tensors (no device sync here; reading them is one)."""
     pred_pose = out.poses()
-    pred_points = hands.points(pred_pose)
-    terms = l_hand(out, pose, hands, cfg, pred_points)
+    points = hand_points(hands, pred_pose, pose)
+    terms = l_hand(out, pose, hands, cfg, points)
     terms["con"] = l_con(out.contact, contact, cfg.lambda_w)
     terms["part"] = l_part(out.part_logits, part)
-    pen = torch.zeros(len(pose), dtype=pred_pose.dtype, device=pred_pose.device)
-    if cfg.lambda_pen:
-        for c in torch.unique(cloud).tolist():
-            idx = torch.nonzero(cloud == c)[:, 0]
-            pen = pen.index_put((idx,), e_pen(hands, sdfs[c], pred_pose[idx],
-                                              (pred_points[0][idx], pred_points[1][idx])))
-    terms["pen"] = pen.mean()
+    terms["pen"] = l_pen(hands, sdfs, cloud, pred_pose, points[0]).mean() if cfg.lambda_pen \
+        else pred_pose.new_zeros(())
     total = cfg.lambda_con * terms["con"] + cfg.lambda_part * terms["part"] + cfg.lambda_hand * terms["hand"] \
         + cfg.lambda_pen * terms["pen"]
     terms["total"] = total
-    return total, {k: float(v.detach()) for k, v in terms.items()}
+    return total, {k: v.detach() for k, v in terms.items()}

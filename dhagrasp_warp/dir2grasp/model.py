@@ -184,15 +184,23 @@ class Dir2Grasp(nn.Module):
         return torch.cat((rel / diameter[:, None, None], normals, diameter.log()[:, None, None].expand(B, N, 1),
                           cos, const[:, None].expand(B, N, -1)), -1)
 
-    def forward(self, points, normals, directions, mask, diameter) -> Dir2GraspOutput:
-        """points, normals (B, N, 3), directions (B, 2, 6, 3), mask (B, 2, 6), diameter (B,) -> output."""
+    def centres(self, points: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Farthest-point centres of both set-abstraction levels of clouds (B, N, 3): (B, m1) indices into
+        the points and (B, m2) into the level-1 centres. They depend on the cloud only, so a trainer that
+        sees each object cloud many times computes them once (FPS is m1 + m2 sequential steps)."""
+        m1 = min(self.cfg.centres[0], points.shape[1])
+        c1 = farthest_points(points, m1)
+        return c1, farthest_points(gather(points, c1), min(self.cfg.centres[1], m1))
+
+    def forward(self, points, normals, directions, mask, diameter, centres=None) -> Dir2GraspOutput:
+        """points, normals (B, N, 3), directions (B, 2, 6, 3), mask (B, 2, 6), diameter (B,) -> output;
+        ``centres``: :meth:`centres` of these points (computed here when None)."""
         check_inputs(points, normals, directions, mask, diameter)
         cfg = self.cfg
         B, N, _ = points.shape
+        c1, c2 = self.centres(points) if centres is None else centres
         f0 = self.point_features(points, normals, directions, mask, diameter)
-        c1 = farthest_points(points, min(cfg.centres[0], N))
         x1, f1 = self.sa1(points, f0, c1, cfg.neighbours, diameter)
-        c2 = farthest_points(x1, min(cfg.centres[1], x1.shape[1]))
         x2, f2 = self.sa2(x1, f1, c2, cfg.neighbours, diameter)
         rel2 = (x2 - points.mean(dim=1, keepdim=True)) / diameter[:, None, None]
         g = self.glob(torch.cat((rel2, f2), -1)).amax(dim=1)  # (B, 4w)
@@ -251,8 +259,10 @@ def check_inputs(points, normals, directions, mask, diameter) -> None:
             raise ValueError(f"{name}: expected shape {shape}, got {got}")
         if x.device != points.device:
             raise ValueError(f"{name}: on {x.device}, points on {points.device}")
-    for name, x in (("points", points), ("normals", normals), ("directions", directions), ("diameter", diameter)):
-        if not bool(torch.isfinite(x).all()):
+    finite = {"points": points, "normals": normals, "directions": directions, "diameter": diameter}
+    ok = torch.stack([torch.isfinite(x).all() for x in finite.values()] + [(diameter > 0).all()]).tolist()
+    for name, good in zip(finite, ok):  # one device read for all the value checks
+        if not good:
             raise ValueError(f"{name}: contains NaN or inf")
-    if not bool((diameter > 0).all()):
+    if not ok[-1]:
         raise ValueError("diameter: must be > 0")

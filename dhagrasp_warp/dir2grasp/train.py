@@ -113,31 +113,37 @@ def build_training_set(folder, n_points: int = 2048, device="cpu", codes=None, s
 def train(ts: TrainingSet, model_cfg: Dir2GraspConfig = Dir2GraspConfig(), loss_cfg: LossConfig = LossConfig(),
           cfg: TrainConfig = TrainConfig(), device="cpu", progress: bool = False) -> tuple[Dir2Grasp, list[dict]]:
     """Fit a Dir2Grasp on ``ts`` (its tensors must live on ``device``). Returns the model and the
-    mean loss terms of every epoch."""
+    mean loss terms of every epoch.
+
+    A step reads nothing back from the device but the input check (one sync): the clouds' FPS centres
+    are computed once, batches are grouped by object on the host, and the terms are summed on the
+    device and read once per epoch."""
     if ts.points.shape[1] != model_cfg.n_points:
         raise ValueError(f"training set has {ts.points.shape[1]} points per object, model expects {model_cfg.n_points}")
     torch.manual_seed(cfg.seed)
     model = Dir2Grasp(model_cfg).to(device)
     hands = DualHands.build(cfg.hand_points, device=device, seed=cfg.seed)
     sdfs = [MeshSDF(v, f, device=device, check_finite=False) for v, f in ts.meshes]
+    centres = model.centres(ts.points)  # (S, m1), (S, m2)
+    cloud = ts.cloud.cpu()
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
     g = torch.Generator().manual_seed(cfg.seed)
     history = []
     start = time.perf_counter()
     for epoch in tqdm(range(cfg.epochs), desc="epochs", disable=not progress):
-        order = torch.randperm(len(ts), generator=g).to(device)
-        sums: dict[str, float] = {}
-        for k in range(0, len(ts), cfg.batch_size):
-            b = order[k:k + cfg.batch_size]
+        order = torch.randperm(len(ts), generator=g)
+        sums = 0.0
+        for b_host, b in zip(order.split(cfg.batch_size), order.to(device).split(cfg.batch_size)):
             c = ts.cloud[b]
-            out = model(ts.points[c], ts.normals[c], ts.directions[b], ts.mask[b], ts.diameter[c])
-            loss, terms = dir2grasp_loss(out, ts.contact[b], ts.part[b], ts.pose[b], sdfs, c, hands, loss_cfg)
+            out = model(ts.points[c], ts.normals[c], ts.directions[b], ts.mask[b], ts.diameter[c],
+                        tuple(x[c] for x in centres))
+            loss, terms = dir2grasp_loss(out, ts.contact[b], ts.part[b], ts.pose[b], sdfs, cloud[b_host], hands,
+                                         loss_cfg)
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
-            for name, v in terms.items():
-                sums[name] = sums.get(name, 0.0) + v * len(b)
-        history.append({"epoch": epoch, **{n: v / len(ts) for n, v in sums.items()}})
+            sums = sums + torch.stack(list(terms.values())).double() * len(b)
+        history.append({"epoch": epoch, **dict(zip(terms, (sums / len(ts)).tolist()))})
         if cfg.max_minutes is not None and time.perf_counter() - start > 60 * cfg.max_minutes:
             break
     model.eval()
