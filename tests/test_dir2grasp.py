@@ -3,6 +3,7 @@ on every grasp, re-measured with trimesh in float64; checkpoints and bad inputs.
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -112,6 +113,20 @@ def test_translation_scaling_and_outputs(tset):
         assert torch.allclose(R.transpose(-1, -2) @ R, torch.eye(3).expand_as(R), atol=1e-5)
         assert torch.allclose(torch.linalg.det(R), torch.ones(()), atol=1e-5)
         assert out.part_logits.shape == (3, 256, 2, 7) and bool(((out.contact > 0) & (out.contact < 1)).all())
+
+
+def test_a_stopped_run_resumes_to_the_uninterrupted_result(tset, tmp_path):
+    cfg = TrainConfig(epochs=3, batch_size=2, lr=2e-3, hand_points=128)
+    whole, h_whole = train(tset, TINY, LossConfig(), cfg, state=tmp_path / "whole.pt")
+    cut = TrainConfig(epochs=3, batch_size=2, lr=2e-3, hand_points=128, max_minutes=1e-9)
+    _, h_first = train(tset, TINY, LossConfig(), cut, state=tmp_path / "cut.pt")
+    assert len(h_first) == 1
+    resumed, h_resumed = train(tset, TINY, LossConfig(), cfg, state=tmp_path / "cut.pt", resume=True)
+    assert h_resumed == h_whole and resumed.meta["epochs_run"] == 3
+    for a, b in zip(whole.state_dict().values(), resumed.state_dict().values()):
+        assert torch.equal(a, b)
+    with pytest.raises(ValueError, match="other settings.*model differ"):
+        train(tset, replace(TINY, width=16), LossConfig(), cfg, state=tmp_path / "cut.pt", resume=True)
 
 
 def test_precomputed_centres_give_the_same_output(tset):

@@ -13,6 +13,7 @@ import argparse
 import json
 import sys
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 
@@ -30,6 +31,10 @@ def parse_args(argv=None) -> argparse.Namespace:
     t.add_argument("--out", required=True, help="checkpoint file to write")
     t.add_argument("--epochs", type=int, default=TrainConfig.epochs)
     t.add_argument("--max-minutes", type=float, help="stop after the epoch that passes this wall time")
+    t.add_argument("--resume", action="store_true",
+                   help="go on from OUT's state file (OUT with .resume.pt, written every --checkpoint-minutes)")
+    t.add_argument("--checkpoint-minutes", type=float, default=TrainConfig.checkpoint_minutes,
+                   help="how often the state file is rewritten (default: %(default)s)")
     t.add_argument("--batch-size", type=int, default=TrainConfig.batch_size)
     t.add_argument("--lr", type=float, default=TrainConfig.lr)
     t.add_argument("--points", type=int, default=Dir2GraspConfig.n_points, help="object points per sample")
@@ -96,9 +101,11 @@ def main(argv=None) -> int:
                                         scale_translation=not args.no_translation_scaling)
             loss_cfg = LossConfig(lambda_con=0.0, lambda_part=0.0) if args.no_maps else LossConfig()
             cfg = TrainConfig(epochs=args.epochs, batch_size=args.batch_size, lr=args.lr,
-                              hand_points=args.hand_points, seed=args.seed, max_minutes=args.max_minutes)
+                              hand_points=args.hand_points, seed=args.seed, max_minutes=args.max_minutes,
+                              checkpoint_minutes=args.checkpoint_minutes)
             ts = build_training_set(args.data, args.points, args.device, args.objects, args.seed, progress=True)
-            model, history = train(ts, model_cfg, loss_cfg, cfg, args.device, progress=True)
+            model, history = train(ts, model_cfg, loss_cfg, cfg, args.device, progress=True,
+                                   state=Path(args.out).with_suffix(".resume.pt"), resume=args.resume)
             model.save(args.out, model.meta)
             print(f"trained on {len(ts)} grasps of {len(set(ts.codes))} objects; last epoch "
                   f"{json.dumps({k: round(v, 5) for k, v in history[-1].items()})}; wrote {args.out}")

@@ -2,7 +2,9 @@
 
 :func:`build_training_set` samples each object (at each grasp scale) once and labels every grasp
 with its contact map C, part map P and affordance directions D, M (:mod:`dhagrasp_warp.contact`);
-:func:`train` fits the model with Adam on L_2 (:mod:`.losses`).
+:func:`train` fits the model with Adam on L_2 (:mod:`.losses`); given a ``state`` file it keeps
+the run's full state there (every ``checkpoint_minutes`` and at the end), and ``resume=True`` goes on
+from it after a kill or a ``max_minutes`` stop.
 """
 
 from __future__ import annotations
@@ -12,11 +14,14 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 import torch
+from pathlib import Path
+
 from tqdm import tqdm
 
 from ..contact import ContactConfig, ContactModel
 from ..dataset import Dataset, DatasetError
 from ..energies import MeshSDF
+from ..resume import TrainingState
 from ..dual_hands import DualHands
 from .losses import LossConfig, dir2grasp_loss
 from .model import Dir2Grasp, Dir2GraspConfig, object_diameter
@@ -32,6 +37,7 @@ class TrainConfig:
     hand_points: int = 1024  # hand surface points for L_hand's V and L_pen
     seed: int = 0
     max_minutes: float | None = None  # stop after the epoch that passes this wall time (None: run all epochs)
+    checkpoint_minutes: float = 5.0  # how often the state file is rewritten
 
     def __post_init__(self):
         if self.max_minutes is not None and not self.max_minutes > 0:
@@ -111,9 +117,11 @@ def build_training_set(folder, n_points: int = 2048, device="cpu", codes=None, s
 
 
 def train(ts: TrainingSet, model_cfg: Dir2GraspConfig = Dir2GraspConfig(), loss_cfg: LossConfig = LossConfig(),
-          cfg: TrainConfig = TrainConfig(), device="cpu", progress: bool = False) -> tuple[Dir2Grasp, list[dict]]:
+          cfg: TrainConfig = TrainConfig(), device="cpu", progress: bool = False, state: str | Path | None = None,
+          resume: bool = False) -> tuple[Dir2Grasp, list[dict]]:
     """Fit a Dir2Grasp on ``ts`` (its tensors must live on ``device``). Returns the model and the
-    mean loss terms of every epoch.
+    mean loss terms of every epoch. ``state``: the resumable-state file (:class:`TrainingState`);
+    ``resume``: go on from it (same settings; ``max_minutes`` counts from the restart).
 
     A step reads nothing back from the device but the input check (one sync): the clouds' FPS centres
     are computed once, batches are grouped by object on the host, and the terms are summed on the
@@ -128,9 +136,13 @@ def train(ts: TrainingSet, model_cfg: Dir2GraspConfig = Dir2GraspConfig(), loss_
     cloud = ts.cloud.cpu()
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
     g = torch.Generator().manual_seed(cfg.seed)
-    history = []
+    settings = {"model": model_cfg.to_json(), "loss": loss_cfg.to_json(), "data": ts.meta, "grasps": len(ts),
+                "train": {**cfg.to_json(), "max_minutes": None, "checkpoint_minutes": None}}
+    saver = None if state is None else TrainingState(state, settings, g, cfg.checkpoint_minutes, model=model, optimiser=opt)
+    history = saver.load() if resume and saver is not None and saver.path.exists() else []
     start = time.perf_counter()
-    for epoch in tqdm(range(cfg.epochs), desc="epochs", disable=not progress):
+    for epoch in tqdm(range(len(history), cfg.epochs), desc="epochs", disable=not progress, initial=len(history),
+                      total=cfg.epochs):
         order = torch.randperm(len(ts), generator=g)
         sums = 0.0
         for b_host, b in zip(order.split(cfg.batch_size), order.to(device).split(cfg.batch_size)):
@@ -146,6 +158,10 @@ def train(ts: TrainingSet, model_cfg: Dir2GraspConfig = Dir2GraspConfig(), loss_
         history.append({"epoch": epoch, **dict(zip(terms, (sums / len(ts)).tolist()))})
         if cfg.max_minutes is not None and time.perf_counter() - start > 60 * cfg.max_minutes:
             break
+        if saver is not None:
+            saver.save_if_due(history)
+    if saver is not None:
+        saver.save(history)
     model.eval()
     model.meta = {"train": cfg.to_json(), "epochs_run": len(history), "loss": loss_cfg.to_json(), "data": ts.meta, "history": history[-1:]}
     return model, history
