@@ -25,17 +25,28 @@ finger's metacarpal (``robot0:lfmetacarpal``, which forms the ulnar edge of the 
 
 from __future__ import annotations
 
-import functools
-import importlib.util
 import math
-import os
-from enum import IntEnum
 from typing import Mapping
 
 import numpy as np
 import torch
 
-from ._mjcf import MJCFModel, load_mjcf, mat_to_quat, quat_to_mat
+from ._hand_assets import (
+    FINGERTIP_LINKS,
+    JOINT_NAMES,
+    MIRROR_M,
+    POSE_DIM,
+    WRIST_ROTATION_NAMES,
+    WRIST_TRANSLATION_NAMES,
+    HandPart,
+    _part_of,
+    _PREFIX,
+    hand_asset_dir,
+    joint_tables,
+    kinematic_tree,
+    link_geometry,
+    robot0_xml,
+)
 from .rotation import (
     euler_sxyz_to_matrix,
     matrix_to_euler_sxyz,
@@ -55,86 +66,9 @@ __all__ = [
     "mirror_pose",
     "reflection_matrix",
     "hand_asset_dir",
+    "kinematic_tree",
+    "robot0_xml",
 ]
-
-_PREFIX = "robot0:"
-
-JOINT_NAMES: tuple[str, ...] = tuple(
-    _PREFIX + n
-    for n in (
-        "FFJ3", "FFJ2", "FFJ1", "FFJ0",
-        "MFJ3", "MFJ2", "MFJ1", "MFJ0",
-        "RFJ3", "RFJ2", "RFJ1", "RFJ0",
-        "LFJ4", "LFJ3", "LFJ2", "LFJ1", "LFJ0",
-        "THJ4", "THJ3", "THJ2", "THJ1", "THJ0",
-    )
-)
-WRIST_TRANSLATION_NAMES: tuple[str, ...] = ("WRJTx", "WRJTy", "WRJTz")
-WRIST_ROTATION_NAMES: tuple[str, ...] = ("WRJRx", "WRJRy", "WRJRz")
-POSE_DIM = 3 + 6 + len(JOINT_NAMES)  # 31
-
-ROOT_BODY = _PREFIX + "palm"
-VISUAL_CLASS = _PREFIX + "D_Vizual"
-COLLISION_CLASS = _PREFIX + "DC_Hand"
-
-MIRROR_M = np.diag([1.0, -1.0, 1.0])  # the hand-local reflection that makes a left hand
-
-
-class HandPart(IntEnum):
-    THUMB = 0
-    INDEX = 1  # ff
-    MIDDLE = 2  # mf
-    RING = 3  # rf
-    LITTLE = 4  # lf
-    PALM = 5
-
-
-def _part_of(link: str) -> HandPart:
-    n = link[len(_PREFIX):] if link.startswith(_PREFIX) else link
-    if n in ("palm", "lfmetacarpal"):
-        return HandPart.PALM
-    for key, part in (("th", HandPart.THUMB), ("ff", HandPart.INDEX), ("mf", HandPart.MIDDLE),
-                      ("rf", HandPart.RING), ("lf", HandPart.LITTLE)):
-        if n.startswith(key):
-            return part
-    raise ValueError(f"no hand part for link {link!r}")
-
-
-FINGERTIP_LINKS: tuple[str, ...] = tuple(
-    _PREFIX + n for n in ("ffdistal", "mfdistal", "rfdistal", "lfdistal", "thdistal")
-)
-
-
-def hand_asset_dir() -> str:
-    """``.../gymnasium_robotics/envs/assets`` of the installed package (not imported)."""
-    spec = importlib.util.find_spec("gymnasium_robotics")
-    if spec is None or not spec.submodule_search_locations:
-        raise ImportError(
-            "gymnasium-robotics is not installed; it ships the robot0 ShadowHand MJCF and meshes "
-            "(pip install gymnasium-robotics)"
-        )
-    return os.path.join(list(spec.submodule_search_locations)[0], "envs", "assets")
-
-
-def robot0_xml() -> str:
-    """Path of gymnasium-robotics' ``hand/reach.xml``, the model file of the robot0 ShadowHand."""
-    return os.path.join(hand_asset_dir(), "hand", "reach.xml")
-
-
-@functools.lru_cache(maxsize=1)
-def kinematic_tree() -> MJCFModel:
-    """The right hand's bodies, joints and geoms from the palm down (parsed ``robot0_xml()``,
-    bodies in depth-first order, parents before children), as plain structs of arrays."""
-    return load_mjcf(robot0_xml()).subtree(ROOT_BODY)
-
-
-@functools.lru_cache(maxsize=None)
-def _load_mesh(file: str) -> tuple[np.ndarray, np.ndarray]:
-    import trimesh
-
-    m = trimesh.load(file, force="mesh")  # process=True merges the STL's duplicate vertices
-    return np.asarray(m.vertices, dtype=np.float64), np.asarray(m.faces, dtype=np.int64)
-
 
 def reflection_matrix(normal, dtype=None, device=None) -> torch.Tensor:
     """S = I - 2 n n^T for a (..., 3) normal (normalised here)."""
@@ -188,129 +122,39 @@ class ShadowHand:
         self.joint_names = list(JOINT_NAMES)
         model = kinematic_tree()
         mirror = side == "left"
-        Mx = MIRROR_M
 
         # ---- kinematic tree (all bodies under the palm, placeholders included) ----
-        bodies = model.bodies
-        self._body_names = [b.name for b in bodies]
-        self._parent = [b.parent for b in bodies]
-        jindex = {n: i for i, n in enumerate(JOINT_NAMES)}
-        lower = np.zeros(len(JOINT_NAMES))
-        upper = np.zeros(len(JOINT_NAMES))
-        seen = set()
-        rot0, pos0, axes, jpos, jidx, jref, jslide = [], [], [], [], [], [], []
-        for b in bodies:
-            rot0.append(quat_to_mat(b.quat))
-            pos0.append(b.pos)
-            if len(b.joints) > 1:
-                raise NotImplementedError(f"body {b.name} has several joints")
-            if b.joints:
-                j = b.joints[0]
-                if j.name not in jindex:
-                    raise ValueError(f"unexpected joint {j.name} in the hand MJCF")
-                seen.add(j.name)
-                k = jindex[j.name]
-                lower[k], upper[k] = j.range
-                axes.append(j.axis)
-                jpos.append(j.pos)
-                jidx.append(k)
-                jref.append(j.ref)
-                jslide.append(j.type == "slide")
-            else:
-                axes.append(np.array([0.0, 0.0, 1.0]))
-                jpos.append(np.zeros(3))
-                jidx.append(-1)
-                jref.append(0.0)
-                jslide.append(False)
-        missing = [n for n in JOINT_NAMES if n not in seen]
-        if missing:
-            raise ValueError(f"hand MJCF lacks joints {missing}")
+        t = joint_tables(model)
         f = dict(dtype=dtype, device=self.device)
-        nb = len(bodies)
-        ax = np.stack(axes)
-        K = np.zeros((nb, 3, 3))
-        K[:, 0, 1], K[:, 0, 2] = -ax[:, 2], ax[:, 1]
-        K[:, 1, 0], K[:, 1, 2] = ax[:, 2], -ax[:, 0]
-        K[:, 2, 0], K[:, 2, 1] = -ax[:, 1], ax[:, 0]
-        hinge = np.array([j >= 0 and not sl for j, sl in zip(jidx, jslide)])
-        slide = np.array([j >= 0 and sl for j, sl in zip(jidx, jslide)])
-        K[~hinge] = 0.0  # jointless bodies: R_joint = I
-        # bodies sorted by depth; each level's parents come from earlier levels
-        depth = []
-        for b in bodies:
-            depth.append(0 if b.parent < 0 else depth[b.parent] + 1)
-        if depth.count(0) != 1 or depth[0] != 0:
-            raise RuntimeError("the hand tree must have a single root (the palm)")
-        order = sorted(range(nb), key=lambda k: (depth[k], k))
-        where = {k: i for i, k in enumerate(order)}
-        self._levels = []
-        for d in range(1, max(depth) + 1):
-            ks = [k for k in order if depth[k] == d]
-            self._levels.append((torch.tensor(ks, dtype=torch.long, device=self.device),
-                                 torch.tensor([where[bodies[k].parent] for k in ks], dtype=torch.long,
-                                              device=self.device)))
-        self._body_pos_in_order = where
-        self._jidx = torch.tensor([max(j, 0) for j in jidx], dtype=torch.long, device=self.device)
-        self._jmask = torch.tensor([float(j >= 0) for j in jidx], **f)
-        self._hinge = torch.tensor(hinge.astype(np.float64), **f)
-        self._slide = torch.tensor(slide.astype(np.float64), **f)
-        self._any_slide = bool(slide.any())
-        self._rot0 = torch.tensor(np.stack(rot0), **f)
-        self._pos0 = torch.tensor(np.stack(pos0), **f)
-        self._axis = torch.tensor(ax, **f)
+        K = np.zeros((len(t.axis), 3, 3))  # cross-product matrices of the hinge axes
+        K[:, 0, 1], K[:, 0, 2] = -t.axis[:, 2], t.axis[:, 1]
+        K[:, 1, 0], K[:, 1, 2] = t.axis[:, 2], -t.axis[:, 0]
+        K[:, 2, 0], K[:, 2, 1] = -t.axis[:, 1], t.axis[:, 0]
+        K[~t.hinge] = 0.0  # jointless bodies: R_joint = I
+        long = dict(dtype=torch.long, device=self.device)
+        self._levels = [(torch.tensor(ks, **long), torch.tensor(parents, **long)) for ks, parents in t.levels]
+        self._jidx = torch.tensor(np.maximum(t.jidx, 0), **long)
+        self._jmask = torch.tensor((t.jidx >= 0).astype(np.float64), **f)
+        self._hinge = torch.tensor(t.hinge.astype(np.float64), **f)
+        self._slide = torch.tensor(t.slide.astype(np.float64), **f)
+        self._any_slide = bool(t.slide.any())
+        self._rot0 = torch.tensor(t.rot0, **f)
+        self._pos0 = torch.tensor(t.pos0, **f)
+        self._axis = torch.tensor(t.axis, **f)
         self._K = torch.tensor(K, **f)
         self._K2 = torch.tensor(K @ K, **f)
-        self._jpos = torch.tensor(np.stack(jpos), **f)
-        self._any_jpos = bool(np.any(np.stack(jpos)[hinge] != 0)) if hinge.any() else False
-        self._jref = torch.tensor(np.array(jref), **f)
-        self.joint_lower = torch.tensor(lower, **f)
-        self.joint_upper = torch.tensor(upper, **f)
+        self._jpos = torch.tensor(t.jpos, **f)
+        self._any_jpos = bool(np.any(t.jpos[t.hinge] != 0))
+        self._jref = torch.tensor(t.jref, **f)
+        self.joint_lower = torch.tensor(t.lower, **f)
+        self.joint_upper = torch.tensor(t.upper, **f)
 
         # ---- links: bodies with visual mesh geometry, palm first (file order) ----
-        self.link_names: list[str] = []
-        self._link_body: list[int] = []
-        self.link_meshes: list[tuple[np.ndarray, np.ndarray]] = []
-        self.collision_geoms: list[list[dict]] = []
-        for bi, b in enumerate(bodies):
-            vis = [g for g in b.geoms if g.cls == VISUAL_CLASS and g.type == "mesh"]
-            if not vis:
-                continue
-            verts, faces, off = [], [], 0
-            for g in vis:
-                mesh = model.meshes[g.mesh]
-                v, fc = _load_mesh(mesh.file)
-                v = (v * mesh.scale) @ quat_to_mat(g.quat).T + g.pos
-                verts.append(v)
-                faces.append(fc + off)
-                off += len(v)
-            V = np.concatenate(verts)
-            F = np.concatenate(faces)
-            if mirror:
-                V = V @ Mx.T
-                F = F[:, ::-1].copy()
-            self.link_names.append(b.name)
-            self._link_body.append(bi)
-            self.link_meshes.append((V, F))
-            cols = []
-            for g in b.geoms:
-                if g.cls != COLLISION_CLASS:
-                    continue
-                if g.type not in ("capsule", "box"):
-                    raise NotImplementedError(f"collision geom type {g.type} ({g.name})")
-                pos = np.asarray(g.pos, dtype=np.float64)
-                quat = np.asarray(g.quat, dtype=np.float64) / np.linalg.norm(g.quat)
-                if mirror:
-                    pos = Mx @ pos
-                    quat = mat_to_quat(Mx @ quat_to_mat(quat) @ Mx)
-                cols.append({"name": g.name, "type": g.type, "pos": pos, "quat": quat,
-                             "size": np.asarray(g.size, dtype=np.float64).copy()})
-            self.collision_geoms.append(cols)
-        if self.link_names[0] != ROOT_BODY:
-            raise RuntimeError("palm must be the first link")
+        links = link_geometry(model, mirror)
+        self.link_names, self.link_meshes, self.collision_geoms = links.names, links.meshes, links.collision_geoms
         L = len(self.link_names)
         self.link_parts = [int(_part_of(n)) for n in self.link_names]
-        self._link_body_t = torch.tensor([self._body_pos_in_order[b] for b in self._link_body], dtype=torch.long,
-                                         device=self.device)  # link -> row of the depth-ordered FK
+        self._link_body_t = torch.tensor([t.row[b] for b in links.body], **long)  # link -> row of the FK
 
         # ---- whole-hand mesh (link frames), vertex -> link ----
         vl, fl, off = [], [], 0

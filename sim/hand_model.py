@@ -23,11 +23,10 @@ import xml.etree.ElementTree as ET
 
 import numpy as np
 
-MIRROR = np.diag([1.0, -1.0, 1.0])
-"""The hand-local reflection M of the left hand (palm frame y -> -y)."""
+from dhagrasp_warp._hand_assets import COLLISION_CLASS, hand_asset_dir
+from dhagrasp_warp._hand_assets import MIRROR_M as MIRROR  # the left hand's reflection M (palm frame y -> -y)
+from dhagrasp_warp._hand_assets import ROOT_BODY as PALM_BODY
 
-PALM_BODY = "robot0:palm"
-COLLISION_CLASS = "robot0:DC_Hand"
 JOINT_DEFAULTS = {"damping": "0.1", "armature": "0.001", "frictionloss": "0.001"}  # robot0:asset_class
 GEOM_DEFAULTS = {"contype": "1", "conaffinity": "0", "condim": "3", "friction": "1 0.005 0.001"}
 _FORMAT_VERSION = "2"
@@ -35,8 +34,6 @@ _FORMAT_VERSION = "2"
 
 def source_mjcf() -> pathlib.Path:
     """Path of gymnasium-robotics' ``robot.xml`` (the DexGraspNet / OpenAI ShadowHand)."""
-    from dhagrasp_warp.hand import hand_asset_dir
-
     path = pathlib.Path(hand_asset_dir()) / "hand" / "robot.xml"
     if not path.is_file():
         raise FileNotFoundError(f"ShadowHand MJCF not found at {path}")
