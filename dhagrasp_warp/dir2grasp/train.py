@@ -11,18 +11,17 @@ from __future__ import annotations
 
 import time
 from dataclasses import asdict, dataclass, field
+from pathlib import Path
 
 import numpy as np
 import torch
-from pathlib import Path
-
 from tqdm import tqdm
 
 from ..contact import ContactConfig, ContactModel
 from ..dataset import Dataset, DatasetError
+from ..dual_hands import DualHands
 from ..energies import MeshSDF
 from ..resume import TrainingState
-from ..dual_hands import DualHands
 from .losses import LossConfig, dir2grasp_loss
 from .model import Dir2Grasp, Dir2GraspConfig, object_diameter
 
