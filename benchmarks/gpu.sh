@@ -15,7 +15,9 @@
 # SMOKE=1 runs every stage on the CPU with tiny sizes (checks this script, not the numbers).
 # Seen on 2026-12-13: a machine can be taken back between the staging calls and the next call then
 # lands on a bare one (start again at call 1); the cold Newton compile takes ~4.5 min; the SymOpt
-# and seeding stages take ~2 min each. Session 3 (one H100): the whole chain ran in 23 min.
+# and seeding stages take ~2 min each. Session 3 (one H100): the whole chain ran in 23 min; Dir2Grasp
+# then ran 46-49 s an epoch (4-5 epochs in 4 min; the step was made ~4x leaner since, unmeasured),
+# so it now gets 8 min, and the DexGraspNet sweep (451 of 2,250 pairs in 400 s) 100 pairs an object.
 set -uo pipefail
 export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1 PYTHONSAFEPATH=1  # -m must not import ./dhagrasp_warp
 RES=${RES:-/tmp/res}; DGN=${DGN:-.dgn}; RUNS=${RUNS:-/tmp/runs}
@@ -63,14 +65,14 @@ validate_bench() {
     --worlds $(pick 576,2304 12) --mujoco-c-trials $(pick 72 6) $(pick "" "--duration 0.05")
 }
 learned() {  # Text2Dir and Dir2Grasp on the demo SymOpt data: train on variants 000/001, test on 002
-  local m=$(pick 4 0.05) d=$RUNS/symopt
+  local m=$(pick 4 0.05) m2=$(pick 8 0.05) d=$RUNS/symopt
   stage labels 240 python -m dhagrasp_warp.labels "$d" "$RUNS/sem" --device $DEV --quiet
   stage train_t2d 400 python -m dhagrasp_warp.text2dir train "$RUNS/sem" --out "$RES/t2d" --device $DEV \
     --epochs 2000 --max-minutes $m --codes $TRAIN --quiet &
-  stage train_d2g 400 python -m dhagrasp_warp.dir2grasp train "$d" --out "$RES/d2g.pt" --device $DEV \
-    --epochs 2000 --max-minutes $m --objects $TRAIN &
-  stage train_d2g_notau 400 python -m dhagrasp_warp.dir2grasp train "$d" --out "$RES/d2g_notau.pt" \
-    --device $DEV --epochs 2000 --max-minutes $m --objects $TRAIN --no-translation-scaling &
+  stage train_d2g 660 python -m dhagrasp_warp.dir2grasp train "$d" --out "$RES/d2g.pt" --device $DEV \
+    --epochs 2000 --max-minutes $m2 --objects $TRAIN &
+  stage train_d2g_notau 660 python -m dhagrasp_warp.dir2grasp train "$d" --out "$RES/d2g_notau.pt" \
+    --device $DEV --epochs 2000 --max-minutes $m2 --objects $TRAIN --no-translation-scaling &
   wait
   stage predict_t2d 200 python -m dhagrasp_warp.text2dir predict "$RUNS/sem" --checkpoint "$RES/t2d" \
     --out "$RUNS/t2d_pred" --codes $HELD --device $DEV &
@@ -89,7 +91,7 @@ learned() {  # Text2Dir and Dir2Grasp on the demo SymOpt data: train on variants
 }
 table2() {  # Table II: the friction sweep on the SymOpt datasets (untimed)
   stage validate_dgn "$(pick 400 300)" python -m dhagrasp_warp.validate "$RUNS/dgn_symopt" --device $DEV \
-    --out "$RES/validate_dgn" $(pick "" "--duration 0.05 --limit 1")
+    --out "$RES/validate_dgn" --limit $(pick 100 1) $(pick "" "--duration 0.05")
   stage validate_demo "$(pick 400 300)" python -m dhagrasp_warp.validate "$RUNS/symopt" --device $DEV \
     --out "$RES/validate_demo" --limit $(pick 12 1) $(pick "" "--duration 0.05")
 }
