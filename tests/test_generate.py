@@ -99,6 +99,37 @@ def test_generate_bad_inputs(checkpoints, tmp_path, capsys):
     assert not (tmp_path / "x").exists()
 
 
+def test_predict_carries_labels_and_takes_given_directions(checkpoints, tmp_path, capsys):
+    from dhagrasp_warp.dataset import atomic_save_npz
+
+    _, d2g = checkpoints
+    data = make_dataset(tmp_path / "data", k=3)
+    g = dict(Dataset(data).grasps(CODE))
+    g["scale"] = g["scale"] * np.array([1.2, 1.0, 1.2], np.float32)  # two clouds: rows come out by scale
+    labels = dict(label=np.array(["a", "b", "c"]), right_part=np.array([0, 1, 0]), left_part=np.array([1, 1, 0]))
+    atomic_save_npz(data / "grasps" / f"{CODE}.npz", **g, **labels)
+    rng = np.random.default_rng(1)
+    D = rng.normal(size=(3, 6, 3)).astype(np.float32)
+    D /= np.linalg.norm(D, axis=-1, keepdims=True)
+    dirs = tmp_path / "dirs"
+    make_dataset(dirs, k=3)
+    atomic_save_npz(dirs / "grasps" / f"{CODE}.npz", **g, right_directions=D, left_directions=D[::-1].copy(),
+                    right_mask=np.ones((3, 6), bool), left_mask=np.ones((3, 6), bool))
+    args = ["predict", str(data), "--dir2grasp", str(d2g), "--no-tta"]
+    assert dir2grasp_main([*args, "--out", str(tmp_path / "own")]) == 0
+    assert dir2grasp_main([*args, "--out", str(tmp_path / "given"), "--directions-from", str(dirs)]) == 0
+    own, given = Dataset(tmp_path / "own").grasps(CODE), Dataset(tmp_path / "given").grasps(CODE)
+    order = np.concatenate([np.flatnonzero(g["scale"] == s) for s in np.unique(g["scale"])])
+    for k, v in labels.items():
+        np.testing.assert_array_equal(given[k], v[order])  # each output grasp keeps its source's labels
+    np.testing.assert_allclose(given["scale"], g["scale"][order])
+    assert not np.allclose(own["right_pose"], given["right_pose"])  # the given directions were used
+    (dirs / "grasps" / f"{CODE}.npz").unlink()
+    atomic_save_npz(dirs / "grasps" / f"{CODE}.npz", **g)
+    assert dir2grasp_main([*args, "--out", str(tmp_path / "x"), "--directions-from", str(dirs)]) == 2
+    assert f"dirs/grasps/{CODE}.npz: missing right_directions" in capsys.readouterr().err
+
+
 def test_predict_regenerates_a_dataset(checkpoints, tmp_path):
     _, d2g = checkpoints
     data = make_dataset(tmp_path / "data", k=2)

@@ -48,6 +48,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     q.add_argument("--out", required=True, help="dataset folder to write")
     q.add_argument("--no-tta", action="store_true")
     q.add_argument("--tta-steps", type=int, default=TTAConfig.steps)
+    q.add_argument("--directions-from", metavar="DATASET",
+                   help="take each grasp's affordance directions from this dataset (e.g. text2dir predict's "
+                        "output of the same labelled data) instead of its contact labels")
     for s in (t, q):
         s.add_argument("--objects", nargs="+", help="object codes (default: all)")
         s.add_argument("--device", default="cpu")
@@ -55,8 +58,31 @@ def parse_args(argv=None) -> argparse.Namespace:
     return p.parse_args(argv)
 
 
-def predict(data, model, out, codes=None, tta=None, device="cpu", seed: int = 0) -> int:
-    """Write one generated grasp per grasp of ``data`` (from its own D, M) to the dataset folder ``out``."""
+LABEL_KEYS = ("label", "right_part", "left_part")  # carried to the output, for evaluate's semantic rates
+
+
+def _directions(source, code: str, n: int):
+    """(n, 2, 6, 3) directions and (n, 2, 6) masks of ``source``'s grasps of ``code`` (e.g. Text2Dir's
+    ``predict`` output of the same labelled dataset: same rows)."""
+    from ..dataset import Dataset, DatasetError
+
+    g = Dataset(source).grasps(code)
+    file = f"{source}/grasps/{code}.npz"
+    keys = [f"{s}_{k}" for k in ("directions", "mask") for s in ("right", "left")]
+    missing = [k for k in keys if k not in g]
+    if missing:
+        raise DatasetError(f"{file}: missing {', '.join(missing)}")
+    if len(g["right_directions"]) != n:
+        raise DatasetError(f"{file}: {len(g['right_directions'])} grasps, the dataset has {n}")
+    D = np.stack((g["right_directions"], g["left_directions"]), 1).astype(np.float32)
+    M = np.stack((g["right_mask"], g["left_mask"]), 1).astype(np.float32)
+    return D, M
+
+
+def predict(data, model, out, codes=None, tta=None, device="cpu", seed: int = 0, directions=None) -> int:
+    """Write one generated grasp per grasp of ``data`` to the dataset folder ``out``, from that grasp's
+    own affordance directions (its contact labels) or, with ``directions`` (a dataset folder with the
+    same grasps, e.g. Text2Dir's predictions), from those. The grasps' LABEL_KEYS are carried over."""
     import torch
 
     from ..dataset import Dataset, atomic_save_npz, write_manifest
@@ -68,21 +94,28 @@ def predict(data, model, out, codes=None, tta=None, device="cpu", seed: int = 0)
     entries, total = [], 0
     for code in codes or ds.codes:
         ts = build_training_set(data, model.cfg.n_points, device, [code], seed)
+        src = ds.grasps(code)
+        D, M = ts.directions, ts.mask
+        if directions is not None:
+            D, M = (torch.as_tensor(x[ts.row.cpu().numpy()], device=device)
+                    for x in _directions(directions, code, len(src["right_pose"])))
         obj = ds.load_object(code)
         arrays = {k: [] for k in ("right_pose", "left_pose", "scale", "e_t_init", "e_t")}
         for c in range(len(ts.codes)):
             idx = torch.nonzero(ts.cloud == c)[:, 0]
             s = ts.scale[c]
-            gen = generate(replace(obj, scale=s), ts.directions[idx], ts.mask[idx], model, tta, device, seed)
+            gen = generate(replace(obj, scale=s), D[idx], M[idx], model, tta, device, seed)
             for k in arrays:
                 arrays[k].append(np.full(len(idx), s, np.float32) if k == "scale" else getattr(gen, k))
+        arrays = {k: np.concatenate(v) for k, v in arrays.items()}
+        rows = ts.row.cpu().numpy()
+        arrays.update({k: src[k][rows] for k in LABEL_KEYS if k in src})
         write_object(obj, f"{out}/objects/{code}.obj")
-        atomic_save_npz(f"{out}/grasps/{code}.npz", **{k: np.concatenate(v) for k, v in arrays.items()})
-        n = int(sum(len(v) for v in arrays["scale"]))
-        entries.append({"code": code, "mesh": f"objects/{code}.obj", "category": ds.objects[code].get("category"),
-                        "kept": n})
-        total += n
-    write_manifest(out, {"kind": "dual-hand", "generator": "dir2grasp", "inputs": {"data": str(data)},
+        atomic_save_npz(f"{out}/grasps/{code}.npz", **arrays)
+        entries.append({**ds.objects[code], "mesh": f"objects/{code}.obj", "kept": len(rows)})
+        total += len(rows)
+    write_manifest(out, {"kind": "dual-hand", "generator": "dir2grasp",
+                         "inputs": {"data": str(data), "directions": None if directions is None else str(directions)},
                          "tta": None if tta is None else tta.to_json(), "objects": entries})
     return total
 
@@ -112,7 +145,7 @@ def main(argv=None) -> int:
         else:
             model = Dir2Grasp.load(args.dir2grasp, args.device)
             tta = None if args.no_tta else TTAConfig(steps=args.tta_steps)
-            n = predict(args.data, model, args.out, args.objects, tta, args.device, args.seed)
+            n = predict(args.data, model, args.out, args.objects, tta, args.device, args.seed, args.directions_from)
             print(f"wrote {n} grasps to {args.out}")
     except ValueError as e:  # DatasetError, MeshError and bad checkpoints are ValueErrors
         print(f"error: {e}", file=sys.stderr)

@@ -57,6 +57,7 @@ class TrainingSet:
     normals: torch.Tensor  # (S, N, 3)
     diameter: torch.Tensor  # (S,) d
     cloud: torch.Tensor  # (G,) int64 cloud of each grasp
+    row: torch.Tensor  # (G,) int64 row of each grasp in its object's grasp file
     pose: torch.Tensor  # (G, 2, 31) right, left
     contact: torch.Tensor  # (G, N, 2)
     part: torch.Tensor  # (G, N, 2) int64
@@ -76,8 +77,8 @@ def build_training_set(folder, n_points: int = 2048, device="cpu", codes=None, s
     codes = list(codes) if codes else ds.codes
     hands = DualHands.build(n_points=64, device=device, seed=seed)  # the contact model needs no surface points
     right, left = ContactModel(hands.right, contact_cfg), ContactModel(hands.left, contact_cfg)
-    out = {k: [] for k in ("codes", "scale", "meshes", "points", "normals", "diameter", "cloud", "pose", "contact",
-                           "part", "directions", "mask")}
+    out = {k: [] for k in ("codes", "scale", "meshes", "points", "normals", "diameter", "cloud", "row", "pose",
+                           "contact", "part", "directions", "mask")}
     for code in tqdm(codes, desc="labelling", unit="obj", disable=not progress):
         grasps = ds.grasps(code)
         if "left_pose" not in grasps:
@@ -100,6 +101,7 @@ def build_training_set(folder, n_points: int = 2048, device="cpu", codes=None, s
                 lp = torch.as_tensor(grasps["left_pose"][idx[k:k + chunk]], dtype=torch.float32, device=device)
                 hr, hl = right(rp, p, n), left(lp, p, n)
                 out["cloud"].append(torch.full((len(rp),), c, dtype=torch.long, device=device))
+                out["row"].append(torch.as_tensor(idx[k:k + chunk], dtype=torch.long, device=device))
                 out["pose"].append(torch.stack((rp, lp), 1))
                 out["contact"].append(torch.stack((hr.contact, hl.contact), -1))
                 out["part"].append(torch.stack((hr.part, hl.part), -1))
@@ -111,7 +113,7 @@ def build_training_set(folder, n_points: int = 2048, device="cpu", codes=None, s
         codes=out["codes"], scale=out["scale"], meshes=out["meshes"], points=torch.stack(out["points"]),
         normals=torch.stack(out["normals"]),
         diameter=torch.tensor(out["diameter"], dtype=torch.float32, device=device),
-        **{k: torch.cat(out[k]) for k in ("cloud", "pose", "contact", "part", "directions", "mask")},
+        **{k: torch.cat(out[k]) for k in ("cloud", "row", "pose", "contact", "part", "directions", "mask")},
         meta={"dataset": str(folder), "n_points": n_points, "seed": seed, "contact": contact_cfg.to_json()})
 
 
