@@ -76,14 +76,17 @@ learned() {  # Text2Dir and Dir2Grasp on the demo SymOpt data: train on variants
   wait
   stage predict_t2d 200 python -m dhagrasp_warp.text2dir predict "$RUNS/sem" --checkpoint "$RES/t2d" \
     --out "$RUNS/t2d_pred" --codes $HELD --device $DEV &
-  stage predict_d2g 300 python -m dhagrasp_warp.dir2grasp predict "$d" --dir2grasp "$RES/d2g.pt" \
+  # Dir2Grasp on the labelled grasps (their part labels ride along, for grasp_s / grasp_d)
+  stage predict_d2g 300 python -m dhagrasp_warp.dir2grasp predict "$RUNS/sem" --dir2grasp "$RES/d2g.pt" \
     --out "$RUNS/d2g_tta" --objects $HELD --device $DEV &
-  stage predict_d2g_notta 200 python -m dhagrasp_warp.dir2grasp predict "$d" --dir2grasp "$RES/d2g.pt" \
+  stage predict_d2g_notta 200 python -m dhagrasp_warp.dir2grasp predict "$RUNS/sem" --dir2grasp "$RES/d2g.pt" \
     --out "$RUNS/d2g_notta" --objects $HELD --device $DEV --no-tta &
-  stage predict_d2g_notau 300 python -m dhagrasp_warp.dir2grasp predict "$d" --dir2grasp "$RES/d2g_notau.pt" \
+  stage predict_d2g_notau 300 python -m dhagrasp_warp.dir2grasp predict "$RUNS/sem" --dir2grasp "$RES/d2g_notau.pt" \
     --out "$RUNS/d2g_notau" --objects $HELD --device $DEV &
   wait
-  for p in t2d_pred d2g_tta d2g_notta d2g_notau symopt; do
+  stage predict_full 300 python -m dhagrasp_warp.dir2grasp predict "$RUNS/sem" --dir2grasp "$RES/d2g.pt" \
+    --out "$RUNS/full" --objects $HELD --device $DEV --directions-from "$RUNS/t2d_pred"   # text -> grasp
+  for p in t2d_pred d2g_tta d2g_notta d2g_notau full symopt; do
     stage "eval_$p" 200 python -m dhagrasp_warp.evaluate "$RUNS/$p" --out "$RES/eval_$p" --device $DEV \
       --codes $HELD --max-grasps $(pick 30 4) --quiet &
   done
