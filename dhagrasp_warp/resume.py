@@ -14,6 +14,8 @@ import torch
 
 from .dataset import _atomic_write
 
+FORMAT = "dhagrasp-warp-training-state"
+
 
 class TrainingState:
     """Saves and restores ``parts`` (objects with ``state_dict``) and ``generator`` at ``path``.
@@ -28,7 +30,7 @@ class TrainingState:
 
     def save(self, history: list[dict]) -> None:
         """Write the state after ``len(history)`` epochs."""
-        state = {"settings": self.settings, "history": history, "generator": self.generator.get_state(),
+        state = {"format": FORMAT, "settings": self.settings, "history": history, "generator": self.generator.get_state(),
                  "torch_rng": torch.get_rng_state(),
                  "cuda_rng": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else None,
                  **{k: v.state_dict() for k, v in self.parts.items()}}
@@ -42,9 +44,11 @@ class TrainingState:
     def load(self) -> list[dict]:
         """Restore everything from ``path``; returns the history of the epochs done."""
         try:
-            state = torch.load(self.path, map_location="cpu", weights_only=False)
-        except (OSError, RuntimeError, EOFError) as e:
-            raise ValueError(f"{self.path}: cannot read the training state to resume from ({e})") from e
+            state = torch.load(self.path, map_location="cpu", weights_only=True)
+        except Exception as e:  # torch raises several types for damaged files
+            raise ValueError(f"{self.path}: unreadable training state ({type(e).__name__}: {e})") from e
+        if not isinstance(state, dict) or state.get("format") != FORMAT:
+            raise ValueError(f"{self.path}: not a training state file ({FORMAT}) to resume from")
         if state["settings"] != self.settings:
             diff = sorted(k for k in set(state["settings"]) | set(self.settings)
                           if state["settings"].get(k) != self.settings.get(k))

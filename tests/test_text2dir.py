@@ -239,6 +239,9 @@ def test_a_stopped_run_resumes_to_the_uninterrupted_result(trained, tmp_path):
         assert torch.equal(a, b)
     with pytest.raises(ValueError, match="other settings.*train differ"):
         train(data, tmp_path / "cut", TINY, TrainConfig(epochs=5, batch_size=4, lr=3e-3), progress=False, resume=True)
+    (tmp_path / "cut" / "resume.pt").write_bytes(b"not a state")
+    with pytest.raises(ValueError, match="resume.pt: unreadable training state"):
+        train(data, tmp_path / "cut", TINY, cfg, progress=False, resume=True)
 
 
 def test_command_line_train_and_sample(trained, tmp_path, capsys):
