@@ -132,10 +132,10 @@ class Dataset:
 
         return load_object(self.mesh_path(code))
 
-    def grasps(self, code: str) -> dict[str, np.ndarray]:
-        """The arrays of ``grasps/<code>.npz``, poses validated."""
+    def grasps(self, code: str, keys: tuple[str, ...] = ()) -> dict[str, np.ndarray]:
+        """The arrays of ``grasps/<code>.npz``, poses validated; ``keys`` must be there too."""
         self._entry(code)
-        return load_grasps(self.folder / "grasps" / f"{code}.npz")
+        return load_grasps(self.folder / "grasps" / f"{code}.npz", keys)
 
     def _entry(self, code: str) -> dict:
         if code not in self.objects:
@@ -159,10 +159,11 @@ def read_npz(path: str | Path, keys: tuple[str, ...] = ()) -> dict[str, np.ndarr
     return arrays
 
 
-def load_grasps(path: str | Path) -> dict[str, np.ndarray]:
-    """Read one object's grasp file (no pickles) and validate its poses and scales."""
+def load_grasps(path: str | Path, keys: tuple[str, ...] = ()) -> dict[str, np.ndarray]:
+    """Read one object's grasp file (no pickles), with ``keys`` besides the poses, and validate its
+    poses and scales."""
     path = Path(path)
-    arrays = read_npz(path, ("right_pose",))
+    arrays = read_npz(path, ("right_pose", *keys))
     n = len(check_poses(arrays["right_pose"], f"{path} right_pose"))
     if "left_pose" in arrays and len(check_poses(arrays["left_pose"], f"{path} left_pose")) != n:
         raise DatasetError(f"{path}: left_pose and right_pose have different lengths")

@@ -127,7 +127,7 @@ def test_predict_carries_labels_and_takes_given_directions(checkpoints, tmp_path
     (dirs / "grasps" / f"{CODE}.npz").unlink()
     atomic_save_npz(dirs / "grasps" / f"{CODE}.npz", **g)
     assert dir2grasp_main([*args, "--out", str(tmp_path / "x"), "--directions-from", str(dirs)]) == 2
-    assert f"dirs/grasps/{CODE}.npz: missing right_directions" in capsys.readouterr().err
+    assert f"dirs/grasps/{CODE}.npz: missing key(s) ['right_directions'" in capsys.readouterr().err
 
 
 def test_predict_regenerates_a_dataset(checkpoints, tmp_path):

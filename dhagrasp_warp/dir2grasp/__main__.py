@@ -61,19 +61,14 @@ def parse_args(argv=None) -> argparse.Namespace:
 LABEL_KEYS = ("label", "right_part", "left_part")  # carried to the output, for evaluate's semantic rates
 
 
-def _directions(source, code: str, n: int):
-    """(n, 2, 6, 3) directions and (n, 2, 6) masks of ``source``'s grasps of ``code`` (e.g. Text2Dir's
-    ``predict`` output of the same labelled dataset: same rows)."""
-    from ..dataset import Dataset, DatasetError
+def _directions(ds, code: str, n: int):
+    """(n, 2, 6, 3) directions and (n, 2, 6) masks of the Dataset ``ds``'s grasps of ``code`` (e.g.
+    Text2Dir's ``predict`` output of the same labelled dataset: same rows)."""
+    from ..dataset import DatasetError
 
-    g = Dataset(source).grasps(code)
-    file = f"{source}/grasps/{code}.npz"
-    keys = [f"{s}_{k}" for k in ("directions", "mask") for s in ("right", "left")]
-    missing = [k for k in keys if k not in g]
-    if missing:
-        raise DatasetError(f"{file}: missing {', '.join(missing)}")
+    g = ds.grasps(code, ("right_directions", "left_directions", "right_mask", "left_mask"))
     if len(g["right_directions"]) != n:
-        raise DatasetError(f"{file}: {len(g['right_directions'])} grasps, the dataset has {n}")
+        raise DatasetError(f"{ds.folder / 'grasps' / code}.npz: {len(g['right_directions'])} grasps, the dataset has {n}")
     D = np.stack((g["right_directions"], g["left_directions"]), 1).astype(np.float32)
     M = np.stack((g["right_mask"], g["left_mask"]), 1).astype(np.float32)
     return D, M
@@ -90,15 +85,14 @@ def predict(data, model, out, codes=None, tta=None, device="cpu", seed: int = 0,
     from ..objects import write_object
     from .train import build_training_set
 
-    ds = Dataset(data)
+    ds, given = Dataset(data), None if directions is None else Dataset(directions)
     entries, total = [], 0
     for code in codes or ds.codes:
         ts = build_training_set(data, model.cfg.n_points, device, [code], seed)
-        src = ds.grasps(code)
+        src, rows = ds.grasps(code), ts.row.cpu().numpy()
         D, M = ts.directions, ts.mask
-        if directions is not None:
-            D, M = (torch.as_tensor(x[ts.row.cpu().numpy()], device=device)
-                    for x in _directions(directions, code, len(src["right_pose"])))
+        if given is not None:
+            D, M = (torch.as_tensor(x[rows], device=device) for x in _directions(given, code, len(src["right_pose"])))
         obj = ds.load_object(code)
         arrays = {k: [] for k in ("right_pose", "left_pose", "scale", "e_t_init", "e_t")}
         for c in range(len(ts.codes)):
@@ -108,7 +102,6 @@ def predict(data, model, out, codes=None, tta=None, device="cpu", seed: int = 0,
             for k in arrays:
                 arrays[k].append(np.full(len(idx), s, np.float32) if k == "scale" else getattr(gen, k))
         arrays = {k: np.concatenate(v) for k, v in arrays.items()}
-        rows = ts.row.cpu().numpy()
         arrays.update({k: src[k][rows] for k in LABEL_KEYS if k in src})
         write_object(obj, f"{out}/objects/{code}.obj")
         atomic_save_npz(f"{out}/grasps/{code}.npz", **arrays)
