@@ -6,6 +6,9 @@
 #   setsid nohup bash benchmarks/gpu.sh all >/dev/null 2>&1 </dev/null &   # every stage, in order
 #   bash benchmarks/gpu.sh collect 540      # wait up to 540 s, then pack $RES into $OUT/res.tgz
 #   bash benchmarks/gpu.sh STAGE            # one stage (see the functions below)
+#   ... gpu.sh learned_only                 # Text2Dir / Dir2Grasp alone, on SymOpt data carried in
+#                                           # .runs/symopt (and .runs/sem, labels), e.g. made on the CPU
+# D2G_MIN / T2D_MIN: training minutes of each Dir2Grasp variant / of Text2Dir (default 8 / 4).
 #
 # `all` runs in the background so that it outlives one device call (10 min at most); a chain of
 # `collect` calls keeps the machine warm and brings back what is finished so far. Timed stages run
@@ -20,7 +23,7 @@
 # so it now gets 8 min, and the DexGraspNet sweep (451 of 2,250 pairs in 400 s) 100 pairs an object.
 set -uo pipefail
 export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1 PYTHONSAFEPATH=1  # -m must not import ./dhagrasp_warp
-RES=${RES:-/tmp/res}; DGN=${DGN:-.dgn}; RUNS=${RUNS:-/tmp/runs}
+RES=${RES:-/tmp/res}; DGN=${DGN:-.dgn}; RUNS=${RUNS:-/tmp/runs}; D2G_MIN=${D2G_MIN:-8}; T2D_MIN=${T2D_MIN:-4}
 mkdir -p "$RES" "$RUNS"
 if [ -n "${SMOKE:-}" ]; then
   DEV=cpu; S=1
@@ -65,13 +68,14 @@ validate_bench() {
     --worlds $(pick 576,2304 12) --mujoco-c-trials $(pick 72 6) $(pick "" "--duration 0.05")
 }
 learned() {  # Text2Dir and Dir2Grasp on the demo SymOpt data: train on variants 000/001, test on 002
-  local m=$(pick 4 0.05) m2=$(pick 8 0.05) d=$RUNS/symopt
-  stage labels 240 python -m dhagrasp_warp.labels "$d" "$RUNS/sem" --device $DEV --quiet
-  stage train_t2d 400 python -m dhagrasp_warp.text2dir train "$RUNS/sem" --out "$RES/t2d" --device $DEV \
+  local m=$(pick $T2D_MIN 0.05) m2=$(pick $D2G_MIN 0.05) d=$RUNS/symopt
+  local lim=$(pick $((D2G_MIN * 60 + 180)) 300)
+  [ -d "$RUNS/sem" ] || stage labels 240 python -m dhagrasp_warp.labels "$d" "$RUNS/sem" --device $DEV --quiet
+  stage train_t2d $(pick $((T2D_MIN * 60 + 160)) 300) python -m dhagrasp_warp.text2dir train "$RUNS/sem" --out "$RES/t2d" --device $DEV \
     --epochs 2000 --max-minutes $m --codes $TRAIN --quiet &
-  stage train_d2g 660 python -m dhagrasp_warp.dir2grasp train "$d" --out "$RES/d2g.pt" --device $DEV \
+  stage train_d2g $lim python -m dhagrasp_warp.dir2grasp train "$d" --out "$RES/d2g.pt" --device $DEV \
     --epochs 2000 --max-minutes $m2 --objects $TRAIN &
-  stage train_d2g_notau 660 python -m dhagrasp_warp.dir2grasp train "$d" --out "$RES/d2g_notau.pt" \
+  stage train_d2g_notau $lim python -m dhagrasp_warp.dir2grasp train "$d" --out "$RES/d2g_notau.pt" \
     --device $DEV --epochs 2000 --max-minutes $m2 --objects $TRAIN --no-translation-scaling &
   wait
   stage predict_t2d 200 python -m dhagrasp_warp.text2dir predict "$RUNS/sem" --checkpoint "$RES/t2d" \
@@ -87,7 +91,7 @@ learned() {  # Text2Dir and Dir2Grasp on the demo SymOpt data: train on variants
   stage predict_full 300 python -m dhagrasp_warp.dir2grasp predict "$RUNS/sem" --dir2grasp "$RES/d2g.pt" \
     --out "$RUNS/full" --objects $HELD --device $DEV --directions-from "$RUNS/t2d_pred"   # text -> grasp
   for p in t2d_pred d2g_tta d2g_notta d2g_notau full symopt; do
-    stage "eval_$p" 200 python -m dhagrasp_warp.evaluate "$RUNS/$p" --out "$RES/eval_$p" --device $DEV \
+    stage "eval_$p" 300 python -m dhagrasp_warp.evaluate "$RUNS/$p" --out "$RES/eval_$p" --device $DEV \
       --codes $HELD --max-grasps $(pick 30 4) --quiet &
   done
   wait
@@ -99,12 +103,16 @@ table2() {  # Table II: the friction sweep on the SymOpt datasets (untimed)
     --out "$RES/validate_demo" --limit $(pick 12 1) $(pick "" "--duration 0.05")
 }
 
+begin() {
+  rm -f "$RES/DONE"
+  # a machine taken back between the staging calls comes back bare: stop at once, not per stage
+  python -c "import warp, newton, dhagrasp_warp.kernels" 2>"$RES/imports.txt" || { log "imports failed"; touch "$RES/DONE"; exit 1; }
+  nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader >"$RES/gpu.txt" 2>&1
+}
+
 case "$1" in
   all)
-    rm -f "$RES/DONE"
-    # a machine taken back between the staging calls comes back bare: stop at once, not per stage
-    python -c "import warp, newton, dhagrasp_warp.kernels" 2>"$RES/imports.txt" || { log "imports failed"; touch "$RES/DONE"; exit 1; }
-    nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader >"$RES/gpu.txt" 2>&1
+    begin
     # each device call refreshes the working tree and drops ignored paths it does not carry (.dgn):
     # keep a copy outside it for the stages that run after the first call has ended
     if [ -d "$DGN" ]; then rm -rf /tmp/dgn && cp -r "$DGN" /tmp/dgn && DGN=/tmp/dgn; fi
@@ -121,6 +129,14 @@ case "$1" in
     wait
     symopt_bench; kernel_bench; seed_bench   # timed again, alone on the GPU (figures exist from earlier runs)
     log "all done"; touch "$RES/DONE" ;;
+  learned_only)
+    begin
+    cp -r .runs/. "$RUNS/"   # before the first call ends (later calls drop ignored paths not carried)
+    # the Dir2Grasp epoch time alone on the GPU (the trainings of `learned` share it)
+    stage time_d2g 400 python -m dhagrasp_warp.dir2grasp train "$RUNS/symopt" --out "$RES/time_d2g.pt" \
+      --device $DEV --epochs $(pick 3 1) --objects $TRAIN $(pick "" "--max-minutes 0.05")
+    learned
+    log "learned done"; touch "$RES/DONE" ;;
   collect)
     end=$((SECONDS + ${2:-540}))
     while [ ! -e "$RES/DONE" ] && [ $SECONDS -lt $end ]; do sleep 5; done
