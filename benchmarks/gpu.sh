@@ -87,14 +87,20 @@ learned() {  # Text2Dir and Dir2Grasp on the demo SymOpt data: train on variants
     --out "$RUNS/d2g_notta" --objects $HELD --device $DEV --no-tta &
   stage predict_d2g_notau 300 python -m dhagrasp_warp.dir2grasp predict "$RUNS/sem" --dir2grasp "$RES/d2g_notau.pt" \
     --out "$RUNS/d2g_notau" --objects $HELD --device $DEV &
+  stage predict_d2g_notau_notta 200 python -m dhagrasp_warp.dir2grasp predict "$RUNS/sem" \
+    --dir2grasp "$RES/d2g_notau.pt" --out "$RUNS/d2g_notau_notta" --objects $HELD --device $DEV --no-tta &
   wait
   stage predict_full 300 python -m dhagrasp_warp.dir2grasp predict "$RUNS/sem" --dir2grasp "$RES/d2g.pt" \
     --out "$RUNS/full" --objects $HELD --device $DEV --directions-from "$RUNS/t2d_pred"   # text -> grasp
-  for p in t2d_pred d2g_tta d2g_notta d2g_notau full symopt; do
+  for p in t2d_pred d2g_tta d2g_notta d2g_notau d2g_notau_notta full symopt; do
     stage "eval_$p" 300 python -m dhagrasp_warp.evaluate "$RUNS/$p" --out "$RES/eval_$p" --device $DEV \
       --codes $HELD --max-grasps $(pick 30 4) --quiet &
   done
   wait
+  python benchmarks/table3.py "SymOpt data (the targets)=$RES/eval_symopt" "Dir2Grasp, no TTA=$RES/eval_d2g_notta" \
+    "Dir2Grasp + TTA=$RES/eval_d2g_tta" "no translation scaling, no TTA=$RES/eval_d2g_notau_notta" \
+    "no translation scaling + TTA=$RES/eval_d2g_notau" "Text2Dir -> Dir2Grasp + TTA=$RES/eval_full" \
+    "Text2Dir's directions, SymOpt grasps=$RES/eval_t2d_pred" >"$RES/table3.md" 2>&1
 }
 table2() {  # Table II: the friction sweep on the SymOpt datasets (untimed)
   stage validate_dgn "$(pick 400 300)" python -m dhagrasp_warp.validate "$RUNS/dgn_symopt" --device $DEV \

@@ -3,6 +3,8 @@ Text2Dir through its training API, Dir2Grasp through ``python -m dhagrasp_warp.d
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 import torch
@@ -138,3 +140,6 @@ def test_predict_regenerates_a_dataset(checkpoints, tmp_path):
     g = Dataset(out).grasps(CODE)
     assert g["left_pose"].shape == (2, 31) and bool((g["e_t"] <= g["e_t_init"]).all())
     np.testing.assert_allclose(g["scale"], Dataset(data).grasps(CODE)["scale"], rtol=1e-6)
+    made = json.loads((out / "manifest.json").read_text())  # the output says which model made it, and how
+    assert made["model"]["config"]["scale_translation"] is True and made["model"]["epochs_run"] >= 1
+    assert made["tta"]["steps"] == 3

@@ -109,7 +109,9 @@ def predict(data, model, out, codes=None, tta=None, device="cpu", seed: int = 0,
         total += len(rows)
     write_manifest(out, {"kind": "dual-hand", "generator": "dir2grasp",
                          "inputs": {"data": str(data), "directions": None if directions is None else str(directions)},
-                         "tta": None if tta is None else tta.to_json(), "objects": entries})
+                         "model": {"config": model.cfg.to_json(), "epochs_run": model.meta.get("epochs_run"),
+                                   "trained_on": model.meta.get("data", {}).get("dataset")},
+                         "seed": seed, "tta": None if tta is None else tta.to_json(), "objects": entries})
     return total
 
 
