@@ -8,7 +8,8 @@
 #   bash benchmarks/gpu.sh STAGE            # one stage (see the functions below)
 #   ... gpu.sh learned_only                 # Text2Dir / Dir2Grasp alone, on SymOpt data carried in
 #                                           # .runs/symopt (and .runs/sem, labels), e.g. made on the CPU
-# D2G_MIN / T2D_MIN: training minutes of each Dir2Grasp variant / of Text2Dir (default 8 / 4).
+# D2G_MIN / T2D_MIN: training minutes of each Dir2Grasp variant / of Text2Dir (default 8 / 4);
+# EVAL=0 leaves out `learned`'s evaluate runs (collect brings the predicted datasets back in preds.tgz).
 #
 # `all` runs in the background so that it outlives one device call (10 min at most); a chain of
 # `collect` calls keeps the machine warm and brings back what is finished so far. Timed stages run
@@ -24,6 +25,7 @@
 set -uo pipefail
 export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1 PYTHONSAFEPATH=1  # -m must not import ./dhagrasp_warp
 RES=${RES:-/tmp/res}; DGN=${DGN:-.dgn}; RUNS=${RUNS:-/tmp/runs}; D2G_MIN=${D2G_MIN:-8}; T2D_MIN=${T2D_MIN:-4}
+EVAL=${EVAL:-1}
 mkdir -p "$RES" "$RUNS"
 if [ -n "${SMOKE:-}" ]; then
   DEV=cpu; S=1
@@ -92,6 +94,7 @@ learned() {  # Text2Dir and Dir2Grasp on the demo SymOpt data: train on variants
   wait
   stage predict_full 300 python -m dhagrasp_warp.dir2grasp predict "$RUNS/sem" --dir2grasp "$RES/d2g.pt" \
     --out "$RUNS/full" --objects $HELD --device $DEV --directions-from "$RUNS/t2d_pred"   # text -> grasp
+  [ "$EVAL" = 1 ] || return 0   # EVAL=0: score the predictions elsewhere (collect brings them back)
   for p in t2d_pred d2g_tta d2g_notta d2g_notau d2g_notau_notta full symopt; do
     stage "eval_$p" 300 python -m dhagrasp_warp.evaluate "$RUNS/$p" --out "$RES/eval_$p" --device $DEV \
       --codes $HELD --max-grasps $(pick 30 4) --quiet &
@@ -140,7 +143,7 @@ case "$1" in
     cp -r .runs/. "$RUNS/"   # before the first call ends (later calls drop ignored paths not carried)
     # the Dir2Grasp epoch time alone on the GPU (the trainings of `learned` share it)
     stage time_d2g 400 python -m dhagrasp_warp.dir2grasp train "$RUNS/symopt" --out "$RES/time_d2g.pt" \
-      --device $DEV --epochs $(pick 3 1) --objects $TRAIN $(pick "" "--max-minutes 0.05")
+      --device $DEV --epochs $(pick 2 1) --objects $TRAIN $(pick "" "--max-minutes 0.05")
     learned
     log "learned done"; touch "$RES/DONE" ;;
   collect)
@@ -149,6 +152,7 @@ case "$1" in
     cp -r "$RUNS/dgn_symopt/manifest.json" "$RES/dgn_symopt_manifest.json" 2>/dev/null
     cp -r "$RUNS/symopt/manifest.json" "$RES/symopt_manifest.json" 2>/dev/null
     tar czf "${OUT:-/tmp/out}/res.tgz" --exclude='*.pt' -C "$RES" .   # checkpoints (~13 MB) apart:
+    (cd "$RUNS" && ls -d t2d_pred d2g_* full 2>/dev/null | tar czf "${OUT:-/tmp/out}/preds.tgz" -T -)
     (cd "$RES" && find . -name '*.pt' | tar cf "${OUT:-/tmp/out}/models.tar" -T -)   # 16 MiB a file
     ls -la "${OUT:-/tmp/out}"
     cat "$RES/log.txt"; for f in "$RES"/*.txt; do echo "== $f"; tail -n 15 "$f"; done ;;
