@@ -112,16 +112,16 @@ table2() {  # Table II: the friction sweep on the SymOpt datasets (untimed)
     --out "$RES/validate_demo" --limit $(pick 12 1) $(pick "" "--duration 0.05")
 }
 
-begin() {
+begin() {  # begin MODULES: the packages the stages need (the learned stages need no Newton)
   rm -f "$RES/DONE"
   # a machine taken back between the staging calls comes back bare: stop at once, not per stage
-  python -c "import warp, newton, dhagrasp_warp.kernels" 2>"$RES/imports.txt" || { log "imports failed"; touch "$RES/DONE"; exit 1; }
+  python -c "import $1, dhagrasp_warp.kernels" 2>"$RES/imports.txt" || { log "imports failed"; touch "$RES/DONE"; exit 1; }
   nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader >"$RES/gpu.txt" 2>&1
 }
 
 case "$1" in
   all)
-    begin
+    begin warp,newton
     # each device call refreshes the working tree and drops ignored paths it does not carry (.dgn):
     # keep a copy outside it for the stages that run after the first call has ended
     if [ -d "$DGN" ]; then rm -rf /tmp/dgn && cp -r "$DGN" /tmp/dgn && DGN=/tmp/dgn; fi
@@ -139,7 +139,7 @@ case "$1" in
     symopt_bench; kernel_bench; seed_bench   # timed again, alone on the GPU (figures exist from earlier runs)
     log "all done"; touch "$RES/DONE" ;;
   learned_only)
-    begin
+    begin warp,trimesh
     cp -r .runs/. "$RUNS/"   # before the first call ends (later calls drop ignored paths not carried)
     # the Dir2Grasp epoch time alone on the GPU (the trainings of `learned` share it)
     stage time_d2g 400 python -m dhagrasp_warp.dir2grasp train "$RUNS/symopt" --out "$RES/time_d2g.pt" \
