@@ -7,7 +7,11 @@
 #   bash benchmarks/gpu.sh collect 540      # wait up to 540 s, then pack $RES into $OUT/res.tgz
 #   bash benchmarks/gpu.sh STAGE            # one stage (see the functions below)
 #   ... gpu.sh learned_only                 # Text2Dir / Dir2Grasp alone, on SymOpt data carried in
-#                                           # .runs/symopt (and .runs/sem, labels), e.g. made on the CPU
+#                                           # .runs/symopt (and .runs/sem, labels), e.g. made on the CPU:
+#   python -m dhagrasp_warp.symopt --device cpu --batch-size 4096 --out .runs/symopt --no-progress  # 42 min, 2 cores
+#   python -m dhagrasp_warp.labels .runs/symopt .runs/sem --device cpu --quiet                     # 2 min
+#   staging calls a, b, c as usual (no Newton needed), then one call carrying .gpuwheels/e, a folder with the
+#   trimesh wheel and .runs: install those and the checkout, start `learned_only` with setsid, `collect`.
 # D2G_MIN / T2D_MIN: training minutes of each Dir2Grasp variant / of Text2Dir (default 8 / 4);
 # EVAL=0 leaves out `learned`'s evaluate runs (collect brings the predicted datasets back in preds.tgz).
 #
