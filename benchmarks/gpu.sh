@@ -144,6 +144,7 @@ case "$1" in
     log "all done"; touch "$RES/DONE" ;;
   learned_only)
     begin warp,trimesh
+    [ -d .runs/symopt ] || { log ".runs/symopt missing: make it first (this file's header)"; touch "$RES/DONE"; exit 1; }
     cp -r .runs/. "$RUNS/"   # before the first call ends (later calls drop ignored paths not carried)
     # the Dir2Grasp epoch time alone on the GPU (the trainings of `learned` share it)
     stage time_d2g 400 python -m dhagrasp_warp.dir2grasp train "$RUNS/symopt" --out "$RES/time_d2g.pt" \
