@@ -24,8 +24,9 @@
 # Seen on 2026-12-13: a machine can be taken back between the staging calls and the next call then
 # lands on a bare one (start again at call 1); the cold Newton compile takes ~4.5 min; the SymOpt
 # and seeding stages take ~2 min each. Session 3 (one H100): the whole chain ran in 23 min; Dir2Grasp
-# then ran 46-49 s an epoch (4-5 epochs in 4 min; the step was made ~4x leaner since, unmeasured),
-# so it now gets 8 min, and the DexGraspNet sweep (451 of 2,250 pairs in 400 s) 100 pairs an object.
+# then ran 46-49 s an epoch (4-5 epochs in 4 min), so it now gets 8 min, and the DexGraspNet sweep
+# (451 of 2,250 pairs in 400 s) 100 pairs an object. Session 5 (one H200, learned_only, D2G_MIN=10,
+# EVAL=0): staging + chain in ~14 min of device time; Dir2Grasp 7.2 s an epoch alone, 11-13 s shared.
 set -uo pipefail
 export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1 PYTHONSAFEPATH=1  # -m must not import ./dhagrasp_warp
 RES=${RES:-/tmp/res}; DGN=${DGN:-.dgn}; RUNS=${RUNS:-/tmp/runs}; D2G_MIN=${D2G_MIN:-8}; T2D_MIN=${T2D_MIN:-4}
@@ -156,9 +157,10 @@ case "$1" in
     while [ ! -e "$RES/DONE" ] && [ $SECONDS -lt $end ]; do sleep 5; done
     cp -r "$RUNS/dgn_symopt/manifest.json" "$RES/dgn_symopt_manifest.json" 2>/dev/null
     cp -r "$RUNS/symopt/manifest.json" "$RES/symopt_manifest.json" 2>/dev/null
-    tar czf "${OUT:-/tmp/out}/res.tgz" --exclude='*.pt' -C "$RES" .   # checkpoints (~13 MB) apart:
+    tar czf "${OUT:-/tmp/out}/res.tgz" --exclude='*.pt' -C "$RES" .   # checkpoints (~18 MB) apart:
     (cd "$RUNS" && ls -d t2d_pred d2g_* full 2>/dev/null | tar czf "${OUT:-/tmp/out}/preds.tgz" -T -)
-    (cd "$RES" && find . -name '*.pt' | tar cf "${OUT:-/tmp/out}/models.tar" -T -)   # 16 MiB a file
+    # without the resume states (15 MB each), in parts: 16 MiB a file comes back; cat models.part.* | tar x
+    (cd "$RES" && find . -name '*.pt' ! -name '*resume.pt' | tar cf - -T - | split -b 15M - "${OUT:-/tmp/out}/models.part.")
     ls -la "${OUT:-/tmp/out}"
     cat "$RES/log.txt"; for f in "$RES"/*.txt; do echo "== $f"; tail -n 15 "$f"; done ;;
   *) "$1" ;;

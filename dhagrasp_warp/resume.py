@@ -1,6 +1,7 @@
-"""Resumable training runs: everything an epoch loop needs to go on after a kill, in one file.
+"""Training runs: everything an epoch loop needs to go on after a kill, in one file, and the
+per-epoch loss history as a CSV table and a plot (:func:`write_loss_history`).
 
-The file holds the run's settings, the epochs done and their loss history, the state of the model,
+The state file holds the run's settings, the epochs done and their loss history, the state of the model,
 optimiser and scheduler, and the random-number state (the run's generator and torch's global one),
 so that on the CPU a resumed run reproduces the uninterrupted one exactly. It is written atomically.
 """
@@ -12,7 +13,7 @@ from pathlib import Path
 
 import torch
 
-from .dataset import _atomic_write
+from .dataset import _atomic_write, atomic_write_text
 
 FORMAT = "dhagrasp-warp-training-state"
 
@@ -61,3 +62,29 @@ class TrainingState:
         if state["cuda_rng"] is not None and torch.cuda.is_available():
             torch.cuda.set_rng_state_all(state["cuda_rng"])
         return state["history"]
+
+
+def write_loss_history(history: list[dict], stem: str | Path, curves: dict[str, str], title: str) -> None:
+    """``STEM.csv``: every term of every epoch (``history``'s dicts, one row each); ``STEM.png``: the
+    terms named in ``curves`` (key -> legend label) against the epoch, log scale."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    stem = Path(str(stem))
+    keys = list(history[0])
+    atomic_write_text(stem.with_name(stem.name + ".csv"), ",".join(keys) + "\n" + "".join(
+        ",".join(f"{h[k]:.6g}" for k in keys) + "\n" for h in history))
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    epochs = [h["epoch"] for h in history]
+    for key, label in curves.items():
+        ax.plot(epochs, [h[key] for h in history], label=label)
+    ax.set_yscale("log")
+    ax.set_xlabel("epoch")
+    ax.set_ylabel("mean loss over the epoch")
+    ax.set_title(title)
+    ax.legend(fontsize="small")
+    fig.tight_layout()
+    fig.savefig(stem.with_name(stem.name + ".png"), dpi=120)
+    plt.close(fig)

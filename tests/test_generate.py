@@ -49,6 +49,17 @@ def checkpoints(tmp_path_factory):
     return t2d, d2g
 
 
+def test_dir2grasp_train_writes_its_loss_history(checkpoints):
+    import csv
+
+    d2g = checkpoints[1]
+    rows = list(csv.DictReader(open(d2g.with_suffix(".loss.csv"))))
+    assert [int(r["epoch"]) for r in rows] == [0, 1]
+    assert {"total", "hand", "con", "part", "pen", "trans", "geo", "joints", "verts"} <= set(rows[0])
+    assert all(float(r["total"]) > 0 for r in rows)
+    assert d2g.with_suffix(".loss.png").stat().st_size > 1000
+
+
 def test_generate_end_to_end(checkpoints, tmp_path, capsys):
     t2d, d2g = checkpoints
     out = tmp_path / "out"

@@ -28,7 +28,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     sub = p.add_subparsers(dest="command", required=True)
     t = sub.add_parser("train", help="train a Dir2Grasp checkpoint")
     t.add_argument("data", help="dual-hand dataset folder")
-    t.add_argument("--out", required=True, help="checkpoint file to write")
+    t.add_argument("--out", required=True,
+                   help="checkpoint file to write (beside it: OUT.loss.csv / .png, the loss terms per epoch)")
     t.add_argument("--epochs", type=int, default=TrainConfig.epochs)
     t.add_argument("--max-minutes", type=float, help="stop after the epoch that passes this wall time")
     t.add_argument("--resume", action="store_true",
@@ -58,6 +59,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     return p.parse_args(argv)
 
 
+LOSS_CURVES = {"total": "L2", "hand": "L_hand", "con": "L_con", "part": "L_part", "pen": "L_pen"}
 LABEL_KEYS = ("label", "right_part", "left_part")  # carried to the output, for evaluate's semantic rates
 
 
@@ -122,6 +124,7 @@ def main(argv=None) -> int:
 
     try:
         if args.command == "train":
+            from ..resume import write_loss_history
             from .losses import LossConfig
             from .train import TrainConfig, build_training_set, train
 
@@ -135,6 +138,7 @@ def main(argv=None) -> int:
             model, history = train(ts, model_cfg, loss_cfg, cfg, args.device, progress=True,
                                    state=Path(args.out).with_suffix(".resume.pt"), resume=args.resume)
             model.save(args.out, model.meta)
+            write_loss_history(history, Path(args.out).with_suffix(".loss"), LOSS_CURVES, "Dir2Grasp training")
             print(f"trained on {len(ts)} grasps of {len(set(ts.codes))} objects; last epoch "
                   f"{json.dumps({k: round(v, 5) for k, v in history[-1].items()})}; wrote {args.out}")
         else:

@@ -20,7 +20,7 @@ import numpy as np
 import torch
 
 from ..dataset import Dataset, DatasetError, atomic_save_npz, atomic_write_text, write_manifest
-from ..resume import TrainingState
+from ..resume import TrainingState, write_loss_history
 from .model import Text2Dir, Text2DirConfig
 from .parser import Vocabulary
 
@@ -150,30 +150,8 @@ def write_run(model: Text2Dir, out, model_cfg: Text2DirConfig, cfg: TrainConfig,
             "final_loss": history[-1]["loss"]}
     model.save(out / "text2dir.pt", extra=info)
     atomic_write_text(out / "config.json", json.dumps({"model": asdict(model_cfg), **info}, indent=2))
-    atomic_write_text(out / "loss.csv", "epoch,loss,dir,mask\n" + "".join(
-        f"{h['epoch']},{h['loss']:.6g},{h['dir']:.6g},{h['mask']:.6g}\n" for h in history))
-    plot_loss(history, out / "loss.png")
-
-
-def plot_loss(history: list[dict], path: str | Path) -> None:
-    """Log-scale plot of L1 and its two branches per epoch."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(6, 3.5))
-    epochs = [h["epoch"] for h in history]
-    for key, label in (("loss", "L1"), ("dir", "direction branch"), ("mask", "mask branch")):
-        ax.plot(epochs, [h[key] for h in history], label=label)
-    ax.set_yscale("log")
-    ax.set_xlabel("epoch")
-    ax.set_ylabel("loss (mean squared noise error)")
-    ax.set_title("Text2Dir training")
-    ax.legend()
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    write_loss_history(history, out / "loss", {"loss": "L1", "dir": "direction branch", "mask": "mask branch"},
+                       "Text2Dir training")
 
 
 def predict_dataset(model: Text2Dir, src: str | Path, dst: str | Path, codes: list[str] | None = None,
