@@ -72,7 +72,7 @@ def write_loss_history(history: list[dict], stem: str | Path, curves: dict[str, 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    stem = Path(str(stem))
+    stem = Path(stem)
     keys = list(history[0])
     atomic_write_text(stem.with_name(stem.name + ".csv"), ",".join(keys) + "\n" + "".join(
         ",".join(f"{h[k]:.6g}" for k in keys) + "\n" for h in history))
