@@ -86,5 +86,5 @@ def write_loss_history(history: list[dict], stem: str | Path, curves: dict[str, 
     ax.set_title(title)
     ax.legend(fontsize="small")
     fig.tight_layout()
-    fig.savefig(stem.with_name(stem.name + ".png"), dpi=120)
+    _atomic_write(stem.with_name(stem.name + ".png"), lambda f: fig.savefig(f, format="png", dpi=120))
     plt.close(fig)
