@@ -258,6 +258,9 @@ def test_bad_inputs_name_the_problem(tset, tmp_path):
         Dir2GraspConfig(n_points=32, centres=(64, 16))
     with pytest.raises(ValueError, match="max_minutes must be > 0"):
         TrainConfig(max_minutes=-1.0)
+    for bad in (dict(epochs=0), dict(batch_size=0), dict(lr=0.0)):  # else an empty run, a traceback later
+        with pytest.raises(ValueError, match="epochs, batch_size, hand_points must be >= 1"):
+            TrainConfig(**bad)
     single = tmp_path / "single"
     write_manifest(single, {"objects": [{"code": CODE}]})
     write_object(demo_object(CODE), single / "objects" / f"{CODE}.obj")

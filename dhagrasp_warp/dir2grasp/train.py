@@ -39,6 +39,8 @@ class TrainConfig:
     checkpoint_minutes: float = 5.0  # how often the state file is rewritten
 
     def __post_init__(self):
+        if self.epochs < 1 or self.batch_size < 1 or self.lr <= 0 or self.hand_points < 1:
+            raise ValueError(f"TrainConfig: epochs, batch_size, hand_points must be >= 1 and lr > 0, got {self}")
         if self.max_minutes is not None and not self.max_minutes > 0:
             raise ValueError(f"TrainConfig: max_minutes must be > 0 (or None), got {self.max_minutes}")
 
