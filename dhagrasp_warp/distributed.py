@@ -1,9 +1,12 @@
 """Scale-out on Ray: one object (or chunk of grasps) per Ray task, results streamed to disk by the driver.
 
-``--ray [ADDRESS]`` on the SymOpt, seed and validation commands lands here. Each task runs the same
-per-object function as the single-process loop on one GPU (``num_gpus=1``) when the device is CUDA,
-one CPU core otherwise, and returns its arrays; the driver writes each result atomically as it
-arrives, in the single-process layout. So a lost worker (once Ray's retries are spent) or a killed
+``--ray [ADDRESS]`` on the SymOpt, seed and validation commands lands here: this module connects to
+Ray and streams tasks (:func:`init_ray`, :func:`task_resources`, :func:`stream`); the object runner
+(:mod:`dhagrasp_warp.runner`) runs any pipeline's per-object job as Ray tasks with them, and
+:func:`validate_ray` runs validation chunks. Each task runs the same per-object function as the
+single-process loop on one GPU (``num_gpus=1``) when the device is CUDA, one CPU core otherwise, and
+returns its arrays; the driver writes each result atomically as it arrives, in the single-process
+layout. So a lost worker (once Ray's retries are spent) or a killed
 driver loses only unfinished tasks, and rerunning the same command does only what is missing.
 Seed and validation inputs are shipped from the driver by Ray; a SymOpt task loads its own source
 (the same paths on every node); outputs exist only on the driver's disk. See docs/scale-out.md.
@@ -11,7 +14,6 @@ Seed and validation inputs are shipped from the driver by Ray; a SymOpt task loa
 
 from __future__ import annotations
 
-import functools
 import hashlib
 import json
 import time
@@ -20,6 +22,8 @@ from pathlib import Path
 from typing import Callable, Iterable, Iterator
 
 import numpy as np
+
+from .store.atomic import atomic_write_npz
 
 LOCAL = "local"
 
@@ -89,72 +93,12 @@ def stream(submit: Callable, items: Iterable, max_in_flight: int = 256) -> Itera
             yield item, None, f"{type(e).__name__}: {str(e).strip().splitlines()[-1] if str(e).strip() else ''}"
 
 
-def _cancel_pending(refs) -> None:
+def cancel_pending(refs) -> None:
+    """Cancel the unfinished Ray tasks ``refs``."""
     import ray
 
     for ref in refs:
         ray.cancel(ref, force=True)
-
-
-# ------------------------------------------------------------------------------------------ SymOpt
-
-@functools.lru_cache(maxsize=1)
-def _hands(cfg, device: str):
-    """The hands of a worker process, built once per config and device (Ray reuses workers)."""
-    from .dual_hands import DualHands
-
-    return DualHands.build(cfg.hand_points, device, cfg.seed)
-
-
-def _symopt_task(src, cfg, device: str):
-    """One object on a worker: (object, arrays, entry), or the bad-input message as a string."""
-    from .symopt.run import BAD_INPUT, _process_object
-
-    try:
-        return _process_object(src, _hands(cfg, device), cfg, device)
-    except BAD_INPUT as e:
-        return str(e)
-
-
-def symopt_ray(sources, out, cfg, device: str = "cpu", skip_bad: bool = False, inputs: dict | None = None,
-               progress: bool = True, max_retries: int = 3, max_in_flight: int = 256):
-    """:func:`~dhagrasp_warp.symopt.run.run_symopt` with one Ray task per unfinished object (call
-    :func:`init_ray` first). Same dataset folder, same resume rule; raises :class:`TaskFailures` after
-    writing the manifest of what finished if any task failed."""
-    import ray
-    from tqdm import tqdm
-
-    from .dataset import DatasetError
-    from .symopt.run import RunReport, _entry_path, _write_object, finish_run
-
-    out, start, report = Path(out), time.perf_counter(), RunReport()
-    todo = [s for s in sources if not _entry_path(out, s.code).is_file()]
-    options, task_device = task_resources(device)
-    task = ray.remote(_symopt_task).options(max_retries=max_retries, **options)
-    failed, refs = {}, []
-
-    def submit(src):
-        refs.append(task.remote(src, cfg, task_device))
-        return refs[-1]
-
-    with tqdm(total=len(todo), desc="objects", unit="obj", disable=not progress) as bar:
-        for src, result, error in stream(submit, todo, max_in_flight):
-            bar.update(1)
-            if error is not None:
-                failed[src.code] = error
-            elif isinstance(result, str):
-                if not skip_bad:
-                    _cancel_pending(refs)
-                    raise DatasetError(result)
-                report.skipped.append({"code": src.code, "reason": result})
-            else:
-                obj, arrays, entry = result
-                _write_object(out, obj, src.code, arrays, entry)
-                bar.set_postfix(kept=entry["kept"])
-    finish_run(out, report, cfg, device, inputs, time.perf_counter() - start)
-    if failed:
-        raise TaskFailures(failed, "objects")
-    return report
 
 
 # -------------------------------------------------------------------------------------- validation
@@ -185,7 +129,6 @@ def validate_ray(folder, out, frictions, settings=None, device=None, max_worlds:
     import ray
     from tqdm import tqdm
 
-    from .dataset import atomic_save_npz
     from .sim.scene import SimSettings
     from .sim.validate import ValidationResult, read_dataset
 
@@ -216,7 +159,7 @@ def validate_ray(folder, out, frictions, settings=None, device=None, max_worlds:
             if error is not None:
                 failed[k] = error
             else:
-                atomic_save_npz(path(*k), **result)
+                atomic_write_npz(path(*k), **result)
     if failed:
         raise TaskFailures(failed, "chunks")
     loaded = [dict(np.load(path(*k), allow_pickle=False)) for k in keys]
@@ -225,59 +168,3 @@ def validate_ray(folder, out, frictions, settings=None, device=None, max_worlds:
     return ValidationResult(codes, cat("grasp_index"), frictions, cat("displacement"), cat("rotation_deg"),
                             cat("contact"), settings, float(sum(p["seconds"] for p in loaded)),
                             f"{loaded[0]['device']} (Ray, {len(loaded)} tasks)")
-
-
-# ------------------------------------------------------------------------------------------- seeds
-
-def _seed_task(obj, config, device: str):
-    """One object's seed grasps on a worker: the single-process ``run_seeds`` into a scratch folder,
-    read back as (arrays, entry)."""
-    import tempfile
-
-    from .dataset import load_grasps
-    from .seed import run_seeds
-
-    with tempfile.TemporaryDirectory() as tmp:
-        (entry,) = run_seeds([obj], tmp, config, device, progress=False)
-        return load_grasps(Path(tmp) / "grasps" / f"{obj.code}.npz"), entry
-
-
-def seed_ray(objects, out, config, device: str = "cpu", inputs: dict | None = None, progress: bool = True,
-             max_retries: int = 3, max_in_flight: int = 256) -> list[dict]:
-    """:func:`~dhagrasp_warp.seed.run_seeds` with one Ray task per unfinished object: same folder, same
-    resume rule. Raises :class:`TaskFailures` (after writing the manifest of what finished) if any failed."""
-    import ray
-    from tqdm import tqdm
-
-    from .dataset import Dataset, atomic_save_npz, atomic_write_text, write_manifest
-    from .objects import write_object
-    from .seed import check_config, run_seeds
-
-    check_config(config)
-    out, objects, start = Path(out), list(objects), time.perf_counter()
-    codes = [o.code for o in objects]
-    if len(set(codes)) != len(codes):
-        raise ValueError(f"object codes must be unique, got {codes}")
-    entry_path = lambda code: out / "grasps" / f"{code}.json"  # noqa: E731
-    todo = [o for o in objects if not entry_path(o.code).is_file()]
-    options, task_device = task_resources(device)
-    task = ray.remote(_seed_task).options(max_retries=max_retries, **options)
-    failed = {}
-    with tqdm(total=len(todo), desc="objects", unit="obj", disable=not progress) as bar:
-        for obj, result, error in stream(lambda o: task.remote(o, config, task_device), todo, max_in_flight):
-            bar.update(1)
-            if error is not None:
-                failed[obj.code] = error
-                continue
-            arrays, entry = result
-            write_object(obj, out / "objects" / f"{obj.code}.obj")
-            atomic_save_npz(out / "grasps" / f"{obj.code}.npz", **arrays)
-            atomic_write_text(entry_path(obj.code), json.dumps(entry, indent=2))
-    done = [o for o in objects if entry_path(o.code).is_file()]
-    entries = run_seeds(done, out, config, "cpu", inputs, progress=False) if done else []  # all done: the manifest
-    if done:
-        manifest = Dataset(out).manifest
-        write_manifest(out, {**manifest, "device": f"{device} (Ray tasks)", "wall_time": time.perf_counter() - start})
-    if failed:
-        raise TaskFailures(failed, "objects")
-    return entries

@@ -25,6 +25,8 @@ import torch
 from .dir2grasp.model import Dir2Grasp, object_diameter
 from .dir2grasp.tta import TTAConfig, TTAEnergy, adapt
 from .dual_hands import DualHands
+from .store.layout import mesh_relpath
+from .store.writer import DatasetWriter
 
 
 @dataclass
@@ -96,25 +98,30 @@ def sample_directions(obj, text: str, n: int, text2dir, seed: int = 0):
     return D, M
 
 
-def write_generation(out, obj, gen: Generation, meta: dict, renders: int = 4) -> dict:
-    """Write the dataset folder, ``scene.usda`` and up to ``renders`` PNGs; returns their paths."""
-    from .dataset import atomic_save_npz, write_manifest
+def generation_writer(out, settings: dict, force: bool = False) -> DatasetWriter:
+    """The writer of a generated dataset folder; ``settings`` (object, text, checkpoints, n, TTA,
+    seed) must match an existing one's unless ``force``. Applies the output rule at once."""
+    return DatasetWriter(out, "dual-hand", "dhagrasp", config=settings, force=force, count_key="kept",
+                         input_paths=[settings.get(k) for k in ("text2dir", "dir2grasp")])
+
+
+def write_generation(out, obj, gen: Generation, meta: dict, renders: int = 4, force: bool = False) -> dict:
+    """Write the dataset folder (``out``: a folder, or a :class:`DatasetWriter` made by
+    :func:`generation_writer`), ``scene.usda`` and up to ``renders`` PNGs; returns their paths."""
     from .hand import ShadowHand
-    from .objects import write_object
     from .render import render_grasp
     from .scenes import export_grasps
 
-    out = Path(out)
+    writer = out if isinstance(out, DatasetWriter) else generation_writer(out, meta, force)
+    out = writer.folder
     code = obj.code
     n = len(gen.right_pose)
-    write_object(obj, out / "objects" / f"{code}.obj")
-    atomic_save_npz(out / "grasps" / f"{code}.npz", right_pose=gen.right_pose, left_pose=gen.left_pose,
-                    scale=np.full(n, obj.scale, np.float32),
-                    right_directions=gen.directions[:, 0], left_directions=gen.directions[:, 1],
-                    right_mask=gen.mask[:, 0], left_mask=gen.mask[:, 1], e_t_init=gen.e_t_init, e_t=gen.e_t)
-    write_manifest(out, {"kind": "dual-hand", "generator": "dhagrasp", **meta,
-                         "objects": [{"code": code, "mesh": f"objects/{code}.obj", "category": obj.category,
-                                      "kept": n}]})
+    arrays = dict(right_pose=gen.right_pose, left_pose=gen.left_pose, scale=np.full(n, obj.scale, np.float32),
+                  right_directions=gen.directions[:, 0], left_directions=gen.directions[:, 1],
+                  right_mask=gen.mask[:, 0], left_mask=gen.mask[:, 1], e_t_init=gen.e_t_init, e_t=gen.e_t)
+    entry = {"code": code, "mesh": mesh_relpath(code), "category": obj.category, "kept": n}
+    writer.write(code, obj, arrays, entry)
+    writer.finish(**meta, objects=[entry])
     paths = {"dataset": str(out), "scene": export_grasps(out / "scene.usda", obj, gen.right_pose, gen.left_pose)}
     right, left = ShadowHand("right"), ShadowHand("left")
     (out / "render").mkdir(exist_ok=True)
@@ -140,6 +147,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--tta-steps", type=int, default=TTAConfig.steps)
     p.add_argument("--renders", type=int, default=4, help="PNGs to draw (the first grasps)")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--force", action="store_true", help="replace an --out generated with other settings")
     return p.parse_args(argv)
 
 
@@ -151,15 +159,18 @@ def main(argv=None) -> int:
         if args.n < 1:
             raise ValueError(f"-n must be >= 1, got {args.n}")
         template = parse_text(args.text)
+        tta = None if args.no_tta else TTAConfig(steps=args.tta_steps)
+        meta = {"text": args.text, "template": template, "text2dir": args.text2dir, "dir2grasp": args.dir2grasp,
+                "tta": None if tta is None else tta.to_json(), "seed": args.seed, "device": args.device}
+        settings = {**{k: v for k, v in meta.items() if k != "device"}, "object": args.object, "scale": args.scale,
+                    "n": args.n}
+        writer = generation_writer(args.out, settings, args.force)   # the output rule, before any work
         obj = load_target(args.object, args.scale)
         text2dir = Text2Dir.load(args.text2dir, args.device)
         dir2grasp = Dir2Grasp.load(args.dir2grasp, args.device)
         D, M = sample_directions(obj, args.text, args.n, text2dir, args.seed)
-        tta = None if args.no_tta else TTAConfig(steps=args.tta_steps)
         gen = generate(obj, D, M, dir2grasp, tta, args.device, args.seed)
-        meta = {"text": args.text, "template": template, "text2dir": args.text2dir, "dir2grasp": args.dir2grasp,
-                "tta": None if tta is None else tta.to_json(), "seed": args.seed, "device": args.device}
-        paths = write_generation(args.out, obj, gen, meta, args.renders)
+        paths = write_generation(writer, obj, gen, meta, args.renders)
     except ValueError as e:  # ParseError, MeshError, DatasetError and bad checkpoints are ValueErrors
         print(f"error: {e}", file=sys.stderr)
         return 2

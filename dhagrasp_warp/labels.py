@@ -34,7 +34,10 @@ import numpy as np
 import torch
 
 from .contact import NO_PART, ContactConfig, ContactModel, HandContact
-from .dataset import Dataset, DatasetError, atomic_save_npz, write_manifest
+from .store.errors import DatasetError
+from .store.layout import mesh_relpath
+from .store.reader import Dataset
+from .store.writer import DatasetWriter
 
 
 @dataclass(frozen=True)
@@ -145,14 +148,21 @@ class Labeller:
         return arrays
 
 
+def labels_writer(src: str | Path, dst: str | Path, cfg: LabelConfig, force: bool = False) -> DatasetWriter:
+    """The writer of a labelled dataset folder ``dst`` made from ``src`` (applies the output rule)."""
+    return DatasetWriter(dst, "dual-hand-labelled", "labels", config=cfg.to_json(), inputs={"dataset": str(src)},
+                         input_paths=[src], force=force, count_key="kept")
+
+
 def label_dataset(src: str | Path, dst: str | Path, cfg: LabelConfig = LabelConfig(), device="cpu",
-                  codes: list[str] | None = None, progress: bool = True) -> dict:
-    """Label a dual-hand dataset folder ``src`` into ``dst`` (DualHands-Sem); returns the manifest."""
+                  codes: list[str] | None = None, progress: bool = True, force: bool = False) -> dict:
+    """Label a dual-hand dataset folder ``src`` into ``dst`` (DualHands-Sem); returns the manifest.
+    ``dst`` may not be ``src`` nor hold another dataset; one labelled with other settings is
+    replaced only with ``force``."""
     from tqdm import tqdm
 
-    from .objects import write_object
-
-    source, dst = Dataset(src), Path(dst)
+    writer = labels_writer(src, dst, cfg, force)
+    source = Dataset(src)
     labeller = Labeller(device, cfg)
     kept, skipped = {}, []
     for code in tqdm(codes or source.codes, desc="labelling", unit="obj", disable=not progress):
@@ -186,20 +196,16 @@ def label_dataset(src: str | Path, dst: str | Path, cfg: LabelConfig = LabelConf
     for code, (obj, category, a, n_source) in kept.items():
         rows = np.asarray(sorted(selected[code]), dtype=np.int64)
         arrays = {k: v[rows] for k, v in a.items()}
-        (dst / "objects").mkdir(parents=True, exist_ok=True)
-        write_object(obj, dst / "objects" / f"{code}.obj")
-        atomic_save_npz(dst / "grasps" / f"{code}.npz", **arrays)
         entry = {k: v for k, v in source.objects[code].items() if k not in ("mesh", "code")}
-        entries.append({**entry, "code": code, "mesh": f"objects/{code}.obj", "category": category,
-                        "part_names": list(obj.part_names), "source_grasps": int(n_source),
-                        "labelled": int(len(a["label"])), "kept": int(len(rows)),
-                        "affordances": dict(Counter(arrays["label"].tolist()).most_common())})
-    manifest = {"kind": "dual-hand-labelled", "generator": "labels", "inputs": {"dataset": str(src)},
-                "config": cfg.to_json(), "device": str(device), "skipped": skipped, "objects": entries,
-                "totals": {"objects": len(entries), "kept": int(sum(e["kept"] for e in entries)),
-                           "labelled": int(sum(e["labelled"] for e in entries))}}
-    write_manifest(dst, manifest)
-    return manifest
+        entry = {**entry, "code": code, "mesh": mesh_relpath(code), "category": category,
+                 "part_names": list(obj.part_names), "source_grasps": int(n_source),
+                 "labelled": int(len(a["label"])), "kept": int(len(rows)),
+                 "affordances": dict(Counter(arrays["label"].tolist()).most_common())}
+        writer.write(code, obj, arrays, entry)
+        entries.append(entry)
+    return writer.finish(device=str(device), skipped=skipped, objects=entries,
+                         totals={"objects": len(entries), "kept": int(sum(e["kept"] for e in entries)),
+                                 "labelled": int(sum(e["labelled"] for e in entries))})
 
 
 def parse_args(argv=None) -> argparse.Namespace:
@@ -215,6 +221,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--codes", nargs="*", help="only these objects")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.add_argument("--force", action="store_true", help="replace an output labelled with other settings")
     return p.parse_args(argv)
 
 
@@ -223,7 +230,8 @@ def main(argv=None) -> int:
     cfg = LabelConfig(min_fraction=args.min_fraction, n_points=args.points, seed=args.seed,
                       balance=not args.no_balance)
     try:
-        manifest = label_dataset(args.dataset, args.out, cfg, args.device, args.codes, progress=not args.quiet)
+        manifest = label_dataset(args.dataset, args.out, cfg, args.device, args.codes, progress=not args.quiet,
+                                 force=args.force)
     except (DatasetError, ValueError) as e:
         raise SystemExit(f"error: {e}") from None
     t = manifest["totals"]

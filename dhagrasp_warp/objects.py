@@ -27,6 +27,8 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from .store.atomic import atomic_write_text
+
 NORMALISED_RADIUS = 1.0 / 1.03
 """Largest vertex radius of a DexGraspNet-normalised mesh."""
 
@@ -234,8 +236,6 @@ def load_object(path, scale: float | None = None) -> ObjectMesh:
 def write_object(obj: ObjectMesh, path) -> str:
     """Write ``obj`` as an OBJ file (float64 exactly, order kept) plus, if it has part labels,
     its ``<stem>.parts.json`` sidecar, each file atomically. Returns the mesh path."""
-    from .dataset import atomic_write_text
-
     path = os.fspath(path)
     lines = [f"# {obj.code}\n"]
     lines += ["v %.17g %.17g %.17g\n" % tuple(v) for v in obj.vertices]  # %.17g round-trips

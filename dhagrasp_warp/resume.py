@@ -13,7 +13,7 @@ from pathlib import Path
 
 import torch
 
-from .dataset import _atomic_write, atomic_write_text
+from .store.atomic import atomic_write, atomic_write_text
 
 FORMAT = "dhagrasp-warp-training-state"
 
@@ -35,7 +35,7 @@ class TrainingState:
                  "torch_rng": torch.get_rng_state(),
                  "cuda_rng": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else None,
                  **{k: v.state_dict() for k, v in self.parts.items()}}
-        _atomic_write(self.path, lambda f: torch.save(state, f))
+        atomic_write(self.path, lambda f: torch.save(state, f))
         self._last = time.perf_counter()
 
     def save_if_due(self, history: list[dict]) -> None:
@@ -86,5 +86,5 @@ def write_loss_history(history: list[dict], stem: str | Path, curves: dict[str, 
     ax.set_title(title)
     ax.legend(fontsize="small")
     fig.tight_layout()
-    _atomic_write(stem.with_name(stem.name + ".png"), lambda f: fig.savefig(f, format="png", dpi=120))
+    atomic_write(stem.with_name(stem.name + ".png"), lambda f: fig.savefig(f, format="png", dpi=120))
     plt.close(fig)

@@ -13,12 +13,27 @@ E_dis < 5 mm) are kept. The search is Adam (default) or DexGraspNet's annealing
 from __future__ import annotations
 
 import math
+import time
+import warnings
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import torch
+from tqdm import tqdm
 
+from .collision import HandCollision
+from .demo import demo_objects
+from .distributed import TaskFailures, init_ray
 from .hand import ShadowHand
+from .objects import MeshError, load_object
+from .runner import run_objects
+from .store.atomic import atomic_write_npz, atomic_write_text
+from .store.convert import export_dataset
+from .store.errors import DatasetError
+from .store.layout import mesh_relpath, versions
+from .store.reader import Dataset, check_poses
+from .store.writer import DatasetWriter
 from .seed_energy import SeedEnergy, contact_points, initial_poses, measure
 from .seed_search import SEARCH, SeedConfig
 
@@ -70,12 +85,6 @@ def synthesize(obj, config: SeedConfig = SeedConfig(), hand: ShadowHand | None =
     """Seed grasps of one ``ObjectMesh``, used at its physical size (vertices * scale): rounds of
     ``batch`` hands, until ``min_kept`` are kept or ``max_rounds`` ran. ``hand`` (a right
     ``ShadowHand``, default one on the CPU) sets the device; ``progress(n)`` is called per step."""
-    import time
-
-    from .collision import HandCollision
-
-    import warnings
-
     check_config(config, obj.code)
     if not (isinstance(obj.scale, (int, float, np.floating)) and math.isfinite(obj.scale) and obj.scale > 0):
         raise ValueError(f"{obj.code}: scale must be a positive finite number, got {obj.scale!r}")
@@ -128,54 +137,63 @@ def quality(obj, hand: ShadowHand, pose: np.ndarray) -> dict:
     return {"q1_mean": float(q1.mean()), "diversity": None if math.isnan(sigma) else sigma}
 
 
-def run_seeds(objects, out, config: SeedConfig = SeedConfig(), device="cpu", inputs: dict | None = None,
-              progress: bool = True) -> list[dict]:
-    """Seed grasps of every ``ObjectMesh`` into the single-hand dataset folder ``out``
-    (``objects/<code>.obj``, ``grasps/<code>.npz`` with right_pose, scale and the measures,
-    ``grasps/<code>.json`` its manifest entry). Resumes: an object whose entry exists is skipped.
-    Returns the manifest's object entries."""
-    import json
-    import time
-    from pathlib import Path
+@dataclass(frozen=True)
+class SeedJob:
+    """The seed search's per-object job for the object runner (:mod:`dhagrasp_warp.runner`)."""
 
-    from tqdm import tqdm
+    config: SeedConfig
 
-    from .dataset import atomic_save_npz, atomic_write_text, write_manifest
-    from .objects import write_object
-    from .dataset import versions
+    def setup(self, device) -> ShadowHand:
+        return ShadowHand(device=device)
 
-    check_config(config)
-    out = Path(out)
-    objects = list(objects)
-    codes = [o.code for o in objects]
-    if len(set(codes)) != len(codes):
-        raise ValueError(f"object codes must be unique, got {codes}")
-    hand = ShadowHand(device=device)
-    start = time.perf_counter()
-    for obj in tqdm(objects, desc="objects", unit="obj", disable=not progress):
-        entry_path = out / "grasps" / f"{obj.code}.json"
-        if entry_path.is_file():
-            continue
-        steps = config.steps * config.max_rounds
+    def __call__(self, obj, hand: ShadowHand, device, progress: bool = False):
+        """Seed grasps of one ``ObjectMesh`` -> (object, arrays, manifest entry)."""
+        steps = self.config.steps * self.config.max_rounds
         with tqdm(total=steps, desc=obj.code, unit="step", leave=False, disable=not progress) as bar:
-            result = synthesize(obj, config, hand, progress=bar.update)
+            result = synthesize(obj, self.config, hand, progress=bar.update)
         arrays = result.kept_arrays()
         k = result.kept
-        entry = {"code": obj.code, "mesh": f"objects/{obj.code}.obj", "source": obj.source,
+        entry = {"code": obj.code, "mesh": mesh_relpath(obj.code), "source": obj.source,
                  "category": obj.category, "scale": result.scale, "grasps": int(k.sum()),
                  "tried": len(k), "rounds": result.rounds, "seconds": result.seconds,
                  "max_pen_visual": float(result.measures["pen_visual"][k].max(initial=0.0)),
                  **quality(obj, hand, arrays["right_pose"])}
-        (out / "objects").mkdir(parents=True, exist_ok=True)
-        write_object(obj, out / "objects" / f"{obj.code}.obj")
-        atomic_save_npz(out / "grasps" / f"{obj.code}.npz", **arrays)
-        atomic_write_text(entry_path, json.dumps(entry, indent=2))
-    entries = [json.loads((out / "grasps" / f"{c}.json").read_text()) for c in codes]
+        return obj, arrays, entry
+
+
+def seed_writer(out, config: SeedConfig, inputs: dict | None = None, input_paths=(), force: bool = False,
+                retry_empty: bool = False) -> DatasetWriter:
+    """The writer of a seed dataset folder (applies the output rule at once)."""
+    return DatasetWriter(out, "single-hand", "seed", config=config.to_json(), inputs=inputs or {},
+                         input_paths=input_paths, force=force, retry_empty=retry_empty, count_key="grasps")
+
+
+def run_seeds(objects, out, config: SeedConfig = SeedConfig(), device="cpu", inputs: dict | None = None,
+              progress: bool = True, *, input_paths=(), force: bool = False, retry_empty: bool = False,
+              ray: bool = False, max_retries: int = 3, max_in_flight: int = 256) -> list[dict]:
+    """Seed grasps of every ``ObjectMesh`` into the single-hand dataset folder ``out``
+    (``objects/<code>.obj``, ``grasps/<code>.npz`` with right_pose, scale and the measures,
+    ``grasps/<code>.json`` its manifest entry). Resumes: an object whose entry exists is skipped
+    (one that kept nothing too, unless ``retry_empty``). ``ray``: one Ray task per unfinished object
+    (after :func:`dhagrasp_warp.distributed.init_ray`); raises
+    :class:`~dhagrasp_warp.distributed.TaskFailures` after writing the manifest if any failed.
+    Returns the manifest's object entries."""
+    check_config(config)
+    objects = list(objects)
+    codes = [o.code for o in objects]
+    if len(set(codes)) != len(codes):
+        raise ValueError(f"object codes must be unique, got {codes}")
+    paths = [*input_paths, *(o.source for o in objects if isinstance(o.source, str) and Path(o.source).exists())]
+    writer = seed_writer(out, config, inputs, paths, force, retry_empty)
+    start = time.perf_counter()
+    result = run_objects(objects, SeedJob(config), writer, device, progress=progress, ray=ray,
+                         max_retries=max_retries, max_in_flight=max_in_flight)
+    entries = writer.entries([c for c in codes if writer.entry_path(c).is_file()])
     totals = {"objects": len(entries), "grasps": sum(e["grasps"] for e in entries),
               "tried": sum(e["tried"] for e in entries), "seconds": sum(e["seconds"] for e in entries)}
-    write_manifest(out, {"kind": "single-hand", "generator": "seed", "inputs": inputs or {},
-                         "config": config.to_json(), "versions": versions(), "device": str(device),
-                         "totals": totals, "wall_time": time.perf_counter() - start, "objects": entries})
+    writer.finish(versions=versions(), device=f"{device} (Ray tasks)" if ray else str(device), totals=totals,
+                  wall_time=time.perf_counter() - start, objects=entries)
+    result.raise_failures()
     return entries
 
 
@@ -189,14 +207,11 @@ def pack_seeds(folder, path, command: str = "") -> None:
     import json
     import os
     import platform
-    from pathlib import Path
-
-    from .dataset import Dataset, atomic_save_npz, atomic_write_text
 
     ds = Dataset(folder)
     arrays = {f"{code}.{k}": np.asarray(v, np.float32) for code in ds.codes
               for k, v in ds.grasps(code).items() if k in PACKED}
-    atomic_save_npz(path, **arrays)
+    atomic_write_npz(path, **arrays)
     m = ds.manifest
     keys = ("code", "category", "scale", "grasps", "tried", "rounds", "seconds", "q1_mean", "diversity",
             "max_pen_visual")
@@ -207,15 +222,13 @@ def pack_seeds(folder, path, command: str = "") -> None:
             "objects": [{k: o.get(k) for k in keys} for o in m["objects"]]}
     atomic_write_text(Path(path).with_suffix(".json"), json.dumps(info, indent=2))
     for written in (path, Path(path).with_suffix(".json")):
-        os.chmod(written, 0o644)  # package data: the atomic writes create 0600 files
+        os.chmod(written, 0o644)  # package data: readable by all whatever the umask
 
 
 def load_demo_seeds(path=None) -> dict[str, dict[str, np.ndarray]]:
     """The shipped seed grasps of the demo set (``demo_objects()``): code -> {right_pose (N, 31),
     scale (N,), E_fc, E_dis, E_pen, E_spen, E_joints, pen_visual}. ``path``: another packed file."""
     from importlib import resources
-
-    from .dataset import DatasetError, check_poses
 
     path = path or resources.files("dhagrasp_warp").joinpath(DEMO_SEEDS)
     try:
@@ -255,6 +268,10 @@ def main(argv=None) -> int:
     p.add_argument("--pack", default=None, help="also pack all grasps into this npz (+ .json settings)")
     p.add_argument("--device", default="cpu")
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads")
+    p.add_argument("--force", action="store_true",
+                   help="redo an --out made with other settings (its finished objects are run again)")
+    p.add_argument("--retry-empty", action="store_true",
+                   help="run again the finished objects that kept no grasp (by default a rerun skips them)")
     p.add_argument("--ray", nargs="?", const="local", metavar="ADDRESS",
                    help="one Ray task per object (a GPU each with --device cuda, else a CPU core), on this machine "
                         "or the cluster at ADDRESS; see docs/scale-out.md")
@@ -266,15 +283,10 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
-    from .dataset import DatasetError
-    from .objects import MeshError, load_object
-
     try:
         config = SeedConfig(**{k: getattr(args, k) for k in SeedConfig.__dataclass_fields__ if hasattr(args, k)})
         objects = [load_object(m, scale=args.scale) for m in args.meshes]
         if args.demo:
-            from .demo import demo_objects
-
             demo = {o.code: o for o in demo_objects()}
             codes = list(demo) if args.demo == "all" else args.demo.split(",")
             unknown = [c for c in codes if c not in demo]
@@ -284,21 +296,17 @@ def main(argv=None) -> int:
         if not objects:
             raise ValueError("no objects: give mesh paths or --demo")
         inputs = {"meshes": args.meshes, "demo": args.demo, "scale": args.scale}
+        seed_writer(args.out, config, inputs, args.meshes, args.force, args.retry_empty)   # the output rule first
         if args.ray:
-            from .distributed import TaskFailures, init_ray, seed_ray
-
             init_ray(args.ray)
-            try:
-                entries = seed_ray(objects, args.out, config, args.device, inputs)
-            except TaskFailures as e:
-                print(f"error: {e}", file=sys.stderr)
-                return 1
-        else:
-            entries = run_seeds(objects, args.out, config, args.device, inputs)
+        try:
+            entries = run_seeds(objects, args.out, config, args.device, inputs, input_paths=args.meshes,
+                                force=args.force, retry_empty=args.retry_empty, ray=bool(args.ray))
+        except TaskFailures as e:
+            print(f"error: {e}", file=sys.stderr)
+            return 1
         if args.format == "dexgraspnet":
-            from .interop import export_dataset
-
-            export_dataset(args.out, Path(args.out) / "dexgraspnet", "dexgraspnet")
+            export_dataset(args.out, Path(args.out) / "dexgraspnet", "dexgraspnet", force=True, inside_ok=True)
         if args.pack:
             command = "python -m dhagrasp_warp.seed " + " ".join(argv if argv is not None else sys.argv[1:])
             pack_seeds(args.out, args.pack, command)
@@ -307,6 +315,9 @@ def main(argv=None) -> int:
         return 2
     for e in entries:
         print(f"{e['code']}: {e['grasps']}/{e['tried']} kept, {e['seconds']:.1f} s")
+    empty = [e["code"] for e in entries if e["grasps"] == 0]
+    if empty:
+        print(f"{len(empty)} objects kept 0 ({', '.join(empty)}); rerun with --retry-empty to try them again")
     return 0
 
 

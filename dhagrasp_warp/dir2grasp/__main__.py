@@ -17,6 +17,10 @@ from pathlib import Path
 
 import numpy as np
 
+from ..store.errors import DatasetError
+from ..store.layout import mesh_relpath
+from ..store.writer import DatasetWriter, check_checkpoint, refuse_own_input
+
 
 def parse_args(argv=None) -> argparse.Namespace:
     from .model import Dir2GraspConfig
@@ -52,6 +56,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     q.add_argument("--directions-from", metavar="DATASET",
                    help="take each grasp's affordance directions from this dataset (e.g. text2dir predict's "
                         "output of the same labelled data) instead of its contact labels")
+    t.add_argument("--force", action="store_true", help="overwrite a checkpoint at --out without --resume")
+    q.add_argument("--force", action="store_true", help="replace an --out predicted with other settings")
     for s in (t, q):
         s.add_argument("--objects", nargs="+", help="object codes (default: all)")
         s.add_argument("--device", default="cpu")
@@ -66,8 +72,6 @@ LABEL_KEYS = ("label", "right_part", "left_part")  # carried to the output, for 
 def _directions(ds, code: str, n: int):
     """(n, 2, 6, 3) directions and (n, 2, 6) masks of the Dataset ``ds``'s grasps of ``code`` (e.g.
     Text2Dir's ``predict`` output of the same labelled dataset: same rows)."""
-    from ..dataset import DatasetError
-
     g = ds.grasps(code, ("right_directions", "left_directions", "right_mask", "left_mask"))
     if len(g["right_directions"]) != n:
         raise DatasetError(f"{ds.folder / 'grasps' / code}.npz: {len(g['right_directions'])} grasps, the dataset has {n}")
@@ -76,17 +80,25 @@ def _directions(ds, code: str, n: int):
     return D, M
 
 
-def predict(data, model, out, codes=None, tta=None, device="cpu", seed: int = 0, directions=None) -> int:
+def predict_writer(data, out, settings: dict, directions=None, force: bool = False, checkpoint=None) -> DatasetWriter:
+    """The writer of Dir2Grasp's predictions ``out`` of the dataset ``data`` (applies the output rule)."""
+    return DatasetWriter(out, "dual-hand", "dir2grasp", config=settings, count_key="kept", force=force,
+                         inputs={"data": str(data), "directions": None if directions is None else str(directions)},
+                         input_paths=[data, directions, checkpoint])
+
+
+def predict(data, model, out, codes=None, tta=None, device="cpu", seed: int = 0, directions=None,
+            force: bool = False, writer: DatasetWriter | None = None) -> int:
     """Write one generated grasp per grasp of ``data`` to the dataset folder ``out``, from that grasp's
     own affordance directions (its contact labels) or, with ``directions`` (a dataset folder with the
     same grasps, e.g. Text2Dir's predictions), from those. The grasps' LABEL_KEYS are carried over."""
     import torch
 
-    from ..dataset import Dataset, atomic_save_npz, write_manifest
     from ..generate import generate
-    from ..objects import write_object
     from .train import build_training_set
 
+    settings = {"seed": seed, "tta": None if tta is None else tta.to_json(), "codes": codes}
+    writer = writer or predict_writer(data, out, settings, directions, force)
     ds, given = Dataset(data), None if directions is None else Dataset(directions)
     entries, total = [], 0
     for code in codes or ds.codes:
@@ -105,15 +117,13 @@ def predict(data, model, out, codes=None, tta=None, device="cpu", seed: int = 0,
                 arrays[k].append(np.full(len(idx), s, np.float32) if k == "scale" else getattr(gen, k))
         arrays = {k: np.concatenate(v) for k, v in arrays.items()}
         arrays.update({k: src[k][rows] for k in LABEL_KEYS if k in src})
-        write_object(obj, f"{out}/objects/{code}.obj")
-        atomic_save_npz(f"{out}/grasps/{code}.npz", **arrays)
-        entries.append({**ds.objects[code], "mesh": f"objects/{code}.obj", "kept": len(rows)})
+        entry = {**ds.objects[code], "mesh": mesh_relpath(code), "kept": len(rows)}
+        writer.write(code, obj, arrays, entry)
+        entries.append(entry)
         total += len(rows)
-    write_manifest(out, {"kind": "dual-hand", "generator": "dir2grasp",
-                         "inputs": {"data": str(data), "directions": None if directions is None else str(directions)},
-                         "model": {"config": model.cfg.to_json(), "epochs_run": model.meta.get("epochs_run"),
-                                   "trained_on": model.meta.get("data", {}).get("dataset")},
-                         "seed": seed, "tta": None if tta is None else tta.to_json(), "objects": entries})
+    writer.finish(model={"config": model.cfg.to_json(), "epochs_run": model.meta.get("epochs_run"),
+                         "trained_on": model.meta.get("data", {}).get("dataset")},
+                  seed=seed, tta=None if tta is None else tta.to_json(), objects=entries)
     return total
 
 
@@ -134,6 +144,9 @@ def main(argv=None) -> int:
             cfg = TrainConfig(epochs=args.epochs, batch_size=args.batch_size, lr=args.lr,
                               hand_points=args.hand_points, seed=args.seed, max_minutes=args.max_minutes,
                               checkpoint_minutes=args.checkpoint_minutes)
+            refuse_own_input(args.out, [args.data])
+            for path in (Path(args.out), Path(args.out).with_suffix(".resume.pt")):   # the checkpoint rule first
+                check_checkpoint(path, args.resume, args.force)
             ts = build_training_set(args.data, args.points, args.device, args.objects, args.seed, progress=True)
             model, history = train(ts, model_cfg, loss_cfg, cfg, args.device, progress=True,
                                    state=Path(args.out).with_suffix(".resume.pt"), resume=args.resume)
@@ -142,9 +155,14 @@ def main(argv=None) -> int:
             print(f"trained on {len(ts)} grasps of {len(set(ts.codes))} objects; last epoch "
                   f"{json.dumps({k: round(v, 5) for k, v in history[-1].items()})}; wrote {args.out}")
         else:
-            model = Dir2Grasp.load(args.dir2grasp, args.device)
             tta = None if args.no_tta else TTAConfig(steps=args.tta_steps)
-            n = predict(args.data, model, args.out, args.objects, tta, args.device, args.seed, args.directions_from)
+            settings = {"checkpoint": args.dir2grasp, "seed": args.seed, "tta": None if tta is None else tta.to_json(),
+                        "codes": args.objects}
+            writer = predict_writer(args.data, args.out, settings, args.directions_from, args.force,
+                                    args.dir2grasp)   # the output rule, before any work
+            model = Dir2Grasp.load(args.dir2grasp, args.device)
+            n = predict(args.data, model, args.out, args.objects, tta, args.device, args.seed, args.directions_from,
+                        writer=writer)
             print(f"wrote {n} grasps to {args.out}")
     except ValueError as e:  # DatasetError, MeshError and bad checkpoints are ValueErrors
         print(f"error: {e}", file=sys.stderr)

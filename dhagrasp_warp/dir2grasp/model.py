@@ -217,11 +217,11 @@ class Dir2Grasp(nn.Module):
 
     def save(self, path, meta: dict | None = None) -> None:
         """Write a checkpoint (config, weights, ``meta``) atomically."""
-        from ..dataset import _atomic_write
+        from ..store.atomic import atomic_write
 
         state = {"format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION, "config": self.cfg.to_json(),
                  "state_dict": self.state_dict(), "meta": meta or {}}
-        _atomic_write(Path(path), lambda f: torch.save(state, f))
+        atomic_write(Path(path), lambda f: torch.save(state, f))
 
     @classmethod
     def load(cls, path, device="cpu") -> "Dir2Grasp":

@@ -6,6 +6,8 @@ import argparse
 import sys
 from pathlib import Path
 
+from ..distributed import TaskFailures, init_ray
+from ..store.errors import DatasetError
 from .core import SymOptConfig
 
 D = SymOptConfig()
@@ -32,6 +34,10 @@ def parse_args(argv=None) -> argparse.Namespace:
     io.add_argument("--max-sources", type=int, help="use only the first N source grasps of each object (quick looks)")
     io.add_argument("--skip-bad", action="store_true",
                     help="skip objects whose input is bad (listed in the manifest with the reason) instead of stopping")
+    io.add_argument("--force", action="store_true",
+                    help="redo an --out made with other settings (its finished objects are run again)")
+    io.add_argument("--retry-empty", action="store_true",
+                    help="run again the finished objects that kept no grasp (by default a rerun skips them)")
     io.add_argument("--no-progress", action="store_true", help="no progress bars")
     io.add_argument("--ray", nargs="?", const="local", metavar="ADDRESS",
                     help="one Ray task per object (a GPU each with --device cuda, else a CPU core): on this machine, "
@@ -61,8 +67,7 @@ def parse_args(argv=None) -> argparse.Namespace:
 
 def main(argv=None) -> int:
     args = parse_args(argv)
-    from ..dataset import DatasetError
-    from .run import dataset_sources, demo_sources, dexgraspnet_sources, run_symopt
+    from .run import dataset_sources, demo_sources, dexgraspnet_sources, run_symopt, symopt_writer
 
     cfg = SymOptConfig(lambda_phh=args.lambda_phh, lambda_pho=args.lambda_pho, lr=args.lr, max_steps=args.max_steps,
                        depth_threshold=args.depth_threshold, discard_depth=args.discard_depth,
@@ -81,19 +86,17 @@ def main(argv=None) -> int:
             sources = dexgraspnet_sources(args.grasps, args.meshes, args.trust_pickle, ShadowHand("right"), args.objects)
             inputs = {"grasps": args.grasps, "meshes": args.meshes, "format": "dexgraspnet"}
         sources = sources[: args.max_objects] if args.max_objects else sources
+        paths = [p for p in (args.grasps, args.meshes) if p]
+        symopt_writer(args.out, cfg, inputs, paths, args.force, args.retry_empty)   # the output rule, before Ray
         if args.ray:
-            from ..distributed import TaskFailures, init_ray, symopt_ray
-
             init_ray(args.ray)
-            try:
-                report = symopt_ray(sources, args.out, cfg, device=args.device, skip_bad=args.skip_bad,
-                                    inputs=inputs, progress=not args.no_progress)
-            except TaskFailures as e:
-                print(f"error: {e}", file=sys.stderr)
-                return 1
-        else:
+        try:
             report = run_symopt(sources, args.out, cfg, device=args.device, skip_bad=args.skip_bad, inputs=inputs,
-                                progress=not args.no_progress)
+                                progress=not args.no_progress, input_paths=paths, force=args.force,
+                                retry_empty=args.retry_empty, ray=bool(args.ray))
+        except TaskFailures as e:
+            print(f"error: {e}", file=sys.stderr)
+            return 1
     except (DatasetError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
@@ -101,7 +104,8 @@ def main(argv=None) -> int:
     print(f"SymOpt on {args.device}: {len(report.objects)} objects, {t['sources']} sources "
           f"({t['sources_dropped']} dropped), {t['proposals']} proposals, {t['discarded']} discarded, "
           f"{t['optimised']} optimised, {t['kept']} kept, mean steps {t['mean_steps']:.1f}, "
-          f"{t['proposals_per_s']:.0f} proposals/s; {len(report.skipped)} skipped -> {args.out}")
+          f"{t['proposals_per_s']:.0f} proposals/s; {len(report.skipped)} skipped; {len(report.empty)} kept 0"
+          f"{' (rerun with --retry-empty to try them again)' if report.empty else ''} -> {args.out}")
     return 0
 
 

@@ -8,7 +8,11 @@ import sys
 
 import numpy as np
 
-from ..dataset import DatasetError, atomic_save_npz
+from pathlib import Path
+
+from ..store.atomic import atomic_write_npz
+from ..store.errors import DatasetError
+from ..store.writer import check_checkpoint, refuse_own_input
 from .model import Text2DirConfig
 from .parser import ParseError
 from .train import TrainConfig
@@ -38,6 +42,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     t.add_argument("--layers", type=int, default=Text2DirConfig.layers)
     t.add_argument("--steps", type=int, default=Text2DirConfig.steps, help="diffusion steps T")
     t.add_argument("--quiet", action="store_true")
+    t.add_argument("--force", action="store_true", help="overwrite a checkpoint in --out without --resume")
     s = sub.add_parser("sample", help="sample affordance directions for an object and a text")
     s.add_argument("--object", required=True, help="mesh file, DexGraspNet meshdata folder, or demo code/category")
     s.add_argument("--text", required=True, help="instruction of any wording")
@@ -48,6 +53,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--device", default="cpu")
     s.add_argument("--out", help="write right/left_directions and _mask to this .npz")
+    s.add_argument("--force", action="store_true", help="overwrite the --out file")
     r = sub.add_parser("predict", help="write a copy of a labelled dataset with sampled directions (for evaluate)")
     r.add_argument("data", help="labelled dataset folder")
     r.add_argument("--out", required=True, help="dataset folder to write; then python -m dhagrasp_warp.evaluate OUT")
@@ -56,6 +62,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     r.add_argument("--guidance", type=float, help="classifier-free guidance weight (default: the checkpoint's)")
     r.add_argument("--seed", type=int, default=0)
     r.add_argument("--device", default="cpu")
+    r.add_argument("--force", action="store_true", help="replace an --out predicted with other settings")
     return p.parse_args(argv)
 
 
@@ -81,19 +88,32 @@ def main(argv=None) -> int:
                               max_minutes=args.max_minutes, checkpoint_minutes=args.checkpoint_minutes)
             model_cfg = Text2DirConfig(text_encoder=args.text_encoder, width=args.width, layers=args.layers,
                                        steps=args.steps)
+            refuse_own_input(args.out, [args.data])
+            if Path(args.out).exists() and not Path(args.out).is_dir():
+                raise DatasetError(f"{args.out}: exists and is not a folder; --out names the checkpoint folder")
+            for name in ("text2dir.pt", "resume.pt"):   # the checkpoint rule, before any work
+                check_checkpoint(Path(args.out) / name, args.resume, args.force)
             data = load_labelled(args.data, cfg.n_surface, cfg.seed, args.codes, args.device)
             _, history = train(data, args.out, model_cfg, cfg, progress=not args.quiet, resume=args.resume)
             print(f"{len(data)} grasps on {len(data.codes)} objects, final L1 {history[-1]['loss']:.4g} -> {args.out}")
         elif args.command == "predict":
             from .model import Text2Dir
-            from .train import predict_dataset
+            from .train import predict_dataset, predict_writer
 
+            settings = {"checkpoint": args.checkpoint, "guidance": args.guidance, "seed": args.seed, "codes": args.codes}
+            writer = predict_writer(args.data, args.out, settings, args.force, args.checkpoint)   # output rule first
             model = Text2Dir.load(args.checkpoint, args.device)
-            manifest = predict_dataset(model, args.data, args.out, args.codes, args.guidance, args.seed)
+            manifest = predict_dataset(model, args.data, args.out, args.codes, args.guidance, args.seed,
+                                       writer=writer)
             print(f"sampled directions for {len(manifest['objects'])} objects -> {args.out}")
         else:
             from .model import Text2Dir
 
+            if args.out:
+                if Path(args.out).is_dir():
+                    raise DatasetError(f"{args.out}: is a folder; --out names the .npz file to write")
+                if Path(args.out).exists() and not args.force:
+                    raise DatasetError(f"{args.out}: exists; pass --force to overwrite it")
             model = Text2Dir.load(args.checkpoint, args.device)
             obj = _object(args.object)
             scale = args.scale if args.scale is not None else obj.scale
@@ -108,7 +128,7 @@ def main(argv=None) -> int:
                     print(f"  sample {k} {side:5}: {rows}")
             if args.out:
                 D, M = D.cpu().numpy(), M.cpu().numpy()
-                atomic_save_npz(args.out, right_directions=D[:, 0], left_directions=D[:, 1],
+                atomic_write_npz(args.out, right_directions=D[:, 0], left_directions=D[:, 1],
                                 right_mask=M[:, 0] >= 0.5, left_mask=M[:, 1] >= 0.5, label=np.array([template] * args.n))
                 print(json.dumps({"wrote": args.out}))
     except (ParseError, DatasetError, ValueError) as e:

@@ -20,7 +20,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from ..dataset import _atomic_write
+from ..store.atomic import atomic_write
 from .encoders import make_text_encoder
 from .parser import TemplateParser, Vocabulary
 from .points import PatchPointNet
@@ -235,7 +235,7 @@ class Text2Dir(nn.Module):
                  "vocabulary": {c: list(p) for c, p in self.vocabulary.parts.items()},
                  "state_dict": {k: v.detach().cpu() for k, v in self.state_dict().items()},
                  "extra": extra or {}}
-        _atomic_write(path, lambda f: torch.save(state, f))
+        atomic_write(path, lambda f: torch.save(state, f))
         return path
 
     @classmethod

@@ -19,7 +19,11 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ..dataset import Dataset, DatasetError, atomic_save_npz, atomic_write_text, write_manifest
+from ..store.atomic import atomic_write_text
+from ..store.errors import DatasetError
+from ..store.layout import mesh_relpath
+from ..store.reader import Dataset
+from ..store.writer import DatasetWriter
 from ..resume import TrainingState, write_loss_history
 from .model import Text2Dir, Text2DirConfig
 from .parser import Vocabulary
@@ -154,14 +158,21 @@ def write_run(model: Text2Dir, out, model_cfg: Text2DirConfig, cfg: TrainConfig,
                        "Text2Dir training")
 
 
+def predict_writer(src: str | Path, dst: str | Path, settings: dict, force: bool = False,
+                   checkpoint: str | Path | None = None) -> DatasetWriter:
+    """The writer of Text2Dir's predictions ``dst`` of the labelled dataset ``src`` (output rule at once)."""
+    return DatasetWriter(dst, "text2dir-predictions", "text2dir", config=settings, inputs={"dataset": str(src)},
+                         input_paths=[src, checkpoint], force=force, count_key="grasps")
+
+
 def predict_dataset(model: Text2Dir, src: str | Path, dst: str | Path, codes: list[str] | None = None,
-                    guidance: float | None = None, seed: int = 0) -> dict:
+                    guidance: float | None = None, seed: int = 0, force: bool = False,
+                    writer: DatasetWriter | None = None) -> dict:
     """Copy the labelled dataset ``src`` to ``dst`` with ``right/left_directions`` and ``_mask``
     replaced by Text2Dir samples for each grasp's label (one draw per grasp, at the median log scale
     of the grasps sharing that label), so ``python -m dhagrasp_warp.evaluate DST`` reports dir_s / dir_d."""
-    from ..objects import write_object
-
-    ds, dst = Dataset(src), Path(dst)
+    writer = writer or predict_writer(src, dst, {"guidance": guidance, "seed": seed, "codes": codes}, force)
+    ds = Dataset(src)
     entries = []
     for code in codes or ds.codes:
         g, obj = ds.grasps(code), ds.load_object(code)
@@ -176,9 +187,7 @@ def predict_dataset(model: Text2Dir, src: str | Path, dst: str | Path, codes: li
             for h, side in enumerate(("right", "left")):
                 arrays[f"{side}_directions"][rows] = D[:, h].cpu().numpy()
                 arrays[f"{side}_mask"][rows] = M[:, h].cpu().numpy() >= 0.5
-        write_object(obj, dst / "objects" / f"{code}.obj")
-        atomic_save_npz(dst / "grasps" / f"{code}.npz", **arrays)
-        entries.append({**ds.objects[code], "mesh": f"objects/{code}.obj"})
-    manifest = {"kind": "text2dir-predictions", "inputs": {"dataset": str(src)}, "objects": entries}
-    write_manifest(dst, manifest)
-    return manifest
+        entry = {**ds.objects[code], "mesh": mesh_relpath(code)}
+        writer.write(code, obj, arrays, entry)
+        entries.append(entry)
+    return writer.finish(objects=entries)

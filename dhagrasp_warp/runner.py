@@ -1,0 +1,115 @@
+"""The one object runner: a pipeline supplies a *job* (its per-object function), the runner does the
+rest, in one process (with a progress bar) or as one Ray task per object (``ray=True``, after
+:func:`dhagrasp_warp.distributed.init_ray`), and writes every result through the
+:class:`~dhagrasp_warp.store.writer.DatasetWriter` as it arrives.
+
+A job is a picklable object (a frozen dataclass of its settings) with two methods:
+
+- ``setup(device)`` -> state: what every object needs and is built once per process (the hands);
+- ``__call__(item, state, device, progress)`` -> ``(obj, arrays, entry)``: one object, or raises
+  one of :data:`BAD_INPUT` for bad input.
+
+So a new pipeline is Ray-able without new code. Resume is the writer's: finished objects are not
+run again. A lost Ray worker (once Ray's retries are spent) leaves its object unfinished; the run
+goes on, and :class:`~dhagrasp_warp.distributed.TaskFailures` says which (raise it after writing the
+manifest).
+"""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass, field
+from typing import Callable, Iterable
+
+from tqdm import tqdm
+
+from .distributed import TaskFailures, cancel_pending, stream, task_resources
+from .store.errors import DatasetError
+from .store.writer import DatasetWriter
+
+#: The errors a job raises for bad input: with ``skip_bad`` the object is listed as skipped.
+BAD_INPUT = (DatasetError, ValueError, OSError)
+
+__all__ = ["BAD_INPUT", "RunResult", "TaskFailures", "run_objects"]
+
+
+@dataclass
+class RunResult:
+    """What a run did: the codes written, the objects skipped for bad input ({code, reason}) and the
+    Ray tasks that failed (code -> error text)."""
+
+    written: list = field(default_factory=list)
+    skipped: list = field(default_factory=list)
+    failed: dict = field(default_factory=dict)
+
+    def raise_failures(self) -> None:
+        if self.failed:
+            raise TaskFailures(self.failed, "objects")
+
+
+@functools.lru_cache(maxsize=1)
+def _worker_state(job, device: str):
+    """A Ray worker's state, built once per job and device (Ray reuses workers)."""
+    return job.setup(device)
+
+
+def _ray_task(job, item, device: str):
+    """One object on a Ray worker: ``(obj, arrays, entry)``, or the bad-input message as a string."""
+    try:
+        return job(item, _worker_state(job, device), device, False)
+    except BAD_INPUT as e:
+        return str(e)
+
+
+def run_objects(items: Iterable, job, writer: DatasetWriter, device: str = "cpu", *, skip_bad: bool = False,
+                progress: bool = True, ray: bool = False, code: Callable = lambda item: item.code,
+                postfix: str | None = None, max_retries: int = 3, max_in_flight: int = 256) -> RunResult:
+    """Run ``job`` on every unfinished item and write each result with ``writer``; ``postfix`` names
+    an entry key shown on the progress bar. Bad input raises unless ``skip_bad``."""
+    todo = writer.todo(items, code)
+    result = RunResult()
+    bar = tqdm(total=len(todo), desc="objects", unit="obj", disable=not progress)
+
+    def done(item, out):
+        obj, arrays, entry = out
+        writer.write(code(item), obj, arrays, entry)
+        result.written.append(code(item))
+        if postfix:
+            bar.set_postfix({postfix: entry[postfix]})
+
+    with bar:
+        if not ray:
+            state = job.setup(device)
+            for item in todo:
+                try:
+                    out = job(item, state, device, progress)
+                except BAD_INPUT as e:
+                    if not skip_bad:
+                        raise
+                    result.skipped.append({"code": code(item), "reason": str(e)})
+                else:
+                    done(item, out)
+                bar.update(1)
+            return result
+        import ray as ray_module
+
+        options, task_device = task_resources(device)
+        task = ray_module.remote(_ray_task).options(max_retries=max_retries, **options)
+        refs = []
+
+        def submit(item):
+            refs.append(task.remote(job, item, task_device))
+            return refs[-1]
+
+        for item, out, error in stream(submit, todo, max_in_flight):
+            bar.update(1)
+            if error is not None:
+                result.failed[code(item)] = error
+            elif isinstance(out, str):
+                if not skip_bad:
+                    cancel_pending(refs)
+                    raise DatasetError(out)
+                result.skipped.append({"code": code(item), "reason": out})
+            else:
+                done(item, out)
+    return result
