@@ -32,7 +32,7 @@ from .store.atomic import atomic_write_npz, atomic_write_text
 from .store.convert import export_dataset
 from .store.errors import DatasetError
 from .store.layout import mesh_relpath, versions
-from .store.reader import Dataset, check_poses
+from .store.reader import Dataset, check_poses, read_npz
 from .store.writer import DatasetWriter
 from .seed_energy import SeedEnergy, contact_points, initial_poses, measure
 from .seed_search import SEARCH, SeedConfig
@@ -231,11 +231,7 @@ def load_demo_seeds(path=None) -> dict[str, dict[str, np.ndarray]]:
     from importlib import resources
 
     path = path or resources.files("dhagrasp_warp").joinpath(DEMO_SEEDS)
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            arrays = {k: z[k] for k in z.files}
-    except (OSError, ValueError) as e:
-        raise DatasetError(f"{path}: unreadable packed seed file ({e})") from e
+    arrays = read_npz(path)
     seeds: dict[str, dict[str, np.ndarray]] = {}
     for key, value in arrays.items():
         code, _, name = key.rpartition(".")
@@ -245,8 +241,9 @@ def load_demo_seeds(path=None) -> dict[str, dict[str, np.ndarray]]:
     for code, s in seeds.items():
         if "right_pose" not in s or "scale" not in s:
             raise DatasetError(f"{path}: object {code!r} lacks right_pose or scale")
-        if len(check_poses(s["right_pose"], f"{path} {code}.right_pose")) != len(s["scale"]):
-            raise DatasetError(f"{path}: object {code!r} has {len(s['right_pose'])} poses and {len(s['scale'])} scales")
+        n = len(check_poses(s["right_pose"], f"{path} {code}.right_pose"))
+        if s["scale"].ndim != 1 or n != len(s["scale"]):
+            raise DatasetError(f"{path}: object {code!r} has {n} poses and scales of shape {s['scale'].shape}")
     return seeds
 
 

@@ -14,7 +14,7 @@ import torch
 
 from dhagrasp_warp.dataset import Dataset, DatasetError
 from dhagrasp_warp.demo import demo_object
-from dhagrasp_warp.distributed import TaskFailures, init_ray, symopt_ray, validate_ray
+from dhagrasp_warp.distributed import TaskFailures, init_ray, validate_ray
 from dhagrasp_warp.seed import load_demo_seeds
 from dhagrasp_warp.symopt import Source, SymOptConfig, run_symopt
 
@@ -81,13 +81,13 @@ def test_ray_matches_single_process_and_resumes_after_lost_worker(local_ray, bas
     marker = tmp_path / "crashed"
     out = tmp_path / "ray"
     with pytest.raises(TaskFailures) as e:   # no retries: the killed worker's object stays unfinished
-        symopt_ray(_sources(CODES[1], marker), out, CFG, progress=False, max_retries=0)
+        run_symopt(_sources(CODES[1], marker), out, CFG, progress=False, max_retries=0, ray=True)
     assert marker.exists() and list(e.value.failed) == [CODES[1]]
     assert "WorkerCrashedError" in e.value.failed[CODES[1]]
     first = Dataset(out)                     # the finished object was written, with a manifest
     assert first.codes == [CODES[0]]
     done = (out / "grasps" / f"{CODES[0]}.npz").stat().st_mtime_ns
-    report = symopt_ray(_sources(), out, CFG, progress=False)
+    report = run_symopt(_sources(), out, CFG, progress=False, ray=True)
     assert (out / "grasps" / f"{CODES[0]}.npz").stat().st_mtime_ns == done   # not redone
     assert [o["code"] for o in report.objects] == sorted(CODES)
     assert sorted(p.name for p in (out / "grasps").iterdir()) == sorted(f"{c}.{x}" for c in CODES for x in ("json", "npz"))
@@ -97,7 +97,7 @@ def test_ray_matches_single_process_and_resumes_after_lost_worker(local_ray, bas
 
 def test_ray_retries_a_lost_worker(local_ray, baseline, tmp_path):
     marker = tmp_path / "crashed"
-    report = symopt_ray(_sources(CODES[0], marker), tmp_path / "ray", CFG, progress=False, max_retries=1)
+    report = run_symopt(_sources(CODES[0], marker), tmp_path / "ray", CFG, progress=False, max_retries=1, ray=True)
     assert marker.exists() and len(report.objects) == 2
     _assert_same(baseline, Dataset(tmp_path / "ray"))
 
@@ -105,12 +105,12 @@ def test_ray_retries_a_lost_worker(local_ray, baseline, tmp_path):
 def test_ray_bad_input(local_ray, tmp_path):
     bad = [Source("demo-bottle-000", lambda: (demo_object("demo-bottle-000"), np.full((2, 31), np.nan), [1, 1]), "bad")]
     with pytest.raises(DatasetError, match="demo-bottle-000.*NaN"):
-        symopt_ray(bad, tmp_path / "a", CFG, progress=False)
-    report = symopt_ray(bad, tmp_path / "b", CFG, progress=False, skip_bad=True)
+        run_symopt(bad, tmp_path / "a", CFG, progress=False, ray=True)
+    report = run_symopt(bad, tmp_path / "b", CFG, progress=False, skip_bad=True, ray=True)
     assert report.objects == [] and "NaN" in report.skipped[0]["reason"]
     assert json.loads((tmp_path / "b" / "manifest.json").read_text())["skipped"][0]["code"] == "demo-bottle-000"
     with pytest.raises(ValueError, match="no GPUs|none"):
-        symopt_ray(bad, tmp_path / "c", CFG, device="cuda", progress=False)
+        run_symopt(bad, tmp_path / "c", CFG, device="cuda", progress=False, ray=True)
 
 
 def test_ray_validation_matches_and_redoes_only_missing_chunks(local_ray, baseline, tmp_path):

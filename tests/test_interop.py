@@ -9,7 +9,7 @@ import torch
 from dhagrasp_warp.dataset import Dataset, DatasetError, atomic_save_npz, main as dataset_main, write_manifest
 from dhagrasp_warp.demo import demo_object
 from dhagrasp_warp.hand import ShadowHand
-from dhagrasp_warp.interop import _to_bimangrasp_left, read_npy_list
+from dhagrasp_warp.interop import read_npy_list, to_bimangrasp_left
 from dhagrasp_warp.objects import write_object
 
 
@@ -78,7 +78,7 @@ def test_bimangrasp_left_hand_conversion_matches_their_kinematics():
     lo, hi = left.joint_lower.numpy(), left.joint_upper.numpy()
     for _ in range(5):
         theta = rng.uniform(lo, hi)
-        theirs = _to_bimangrasp_left(dict(zip(left.joint_names, theta)))
+        theirs = to_bimangrasp_left(dict(zip(left.joint_names, theta)))
         for name, value in theirs.items():
             data.qpos[model.jnt_qposadr[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, name)]] = value
         mujoco.mj_kinematics(model, data)
