@@ -19,6 +19,7 @@ import numpy as np
 
 from ..store.errors import DatasetError
 from ..store.layout import mesh_relpath
+from ..store.reader import Dataset
 from ..store.writer import DatasetWriter, check_checkpoint, refuse_own_input
 
 

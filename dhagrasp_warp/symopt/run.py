@@ -26,7 +26,7 @@ from ..seed import load_demo_seeds
 from ..store.dexgraspnet import read_dexgraspnet
 from ..store.errors import DatasetError
 from ..store.layout import mesh_relpath, versions
-from ..store.meshes import MESH_SUFFIXES, find_mesh
+from ..store.meshes import MESH_SUFFIXES, find_mesh  # noqa: F401 (MESH_SUFFIXES: re-exported)
 from ..store.reader import Dataset, check_poses
 from ..store.writer import DatasetWriter
 from .core import SymOptConfig, pair_total, symopt_object
