@@ -79,6 +79,8 @@ def main(argv=None) -> int:
         elif (Path(args.grasps) / "manifest.json").is_file():
             sources, inputs = dataset_sources(args.grasps, args.objects), {"grasps": args.grasps}
         else:
+            if not Path(args.grasps).exists():
+                raise DatasetError(f"{args.grasps}: no such file or folder (--grasps)")
             if args.meshes is None:
                 raise DatasetError(f"{args.grasps}: DexGraspNet input needs --meshes")
             from ..hand import ShadowHand
