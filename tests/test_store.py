@@ -17,6 +17,7 @@ from dhagrasp_warp.dataset import (Dataset, DatasetError, DatasetWriter, atomic_
                                    atomic_write_text, check_checkpoint, load_grasps, read_npz, write_manifest)
 from dhagrasp_warp.demo import demo_object
 from dhagrasp_warp.hand import ShadowHand
+from dhagrasp_warp.objects import write_object
 from dhagrasp_warp.runner import run_objects
 from dhagrasp_warp.seed import load_demo_seeds
 from dhagrasp_warp.store.bimangrasp import read_bimangrasp
@@ -353,3 +354,35 @@ def test_fuzz_anchor_npy_files(tmp_path, seeds):
         read_npy_list(path, True)
     with pytest.raises(DatasetError, match="missing"):
         read_npy_list(tmp_path / "none.npy", True)
+
+
+def test_prediction_import_and_generate_clis_apply_the_output_rule(tmp_path, seeds, capsys):
+    from dhagrasp_warp.dataset import main as dataset_main
+    from dhagrasp_warp.dir2grasp.__main__ import main as dir2grasp_main
+    from dhagrasp_warp.generate import main as generate_main
+    from dhagrasp_warp.text2dir.__main__ import main as text2dir_main
+
+    _write(tmp_path / "ds", seeds)
+    before = _snapshot(tmp_path / "ds")
+    missing = str(tmp_path / "no-checkpoint")                # the rule is applied before any checkpoint is read
+    assert text2dir_main(["predict", str(tmp_path / "ds"), "--out", str(tmp_path / "ds"), "--checkpoint", missing]) == 2
+    assert "is the input" in capsys.readouterr().err
+    assert dir2grasp_main(["predict", str(tmp_path / "ds"), "--out", str(tmp_path / "ds" / "x"),
+                           "--dir2grasp", missing]) == 2
+    assert "lies inside the input" in capsys.readouterr().err
+    assert generate_main(["--object", CODE, "--text", "both hands on the bottle body", "--out", str(tmp_path / "ds"),
+                          "--text2dir", missing, "--dir2grasp", missing]) == 2
+    assert "holds another dataset" in capsys.readouterr().err
+    hand = ShadowHand("right", dtype=torch.float64)
+    (tmp_path / "npy").mkdir()
+    write_dexgraspnet(tmp_path / "npy" / f"{CODE}.npy", hand, seeds[1], seeds[2])
+    write_object(seeds[0], tmp_path / "meshes" / f"{CODE}.obj")
+    assert dataset_main(["import", str(tmp_path / "npy"), "--meshes", str(tmp_path / "ds" / "objects"),
+                         "--format", "dexgraspnet", "--out", str(tmp_path / "ds"), "--trust-pickle"]) == 2
+    assert "holds the input" in capsys.readouterr().err
+    assert dataset_main(["import", str(tmp_path / "npy"), "--meshes", str(tmp_path / "meshes"),
+                         "--format", "dexgraspnet", "--out", str(tmp_path / "ds"), "--trust-pickle"]) == 2
+    assert "holds another dataset" in capsys.readouterr().err
+    assert dataset_main(["export", str(tmp_path / "ds"), "--format", "dexgraspnet", "--out", str(tmp_path / "npy")]) == 2
+    assert "--force" in capsys.readouterr().err
+    assert _snapshot(tmp_path / "ds") == before

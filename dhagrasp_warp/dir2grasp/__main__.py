@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from ..store.errors import DatasetError
-from ..store.layout import mesh_relpath
+from ..store.layout import grasps_path, mesh_relpath
 from ..store.reader import Dataset
 from ..store.writer import DatasetWriter, check_checkpoint, refuse_own_input
 
@@ -75,7 +75,7 @@ def _directions(ds, code: str, n: int):
     Text2Dir's ``predict`` output of the same labelled dataset: same rows)."""
     g = ds.grasps(code, ("right_directions", "left_directions", "right_mask", "left_mask"))
     if len(g["right_directions"]) != n:
-        raise DatasetError(f"{ds.folder / 'grasps' / code}.npz: {len(g['right_directions'])} grasps, the dataset has {n}")
+        raise DatasetError(f"{grasps_path(ds.folder, code)}: {len(g['right_directions'])} grasps, the dataset has {n}")
     D = np.stack((g["right_directions"], g["left_directions"]), 1).astype(np.float32)
     M = np.stack((g["right_mask"], g["left_mask"]), 1).astype(np.float32)
     return D, M

@@ -21,7 +21,7 @@ import torch
 
 from ..store.atomic import atomic_write_text
 from ..store.errors import DatasetError
-from ..store.layout import mesh_relpath
+from ..store.layout import grasps_path, mesh_relpath
 from ..store.reader import Dataset
 from ..store.writer import DatasetWriter
 from ..resume import TrainingState, write_loss_history
@@ -78,7 +78,7 @@ def load_labelled(folder: str | Path, n_surface: int = 2048, seed: int = 0, code
         g = ds.grasps(code)
         missing = [k for k in GRASP_KEYS if k not in g]
         if missing:
-            raise DatasetError(f"{ds.folder / 'grasps' / (code + '.npz')}: missing {', '.join(missing)} "
+            raise DatasetError(f"{grasps_path(ds.folder, code)}: missing {', '.join(missing)} "
                                f"(not a labelled dataset: run python -m dhagrasp_warp.labels)")
         keep = np.flatnonzero(g["label"] != "")
         o = ds.load_object(code)
@@ -178,7 +178,7 @@ def predict_dataset(model: Text2Dir, src: str | Path, dst: str | Path, codes: li
         g, obj = ds.grasps(code), ds.load_object(code)
         missing = [k for k in GRASP_KEYS if k not in g]
         if missing:
-            raise DatasetError(f"{ds.folder / 'grasps' / (code + '.npz')}: missing {', '.join(missing)}")
+            raise DatasetError(f"{grasps_path(ds.folder, code)}: missing {', '.join(missing)}")
         points = obj.sample_surface(4 * model.cfg.n_points, seed=seed)[0]
         arrays = dict(g)
         for label in sorted(set(g["label"].tolist()) - {""}):
