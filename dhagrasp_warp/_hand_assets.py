@@ -14,7 +14,7 @@ from enum import IntEnum
 
 import numpy as np
 
-from ._mjcf import MJCFModel, load_mjcf, mat_to_quat, quat_to_mat
+from .mjcf import MJCFModel, load_mjcf, mat_to_quat, quat_to_mat
 
 _PREFIX = "robot0:"
 

@@ -76,7 +76,7 @@ def hand_rig(side: str = "right") -> HandRig:
     """The articulation of ``ShadowHand(side)`` (cached per side)."""
     import torch
 
-    from dhagrasp_warp._mjcf import mat_to_quat, quat_to_mat
+    from dhagrasp_warp.mjcf import mat_to_quat, quat_to_mat
     from dhagrasp_warp.hand import JOINT_NAMES, ShadowHand, kinematic_tree, robot0_xml
 
     hand = ShadowHand(side, n_surface_points=1, dtype=torch.float64)

@@ -97,7 +97,7 @@ def trial_batch(right: np.ndarray, left: np.ndarray | None, frictions) -> TrialB
     )
 
 
-def _outcomes(poses: np.ndarray, com: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def outcomes(poses: np.ndarray, com: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Centre-of-mass displacement and rotation angle (degrees) of final poses that started at identity."""
     from scipy.spatial.transform import Rotation
 
@@ -147,7 +147,7 @@ def validate_sets(sets: list[GraspSet], frictions=PAPER_FRICTIONS, settings: Sim
                     r, l = squeeze_poses(geometry, r, l, settings.squeeze, settings=settings)
                 trials = trial_batch(r, l, frictions)
                 poses, touch = simulate(geometry, trials, settings, device, backend)
-                d, r = _outcomes(poses, geometry.com)
+                d, r = outcomes(poses, geometry.com)
                 shape = (len(chunk), len(frictions), 6)
                 moved.append(d.reshape(shape))
                 turned.append(r.reshape(shape))

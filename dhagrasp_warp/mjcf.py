@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["MJJoint", "MJGeom", "MJBody", "MJMesh", "MJCFModel", "load_mjcf", "quat_mul", "quat_to_mat"]
+__all__ = ["MJJoint", "MJGeom", "MJBody", "MJMesh", "MJCFModel", "load_mjcf", "mat_to_quat", "quat_mul", "quat_to_mat"]
 
 
 # ---------------------------------------------------------------------------------------------
