@@ -276,3 +276,23 @@ def write_demo_set(folder, n_variants: int = 3, seed: int = 0) -> list[str]:
     os.makedirs(folder, exist_ok=True)
     return [write_object(obj, os.path.join(folder, f"{obj.code}.obj"))
             for obj in demo_objects(n_variants, seed)]
+
+
+# --- listing helpers (a DualHands-Sem-like set of any size) -----------------------------------
+
+def demo_codes(n_variants: int, categories=CATEGORIES) -> list[str]:
+    """The codes ``demo-<category>-<000..n_variants-1>`` of ``categories``, category-major order
+    (``demo_object(code)`` builds each; variants are independent draws, so the first three of any
+    list are the shipped demo set's)."""
+    if n_variants < 1:
+        raise ValueError(f"n_variants must be >= 1, got {n_variants}")
+    unknown = [c for c in categories if c not in _BUILDERS]
+    if unknown:
+        raise ValueError(f"unknown demo categories {unknown}; known: {', '.join(CATEGORIES)}")
+    return [f"demo-{c}-{v:03d}" for c in categories for v in range(n_variants)]
+
+
+def is_demo_code(name: str) -> bool:
+    """True for ``demo-<category>-<digits>`` with a known category."""
+    category, _, number = name[len("demo-"):].rpartition("-") if name.startswith("demo-") else ("", "", "")
+    return category in _BUILDERS and number.isdigit()

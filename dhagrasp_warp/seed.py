@@ -247,7 +247,10 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m dhagrasp_warp.seed", description=__doc__.split("\n")[0])
     p.add_argument("meshes", nargs="*", help="mesh files or DexGraspNet meshdata folders")
     p.add_argument("--demo", nargs="?", const="all", default=None,
-                   help="the built-in demo set (demo_objects()), or a comma-separated list of its codes")
+                   help="the built-in demo set (demo_objects()), or a comma-separated list of demo codes "
+                        "(demo-<category>-<variant>, any variant number)")
+    p.add_argument("--demo-variants", type=int, metavar="N",
+                   help="the demo codes demo-<category>-<000..N-1> of all nine categories (a DualHands-Sem-like set)")
     p.add_argument("--out", required=True, help="output dataset folder (resumed if it exists)")
     p.add_argument("--scale", type=float, default=None, help="physical scale of every mesh (default: its own)")
     p.add_argument("--format", choices=("project", "dexgraspnet"), default="project",
@@ -272,18 +275,19 @@ def main(argv=None) -> int:
     try:
         config = SeedConfig(**{k: getattr(args, k) for k in SeedConfig.__dataclass_fields__ if hasattr(args, k)})
         objects = [load_object(m, scale=args.scale) for m in args.meshes]
-        if args.demo:
-            from .demo import demo_objects
+        if args.demo or args.demo_variants is not None:
+            from .demo import demo_codes, demo_object, is_demo_code
 
-            demo = {o.code: o for o in demo_objects()}
-            codes = list(demo) if args.demo == "all" else args.demo.split(",")
-            unknown = [c for c in codes if c not in demo]
+            codes = demo_codes(args.demo_variants) if args.demo_variants is not None else []
+            if args.demo:
+                codes += demo_codes(3) if args.demo == "all" else args.demo.split(",")  # all: demo_objects()
+            unknown = [c for c in codes if not is_demo_code(c)]
             if unknown:
-                raise ValueError(f"--demo: unknown codes {unknown} (known: {', '.join(demo)})")
-            objects += [demo[c] for c in codes]
+                raise ValueError(f"--demo: unknown codes {unknown} (demo codes are demo-<category>-<variant>)")
+            objects += [demo_object(c) for c in dict.fromkeys(codes)]
         if not objects:
             raise ValueError("no objects: give mesh paths or --demo")
-        inputs = {"meshes": args.meshes, "demo": args.demo, "scale": args.scale}
+        inputs = {"meshes": args.meshes, "demo": args.demo, "demo_variants": args.demo_variants, "scale": args.scale}
         if args.ray:
             from .distributed import TaskFailures, init_ray, seed_ray
 

@@ -44,7 +44,7 @@ def checkpoints(tmp_path_factory):
                             torch.as_tensor(D * M[..., None], dtype=torch.float32), torch.as_tensor(M),
                             Vocabulary.demo(), [CODE])
     t2d = root / "t2d"
-    train(labelled, t2d, Text2DirConfig(width=32, layers=1, point_groups=8, point_k=16, n_points=64, steps=8),
+    train(labelled, t2d, Text2DirConfig(text_encoder="hash", width=32, layers=1, point_groups=8, point_k=16, n_points=64, steps=8),
           TrainConfig(epochs=2, batch_size=4, n_surface=256), progress=False)
     return t2d, d2g
 

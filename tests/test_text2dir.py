@@ -146,7 +146,7 @@ def write_labelled(folder, seed=0):
     return folder
 
 
-TINY = Text2DirConfig(width=64, heads=4, layers=1, n_points=128, point_groups=8, point_k=16, steps=50)
+TINY = Text2DirConfig(text_encoder="hash", width=64, heads=4, layers=1, n_points=128, point_groups=8, point_k=16, steps=50)
 
 
 
@@ -248,7 +248,7 @@ def test_command_line_train_and_sample(trained, tmp_path, capsys):
     data, _, out, *_ = trained
     folder = out.parent
     ck = tmp_path / "ck"
-    assert main(["train", str(folder), "--out", str(ck), "--epochs", "2", "--width", "32", "--layers", "1",
+    assert main(["train", str(folder), "--out", str(ck), "--text-encoder", "hash", "--epochs", "2", "--width", "32", "--layers", "1",
                  "--steps", "10", "--quiet"]) == 0
     assert (ck / "loss.png").is_file() and Text2Dir.load(ck).cfg.width == 32
     npz = tmp_path / "dirs.npz"

@@ -21,8 +21,8 @@ import torch
 from torch import nn
 
 from ..dataset import _atomic_write
-from .encoders import make_text_encoder
-from .parser import TemplateParser, Vocabulary
+from .encoders import DEFAULT_TEXT_ENCODER, make_text_encoder
+from .parser import Instruction, TemplateParser, Vocabulary
 from .points import PatchPointNet
 
 FORMAT = "dhagrasp-warp-text2dir"
@@ -35,7 +35,7 @@ MAX_RADIUS = 1.5  # centred normalised objects have radius ~1/1.03
 class Text2DirConfig:
     """Model and diffusion settings (stored in every checkpoint)."""
 
-    text_encoder: str = "hash"  # spec for make_text_encoder
+    text_encoder: str = DEFAULT_TEXT_ENCODER  # spec for make_text_encoder (hands:minilm)
     width: int = 128
     heads: int = 4
     layers: int = 2
@@ -60,7 +60,8 @@ class Text2DirConfig:
 
     @classmethod
     def from_json(cls, d: dict) -> Text2DirConfig:
-        return cls(**{f.name: d[f.name] for f in fields(cls) if f.name in d})
+        """A stored config; one without ``text_encoder`` predates the MiniLM default: hash."""
+        return cls(**{"text_encoder": "hash", **{f.name: d[f.name] for f in fields(cls) if f.name in d}})
 
 
 def cosine_alpha_bar(steps: int) -> torch.Tensor:
@@ -134,6 +135,15 @@ class Text2Dir(nn.Module):
         self.register_buffer("alpha_bar", cosine_alpha_bar(cfg.steps).float(), persistent=False)
 
     # ------------------------------------------------------------------ conditions
+    def instruction(self, text: str) -> Instruction:
+        """What ``text`` conditions the model on. A sentence encoder (``free_text``) takes any
+        wording: the template where the parser fits it, else the text as written with the hand
+        fields the parser finds (:meth:`TemplateParser.fill`); the hash encoder, or a parser
+        without ``fill``, needs the template (ParseError otherwise)."""
+        if getattr(self.text_encoder, "free_text", False) and hasattr(self.parser, "fill"):
+            return self.parser.fill(text)
+        return Instruction.of(self.parser(text))
+
     def encode_text(self, texts: list[str]) -> torch.Tensor:
         """(B, dim) frozen embeddings of formatted texts (cached per distinct text)."""
         new = sorted({t for t in texts if t not in self._text_cache})
@@ -196,11 +206,11 @@ class Text2Dir(nn.Module):
     def sample(self, points, log_scale: float, text: str, n: int = 1, guidance: float | None = None,
                seed: int = 0) -> tuple[torch.Tensor, torch.Tensor]:
         """Sample n (D (n, 2, 6, 3), M (n, 2, 6)) for normalised object points (N, 3) of physical
-        size exp(log_scale) and text of any wording (parsed to the template first). Rows of D are
+        size exp(log_scale) and text of any wording (through :meth:`instruction`). Rows of D are
         unit where M >= 0.5 and zero elsewhere; M is clamped to [0, 1]."""
         if n < 1 or not math.isfinite(float(log_scale)):
             raise ValueError(f"Text2Dir.sample: need n >= 1 and a finite log_scale, got {n}, {log_scale}")
-        template = self.parser(text).text
+        template = self.instruction(text).text
         dev = self.slot.device
         g = torch.Generator(device=dev).manual_seed(seed)
         p = self.check_points(points).to(dev)

@@ -198,8 +198,15 @@ class TemplateParser:
                 back = [k for k, (ps, _, _) in enumerate(parts) if since <= ps < s]
                 ahead = [k for k, (ps, _, _) in enumerate(parts) if ps >= e]
                 use_back = bool(before) and before[-1] in BACKWARD and back
-                target = back[-1] if use_back else (ahead[0] if ahead else (back[-1] if back else None))
+                # with no part ahead, fall back on an earlier part only if no other hand has it
+                # ("right hand for the cap and the left for the rest of the bottle": no part)
+                others = set().union(*(claim[o] for o in ("right", "left") if o not in sides))
+                spare = [k for k in back if k not in others]
+                target = back[-1] if use_back else (ahead[0] if ahead else (spare[-1] if spare else None))
             if target is None:
+                if not (set(range(len(parts))) - {k for c in claim.values() for k in c}) and previous is not None:
+                    previous = (s, e, None)
+                    continue  # every part has its hand already: this hand gets none (see below)
                 raise self._fail(text, "a hand is named but no part for it")
             for side in sides:
                 claim[side].add(target)
@@ -217,6 +224,103 @@ class TemplateParser:
             raise self._fail(text, f"no hand for {', '.join(parts[k][2] for k in sorted(free))}")
         pick = {side: parts[next(iter(claim[side]))][2] for side in claim}
         return Affordance(category, pick["right"], pick["left"])
+
+    def fill(self, text: str) -> Instruction:
+        """Free wording for a sentence encoder: the template when the whole text fits it, else the
+        text's clauses as written with each hand's clause replaced by ``"<hand> <category> <part>"``
+        where the parser finds exactly one part in it (the fields it could fill are set, the rest
+        None). Raises ParseError only for empty text."""
+        try:
+            return Instruction.of(self(text))
+        except ParseError:
+            if not isinstance(text, str) or not text.strip():
+                raise
+        vocab = self.vocabulary
+        named = {c for _, _, c in _find(_words(text), vocab.category_phrases(), set())}
+        category = next(iter(named)) if len(named) == 1 else None
+        shared, sides = hand_clauses(text)[0], dict(zip(("right", "left"), hand_clauses(text)[1:]))
+        found: dict[str, str | None] = {}
+        for side, clauses in sides.items():
+            words = _words(" , ".join(clauses))
+            taken = {i for s, e, _ in _find(words, vocab.category_phrases(), set()) for i in range(s, e)}
+            hits = {(c, p) for c in ([category] if category else list(vocab.parts))
+                    for _, _, p in _find(words, vocab.part_phrases(c), set(taken))} if clauses else set()
+            cats = {c for c, _ in hits}
+            if len(cats) == 1 and len({p for _, p in hits}) == 1 and category in (None, *cats):
+                category, found[side] = next(iter(cats)), next(iter(hits))[1]
+            else:
+                found[side] = None
+        pieces = list(shared)
+        for side, clauses in sides.items():
+            if found[side] and category:
+                pieces.append(f"{side} {category} {found[side]}")
+            elif clauses:
+                pieces.append(" ".join(clauses))
+        return Instruction(", ".join(pieces) if sides["right"] or sides["left"] else text.strip(),
+                           category, found["right"], found["left"], False)
+
+
+@dataclass(frozen=True)
+class Instruction:
+    """What Text2Dir conditions on: ``text`` goes to the text encoder; ``category`` / ``right`` /
+    ``left`` are the template's fields where the parser found them (None elsewhere). ``parsed``:
+    the whole instruction fitted the template (then ``text`` is the template itself)."""
+
+    text: str
+    category: str | None
+    right: str | None
+    left: str | None
+    parsed: bool
+
+    @classmethod
+    def of(cls, affordance: Affordance) -> Instruction:
+        return cls(affordance.text, affordance.category, affordance.right, affordance.left, True)
+
+
+_SPLIT = re.compile(r"[,;:.!?]+|\b(?:and|while|whereas|but|then)\b", re.IGNORECASE)
+_NOT_HAND_AFTER = ("cup", "ear", "earcup", "earpiece", "side")  # "left cup" is a part, not a hand
+
+
+def _hands_of(clause: str) -> set[str]:
+    words = _words(clause)
+    sides = set()
+    for i, w in enumerate(words):
+        if i + 1 < len(words) and words[i + 1] in _NOT_HAND_AFTER:
+            continue
+        if w in ("right", "righthand", "rh"):
+            sides.add("right")
+        elif w in ("left", "lefthand", "lh"):
+            sides.add("left")
+        elif w in ("both", "bimanual") or (w in ("two", "2", "each", "either") and words[i + 1:i + 2] == ["hand"]):
+            sides |= {"right", "left"}
+    return sides
+
+
+def hand_clauses(text: str) -> tuple[list[str], list[str], list[str]]:
+    """``text`` cut into clauses (at , ; : . ! ? and the words and / while / whereas / but / then)
+    as (shared, right, left): a clause naming only the right (left) hand is the right (left) hand's,
+    one naming both hands or none is shared. A clause that is only hand words ("right and left
+    hands ...") joins the next one. Clauses keep their wording."""
+    pieces = [c.strip() for c in _SPLIT.split(text) if c and c.strip()]
+    merged: list[str] = []
+    for c in pieces:
+        if merged and not [w for w in _words(merged[-1]) if w not in SKIP and _hands_of(w) == set()]:
+            merged[-1] = f"{merged[-1]} and {c}"
+        else:
+            merged.append(c)
+    shared, right, left = [], [], []
+    for c in merged:
+        sides = _hands_of(c)
+        (right if sides == {"right"} else left if sides == {"left"} else shared).append(c)
+    return shared, right, left
+
+
+def hand_views(text: str) -> tuple[str, str]:
+    """(right view, left view) of ``text``: the shared clauses with the right (left) hand's own
+    (see :func:`hand_clauses`); the whole text for a hand with no clause of its own. A sentence
+    encoder embeds the two views apart, so which hand holds which part is not averaged away."""
+    shared, right, left = hand_clauses(text)
+    return (", ".join(shared + right) if right else text), (", ".join(shared + left) if left else text)
 
 
 def parse_text(text: str, vocabulary: Vocabulary | None = None) -> str:
