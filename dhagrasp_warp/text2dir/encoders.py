@@ -63,6 +63,30 @@ class HashEncoder:
         return torch.stack([self._vector(t) for t in texts]).float()
 
 
+def _import_sentence_transformer():
+    """``sentence_transformers.SentenceTransformer``, imported with the sys.path entries that hold
+    this repository's top-level ``kernels/`` folder (the checkout root, on the path when commands run
+    from it) left out, so that transformers' ``import kernels`` finds the PyPI package it means
+    (a dependency of transformers), not the project's Warp kernels; once imported, it stays so."""
+    import sys
+
+    root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    ours = lambda entry: os.path.abspath(entry or os.getcwd()) == root and os.path.isdir(os.path.join(root, "kernels"))
+    saved = list(sys.path)
+    try:
+        if "kernels" not in sys.modules:
+            sys.path[:] = [e for e in sys.path if not ours(e)]
+        from sentence_transformers import SentenceTransformer
+
+        try:
+            import transformers.integrations.hub_kernels  # noqa: F401  (its module-level import kernels)
+        except ImportError:
+            pass
+    finally:
+        sys.path[:] = saved
+    return SentenceTransformer
+
+
 class SentenceTransformerEncoder:
     """A sentence-transformers model from a local folder, offline (normalised embeddings)."""
 
@@ -70,7 +94,7 @@ class SentenceTransformerEncoder:
         os.environ.setdefault("HF_HUB_OFFLINE", "1")
         os.environ.setdefault("TRANSFORMERS_OFFLINE", "1")
         try:
-            from sentence_transformers import SentenceTransformer
+            SentenceTransformer = _import_sentence_transformer()
         except ImportError as e:
             raise ValueError(f"text encoder {spec!r} needs the sentence-transformers package: "
                              f"{INSTALL_TEXT}") from e
