@@ -86,11 +86,11 @@ def test_demo_variants_differ_and_stay_hand_sized():
     codes = demo_codes(30)
     assert len(codes) == 270 and codes[0] == "demo-bottle-000" and codes[-1] == "demo-USBstick-029"
     assert all(is_demo_code(c) for c in codes) and not is_demo_code("demo-cup-001")
-    for category in ("bottle", "headphones"):
+    for category in PARTS:
         objs = [demo_object(category, v) for v in (0, 17, 29)]
-        scales = [o.scale for o in objs]
-        assert all(0.10 <= s <= 0.30 for s in scales), scales
-        assert len({round(s, 6) for s in scales}) == 3  # independent draws
+        extents = np.array([np.ptp(o.vertices * o.scale, axis=0) for o in objs])  # metres
+        assert np.all((extents.max(1) >= 0.10) & (extents.max(1) <= 0.30)), (category, extents)  # hand-sized
+        assert np.all(np.abs(extents[:, None] - extents[None]).max(-1)[np.triu_indices(3, 1)] > 1e-3)  # differ
         assert all(o.part_names == PARTS[category] for o in objs)
         assert all(set(np.unique(o.face_part)) == set(range(len(PARTS[category]))) for o in objs)
 
@@ -108,3 +108,12 @@ def test_splits_are_by_object_and_cover_every_category(tmp_path):
     assert splits_main([str(tmp_path / "nowhere"), "--out", str(tmp_path / "t")]) == 2
     with pytest.raises(ValueError, match="duplicate"):
         split_objects(["a", "a"])
+
+
+def test_seed_takes_any_demo_variant_and_rejects_unknown_codes(tmp_path, capsys):
+    from dhagrasp_warp.seed import main as seed_main
+
+    assert seed_main(["--demo", "demo-bottle-000,demo-cup-001", "--out", str(tmp_path / "s")]) == 2
+    assert "unknown codes ['demo-cup-001']" in capsys.readouterr().err and not (tmp_path / "s").exists()
+    assert seed_main(["--demo-variants", "0", "--out", str(tmp_path / "s")]) == 2
+    assert "n_variants must be >= 1" in capsys.readouterr().err

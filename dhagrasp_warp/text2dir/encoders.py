@@ -64,18 +64,21 @@ class HashEncoder:
 
 
 def _import_sentence_transformer():
-    """``sentence_transformers.SentenceTransformer``, imported with the sys.path entries that hold
-    this repository's top-level ``kernels/`` folder (the checkout root, on the path when commands run
-    from it) left out, so that transformers' ``import kernels`` finds the PyPI package it means
-    (a dependency of transformers), not the project's Warp kernels; once imported, it stays so."""
+    """``sentence_transformers.SentenceTransformer``, imported with the sys.path entries that are
+    checkouts of this project left out: a checkout's top-level ``kernels/`` folder (the project's
+    Warp kernels, on the path when commands run from the checkout) would otherwise stand in for the
+    PyPI package ``kernels`` that transformers imports when it is installed. Once imported, the
+    right module stays in ``sys.modules``."""
     import sys
 
-    root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-    ours = lambda entry: os.path.abspath(entry or os.getcwd()) == root and os.path.isdir(os.path.join(root, "kernels"))
+    def checkout(entry: str) -> bool:
+        d = os.path.abspath(entry or os.getcwd())
+        return os.path.isdir(os.path.join(d, "kernels")) and os.path.isdir(os.path.join(d, "dhagrasp_warp"))
+
     saved = list(sys.path)
     try:
         if "kernels" not in sys.modules:
-            sys.path[:] = [e for e in sys.path if not ours(e)]
+            sys.path[:] = [e for e in sys.path if not checkout(e)]
         from sentence_transformers import SentenceTransformer
 
         try:
