@@ -42,7 +42,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     s = sub.add_parser("sample", help="sample affordance directions for an object and a text")
     s.add_argument("--object", required=True, help="mesh file, DexGraspNet meshdata folder, or demo code/category")
     s.add_argument("--text", required=True,
-                   help="the instruction: with a sentence encoder (the default hands:minilm) any wording, e.g. "
+                   help="the instruction: where the checkpoint's text encoder is a sentence encoder (the default "
+                        "hands:minilm) any wording, e.g. "
                         "'use your right hand for the cap and the left for the body' (the template parser fills "
                         "the hand/part fields it finds; the rest goes to the encoder as written); with the hash "
                         "encoder only what the template parser reads: 'right <category> <part>, left <category> "
