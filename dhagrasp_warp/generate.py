@@ -146,13 +146,13 @@ def parse_args(argv=None) -> argparse.Namespace:
 def main(argv=None) -> int:
     args = parse_args(argv)
     try:
-        from .text2dir import Text2Dir, parse_text
+        from .text2dir import Text2Dir
 
         if args.n < 1:
             raise ValueError(f"-n must be >= 1, got {args.n}")
-        template = parse_text(args.text)
-        obj = load_target(args.object, args.scale)
         text2dir = Text2Dir.load(args.text2dir, args.device)
+        template = text2dir.instruction(args.text).text  # free wording with a sentence encoder
+        obj = load_target(args.object, args.scale)
         dir2grasp = Dir2Grasp.load(args.dir2grasp, args.device)
         D, M = sample_directions(obj, args.text, args.n, text2dir, args.seed)
         tta = None if args.no_tta else TTAConfig(steps=args.tta_steps)
