@@ -238,7 +238,8 @@ class TemplateParser:
         vocab = self.vocabulary
         named = {c for _, _, c in _find(_words(text), vocab.category_phrases(), set())}
         category = next(iter(named)) if len(named) == 1 else None
-        shared, sides = hand_clauses(text)[0], dict(zip(("right", "left"), hand_clauses(text)[1:]))
+        shared, right, left = hand_clauses(text)
+        sides = {"right": right, "left": left}
         found: dict[str, str | None] = {}
         for side, clauses in sides.items():
             words = _words(" , ".join(clauses))
