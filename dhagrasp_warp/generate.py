@@ -154,11 +154,12 @@ def parse_args(argv=None) -> argparse.Namespace:
 def main(argv=None) -> int:
     args = parse_args(argv)
     try:
-        from .text2dir import Text2Dir, parse_text
+        from .text2dir import Text2Dir
 
         if args.n < 1:
             raise ValueError(f"-n must be >= 1, got {args.n}")
-        template = parse_text(args.text)
+        text2dir = Text2Dir.load(args.text2dir, args.device)
+        template = text2dir.instruction(args.text).text  # free wording with a sentence encoder
         tta = None if args.no_tta else TTAConfig(steps=args.tta_steps)
         meta = {"text": args.text, "template": template, "text2dir": args.text2dir, "dir2grasp": args.dir2grasp,
                 "tta": None if tta is None else tta.to_json(), "seed": args.seed, "device": args.device}
@@ -166,7 +167,6 @@ def main(argv=None) -> int:
                     "n": args.n}
         writer = generation_writer(args.out, settings, args.force)   # the output rule, before any work
         obj = load_target(args.object, args.scale)
-        text2dir = Text2Dir.load(args.text2dir, args.device)
         dir2grasp = Dir2Grasp.load(args.dir2grasp, args.device)
         D, M = sample_directions(obj, args.text, args.n, text2dir, args.seed)
         gen = generate(obj, D, M, dir2grasp, tta, args.device, args.seed)
