@@ -155,7 +155,7 @@ def test_training_clis_refuse_to_overwrite_a_checkpoint(tmp_path, capsys):
     assert "--resume" in capsys.readouterr().err and ck.read_bytes() == b"weights"
     (tmp_path / "t2d").mkdir()
     (tmp_path / "t2d" / "text2dir.pt").write_bytes(b"weights")
-    assert text2dir_main(["train", str(tmp_path / "no-data"), "--out", str(tmp_path / "t2d")]) == 2
+    assert text2dir_main(["train", str(tmp_path / "no-data"), "--out", str(tmp_path / "t2d"), "--text-encoder", "hash"]) == 2
     assert "--resume" in capsys.readouterr().err and (tmp_path / "t2d" / "text2dir.pt").read_bytes() == b"weights"
 
 
