@@ -158,14 +158,14 @@ def main(argv=None) -> int:
 
         if args.n < 1:
             raise ValueError(f"-n must be >= 1, got {args.n}")
-        text2dir = Text2Dir.load(args.text2dir, args.device)
-        template = text2dir.instruction(args.text).text  # free wording with a sentence encoder
         tta = None if args.no_tta else TTAConfig(steps=args.tta_steps)
-        meta = {"text": args.text, "template": template, "text2dir": args.text2dir, "dir2grasp": args.dir2grasp,
+        meta = {"text": args.text, "text2dir": args.text2dir, "dir2grasp": args.dir2grasp,
                 "tta": None if tta is None else tta.to_json(), "seed": args.seed, "device": args.device}
         settings = {**{k: v for k, v in meta.items() if k != "device"}, "object": args.object, "scale": args.scale,
                     "n": args.n}
         writer = generation_writer(args.out, settings, args.force)   # the output rule, before any work
+        text2dir = Text2Dir.load(args.text2dir, args.device)
+        template = meta["template"] = text2dir.instruction(args.text).text  # free wording with a sentence encoder
         obj = load_target(args.object, args.scale)
         dir2grasp = Dir2Grasp.load(args.dir2grasp, args.device)
         D, M = sample_directions(obj, args.text, args.n, text2dir, args.seed)
