@@ -173,6 +173,9 @@ def load_grasps(path: str | Path, keys: tuple[str, ...] = ()) -> dict[str, np.nd
     return arrays
 
 
+STORE_FORMATS = ("dexgraspbench", "parquet")
+
+
 def main(argv=None) -> int:
     """``python -m dhagrasp_warp.dataset export|import``: convert to and from the anchors' .npy formats."""
     import argparse
@@ -187,17 +190,26 @@ def main(argv=None) -> int:
     sub = p.add_subparsers(dest="command", required=True)
     ex = sub.add_parser("export", help="write <out>/<code>.npy for every object of a dataset folder")
     ex.add_argument("dataset", help="dataset folder (manifest.json)")
-    ex.add_argument("--format", required=True, choices=("dexgraspnet", "bimangrasp"))
+    ex.add_argument("--format", required=True, choices=("dexgraspnet", "bimangrasp", *STORE_FORMATS))
     ex.add_argument("--out", required=True, help="folder for the .npy files")
     im = sub.add_parser("import", help="read a folder of <code>.npy files and their meshes into a dataset folder")
     im.add_argument("grasps", help="folder of <code>.npy files")
-    im.add_argument("--meshes", required=True, help="meshdata layout (<code>/coacd/decomposed.obj) or flat mesh folder")
-    im.add_argument("--format", required=True, choices=("dexgraspnet", "bimangrasp"))
+    im.add_argument("--meshes", help="meshdata layout (<code>/coacd/decomposed.obj) or flat mesh folder "
+                                     "(dexgraspnet, bimangrasp)")
+    im.add_argument("--format", required=True, choices=("dexgraspnet", "bimangrasp", *STORE_FORMATS))
     im.add_argument("--out", required=True, help="dataset folder to write")
     im.add_argument("--trust-pickle", action="store_true", help="allow reading pickles (they can run code)")
     args = p.parse_args(argv)
+    if args.command == "import" and args.format not in STORE_FORMATS and args.meshes is None:
+        p.error(f"--meshes is required for --format {args.format}")
     try:
-        if args.command == "export":
+        if args.format in STORE_FORMATS:  # dhagrasp_warp.store.<format>: export_command / import_command
+            import importlib
+
+            module = importlib.import_module(f".store.{args.format}", __package__)
+            print(module.export_command(args.dataset, args.out) if args.command == "export"
+                  else module.import_command(args.grasps, args.out, args.trust_pickle))
+        elif args.command == "export":
             files = interop.export_dataset(args.dataset, args.out, args.format)
             print(f"wrote {len(files)} {args.format} files to {args.out}")
         else:
