@@ -10,10 +10,10 @@ import sys
 #: subcommand -> (module whose main(argv) runs it, one line of help)
 COMMANDS = {
     "symopt": ("dhagrasp_warp.symopt.__main__", "SymOpt: right-hand grasps -> a dual-hand dataset folder (paper Sec. III)"),
-    "seed": ("dhagrasp_warp.seed", "single right-hand seed grasps on objects (DexGraspNet-style energy search)"),
+    "seed": ("dhagrasp_warp.seed", "single right-hand seed grasps for any mesh (DexGraspNet's formulation)"),
     "validate": ("dhagrasp_warp.validate", "hold-the-object validation in Newton: six directions x frictions (Table II)"),
-    "evaluate": ("dhagrasp_warp.evaluate", "dataset metrics: penetration, Q1, diversity, plots"),
-    "scenes": ("dhagrasp_warp.scenes.__main__", "USD/MJCF scenes of grasps for simulators"),
+    "evaluate": ("dhagrasp_warp.evaluate", "the paper's metrics of a dual-hand dataset (Tables III and IV)"),
+    "scenes": ("dhagrasp_warp.scenes.__main__", "USD scenes of a dataset's grasps (export, check)"),
     "view": ("dhagrasp_warp.view.__main__", "browse a dataset in a web browser (Viser)"),
     "render": ("dhagrasp_warp.render", "render one grasp to a PNG (matplotlib)"),
     "labels": ("dhagrasp_warp.labels", "DualHands-Sem affordance labels of a dual-hand dataset (Sec. III-C)"),

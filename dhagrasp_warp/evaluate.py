@@ -300,6 +300,8 @@ def main(argv=None) -> int:
     write_outputs(out, rows, per_grasp, per_object, {"dataset": str(args.dataset), "config": cfg.to_json(),
                                                      "device": args.device}, plot=not args.no_plot)
     print(f"\nwrote {out}/table.csv, table.json, per_grasp.csv" + ("" if args.no_plot else ", distributions.png"))
+    if not args.no_plot:
+        print(f"plot: {out / 'distributions.png'}")
     return 0
 
 

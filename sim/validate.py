@@ -238,6 +238,7 @@ def main(argv=None) -> int:
     table = write_report(result, out)
     print(table)
     print(f"wrote {out}/")
+    print(f"plot: {out}/success.png (success % per friction, both rules)")
     return 0
 
 
