@@ -9,7 +9,7 @@ A small API for notebooks, loaded on first use (the names avoid the subpackages 
     import dhagrasp_warp as dw
     report = dw.run_symopt("out/demo", max_sources=30)   # SymOpt on the demo set (or source="folder")
     ds = dw.load("out/demo")                              # a Dataset: ds.codes, ds.grasps(code)
-    result = dw.run_validation("out/demo", limit=10)      # Table II trials; result.success("ours")
+    result = dw.run_validation("out/demo", limit=10, backend="mujoco-c")  # result.success("ours")
     dw.export_dataset("out/demo", "out/demo-parquet", "parquet")
 """
 
@@ -39,14 +39,17 @@ def run_symopt(out, source=None, codes=None, device: str = "cpu", progress: bool
     return run(sources, out, SymOptConfig(**config), device=device, inputs=inputs, progress=progress)
 
 
-def run_validation(folder, frictions=(0.5, 1.0, 1.5, 2.0, 2.5, 3.0), limit=None, device=None, out=None, **settings):
-    """Validate the grasps of ``folder`` in Newton (six gravity directions x ``frictions``, at most
-    ``limit`` grasps per object); ``settings`` are ``SimSettings`` fields. With ``out``, also write
+def run_validation(folder, frictions=(0.5, 1.0, 1.5, 2.0, 2.5, 3.0), limit=None, device=None, out=None,
+                   backend: str = "newton", **settings):
+    """Validate the grasps of ``folder`` in Newton (or ``backend="mujoco-c"``: MuJoCo C on the CPU)
+    over six gravity directions x ``frictions``, at most ``limit`` grasps per object; ``settings``
+    are ``SimSettings`` fields. With ``out``, also write
     trials.npz, summary.md, success.png and validation.json there. Returns the ValidationResult."""
     from .sim.scene import SimSettings
     from .sim.validate import validate_dataset
 
-    result = validate_dataset(folder, frictions, SimSettings(**settings), device=device, limit=limit)
+    result = validate_dataset(folder, frictions, SimSettings(**settings), device=device, limit=limit,
+                              backend=backend)
     if out is not None:
         from .sim.report import write_report
 

@@ -126,7 +126,7 @@ def test_page_shows_both_hands_in_chromium(dual_dataset, tmp_path):
         subprocess.run([CHROMIUM, "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
                         "--disable-background-networking", "--disable-component-update", "--disable-sync",
                         f"--user-data-dir={tmp_path / 'profile'}", f"--screenshot={png}", "--window-size=1024,768",
-                        "--virtual-time-budget=30000", f"http://127.0.0.1:{port}"],
+                        "--virtual-time-budget=30000", "--enable-unsafe-swiftshader", f"http://127.0.0.1:{port}"],
                        check=True, timeout=180, capture_output=True)
     finally:
         server.kill()
