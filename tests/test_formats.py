@@ -49,7 +49,7 @@ def test_parquet_round_trip_and_datasets_library(small_dataset, tmp_path):
     assert len(shards) == 2
     card = (tmp_path / "pq" / "README.md").read_text()
     assert card.startswith("---\nconfigs:") and "generator: `symopt`" in card and '"steps": 7' in card
-    loaded = datasets.load_dataset("parquet", data_dir=str(tmp_path / "pq" / "data"), split="train")
+    loaded = datasets.load_dataset("parquet", data_dir=str(tmp_path / "pq"), split="train")
     assert loaded.num_rows == 3 and loaded[2]["code"] == code and len(loaded[0]["right_pose"]) == 31
     assert datasets.load_dataset(str(tmp_path / "pq"), split="train").num_rows == 3  # the card's configs
     import_parquet(tmp_path / "pq", tmp_path / "back")
