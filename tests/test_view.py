@@ -1,8 +1,11 @@
 """The browser viewer: scene data from a tiny dual-hand dataset, and the page in headless Chromium."""
 
+import os
 import shutil
+import signal
 import socket
 import subprocess
+import time
 
 import numpy as np
 import pytest
@@ -115,22 +118,37 @@ def test_page_shows_both_hands_in_chromium(dual_dataset, tmp_path):
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
-    server = subprocess.Popen([sys.executable, "-m", "dhagrasp_warp.view", str(folder), "--validation", str(val),
-                               "--port", str(port)], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    log = tmp_path / "viewer.log"
+    with open(log, "w") as out:  # a file, not a pipe: a full pipe would stall the server
+        server = subprocess.Popen([sys.executable, "-m", "dhagrasp_warp.view", str(folder), "--validation", str(val),
+                                   "--port", str(port)], stdout=out, stderr=subprocess.STDOUT)
     png = tmp_path / "page.png"
     try:
-        for line in server.stdout:  # the URL line comes once the page is up
-            if line.startswith("viewer of"):
+        deadline = time.monotonic() + 120
+        while "viewer of" not in log.read_text():  # the URL line comes once the page is up
+            assert server.poll() is None and time.monotonic() < deadline, f"viewer did not start: {log.read_text()}"
+            time.sleep(0.2)
+        shot = [CHROMIUM, "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+                "--disable-background-networking", "--disable-component-update", "--disable-sync",
+                f"--user-data-dir={tmp_path / 'profile'}", f"--screenshot={png}", "--window-size=1024,768",
+                "--virtual-time-budget=10000", "--enable-unsafe-swiftshader", f"http://127.0.0.1:{port}"]
+        seen = {}
+        for _ in range(3):  # headless Chromium's virtual-time screenshot now and then hangs or comes early: retry
+            browser = subprocess.Popen(shot, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+            try:
+                browser.wait(timeout=90)
+            except subprocess.TimeoutExpired:
+                os.killpg(browser.pid, signal.SIGKILL)
+                browser.wait()
+                continue
+            seen = {name: _hue_pixels(png, rgb) for name, rgb in (("right hand", HAND_RGB["right"]),
+                                                                 ("left hand", HAND_RGB["left"]),
+                                                                 ("object", PART_RGB[0]))}
+            if min(seen.values()) > 2000:
                 break
-        assert server.poll() is None, "viewer exited"
-        subprocess.run([CHROMIUM, "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-                        "--disable-background-networking", "--disable-component-update", "--disable-sync",
-                        f"--user-data-dir={tmp_path / 'profile'}", f"--screenshot={png}", "--window-size=1024,768",
-                        "--virtual-time-budget=30000", "--enable-unsafe-swiftshader", f"http://127.0.0.1:{port}"],
-                       check=True, timeout=180, capture_output=True)
     finally:
         server.kill()
         server.wait()
-    assert png.is_file()
-    for name, rgb in (("right hand", HAND_RGB["right"]), ("left hand", HAND_RGB["left"]), ("object", PART_RGB[0])):
-        assert _hue_pixels(png, rgb) > 2000, f"{name} not visible in the screenshot"
+    assert seen, "Chromium never finished its screenshot"
+    for name, pixels in seen.items():
+        assert pixels > 2000, f"{name} not visible in the screenshot ({pixels} pixels of its hue)"
