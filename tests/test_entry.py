@@ -35,3 +35,28 @@ def test_api_names_resolve_without_heavy_imports(tmp_path):
     from dhagrasp_warp.dataset import Dataset
 
     assert dhagrasp_warp.Dataset is Dataset
+
+
+def test_run_validation_and_export_through_the_api(tmp_path):
+    """One grasp, one friction, six short MuJoCo C trials: the API's arguments reach validate_dataset."""
+    import numpy as np
+
+    import dhagrasp_warp as dw
+    from dhagrasp_warp.dataset import atomic_save_npz, write_manifest
+    from dhagrasp_warp.demo import demo_object
+    from dhagrasp_warp.hand import ShadowHand
+    from dhagrasp_warp.objects import write_object
+
+    obj = demo_object("demo-bottle-000")
+    write_object(obj, tmp_path / "ds" / "objects" / f"{obj.code}.obj")
+    pose = ShadowHand("right", n_surface_points=16).canonical_pose().numpy()
+    pose[0, :3] = (0.0, -0.2, 0.0)  # the open hand well away from the bottle: it falls in every direction
+    atomic_save_npz(tmp_path / "ds" / "grasps" / f"{obj.code}.npz", right_pose=pose,
+                    scale=np.array([obj.scale], np.float32))
+    write_manifest(tmp_path / "ds", {"kind": "single-hand", "objects": [{"code": obj.code}]})
+    result = dw.run_validation(tmp_path / "ds", frictions=(1.0,), backend="mujoco-c", duration=0.1,
+                               out=tmp_path / "val")
+    assert result.contact.shape == (1, 1, 6) and not result.success("ours").any()
+    assert (tmp_path / "val" / "success.png").is_file()
+    assert len(dw.export_dataset(tmp_path / "ds", tmp_path / "pq", "parquet")) == 1
+    assert dw.load(tmp_path / "ds").codes == [obj.code]
