@@ -169,5 +169,7 @@ def serve(folder, validation=None, host: str = "127.0.0.1", port: int = 8080, ve
     import viser
 
     data = ViewData(folder, validation)
+    first = data.codes[0]  # bad input fails here, before the server starts
+    data.count(first), data.object_parts(first, 0), data.trajectory(first, 0), data.motions(first, 0)
     server = viser.ViserServer(host=host, port=port, verbose=verbose)
     return server, Viewer(server, data)
