@@ -106,6 +106,39 @@ def test_cli_rejects_a_missing_dataset(tmp_path, capsys):
     assert e.value.code == 2 and "no manifest.json" in capsys.readouterr().err
 
 
+def test_page_logic_plays_back_the_recordings(dual_dataset):
+    """The page's controls without a browser: grasp slider, SymOpt steps, a trial's frames."""
+    from dhagrasp_warp.view.app import serve
+    from dhagrasp_warp.view.scene import matrix_quat
+
+    folder, val, code = dual_dataset
+    server, viewer = serve(folder, val, port=_free_port())
+    try:
+        assert viewer.trial_pick.options == ("none",) and viewer.traj_step.max == 2  # grasp 0: SymOpt recorded
+        viewer.grasp.value = 1
+        viewer.show_grasp()
+        assert "fail (d2)" in viewer.info.content and not viewer.traj_play.disabled
+        [title] = viewer.trial_pick.options[1:]
+        viewer.trial_pick.value = title
+        viewer.select_trial()
+        assert viewer.trial_time.max == 4 and not viewer.trial_play.disabled
+        viewer.trial_time.value = 4
+        viewer.show_frame()
+        rot, shift = viewer.trials[title].relative(4)
+        np.testing.assert_allclose(viewer.object_frame.position, shift, atol=1e-6)
+        np.testing.assert_allclose(viewer.object_frame.wxyz, matrix_quat(rot), atol=1e-6)
+        viewer.traj_step.value = 2
+        viewer.show_step()
+    finally:
+        server.stop()
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
 @pytest.mark.slow
 @pytest.mark.skipif(CHROMIUM is None, reason="headless Chromium is not installed (apt-get install -y chromium, "
                                               "or .ci/install-chromium)")
@@ -115,9 +148,7 @@ def test_page_shows_both_hands_in_chromium(dual_dataset, tmp_path):
     from dhagrasp_warp.view.scene import HAND_RGB, PART_RGB
 
     folder, val, _ = dual_dataset
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
+    port = _free_port()
     log = tmp_path / "viewer.log"
     with open(log, "w") as out:  # a file, not a pipe: a full pipe would stall the server
         server = subprocess.Popen([sys.executable, "-m", "dhagrasp_warp.view", str(folder), "--validation", str(val),
