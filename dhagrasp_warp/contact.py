@@ -28,8 +28,6 @@ import warp as wp
 from .energies import HandSDF
 from .kernels.hand_nearest import nearest_hand_point_kernel
 
-wp.config.log_level = wp.LOG_WARNING
-
 NUM_PARTS = 6  # HandPart: thumb, index, middle, ring, little, palm
 NO_PART = NUM_PARTS  # the part map's seventh class: no contact
 

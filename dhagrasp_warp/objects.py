@@ -247,3 +247,21 @@ def write_object(obj: ObjectMesh, path) -> str:
                 "part_names": list(obj.part_names), "face_part": obj.face_part.tolist()}
         atomic_write_text(os.path.splitext(path)[0] + ".parts.json", json.dumps(meta))
     return path
+
+
+SIZE_RANGE = (0.01, 1.0)
+"""Bounding-box diagonals (m) of objects the Shadow hands can grasp: 1 cm to 1 m."""
+
+
+def check_object_size(obj: ObjectMesh, scales=None, any_size: bool = False) -> None:
+    """Raise MeshError if ``obj`` scaled by ``scales`` (default ``obj.scale``; any array of
+    scales) has a bounding-box diagonal outside SIZE_RANGE, unless ``any_size``."""
+    if any_size:
+        return
+    s = np.atleast_1d(np.asarray(obj.scale if scales is None else scales, dtype=np.float64))
+    diagonal = float(np.linalg.norm(obj.vertices.max(axis=0) - obj.vertices.min(axis=0)))
+    low, high = diagonal * s.min(), diagonal * s.max()
+    if low < SIZE_RANGE[0] or high > SIZE_RANGE[1]:
+        where = obj.source or obj.code
+        raise MeshError(f"{where}: bounding-box diagonal {low:.3g}..{high:.3g} m after scaling lies outside "
+                        f"{SIZE_RANGE[0]:g}..{SIZE_RANGE[1]:g} m, the hands' size range (--any-size accepts it)")

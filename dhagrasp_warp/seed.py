@@ -239,75 +239,104 @@ def load_demo_seeds(path=None) -> dict[str, dict[str, np.ndarray]]:
 
 # ------------------------------------------------------------------------------------------ CLI
 
-def main(argv=None) -> int:
-    import argparse
-    import sys
-    from pathlib import Path
+SEED_ZERO_OK = {"seed": int, "min_kept": "no minimum, one round", "switch_probability": "never switch",
+                "cone": "no jitter", "joint_jitter": "no jitter"}
+"""SeedConfig fields where 0 is meaningful (what it means, for --help); the other numbers are positive."""
 
-    p = argparse.ArgumentParser(prog="python -m dhagrasp_warp.seed", description=__doc__.split("\n")[0])
+
+def build_parser():
+    from . import cli
+
+    p = cli.ArgumentParser(prog="python -m dhagrasp_warp.seed", description=__doc__.split("\n")[0])
     p.add_argument("meshes", nargs="*", help="mesh files or DexGraspNet meshdata folders")
     p.add_argument("--demo", nargs="?", const="all", default=None,
                    help="the built-in demo set (demo_objects()), or a comma-separated list of its codes")
     p.add_argument("--out", required=True, help="output dataset folder (resumed if it exists)")
-    p.add_argument("--scale", type=float, default=None, help="physical scale of every mesh (default: its own)")
+    p.add_argument("--scale", type=cli.positive_float, default=None,
+                   help="physical scale of every mesh (default: its own)")
     p.add_argument("--format", choices=("project", "dexgraspnet"), default="project",
                    help="dexgraspnet: also write OUT/dexgraspnet/<code>.npy (pickled qpos lists)")
     p.add_argument("--pack", default=None, help="also pack all grasps into this npz (+ .json settings)")
-    p.add_argument("--device", default="cpu")
-    p.add_argument("--threads", type=int, default=None, help="torch CPU threads")
+    cli.add_device(p)
+    p.add_argument("--threads", type=cli.positive_int, default=None, help="torch CPU threads (default: torch's)")
     p.add_argument("--ray", nargs="?", const="local", metavar="ADDRESS",
                    help="one Ray task per object (a GPU each with --device cuda, else a CPU core), on this machine "
                         "or the cluster at ADDRESS; see docs/scale-out.md")
     for f in SeedConfig.__dataclass_fields__.values():
-        if isinstance(f.default, (int, float, str)):
-            p.add_argument("--" + f.name.replace("_", "-"), type=type(f.default), default=f.default,
-                           help=f"SeedConfig.{f.name} (default {f.default:g})" if not isinstance(f.default, str)
-                           else f"SeedConfig.{f.name} (default {f.default})")
-    args = p.parse_args(argv)
+        if isinstance(f.default, bool) or not isinstance(f.default, (int, float, str)):
+            continue
+        flag, zero = "--" + f.name.replace("_", "-"), SEED_ZERO_OK.get(f.name)
+        if isinstance(f.default, str):
+            p.add_argument(flag, default=f.default, help=f"SeedConfig.{f.name} (default: %(default)s)")
+        elif zero is int:
+            p.add_argument(flag, type=int, default=f.default, help=f"SeedConfig.{f.name} (default: %(default)s)")
+        else:
+            kind = (cli.non_negative_int if isinstance(f.default, int) else cli.non_negative_float) if zero else \
+                   (cli.positive_int if isinstance(f.default, int) else cli.positive_float)
+            note = f"; 0: {zero}" if zero else ""
+            p.add_argument(flag, type=kind, default=f.default,
+                           help=f"SeedConfig.{f.name} (default: %(default)s{note})")
+    return p
+
+
+def _main(argv=None) -> int:
+    import sys
+    from pathlib import Path
+
+    from . import cli
+    from .objects import load_object
+
+    args = build_parser().parse_args(argv)
+    cli.start(args, args.device)
+    cli.check_out_dir(args.out)
+    if args.pack:
+        cli.check_out_file(args.pack, "--pack")
+    for m in args.meshes:
+        cli.check_in_path(m, "mesh")
     if args.threads:
         torch.set_num_threads(args.threads)
-    from .dataset import DatasetError
-    from .objects import MeshError, load_object
+    config = SeedConfig(**{k: getattr(args, k) for k in SeedConfig.__dataclass_fields__ if hasattr(args, k)})
+    objects = [load_object(m, scale=args.scale) for m in args.meshes]
+    if args.demo:
+        from .demo import demo_objects
 
-    try:
-        config = SeedConfig(**{k: getattr(args, k) for k in SeedConfig.__dataclass_fields__ if hasattr(args, k)})
-        objects = [load_object(m, scale=args.scale) for m in args.meshes]
-        if args.demo:
-            from .demo import demo_objects
+        demo = {o.code: o for o in demo_objects()}
+        codes = list(demo) if args.demo == "all" else args.demo.split(",")
+        unknown = [c for c in codes if c not in demo]
+        if unknown:
+            raise ValueError(f"--demo: unknown codes {unknown} (known: {', '.join(demo)})")
+        objects += [demo[c] for c in codes]
+    if not objects:
+        raise ValueError("no objects: give mesh paths or --demo")
+    inputs = {"meshes": args.meshes, "demo": args.demo, "scale": args.scale}
+    if args.ray:
+        from .distributed import TaskFailures, init_ray, seed_ray
 
-            demo = {o.code: o for o in demo_objects()}
-            codes = list(demo) if args.demo == "all" else args.demo.split(",")
-            unknown = [c for c in codes if c not in demo]
-            if unknown:
-                raise ValueError(f"--demo: unknown codes {unknown} (known: {', '.join(demo)})")
-            objects += [demo[c] for c in codes]
-        if not objects:
-            raise ValueError("no objects: give mesh paths or --demo")
-        inputs = {"meshes": args.meshes, "demo": args.demo, "scale": args.scale}
-        if args.ray:
-            from .distributed import TaskFailures, init_ray, seed_ray
+        init_ray(args.ray)
+        try:
+            entries = seed_ray(objects, args.out, config, args.device, inputs)
+        except TaskFailures as e:
+            print(f"python -m dhagrasp_warp.seed: error: {e}", file=sys.stderr)
+            return 1
+    else:
+        entries = run_seeds(objects, args.out, config, args.device, inputs)
+    if args.format == "dexgraspnet":
+        from .interop import export_dataset
 
-            init_ray(args.ray)
-            try:
-                entries = seed_ray(objects, args.out, config, args.device, inputs)
-            except TaskFailures as e:
-                print(f"error: {e}", file=sys.stderr)
-                return 1
-        else:
-            entries = run_seeds(objects, args.out, config, args.device, inputs)
-        if args.format == "dexgraspnet":
-            from .interop import export_dataset
-
-            export_dataset(args.out, Path(args.out) / "dexgraspnet", "dexgraspnet")
-        if args.pack:
-            command = "python -m dhagrasp_warp.seed " + " ".join(argv if argv is not None else sys.argv[1:])
-            pack_seeds(args.out, args.pack, command)
-    except (MeshError, DatasetError, ValueError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
+        export_dataset(args.out, Path(args.out) / "dexgraspnet", "dexgraspnet")
+    if args.pack:
+        command = "python -m dhagrasp_warp.seed " + " ".join(argv if argv is not None else sys.argv[1:])
+        pack_seeds(args.out, args.pack, command)
     for e in entries:
         print(f"{e['code']}: {e['grasps']}/{e['tried']} kept, {e['seconds']:.1f} s")
     return 0
+
+
+def main(argv=None) -> int:
+    """``python -m dhagrasp_warp.seed``; bad input: one line, exit code 2 (dhagrasp_warp.cli)."""
+    from . import cli
+
+    return cli.command("python -m dhagrasp_warp.seed")(_main)(argv)
 
 
 if __name__ == "__main__":

@@ -24,8 +24,6 @@ import warp as wp
 
 from .mesh_sdf import build_mesh, distance_and_gradient, in_box, signed_distance
 
-wp.config.log_level = wp.LOG_WARNING  # Warp 1.19 replaced wp.config.quiet by log levels
-
 BOX_PAD = 1.0e-3  # metres added to every side of a link's local bounding box before culling
 GRID_SPACING = 2.0e-3  # metres between the nodes of a link's distance grid
 GRID_TOL = 1.0e-5  # metres of slack on the grid bound (float32 rounding)

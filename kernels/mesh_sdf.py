@@ -11,8 +11,6 @@ from dataclasses import dataclass
 import numpy as np
 import warp as wp
 
-wp.config.log_level = wp.LOG_WARNING  # Warp 1.19 replaced wp.config.quiet by log levels
-
 MAX_DIST = 1.0e6  # metres; "unbounded" closest-point search
 
 

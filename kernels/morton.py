@@ -8,8 +8,6 @@ depend on the order; only the speed does. Points can be sorted within groups of 
 
 import warp as wp
 
-wp.config.log_level = wp.LOG_WARNING  # Warp 1.19 replaced wp.config.quiet by log levels
-
 BITS = 10  # per axis: a 1024^3 grid over the points' bounding box, 30-bit keys
 
 

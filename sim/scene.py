@@ -16,8 +16,6 @@ import warp as wp
 
 from .hand_model import finger_joint_names, hand_mjcf
 
-wp.config.quiet = True
-
 POSE_DIM = 31
 DIRECTIONS = np.array([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]], dtype=np.float64)
 DIRECTION_NAMES = ("+x", "-x", "+y", "-y", "+z", "-z")

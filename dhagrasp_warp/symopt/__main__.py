@@ -4,16 +4,18 @@ from __future__ import annotations
 
 import argparse
 import sys
+from dataclasses import replace
 from pathlib import Path
 
+from .. import cli
 from .core import SymOptConfig
 
 D = SymOptConfig()
 
 
-def parse_args(argv=None) -> argparse.Namespace:
-    p = argparse.ArgumentParser(
-        prog="python -m dhagrasp_warp.symopt",
+def build_parser() -> argparse.ArgumentParser:
+    p = cli.ArgumentParser(
+        prog=PROG,
         description="SymOpt (DHAGrasp Sec. III): mirror right-hand grasps across each object's pseudo-symmetry "
                     "plane, pair every right with every mirrored left grasp, drop pairs whose hands interpenetrate, "
                     "optimise the rest with Adam on E = l_phh E_phh + l_pho E_pho, and write a dataset folder. "
@@ -27,9 +29,11 @@ def parse_args(argv=None) -> argparse.Namespace:
     io.add_argument("--trust-pickle", action="store_true",
                     help="allow reading pickled .npy files (pickles can run code: only for files you trust)")
     io.add_argument("--out", default="out/symopt", help="dataset folder to write (default: %(default)s)")
-    io.add_argument("--objects", nargs="+", metavar="CODE", help="only these object codes")
-    io.add_argument("--max-objects", type=int, help="at most this many objects (after --objects)")
-    io.add_argument("--max-sources", type=int, help="use only the first N source grasps of each object (quick looks)")
+    cli.add_objects(io)
+    io.add_argument("--max-objects", type=cli.positive_int, help="at most this many objects (after --objects)")
+    io.add_argument("--max-sources", type=cli.positive_int,
+                    help="use only the first N source grasps of each object (quick looks)")
+    cli.add_any_size(io)
     io.add_argument("--skip-bad", action="store_true",
                     help="skip objects whose input is bad (listed in the manifest with the reason) instead of stopping")
     io.add_argument("--no-progress", action="store_true", help="no progress bars")
@@ -38,29 +42,54 @@ def parse_args(argv=None) -> argparse.Namespace:
                          "or on the cluster at ADDRESS (e.g. auto, ray://head:10001); see docs/scale-out.md")
     run = p.add_argument_group("optimisation")
     run.add_argument("--device", default="cpu", help="cpu or cuda[:N] (default: %(default)s)")
-    run.add_argument("--batch-size", type=int, default=D.batch_size, help="pairs per batch (default: %(default)s)")
+    run.add_argument("--batch-size", type=cli.positive_int, default=D.batch_size, help="pairs per batch (default: %(default)s)")
     run.add_argument("--seed", type=int, default=D.seed, help="seed of the surface samples (default: %(default)s)")
-    run.add_argument("--max-steps", type=int, default=D.max_steps, help="Adam steps at most per pair (default: %(default)s)")
-    run.add_argument("--lr", type=float, default=D.lr, help="Adam step size (default: %(default)s)")
-    run.add_argument("--lambda-phh", type=float, default=D.lambda_phh, help="weight of E_phh (default: %(default)s)")
-    run.add_argument("--lambda-pho", type=float, default=D.lambda_pho, help="weight of E_pho (default: %(default)s)")
-    run.add_argument("--depth-threshold", type=float, default=D.depth_threshold,
+    run.add_argument("--max-steps", type=cli.positive_int, default=D.max_steps, help="Adam steps at most per pair (default: %(default)s)")
+    run.add_argument("--lr", type=cli.positive_float, default=D.lr, help="Adam step size (default: %(default)s)")
+    run.add_argument("--lambda-phh", type=cli.non_negative_float, default=D.lambda_phh, help="weight of E_phh (default: %(default)s)")
+    run.add_argument("--lambda-pho", type=cli.non_negative_float, default=D.lambda_pho, help="weight of E_pho (default: %(default)s)")
+    run.add_argument("--depth-threshold", type=cli.positive_float, default=D.depth_threshold,
                      help="keep a pair once no hand point is deeper than this (m) in the object or the other hand "
                           "(default: %(default)s, the anchors' 1.5 mm)")
-    run.add_argument("--discard-depth", type=float, default=D.discard_depth,
+    run.add_argument("--discard-depth", type=cli.positive_float, default=D.discard_depth,
                      help="discard pairs whose initial hand-hand depth exceeds this (m) (default: %(default)s)")
-    run.add_argument("--source-pen", type=float, default=D.source_pen,
+    run.add_argument("--source-pen", type=cli.positive_float, default=D.source_pen,
                      help="drop source grasps whose DexGraspNet E_pen (object points inside the collision capsules, "
                           "summed, m) is at least this (default: %(default)s, DexGraspNet's filter)")
-    run.add_argument("--hand-points", type=int, default=D.hand_points,
+    run.add_argument("--hand-points", type=cli.positive_int, default=D.hand_points,
                      help="surface points per hand for the energies (default: %(default)s)")
-    run.add_argument("--object-points", type=int, default=D.n_object_points,
+    run.add_argument("--object-points", type=cli.positive_int, default=D.n_object_points,
                      help="object surface samples for the mirror plane and source filter (default: %(default)s)")
-    return p.parse_args(argv)
+    return p
 
 
+def parse_args(argv=None) -> argparse.Namespace:
+    return build_parser().parse_args(argv)
+
+
+def _size_checked(src, any_size: bool):
+    """``src`` whose ``load()`` refuses objects outside the hands' size range (objects.check_object_size)."""
+    from ..objects import check_object_size
+
+    def load():
+        loaded = src.load()
+        check_object_size(loaded[0], loaded[2], any_size)
+        return loaded
+
+    return replace(src, load=load)
+
+
+PROG = "python -m dhagrasp_warp.symopt"
+
+
+@cli.command(PROG)
 def main(argv=None) -> int:
     args = parse_args(argv)
+    cli.start(args, args.device)
+    cli.check_out_dir(args.out)
+    for option, path in (("--grasps", args.grasps), ("--meshes", args.meshes)):
+        if path is not None:
+            cli.check_in_path(path, option, "dir")
     from ..dataset import DatasetError
     from .run import dataset_sources, demo_sources, dexgraspnet_sources, run_symopt
 
@@ -68,35 +97,32 @@ def main(argv=None) -> int:
                        depth_threshold=args.depth_threshold, discard_depth=args.discard_depth,
                        source_pen=args.source_pen, n_object_points=args.object_points, hand_points=args.hand_points,
                        batch_size=args.batch_size, seed=args.seed, max_sources=args.max_sources)
-    try:
-        if args.grasps is None:
-            sources, inputs = demo_sources(args.objects), {"source": "built-in demo set"}
-        elif (Path(args.grasps) / "manifest.json").is_file():
-            sources, inputs = dataset_sources(args.grasps, args.objects), {"grasps": args.grasps}
-        else:
-            if args.meshes is None:
-                raise DatasetError(f"{args.grasps}: DexGraspNet input needs --meshes")
-            from ..hand import ShadowHand
+    if args.grasps is None:
+        sources, inputs = demo_sources(args.objects), {"source": "built-in demo set"}
+    elif (Path(args.grasps) / "manifest.json").is_file():
+        sources, inputs = dataset_sources(args.grasps, args.objects), {"grasps": args.grasps}
+    else:
+        if args.meshes is None:
+            raise DatasetError(f"{args.grasps}: DexGraspNet input needs --meshes")
+        from ..hand import ShadowHand
 
-            sources = dexgraspnet_sources(args.grasps, args.meshes, args.trust_pickle, ShadowHand("right"), args.objects)
-            inputs = {"grasps": args.grasps, "meshes": args.meshes, "format": "dexgraspnet"}
-        sources = sources[: args.max_objects] if args.max_objects else sources
-        if args.ray:
-            from ..distributed import TaskFailures, init_ray, symopt_ray
+        sources = dexgraspnet_sources(args.grasps, args.meshes, args.trust_pickle, ShadowHand("right"), args.objects)
+        inputs = {"grasps": args.grasps, "meshes": args.meshes, "format": "dexgraspnet"}
+    sources = sources[: args.max_objects] if args.max_objects else sources
+    sources = [_size_checked(s, args.any_size) for s in sources]
+    if args.ray:
+        from ..distributed import TaskFailures, init_ray, symopt_ray
 
-            init_ray(args.ray)
-            try:
-                report = symopt_ray(sources, args.out, cfg, device=args.device, skip_bad=args.skip_bad,
-                                    inputs=inputs, progress=not args.no_progress)
-            except TaskFailures as e:
-                print(f"error: {e}", file=sys.stderr)
-                return 1
-        else:
-            report = run_symopt(sources, args.out, cfg, device=args.device, skip_bad=args.skip_bad, inputs=inputs,
-                                progress=not args.no_progress)
-    except (DatasetError, ValueError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
+        init_ray(args.ray)
+        try:
+            report = symopt_ray(sources, args.out, cfg, device=args.device, skip_bad=args.skip_bad,
+                                inputs=inputs, progress=not args.no_progress)
+        except TaskFailures as e:
+            print(f"{PROG}: error: {e}", file=sys.stderr)
+            return 1
+    else:
+        report = run_symopt(sources, args.out, cfg, device=args.device, skip_bad=args.skip_bad, inputs=inputs,
+                            progress=not args.no_progress)
     t = report.totals
     print(f"SymOpt on {args.device}: {len(report.objects)} objects, {t['sources']} sources "
           f"({t['sources_dropped']} dropped), {t['proposals']} proposals, {t['discarded']} discarded, "
