@@ -265,42 +265,63 @@ def write_outputs(out: Path, rows: list[dict], per_grasp: dict, per_object: list
         plot_distributions(per_grasp, out / "distributions.png")
 
 
-def parse_args(argv=None) -> argparse.Namespace:
-    p = argparse.ArgumentParser(prog="python -m dhagrasp_warp.evaluate",
-                                description="The paper's grasp metrics (Tables III, IV) of a dual-hand dataset.")
+PROG = "python -m dhagrasp_warp.evaluate"
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from . import cli
+
+    p = cli.ArgumentParser(prog=PROG, description="The paper's grasp metrics (Tables III, IV) of a dual-hand dataset.")
     p.add_argument("dataset", help="dataset folder (manifest.json, objects/, grasps/ with left_pose)")
     p.add_argument("--out", help="output folder (default: DATASET/evaluation)")
-    p.add_argument("--device", default="cpu", help="cpu or cuda[:i]")
-    p.add_argument("--grid-mm", type=float, default=1e3 * MetricsConfig.grid_spacing, help="pen_rl vol grid step (mm)")
-    p.add_argument("--hand-points", type=int, default=EvalConfig.hand_points)
-    p.add_argument("--object-points", type=int, default=EvalConfig.object_points)
-    p.add_argument("--max-grasps", type=int, help="evaluate at most this many grasps per object (seeded draw)")
-    p.add_argument("--diversity-grasps", type=int, default=EvalConfig.diversity_grasps)
-    p.add_argument("--batch-size", type=int, default=EvalConfig.batch_size)
+    cli.add_device(p)
+    p.add_argument("--grid-mm", type=cli.positive_float, default=1e3 * MetricsConfig.grid_spacing,
+                   help="pen_rl vol grid step (mm)")
+    p.add_argument("--hand-points", type=cli.positive_int, default=EvalConfig.hand_points,
+                   help="surface points per hand")
+    p.add_argument("--object-points", type=cli.positive_int, default=EvalConfig.object_points,
+                   help="object surface points")
+    cli.add_max_grasps(p, "evaluate at most this many grasps per object (seeded draw; default: all)")
+    p.add_argument("--diversity-grasps", type=cli.positive_int, default=EvalConfig.diversity_grasps,
+                   help="grasps per object drawn for the diversity metric")
+    p.add_argument("--batch-size", type=cli.positive_int, default=EvalConfig.batch_size, help="grasps per batch")
     p.add_argument("--split-key", default="split", help="manifest object field that names the split")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--codes", nargs="*", help="only these objects")
-    p.add_argument("--no-plot", action="store_true")
+    p.add_argument("--seed", type=int, default=0, help="seed of the draws")
+    cli.add_objects(p, nargs="*")
+    p.add_argument("--no-plot", action="store_true", help="no distributions.png")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
-    return p.parse_args(argv)
+    return p
 
 
-def main(argv=None) -> int:
+def parse_args(argv=None) -> argparse.Namespace:
+    return build_parser().parse_args(argv)
+
+
+def _main(argv=None) -> int:
+    from . import cli
+
     args = parse_args(argv)
-    try:
-        cfg = EvalConfig(metrics=MetricsConfig(grid_spacing=args.grid_mm * 1e-3), hand_points=args.hand_points,
-                         object_points=args.object_points, diversity_grasps=args.diversity_grasps,
-                         max_grasps=args.max_grasps, batch_size=args.batch_size, seed=args.seed,
-                         split_key=args.split_key)
-        per_grasp, per_object, rows = evaluate_dataset(args.dataset, cfg, args.device, args.codes, not args.quiet)
-    except (DatasetError, ValueError) as e:
-        raise SystemExit(f"error: {e}") from None
-    print(format_tables(rows, str(args.dataset)))
+    cli.start(args, args.device)
+    cli.check_in_path(args.dataset, "DATASET", "dir")
     out = Path(args.out) if args.out else Path(args.dataset) / "evaluation"
+    cli.check_out_dir(out)
+    cfg = EvalConfig(metrics=MetricsConfig(grid_spacing=args.grid_mm * 1e-3), hand_points=args.hand_points,
+                     object_points=args.object_points, diversity_grasps=args.diversity_grasps,
+                     max_grasps=args.max_grasps, batch_size=args.batch_size, seed=args.seed,
+                     split_key=args.split_key)
+    per_grasp, per_object, rows = evaluate_dataset(args.dataset, cfg, args.device, args.objects, not args.quiet)
+    print(format_tables(rows, str(args.dataset)))
     write_outputs(out, rows, per_grasp, per_object, {"dataset": str(args.dataset), "config": cfg.to_json(),
                                                      "device": args.device}, plot=not args.no_plot)
     print(f"\nwrote {out}/table.csv, table.json, per_grasp.csv" + ("" if args.no_plot else ", distributions.png"))
     return 0
+
+
+def main(argv=None) -> int:
+    """``python -m dhagrasp_warp.evaluate``; bad input: one line, exit code 2 (dhagrasp_warp.cli)."""
+    from . import cli
+
+    return cli.command(PROG)(_main)(argv)
 
 
 if __name__ == "__main__":

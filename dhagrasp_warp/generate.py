@@ -15,7 +15,6 @@ directions, masks and E_T) plus ``scene.usda`` (all grasps in a grid) and ``rend
 from __future__ import annotations
 
 import argparse
-import sys
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -125,47 +124,68 @@ def write_generation(out, obj, gen: Generation, meta: dict, renders: int = 4) ->
     return paths
 
 
-def parse_args(argv=None) -> argparse.Namespace:
-    p = argparse.ArgumentParser(prog="python -m dhagrasp_warp.generate", description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
+PROG = "python -m dhagrasp_warp.generate"
+TEXT_HELP = ("instruction that names the object's parts and the hands, e.g. 'right hand on the cap, left hand "
+             "on the body'; it is parsed into 'right <category> <part>, left <category> <part>' and text that "
+             "names no known part is refused")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from . import cli
+
+    p = cli.ArgumentParser(prog=PROG, description=__doc__)
     p.add_argument("--object", required=True, help="demo code (demo-<category>-<variant>) or mesh path")
-    p.add_argument("--text", required=True, help="what each hand should hold, any wording")
-    p.add_argument("-n", type=int, default=8, help="grasps to generate")
+    p.add_argument("--text", required=True, help=TEXT_HELP)
+    p.add_argument("-n", type=cli.positive_int, default=8, help="grasps to generate")
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--text2dir", default="text2dir-ckpt", help="Text2Dir checkpoint (file or folder)")
     p.add_argument("--dir2grasp", default="dir2grasp.pt", help="Dir2Grasp checkpoint")
-    p.add_argument("--scale", type=float, help="object size factor (default: the mesh's own scale)")
-    p.add_argument("--device", default="cpu")
+    p.add_argument("--scale", type=cli.positive_float, help="object size factor (default: the mesh's own scale)")
+    cli.add_any_size(p)
+    cli.add_device(p)
     p.add_argument("--no-tta", action="store_true", help="skip test-time adaptation")
-    p.add_argument("--tta-steps", type=int, default=TTAConfig.steps)
-    p.add_argument("--renders", type=int, default=4, help="PNGs to draw (the first grasps)")
-    p.add_argument("--seed", type=int, default=0)
-    return p.parse_args(argv)
+    p.add_argument("--tta-steps", type=cli.positive_int, default=TTAConfig.steps, help="test-time adaptation steps")
+    p.add_argument("--renders", type=cli.non_negative_int, default=4,
+                   help="PNGs to draw, of the first grasps (default: %(default)s; 0: none)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the direction samples and the generator")
+    return p
 
 
-def main(argv=None) -> int:
+def parse_args(argv=None) -> argparse.Namespace:
+    return build_parser().parse_args(argv)
+
+
+def _main(argv=None) -> int:
+    from . import cli
+    from .objects import check_object_size
+    from .text2dir import Text2Dir, parse_text
+
     args = parse_args(argv)
-    try:
-        from .text2dir import Text2Dir, parse_text
-
-        if args.n < 1:
-            raise ValueError(f"-n must be >= 1, got {args.n}")
-        template = parse_text(args.text)
-        obj = load_target(args.object, args.scale)
-        text2dir = Text2Dir.load(args.text2dir, args.device)
-        dir2grasp = Dir2Grasp.load(args.dir2grasp, args.device)
-        D, M = sample_directions(obj, args.text, args.n, text2dir, args.seed)
-        tta = None if args.no_tta else TTAConfig(steps=args.tta_steps)
-        gen = generate(obj, D, M, dir2grasp, tta, args.device, args.seed)
-        meta = {"text": args.text, "template": template, "text2dir": args.text2dir, "dir2grasp": args.dir2grasp,
-                "tta": None if tta is None else tta.to_json(), "seed": args.seed, "device": args.device}
-        paths = write_generation(args.out, obj, gen, meta, args.renders)
-    except ValueError as e:  # ParseError, MeshError, DatasetError and bad checkpoints are ValueErrors
-        print(f"error: {e}", file=sys.stderr)
-        return 2
+    cli.start(args, args.device)
+    cli.check_out_dir(args.out)
+    for option, path in (("--text2dir", args.text2dir), ("--dir2grasp", args.dir2grasp)):
+        cli.check_in_path(path, option)
+    template = parse_text(args.text)
+    obj = load_target(args.object, args.scale)
+    check_object_size(obj, any_size=args.any_size)
+    text2dir = Text2Dir.load(args.text2dir, args.device)
+    dir2grasp = Dir2Grasp.load(args.dir2grasp, args.device)
+    D, M = sample_directions(obj, args.text, args.n, text2dir, args.seed)
+    tta = None if args.no_tta else TTAConfig(steps=args.tta_steps)
+    gen = generate(obj, D, M, dir2grasp, tta, args.device, args.seed)
+    meta = {"text": args.text, "template": template, "text2dir": args.text2dir, "dir2grasp": args.dir2grasp,
+            "tta": None if tta is None else tta.to_json(), "seed": args.seed, "device": args.device}
+    paths = write_generation(args.out, obj, gen, meta, args.renders)
     print(f"{args.n} grasps of {obj.code} for {template!r}: E_T {gen.e_t_init.mean():.4g} -> {gen.e_t.mean():.4g}")
     print(f"wrote {paths['dataset']} (dataset), {paths['scene']}, {len(paths['renders'])} PNG(s)")
     return 0
+
+
+def main(argv=None) -> int:
+    """``python -m dhagrasp_warp.generate``; bad input: one line, exit code 2 (dhagrasp_warp.cli)."""
+    from . import cli
+
+    return cli.command(PROG)(_main)(argv)
 
 
 if __name__ == "__main__":

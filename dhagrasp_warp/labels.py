@@ -202,36 +202,54 @@ def label_dataset(src: str | Path, dst: str | Path, cfg: LabelConfig = LabelConf
     return manifest
 
 
-def parse_args(argv=None) -> argparse.Namespace:
-    p = argparse.ArgumentParser(prog="python -m dhagrasp_warp.labels",
-                                description="Label a SymOpt dual-hand dataset of part-segmented objects (DualHands-Sem).")
+PROG = "python -m dhagrasp_warp.labels"
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from . import cli
+
+    p = cli.ArgumentParser(prog=PROG, description="Label a SymOpt dual-hand dataset of part-segmented objects "
+                                                  "(DualHands-Sem).")
     p.add_argument("dataset", help="input dataset folder (manifest.json, objects/, grasps/ with left_pose)")
     p.add_argument("out", help="output folder for the labelled dataset")
-    p.add_argument("--device", default="cpu", help="cpu or cuda[:i]")
-    p.add_argument("--points", type=int, default=LabelConfig.n_points, help="object surface samples")
-    p.add_argument("--min-fraction", type=float, default=LabelConfig.min_fraction,
+    cli.add_device(p)
+    p.add_argument("--points", type=cli.positive_int, default=LabelConfig.n_points, help="object surface samples")
+    p.add_argument("--min-fraction", type=cli.positive_float, default=LabelConfig.min_fraction,
                    help="share of a hand's contact that must lie on one part")
     p.add_argument("--no-balance", action="store_true", help="keep every labelled grasp")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--codes", nargs="*", help="only these objects")
+    p.add_argument("--seed", type=int, default=0, help="seed of the surface samples and the balancing draw")
+    cli.add_objects(p, nargs="*")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
-    return p.parse_args(argv)
+    return p
 
 
-def main(argv=None) -> int:
+def parse_args(argv=None) -> argparse.Namespace:
+    return build_parser().parse_args(argv)
+
+
+def _main(argv=None) -> int:
+    from . import cli
+
     args = parse_args(argv)
+    cli.start(args, args.device)
+    cli.check_in_path(args.dataset, "DATASET", "dir")
+    cli.check_out_dir(args.out, "OUT")
     cfg = LabelConfig(min_fraction=args.min_fraction, n_points=args.points, seed=args.seed,
                       balance=not args.no_balance)
-    try:
-        manifest = label_dataset(args.dataset, args.out, cfg, args.device, args.codes, progress=not args.quiet)
-    except (DatasetError, ValueError) as e:
-        raise SystemExit(f"error: {e}") from None
+    manifest = label_dataset(args.dataset, args.out, cfg, args.device, args.objects, progress=not args.quiet)
     t = manifest["totals"]
     print(f"{t['objects']} objects, {t['labelled']} grasps labelled, {t['kept']} kept after balancing "
           f"-> {args.out}; {len(manifest['skipped'])} objects skipped")
     for s in manifest["skipped"]:
         print(f"  skipped {s['code']}: {s['reason']}")
     return 0
+
+
+def main(argv=None) -> int:
+    """``python -m dhagrasp_warp.labels``; bad input: one line, exit code 2 (dhagrasp_warp.cli)."""
+    from . import cli
+
+    return cli.command(PROG)(_main)(argv)
 
 
 if __name__ == "__main__":

@@ -183,62 +183,102 @@ def validate_dataset(folder, frictions=PAPER_FRICTIONS, settings: SimSettings | 
 
 def _floats(text: str) -> list[float]:
     try:
-        return [float(x) for x in text.split(",") if x.strip()]
+        values = [float(x) for x in text.split(",") if x.strip()]
     except ValueError as e:
         raise argparse.ArgumentTypeError(f"expected comma-separated numbers, got {text!r}") from e
+    if not values or not all(v > 0 for v in values):
+        raise argparse.ArgumentTypeError(f"expected comma-separated positive numbers, got {text!r}")
+    return values
 
 
-def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m dhagrasp_warp.sim.validate", description=__doc__.split("\n")[0])
+PROG = "python -m dhagrasp_warp.validate"
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from dhagrasp_warp import cli
+
+    p = cli.ArgumentParser(prog=PROG, description=__doc__.split("\n")[0])
     p.add_argument("dataset", help="dataset folder (manifest.json, objects/, grasps/)")
-    p.add_argument("--friction", type=_floats, default=list(PAPER_FRICTIONS), help="e.g. 0.5,1.0,1.5,2.0,2.5,3.0")
+    p.add_argument("--friction", type=_floats, default=list(PAPER_FRICTIONS),
+                   help="comma-separated friction coefficients (default: 0.5,1.0,1.5,2.0,2.5,3.0)")
     p.add_argument("--out", default=None, help="output folder (default: DATASET/validation)")
-    p.add_argument("--device", default=None, help="Warp device: cpu, cuda, cuda:1 (default: Warp's default)")
-    p.add_argument("--backend", choices=("newton", "mujoco-c"), default="newton")
-    p.add_argument("--max-worlds", type=int, default=4096, help="worlds per batched model (memory)")
-    p.add_argument("--limit", type=int, default=None, help="at most this many grasps per object")
-    p.add_argument("--duration", type=float, default=SimSettings.duration, help="seconds per trial")
-    p.add_argument("--substeps", type=int, default=SimSettings.substeps, help="steps per 1/60 s frame")
-    p.add_argument("--density", type=float, default=SimSettings.density)
-    p.add_argument("--iterations", type=int, default=SimSettings.iterations, help="MuJoCo solver iterations")
+    cli.add_device(p, None, "Warp device: cpu, cuda, cuda:N (default: Warp's default)")
+    p.add_argument("--backend", choices=("newton", "mujoco-c"), default="newton",
+                   help="newton: batched Newton worlds; mujoco-c: MuJoCo's C engine, one trial at a time")
+    p.add_argument("--max-worlds", type=cli.positive_int, default=4096, help="worlds per batched model (memory)")
+    cli.add_max_grasps(p, "at most this many grasps per object (default: all)")
+    p.add_argument("--duration", type=cli.positive_float, default=SimSettings.duration, help="seconds per trial")
+    p.add_argument("--substeps", type=cli.positive_int, default=SimSettings.substeps, help="steps per 1/60 s frame")
+    p.add_argument("--density", type=cli.positive_float, default=SimSettings.density, help="object density (kg/m^3)")
+    p.add_argument("--iterations", type=cli.positive_int, default=SimSettings.iterations,
+                   help="MuJoCo solver iterations")
     p.add_argument("--no-graph", action="store_true", help="step eagerly on CUDA (no CUDA graph)")
-    p.add_argument("--squeeze", type=float, default=0.0, help="DexGraspNet's squeeze depth in m, e.g. 0.001")
+    p.add_argument("--squeeze", type=cli.non_negative_float, default=0.0,
+                   help="DexGraspNet's squeeze depth in m, e.g. 0.001 (default: %(default)s, no squeeze)")
     p.add_argument("--solver", choices=("mujoco", "xpbd", "featherstone"), default="mujoco",
                    help="Newton solver (docs/validation.md: mujoco agrees with MuJoCo C)")
     p.add_argument("--ray", nargs="?", const="local", metavar="ADDRESS",
                    help="one Ray task per --chunk grasps (a GPU each where the cluster has GPUs), on this machine or "
                         "the cluster at ADDRESS; finished chunks are kept in OUT/parts-*/ and a rerun does the rest")
-    p.add_argument("--chunk", type=int, default=64, help="grasps per Ray task (default: %(default)s)")
-    args = p.parse_args(argv)
+    p.add_argument("--chunk", type=cli.positive_int, default=64, help="grasps per Ray task (default: %(default)s)")
+    return p
+
+
+def explain(result: ValidationResult) -> str:
+    """What the printed success rates mean and how many trials they rest on."""
+    n, f = len(result.codes), len(result.frictions)
+    s = result.settings
+    return (f"Success rate = share of the {n} grasps ({len(set(result.codes))} objects) that pass all "
+            f"{len(DIRECTIONS)} gravity directions at that friction: {len(DIRECTIONS)} trials per grasp and friction, "
+            f"{f} frictions, {result.trial_count} trials in all, {s.duration:g} s each. A trial passes under 'ours' "
+            f"if the object moved less than {100 * s.max_translation:g} cm and turned less than "
+            f"{s.max_rotation_deg:g} deg, under 'anchors' if some hand-object contact remains at the end.")
+
+
+def _main(argv=None) -> int:
+    import sys
+
+    from dhagrasp_warp import cli
+
+    args = build_parser().parse_args(argv)
+    cli.start(args, args.device, backend="warp")
+    cli.check_in_path(args.dataset, "DATASET", "dir")
+    out = args.out or f"{args.dataset.rstrip('/')}/validation"
+    cli.check_out_dir(out)
 
     from tqdm import tqdm
 
     from .report import write_report
 
-    try:
-        settings = SimSettings(duration=args.duration, substeps=args.substeps, density=args.density,
-                               iterations=args.iterations, solver=args.solver, squeeze=args.squeeze,
-                               cuda_graph=not args.no_graph)
-        out = args.out or f"{args.dataset.rstrip('/')}/validation"
-        if args.ray:
-            from ..distributed import TaskFailures, init_ray, validate_ray
+    settings = SimSettings(duration=args.duration, substeps=args.substeps, density=args.density,
+                           iterations=args.iterations, solver=args.solver, squeeze=args.squeeze,
+                           cuda_graph=not args.no_graph)
+    if args.ray:
+        from ..distributed import TaskFailures, init_ray, validate_ray
 
-            init_ray(args.ray)
-            try:
-                result = validate_ray(args.dataset, out, args.friction, settings, args.device, args.max_worlds,
-                                      args.limit, args.backend, args.chunk)
-            except TaskFailures as e:
-                p.exit(1, f"error: {e}\n")
-        else:
-            with tqdm(unit="grasp", desc="validating") as bar:
-                result = validate_dataset(args.dataset, args.friction, settings, args.device, args.max_worlds,
-                                          args.limit, args.backend, bar.update)
-    except ValueError as e:  # DatasetError, MeshError and bad arguments: a message, not a traceback
-        p.exit(2, f"error: {e}\n")
+        init_ray(args.ray)
+        try:
+            result = validate_ray(args.dataset, out, args.friction, settings, args.device, args.max_worlds,
+                                  args.max_grasps, args.backend, args.chunk)
+        except TaskFailures as e:
+            print(f"{PROG}: error: {e}", file=sys.stderr)
+            return 1
+    else:
+        with tqdm(unit="grasp", desc="validating") as bar:
+            result = validate_dataset(args.dataset, args.friction, settings, args.device, args.max_worlds,
+                                      args.max_grasps, args.backend, bar.update)
     table = write_report(result, out)
     print(table)
+    print(explain(result))
     print(f"wrote {out}/")
     return 0
+
+
+def main(argv=None) -> int:
+    """``python -m dhagrasp_warp.validate``; bad input: one line, exit code 2 (dhagrasp_warp.cli)."""
+    from dhagrasp_warp import cli
+
+    return cli.command(PROG)(_main)(argv)
 
 
 if __name__ == "__main__":

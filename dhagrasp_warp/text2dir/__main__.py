@@ -4,59 +4,71 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 
 import numpy as np
 
-from ..dataset import DatasetError, atomic_save_npz
+from .. import cli
+from ..dataset import atomic_save_npz
 from .model import Text2DirConfig
-from .parser import ParseError
 from .train import TrainConfig
 
 
-def parse_args(argv=None) -> argparse.Namespace:
-    p = argparse.ArgumentParser(prog="python -m dhagrasp_warp.text2dir",
-                                description="Text2Dir: text- and shape-conditioned diffusion over dual-hand affordance directions.")
+PROG = "python -m dhagrasp_warp.text2dir"
+TEXT_HELP = ("instruction that names the object's parts and the hands, e.g. 'right hand on the cap, left hand "
+             "on the body'; it is parsed into 'right <category> <part>, left <category> <part>' and text that "
+             "names no known part is refused")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = cli.ArgumentParser(prog=PROG, description="Text2Dir: text- and shape-conditioned diffusion over dual-hand "
+                                                  "affordance directions.")
     sub = p.add_subparsers(dest="command", required=True)
     t = sub.add_parser("train", help="train on a labelled dataset (python -m dhagrasp_warp.labels output)")
     t.add_argument("data", help="labelled dataset folder")
     t.add_argument("--out", required=True, help="checkpoint folder (text2dir.pt, config.json, loss.csv, loss.png)")
-    t.add_argument("--device", default="cpu")
-    t.add_argument("--epochs", type=int, default=TrainConfig.epochs)
-    t.add_argument("--max-minutes", type=float, help="stop after the epoch that passes this wall time")
+    cli.add_device(t)
+    t.add_argument("--epochs", type=cli.positive_int, default=TrainConfig.epochs, help="training epochs")
+    t.add_argument("--max-minutes", type=cli.positive_float,
+                   help="stop after the epoch that passes this wall time (default: no limit)")
     t.add_argument("--resume", action="store_true",
                    help="go on from OUT/resume.pt (written every --checkpoint-minutes) with the same settings")
-    t.add_argument("--checkpoint-minutes", type=float, default=TrainConfig.checkpoint_minutes,
+    t.add_argument("--checkpoint-minutes", type=cli.positive_float, default=TrainConfig.checkpoint_minutes,
                    help="how often OUT/resume.pt is rewritten (default: %(default)s)")
-    t.add_argument("--batch-size", type=int, default=TrainConfig.batch_size)
-    t.add_argument("--lr", type=float, default=TrainConfig.lr)
-    t.add_argument("--seed", type=int, default=0)
-    t.add_argument("--codes", nargs="*", help="train on these objects only (hold the rest out)")
+    t.add_argument("--batch-size", type=cli.positive_int, default=TrainConfig.batch_size, help="samples per batch")
+    t.add_argument("--lr", type=cli.positive_float, default=TrainConfig.lr, help="Adam step size")
+    t.add_argument("--seed", type=int, default=0, help="seed of the surface samples, batches and noise")
+    cli.add_objects(t, "train on these objects only (hold the rest out; default: all)", nargs="*")
     t.add_argument("--text-encoder", default=Text2DirConfig.text_encoder,
                    help="hash[:dim] | minilm | sentence-transformers:<folder> | clip:<folder or arch@file>")
-    t.add_argument("--width", type=int, default=Text2DirConfig.width)
-    t.add_argument("--layers", type=int, default=Text2DirConfig.layers)
-    t.add_argument("--steps", type=int, default=Text2DirConfig.steps, help="diffusion steps T")
-    t.add_argument("--quiet", action="store_true")
+    t.add_argument("--width", type=cli.positive_int, default=Text2DirConfig.width, help="network width")
+    t.add_argument("--layers", type=cli.positive_int, default=Text2DirConfig.layers, help="network layers")
+    t.add_argument("--steps", type=cli.positive_int, default=Text2DirConfig.steps, help="diffusion steps T")
+    t.add_argument("--quiet", action="store_true", help="no progress bars")
     s = sub.add_parser("sample", help="sample affordance directions for an object and a text")
     s.add_argument("--object", required=True, help="mesh file, DexGraspNet meshdata folder, or demo code/category")
-    s.add_argument("--text", required=True, help="instruction of any wording")
-    s.add_argument("-n", type=int, default=4, help="samples")
+    s.add_argument("--text", required=True, help=TEXT_HELP)
+    s.add_argument("-n", type=cli.positive_int, default=4, help="samples")
     s.add_argument("--checkpoint", default="text2dir-ckpt", help="checkpoint file or folder")
-    s.add_argument("--scale", type=float, help="object size factor (default: the object's own scale)")
-    s.add_argument("--guidance", type=float, help="classifier-free guidance weight (default: the checkpoint's)")
-    s.add_argument("--seed", type=int, default=0)
-    s.add_argument("--device", default="cpu")
-    s.add_argument("--out", help="write right/left_directions and _mask to this .npz")
+    s.add_argument("--scale", type=cli.positive_float, help="object size factor (default: the object's own scale)")
+    s.add_argument("--guidance", type=cli.non_negative_float,
+                   help="classifier-free guidance weight (default: the checkpoint's)")
+    s.add_argument("--seed", type=int, default=0, help="seed of the surface samples and the noise")
+    cli.add_device(s)
+    s.add_argument("--out", help="write right/left_directions and _mask to this .npz (default: print only)")
     r = sub.add_parser("predict", help="write a copy of a labelled dataset with sampled directions (for evaluate)")
     r.add_argument("data", help="labelled dataset folder")
     r.add_argument("--out", required=True, help="dataset folder to write; then python -m dhagrasp_warp.evaluate OUT")
     r.add_argument("--checkpoint", default="text2dir-ckpt", help="checkpoint file or folder")
-    r.add_argument("--codes", nargs="*", help="only these objects (e.g. the held-out ones)")
-    r.add_argument("--guidance", type=float, help="classifier-free guidance weight (default: the checkpoint's)")
-    r.add_argument("--seed", type=int, default=0)
-    r.add_argument("--device", default="cpu")
-    return p.parse_args(argv)
+    cli.add_objects(r, "only these objects, e.g. the held-out ones (default: all)", nargs="*")
+    r.add_argument("--guidance", type=cli.non_negative_float,
+                   help="classifier-free guidance weight (default: the checkpoint's)")
+    r.add_argument("--seed", type=int, default=0, help="seed of the noise")
+    cli.add_device(r)
+    return p
+
+
+def parse_args(argv=None) -> argparse.Namespace:
+    return build_parser().parse_args(argv)
 
 
 def _object(name: str):
@@ -71,49 +83,59 @@ def _object(name: str):
     return demo_object(name)
 
 
+def _check(args) -> None:
+    """Paths and device, before any work."""
+    cli.start(args, args.device)
+    if args.command in ("train", "predict"):
+        cli.check_in_path(args.data, "DATA", "dir")
+        cli.check_out_dir(args.out)
+    if args.command in ("sample", "predict"):
+        cli.check_in_path(args.checkpoint, "--checkpoint")
+    if args.command == "sample" and args.out:
+        cli.check_out_file(args.out)
+
+
+@cli.command(PROG)
 def main(argv=None) -> int:
     args = parse_args(argv)
-    try:
-        if args.command == "train":
-            from .train import load_labelled, train
+    _check(args)
+    if args.command == "train":
+        from .train import load_labelled, train
 
-            cfg = TrainConfig(epochs=args.epochs, batch_size=args.batch_size, lr=args.lr, seed=args.seed,
-                              max_minutes=args.max_minutes, checkpoint_minutes=args.checkpoint_minutes)
-            model_cfg = Text2DirConfig(text_encoder=args.text_encoder, width=args.width, layers=args.layers,
-                                       steps=args.steps)
-            data = load_labelled(args.data, cfg.n_surface, cfg.seed, args.codes, args.device)
-            _, history = train(data, args.out, model_cfg, cfg, progress=not args.quiet, resume=args.resume)
-            print(f"{len(data)} grasps on {len(data.codes)} objects, final L1 {history[-1]['loss']:.4g} -> {args.out}")
-        elif args.command == "predict":
-            from .model import Text2Dir
-            from .train import predict_dataset
+        cfg = TrainConfig(epochs=args.epochs, batch_size=args.batch_size, lr=args.lr, seed=args.seed,
+                          max_minutes=args.max_minutes, checkpoint_minutes=args.checkpoint_minutes)
+        model_cfg = Text2DirConfig(text_encoder=args.text_encoder, width=args.width, layers=args.layers,
+                                   steps=args.steps)
+        data = load_labelled(args.data, cfg.n_surface, cfg.seed, args.objects, args.device)
+        _, history = train(data, args.out, model_cfg, cfg, progress=not args.quiet, resume=args.resume)
+        print(f"{len(data)} grasps on {len(data.codes)} objects, final L1 {history[-1]['loss']:.4g} -> {args.out}")
+    elif args.command == "predict":
+        from .model import Text2Dir
+        from .train import predict_dataset
 
-            model = Text2Dir.load(args.checkpoint, args.device)
-            manifest = predict_dataset(model, args.data, args.out, args.codes, args.guidance, args.seed)
-            print(f"sampled directions for {len(manifest['objects'])} objects -> {args.out}")
-        else:
-            from .model import Text2Dir
+        model = Text2Dir.load(args.checkpoint, args.device)
+        manifest = predict_dataset(model, args.data, args.out, args.objects, args.guidance, args.seed)
+        print(f"sampled directions for {len(manifest['objects'])} objects -> {args.out}")
+    else:
+        from .model import Text2Dir
 
-            model = Text2Dir.load(args.checkpoint, args.device)
-            obj = _object(args.object)
-            scale = args.scale if args.scale is not None else obj.scale
-            points = obj.sample_surface(4 * model.cfg.n_points, seed=args.seed)[0]
-            template = model.parser(args.text).text
-            D, M = model.sample(points, float(np.log(scale)), args.text, args.n, args.guidance, args.seed)
-            print(f"{obj.code}: {template!r}")
-            for k in range(args.n):
-                for h, side in enumerate(("right", "left")):
-                    rows = ", ".join("-" if M[k, h, j] < 0.5 else "(%+.2f %+.2f %+.2f)" % tuple(D[k, h, j].tolist())
-                                     for j in range(6))
-                    print(f"  sample {k} {side:5}: {rows}")
-            if args.out:
-                D, M = D.cpu().numpy(), M.cpu().numpy()
-                atomic_save_npz(args.out, right_directions=D[:, 0], left_directions=D[:, 1],
-                                right_mask=M[:, 0] >= 0.5, left_mask=M[:, 1] >= 0.5, label=np.array([template] * args.n))
-                print(json.dumps({"wrote": args.out}))
-    except (ParseError, DatasetError, ValueError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
+        model = Text2Dir.load(args.checkpoint, args.device)
+        obj = _object(args.object)
+        scale = args.scale if args.scale is not None else obj.scale
+        points = obj.sample_surface(4 * model.cfg.n_points, seed=args.seed)[0]
+        template = model.parser(args.text).text
+        D, M = model.sample(points, float(np.log(scale)), args.text, args.n, args.guidance, args.seed)
+        print(f"{obj.code}: {template!r}")
+        for k in range(args.n):
+            for h, side in enumerate(("right", "left")):
+                rows = ", ".join("-" if M[k, h, j] < 0.5 else "(%+.2f %+.2f %+.2f)" % tuple(D[k, h, j].tolist())
+                                 for j in range(6))
+                print(f"  sample {k} {side:5}: {rows}")
+        if args.out:
+            D, M = D.cpu().numpy(), M.cpu().numpy()
+            atomic_save_npz(args.out, right_directions=D[:, 0], left_directions=D[:, 1],
+                            right_mask=M[:, 0] >= 0.5, left_mask=M[:, 1] >= 0.5, label=np.array([template] * args.n))
+            print(json.dumps({"wrote": args.out}))
     return 0
 
 
