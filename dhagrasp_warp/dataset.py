@@ -173,40 +173,78 @@ def load_grasps(path: str | Path, keys: tuple[str, ...] = ()) -> dict[str, np.nd
     return arrays
 
 
-def main(argv=None) -> int:
-    """``python -m dhagrasp_warp.dataset export|import``: convert to and from the anchors' .npy formats."""
-    import argparse
-    import sys
+PROG = "python -m dhagrasp_warp.dataset"
 
-    from . import interop
 
-    p = argparse.ArgumentParser(prog="python -m dhagrasp_warp.dataset",
-                                description="Convert grasp datasets between this project's folder format and the "
-                                            "anchors' pickled .npy lists (DexGraspNet: right hands; BimanGrasp: both "
-                                            "hands, left hand converted to BimanGrasp's convention, see docs/symopt.md).")
+def build_parser():
+    from . import cli
+
+    p = cli.ArgumentParser(prog=PROG,
+                           description="Convert grasp datasets between this project's folder format and the "
+                                       "anchors' pickled .npy lists (DexGraspNet: right hands; BimanGrasp: both "
+                                       "hands, left hand converted to BimanGrasp's convention, see docs/symopt.md).")
     sub = p.add_subparsers(dest="command", required=True)
     ex = sub.add_parser("export", help="write <out>/<code>.npy for every object of a dataset folder")
     ex.add_argument("dataset", help="dataset folder (manifest.json)")
-    ex.add_argument("--format", required=True, choices=("dexgraspnet", "bimangrasp"))
+    ex.add_argument("--format", required=True, choices=("dexgraspnet", "bimangrasp"), help="the anchors' format")
     ex.add_argument("--out", required=True, help="folder for the .npy files")
     im = sub.add_parser("import", help="read a folder of <code>.npy files and their meshes into a dataset folder")
     im.add_argument("grasps", help="folder of <code>.npy files")
     im.add_argument("--meshes", required=True, help="meshdata layout (<code>/coacd/decomposed.obj) or flat mesh folder")
-    im.add_argument("--format", required=True, choices=("dexgraspnet", "bimangrasp"))
+    im.add_argument("--format", required=True, choices=("dexgraspnet", "bimangrasp"), help="the anchors' format")
     im.add_argument("--out", required=True, help="dataset folder to write")
     im.add_argument("--trust-pickle", action="store_true", help="allow reading pickles (they can run code)")
-    args = p.parse_args(argv)
-    try:
-        if args.command == "export":
-            files = interop.export_dataset(args.dataset, args.out, args.format)
-            print(f"wrote {len(files)} {args.format} files to {args.out}")
+    cli.add_any_size(im)
+    return p
+
+
+def _check_import_sizes(args) -> None:
+    """Before an import writes anything: every object at its grasps' scales within the hands' size
+    range (objects.check_object_size), unless --any-size."""
+    import torch
+
+    from . import interop
+    from .hand import ShadowHand
+    from .objects import check_object_size, load_object
+    from .symopt.run import find_mesh
+
+    right = ShadowHand("right", dtype=torch.float64)
+    left = ShadowHand("left", dtype=torch.float64) if args.format == "bimangrasp" else None
+    for path in sorted(Path(args.grasps).glob("*.npy")):
+        if left is None:
+            scale = interop.read_dexgraspnet(path, right, args.trust_pickle)[-1]
         else:
-            codes = interop.import_files(args.grasps, args.meshes, args.out, args.format, args.trust_pickle)
-            print(f"imported {len(codes)} objects into {args.out}")
-    except (DatasetError, ValueError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
+            scale = interop.read_bimangrasp(path, right, left, args.trust_pickle)[-1]
+        check_object_size(load_object(find_mesh(args.meshes, path.stem)), scale)
+
+
+def _main(argv=None) -> int:
+    from . import cli, interop
+
+    args = build_parser().parse_args(argv)
+    cli.start(args)
+    if args.command == "export":
+        cli.check_in_path(args.dataset, "DATASET", "dir")
+        cli.check_out_dir(args.out)
+        files = interop.export_dataset(args.dataset, args.out, args.format)
+        print(f"wrote {len(files)} {args.format} files to {args.out}")
+    else:
+        cli.check_in_path(args.grasps, "GRASPS", "dir")
+        cli.check_in_path(args.meshes, "--meshes", "dir")
+        cli.check_out_dir(args.out)
+        if not args.any_size:
+            _check_import_sizes(args)
+        codes = interop.import_files(args.grasps, args.meshes, args.out, args.format, args.trust_pickle)
+        print(f"imported {len(codes)} objects into {args.out}")
     return 0
+
+
+def main(argv=None) -> int:
+    """``python -m dhagrasp_warp.dataset export|import``: convert to and from the anchors' .npy formats;
+    bad input: one line, exit code 2 (dhagrasp_warp.cli)."""
+    from . import cli
+
+    return cli.command(PROG)(_main)(argv)
 
 
 if __name__ == "__main__":

@@ -115,14 +115,16 @@ def default_pose(obj, hand, axis: int = 0, gap: float = 0.05):
 
 
 def render_command(object_name: str, out, pose_npz=None, index: int = 0, seed: int = 0,
-                   title=None) -> str:
+                   title=None, any_size: bool = True) -> str:
     """Load the object (a demo code or a mesh path) and the poses of grasp ``index`` of
-    ``pose_npz`` (or the default right hand and its mirrored left hand), render to ``out``."""
+    ``pose_npz`` (or the default right hand and its mirrored left hand), render to ``out``.
+    Unless ``any_size``, an object outside the hands' size range is refused
+    (objects.check_object_size)."""
     import torch
 
     from .demo import SYMMETRY_AXIS, demo_object
     from .hand import ShadowHand, mirror_pose
-    from .objects import load_object
+    from .objects import check_object_size, load_object
 
     if object_name.startswith("demo-"):
         obj = demo_object(object_name, seed=seed)
@@ -130,6 +132,7 @@ def render_command(object_name: str, out, pose_npz=None, index: int = 0, seed: i
         obj = load_object(object_name)
     right, left = ShadowHand(side="right"), ShadowHand(side="left")
     if pose_npz is None:
+        check_object_size(obj, any_size=any_size)
         axis = SYMMETRY_AXIS.get(obj.category, 0)
         pose = default_pose(obj, right, axis)
         centre = 0.5 * (obj.vertices.max(axis=0) + obj.vertices.min(axis=0)) * obj.scale
@@ -142,27 +145,53 @@ def render_command(object_name: str, out, pose_npz=None, index: int = 0, seed: i
         if not 0 <= index < n:
             raise ValueError(f"{pose_npz}: grasp index {index} out of range (it holds {n} grasps)")
         obj = replace(obj, scale=float(grasps["scale"][index]))
+        check_object_size(obj, any_size=any_size)
         dtype = right.joint_lower.dtype
         hands = [(hand, torch.as_tensor(grasps[key][index], dtype=dtype))
                  for hand, key in ((right, "right_pose"), (left, "left_pose")) if key in grasps]
     return render_grasp(obj, hands, out, title=title)
 
 
-def main(argv=None) -> None:
-    parser = argparse.ArgumentParser(prog="python -m dhagrasp_warp.render", description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+PROG = "python -m dhagrasp_warp.render"
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from . import cli
+
+    parser = cli.ArgumentParser(prog=PROG, description=__doc__)
     parser.add_argument("--object", default="demo-bottle-000",
                         help="a demo code (demo-<category>-<variant>), a mesh file or a "
                              "DexGraspNet meshdata folder")
     parser.add_argument("--seed", type=int, default=0, help="seed of the demo set")
     parser.add_argument("--pose-npz", help="grasp file with right_pose (N, 31) [, left_pose, scale]")
-    parser.add_argument("--index", type=int, default=0, help="which grasp of --pose-npz")
+    parser.add_argument("--index", type=cli.non_negative_int, default=0, help="which grasp of --pose-npz (0: the first)")
     parser.add_argument("--out", required=True, help="output PNG")
     parser.add_argument("--title", help="figure title (default: the object code)")
-    args = parser.parse_args(argv)
+    cli.add_any_size(parser)
+    return parser
+
+
+def _main(argv=None) -> int:
+    from . import cli
+
+    args = build_parser().parse_args(argv)
+    cli.start(args)
+    cli.check_out_file(args.out)
+    if args.pose_npz is not None:
+        cli.check_in_path(args.pose_npz, "--pose-npz", "file")
+    if not args.object.startswith("demo-"):
+        cli.check_in_path(args.object, "--object")
     print(render_command(args.object, args.out, pose_npz=args.pose_npz, index=args.index,
-                         seed=args.seed, title=args.title))
+                         seed=args.seed, title=args.title, any_size=args.any_size))
+    return 0
+
+
+def main(argv=None) -> int:
+    """``python -m dhagrasp_warp.render``; bad input: one line, exit code 2 (dhagrasp_warp.cli)."""
+    from . import cli
+
+    return cli.command(PROG)(_main)(argv)
 
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(main())

@@ -11,52 +11,75 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
 
-def parse_args(argv=None) -> argparse.Namespace:
+PROG = "python -m dhagrasp_warp.dir2grasp"
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from .. import cli
     from .model import Dir2GraspConfig
     from .train import TrainConfig
     from .tta import TTAConfig
 
-    p = argparse.ArgumentParser(prog="python -m dhagrasp_warp.dir2grasp", description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = cli.ArgumentParser(prog=PROG, description=__doc__)
     sub = p.add_subparsers(dest="command", required=True)
     t = sub.add_parser("train", help="train a Dir2Grasp checkpoint")
     t.add_argument("data", help="dual-hand dataset folder")
     t.add_argument("--out", required=True,
                    help="checkpoint file to write (beside it: OUT.loss.csv / .png, the loss terms per epoch)")
-    t.add_argument("--epochs", type=int, default=TrainConfig.epochs)
-    t.add_argument("--max-minutes", type=float, help="stop after the epoch that passes this wall time")
+    t.add_argument("--epochs", type=cli.positive_int, default=TrainConfig.epochs, help="training epochs")
+    t.add_argument("--max-minutes", type=cli.positive_float,
+                   help="stop after the epoch that passes this wall time (default: no limit)")
     t.add_argument("--resume", action="store_true",
                    help="go on from OUT's state file (OUT with .resume.pt, written every --checkpoint-minutes)")
-    t.add_argument("--checkpoint-minutes", type=float, default=TrainConfig.checkpoint_minutes,
+    t.add_argument("--checkpoint-minutes", type=cli.positive_float, default=TrainConfig.checkpoint_minutes,
                    help="how often the state file is rewritten (default: %(default)s)")
-    t.add_argument("--batch-size", type=int, default=TrainConfig.batch_size)
-    t.add_argument("--lr", type=float, default=TrainConfig.lr)
-    t.add_argument("--points", type=int, default=Dir2GraspConfig.n_points, help="object points per sample")
-    t.add_argument("--width", type=int, default=Dir2GraspConfig.width)
-    t.add_argument("--hand-points", type=int, default=TrainConfig.hand_points)
+    t.add_argument("--batch-size", type=cli.positive_int, default=TrainConfig.batch_size, help="grasps per batch")
+    t.add_argument("--lr", type=cli.positive_float, default=TrainConfig.lr, help="Adam step size")
+    t.add_argument("--points", type=cli.positive_int, default=Dir2GraspConfig.n_points, help="object points per sample")
+    t.add_argument("--width", type=cli.positive_int, default=Dir2GraspConfig.width, help="network width")
+    t.add_argument("--hand-points", type=cli.positive_int, default=TrainConfig.hand_points,
+                   help="surface points per hand for L_pen")
     t.add_argument("--no-translation-scaling", action="store_true", help="regress tau, not tau / d")
     t.add_argument("--no-maps", action="store_true", help="drop L_con and L_part")
     q = sub.add_parser("predict", help="regenerate a dataset's grasps from their own directions")
     q.add_argument("data", help="dual-hand dataset folder")
     q.add_argument("--dir2grasp", required=True, help="checkpoint")
     q.add_argument("--out", required=True, help="dataset folder to write")
-    q.add_argument("--no-tta", action="store_true")
-    q.add_argument("--tta-steps", type=int, default=TTAConfig.steps)
+    q.add_argument("--no-tta", action="store_true", help="skip test-time adaptation")
+    q.add_argument("--tta-steps", type=cli.positive_int, default=TTAConfig.steps, help="test-time adaptation steps")
     q.add_argument("--directions-from", metavar="DATASET",
                    help="take each grasp's affordance directions from this dataset (e.g. text2dir predict's "
                         "output of the same labelled data) instead of its contact labels")
     for s in (t, q):
-        s.add_argument("--objects", nargs="+", help="object codes (default: all)")
-        s.add_argument("--device", default="cpu")
-        s.add_argument("--seed", type=int, default=0)
-    return p.parse_args(argv)
+        cli.add_objects(s)
+        cli.add_device(s)
+        s.add_argument("--seed", type=int, default=0, help="seed of the samples and the network")
+    return p
+
+
+def parse_args(argv=None) -> argparse.Namespace:
+    return build_parser().parse_args(argv)
+
+
+def _check(args) -> None:
+    """Paths and device, before any work."""
+    from .. import cli
+
+    cli.start(args, args.device)
+    cli.check_in_path(args.data, "DATA", "dir")
+    if args.command == "train":
+        cli.check_out_file(args.out)
+    else:
+        cli.check_in_path(args.dir2grasp, "--dir2grasp", "file")
+        if args.directions_from:
+            cli.check_in_path(args.directions_from, "--directions-from", "dir")
+        cli.check_out_dir(args.out)
 
 
 LOSS_CURVES = {"total": "L2", "hand": "L_hand", "con": "L_con", "part": "L_part", "pen": "L_pen"}
@@ -117,39 +140,43 @@ def predict(data, model, out, codes=None, tta=None, device="cpu", seed: int = 0,
     return total
 
 
-def main(argv=None) -> int:
+def _main(argv=None) -> int:
     args = parse_args(argv)
+    _check(args)
     from .model import Dir2Grasp, Dir2GraspConfig
     from .tta import TTAConfig
 
-    try:
-        if args.command == "train":
-            from ..resume import write_loss_history
-            from .losses import LossConfig
-            from .train import TrainConfig, build_training_set, train
+    if args.command == "train":
+        from ..resume import write_loss_history
+        from .losses import LossConfig
+        from .train import TrainConfig, build_training_set, train
 
-            model_cfg = Dir2GraspConfig(n_points=args.points, width=args.width,
-                                        scale_translation=not args.no_translation_scaling)
-            loss_cfg = LossConfig(lambda_con=0.0, lambda_part=0.0) if args.no_maps else LossConfig()
-            cfg = TrainConfig(epochs=args.epochs, batch_size=args.batch_size, lr=args.lr,
-                              hand_points=args.hand_points, seed=args.seed, max_minutes=args.max_minutes,
-                              checkpoint_minutes=args.checkpoint_minutes)
-            ts = build_training_set(args.data, args.points, args.device, args.objects, args.seed, progress=True)
-            model, history = train(ts, model_cfg, loss_cfg, cfg, args.device, progress=True,
-                                   state=Path(args.out).with_suffix(".resume.pt"), resume=args.resume)
-            model.save(args.out, model.meta)
-            write_loss_history(history, Path(args.out).with_suffix(".loss"), LOSS_CURVES, "Dir2Grasp training")
-            print(f"trained on {len(ts)} grasps of {len(set(ts.codes))} objects; last epoch "
-                  f"{json.dumps({k: round(v, 5) for k, v in history[-1].items()})}; wrote {args.out}")
-        else:
-            model = Dir2Grasp.load(args.dir2grasp, args.device)
-            tta = None if args.no_tta else TTAConfig(steps=args.tta_steps)
-            n = predict(args.data, model, args.out, args.objects, tta, args.device, args.seed, args.directions_from)
-            print(f"wrote {n} grasps to {args.out}")
-    except ValueError as e:  # DatasetError, MeshError and bad checkpoints are ValueErrors
-        print(f"error: {e}", file=sys.stderr)
-        return 2
+        model_cfg = Dir2GraspConfig(n_points=args.points, width=args.width,
+                                    scale_translation=not args.no_translation_scaling)
+        loss_cfg = LossConfig(lambda_con=0.0, lambda_part=0.0) if args.no_maps else LossConfig()
+        cfg = TrainConfig(epochs=args.epochs, batch_size=args.batch_size, lr=args.lr,
+                          hand_points=args.hand_points, seed=args.seed, max_minutes=args.max_minutes,
+                          checkpoint_minutes=args.checkpoint_minutes)
+        ts = build_training_set(args.data, args.points, args.device, args.objects, args.seed, progress=True)
+        model, history = train(ts, model_cfg, loss_cfg, cfg, args.device, progress=True,
+                               state=Path(args.out).with_suffix(".resume.pt"), resume=args.resume)
+        model.save(args.out, model.meta)
+        write_loss_history(history, Path(args.out).with_suffix(".loss"), LOSS_CURVES, "Dir2Grasp training")
+        print(f"trained on {len(ts)} grasps of {len(set(ts.codes))} objects; last epoch "
+              f"{json.dumps({k: round(v, 5) for k, v in history[-1].items()})}; wrote {args.out}")
+    else:
+        model = Dir2Grasp.load(args.dir2grasp, args.device)
+        tta = None if args.no_tta else TTAConfig(steps=args.tta_steps)
+        n = predict(args.data, model, args.out, args.objects, tta, args.device, args.seed, args.directions_from)
+        print(f"wrote {n} grasps to {args.out}")
     return 0
+
+
+def main(argv=None) -> int:
+    """``python -m dhagrasp_warp.dir2grasp``; bad input: one line, exit code 2 (dhagrasp_warp.cli)."""
+    from .. import cli
+
+    return cli.command(PROG)(_main)(argv)
 
 
 if __name__ == "__main__":
