@@ -155,8 +155,8 @@ def test_label_then_evaluate(tmp_path, hand, capsys):
     assert (out / "distributions.png").stat().st_size > 1000
 
 
-def test_label_errors(tmp_path, hand):
-    with pytest.raises(SystemExit, match="not a dataset folder"):
-        labels.main([str(tmp_path / "missing"), str(tmp_path / "out"), "--quiet"])
+def test_label_errors(tmp_path, hand, capsys):
+    assert labels.main([str(tmp_path / "missing"), str(tmp_path / "out"), "--quiet"]) == 2
+    assert "missing: no such file or folder" in capsys.readouterr().err
     with pytest.raises(ValueError, match="min_fraction"):
         labels.LabelConfig(min_fraction=1.5)

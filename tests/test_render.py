@@ -100,7 +100,7 @@ def test_cli_with_only_out(tmp_path):
     assert _colour_pixels(image, HAND_COLOURS["left"]) > 100
 
 
-def test_cli_with_pose_file_and_mesh_path(tmp_path, hands):
+def test_cli_with_pose_file_and_mesh_path(tmp_path, hands, capsys):
     right = hands[0]
     obj = demo_object("lock", variant=1)
     mesh = write_object(obj, tmp_path / f"{obj.code}.obj")
@@ -116,5 +116,5 @@ def test_cli_with_pose_file_and_mesh_path(tmp_path, hands):
     assert _colour_pixels(image, HAND_COLOURS["right"]) > 100
     assert _colour_pixels(image, HAND_COLOURS["left"]) == 0  # single-hand file
     assert _colour_pixels(image, PART_COLOURS[0]) > 100
-    with pytest.raises(ValueError, match="index 2 out of range"):
-        main(["--object", mesh, "--pose-npz", str(grasps), "--index", "2", "--out", str(path)])
+    assert main(["--object", mesh, "--pose-npz", str(grasps), "--index", "2", "--out", str(path)]) == 2
+    assert "index 2 out of range" in capsys.readouterr().err

@@ -85,12 +85,29 @@ FAST = SimSettings(duration=0.25)  # 120 steps of 2.1 ms: long enough to drop 30
 
 
 @pytest.fixture(scope="module")
-def pinch_results(pinch_dataset):
-    newton = validate_dataset(pinch_dataset, [0.0, 1.0], FAST, device="cpu")
-    reference = validate_dataset(pinch_dataset, [0.0, 1.0], FAST, backend="mujoco-c")
-    return newton, reference
+def pinch_reference(pinch_dataset):
+    """The pinch trials in MuJoCo C (seconds)."""
+    return validate_dataset(pinch_dataset, [0.0, 1.0], FAST, backend="mujoco-c")
 
 
+@pytest.fixture(scope="module")
+def pinch_results(pinch_dataset, pinch_reference):
+    """The pinch trials in Newton (minutes on a 2-core CPU: Warp compiles the solver) and MuJoCo C."""
+    return validate_dataset(pinch_dataset, [0.0, 1.0], FAST, device="cpu"), pinch_reference
+
+
+def test_pinch_holds_at_friction_one_and_far_hands_drop_in_mujoco_c(pinch_reference):
+    """Fast variant of the Newton test below: the same verdicts from the MuJoCo C backend."""
+    ours, anchors = pinch_reference.ours, pinch_reference.anchors
+    assert ours[0, 1].all() and anchors[0, 1].all()
+    assert pinch_reference.displacement[0, 1].max() < 1e-3
+    assert not ours[1].any() and (pinch_reference.displacement[1] > 0.05).all()
+    tangential = np.abs(DIRECTIONS[:, 0]) == 0
+    assert not ours[0, 0, tangential].any()
+    assert pinch_reference.success("ours").tolist() == [[False, True], [False, False]]
+
+
+@pytest.mark.slow
 def test_pinch_holds_at_friction_one_and_far_hands_drop(pinch_results):
     newton, _ = pinch_results
     ours, anchors = newton.ours, newton.anchors  # (grasp, friction, direction)
@@ -101,6 +118,7 @@ def test_pinch_holds_at_friction_one_and_far_hands_drop(pinch_results):
     assert newton.success("ours").tolist() == [[False, True], [False, False]]
 
 
+@pytest.mark.slow
 def test_pinch_needs_friction_where_gravity_is_tangential(pinch_results):
     newton, _ = pinch_results
     tangential = np.abs(DIRECTIONS[:, 0]) == 0  # +-y, +-z lie in the palm planes
@@ -108,6 +126,7 @@ def test_pinch_needs_friction_where_gravity_is_tangential(pinch_results):
     assert (newton.displacement[0, 0, tangential] > 0.05).all()
 
 
+@pytest.mark.slow
 def test_newton_agrees_with_mujoco_c(pinch_results):
     newton, reference = pinch_results
     np.testing.assert_array_equal(newton.ours, reference.ours)
@@ -186,9 +205,10 @@ def test_cli_writes_the_report(pinch_dataset, tmp_path, capsys):
                  "--out", str(out)]) == 0
     assert "| 50.00 |" in capsys.readouterr().out  # the pinch holds, the far pair drops
     assert {p.name for p in out.iterdir()} == {"trials.npz", "summary.md", "success.png", "validation.json"}
-    with pytest.raises(SystemExit) as exc:
-        main([str(tmp_path / "nowhere")])
-    assert exc.value.code == 2 and "no manifest.json" in capsys.readouterr().err
+    assert main([str(tmp_path / "nowhere")]) == 2
+    assert "nowhere: no such file or folder" in capsys.readouterr().err
+    assert main([str(tmp_path)]) == 2  # a folder, but no dataset
+    assert "no manifest.json" in capsys.readouterr().err
 
 
 def test_squeeze_pushes_a_touching_link_one_millimetre_in():
