@@ -245,6 +245,7 @@ def _main(argv=None) -> int:
     cli.check_in_path(args.dataset, "DATASET", "dir")
     out = args.out or f"{args.dataset.rstrip('/')}/validation"
     cli.check_out_dir(out)
+    read_dataset(args.dataset)  # bad files: one line now, not after a progress bar
 
     from tqdm import tqdm
 
