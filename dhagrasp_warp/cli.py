@@ -174,7 +174,7 @@ def describe(exc: BaseException) -> str:
     if isinstance(exc, OSError) and exc.filename is not None:
         return f"{exc.filename}: {exc.strerror or exc}"
     text = " ".join(str(exc).split()) or type(exc).__name__
-    if isinstance(exc, ValueError) and "pickled data" in text:
+    if isinstance(exc, ValueError) and "allow_pickle" in text:
         where = _file_of(exc)
         return f"{where or 'a file'}: not a numpy file of this project (random bytes, or pickled data: {text})"
     return text

@@ -320,3 +320,36 @@ def test_quiet_warp_hides_start_up_lines_unless_verbose():
     assert "Warp" not in quiet.stdout + quiet.stderr
     loud = subprocess.run([sys.executable, "-c", code, "verbose"], capture_output=True, text=True, check=True)
     assert "Warp" in loud.stdout + loud.stderr
+
+
+# --- fuzz: every reader fails with an input error, never a crash of another kind --------------------------------
+
+def test_readers_raise_input_errors_on_random_bytes_truncations_and_shapes(tmp_path):
+    from dhagrasp_warp.dataset import Dataset, load_grasps
+    from dhagrasp_warp.objects import load_object
+
+    rng = np.random.default_rng(0)
+    good = tmp_path / "good.npz"
+    np.savez(good, right_pose=np.zeros((3, 31)), scale=np.ones(3))
+    blob = good.read_bytes()
+    mesh = tmp_path / "good.obj"
+    trimesh.creation.box(extents=[0.05] * 3).export(mesh)
+    text = mesh.read_bytes()
+    cases = [("npz", load_grasps, blob[:k]) for k in rng.integers(0, len(blob), 12)]
+    cases += [("npz", load_grasps, rng.bytes(int(n))) for n in rng.integers(0, 2000, 6)]
+    cases += [("obj", load_object, text[:k]) for k in rng.integers(0, len(text) // 2, 6)]
+    cases += [("obj", load_object, rng.bytes(500))]
+    for i, shape in enumerate([(3, 30), (3,), (0, 31), (2, 31, 1)]):
+        bad = tmp_path / f"shape{i}.npz"
+        np.savez(bad, right_pose=rng.normal(size=shape), scale=np.ones(3))
+        cases.append(("npz", load_grasps, bad.read_bytes()))
+    for i, (ext, reader, data) in enumerate(cases):
+        path = tmp_path / f"case{i}.{ext}"
+        path.write_bytes(data)
+        with pytest.raises(cli.INPUT_ERRORS) as e:
+            reader(path)
+        assert str(path) in cli.describe(e.value) or path.name in cli.describe(e.value), (i, cli.describe(e.value))
+    folder = box_dataset(tmp_path / "data")
+    (folder / "manifest.json").write_bytes(rng.bytes(100))
+    with pytest.raises(cli.INPUT_ERRORS):
+        Dataset(folder)
