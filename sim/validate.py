@@ -226,9 +226,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 def explain(result: ValidationResult) -> str:
     """What the printed success rates mean and how many trials they rest on."""
-    n, f = len(result.codes), len(result.frictions)
+    n, f, k = len(result.codes), len(result.frictions), len(set(result.codes))
     s = result.settings
-    return (f"Success rate = share of the {n} grasps ({len(set(result.codes))} objects) that pass all "
+    return (f"Success rate = share of the {n} grasps ({k} object{'s' * (k != 1)}) that pass all "
             f"{len(DIRECTIONS)} gravity directions at that friction: {len(DIRECTIONS)} trials per grasp and friction, "
             f"{f} frictions, {result.trial_count} trials in all, {s.duration:g} s each. A trial passes under 'ours' "
             f"if the object moved less than {100 * s.max_translation:g} cm and turned less than "
