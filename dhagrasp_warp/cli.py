@@ -188,13 +188,19 @@ BadZipFile or EOFError."""
 
 def command(prog: str):
     """Decorator of a command's ``main(argv) -> int``: bad input (INPUT_ERRORS) becomes the line
-    ``<prog>: error: <problem>`` on stderr and exit code 2."""
+    ``<prog>: error: <problem>`` on stderr and exit code 2; argparse's exits (--help, bad arguments)
+    become return values too, so that ``main(argv)`` called in process returns its exit code."""
 
     def wrap(main):
         @functools.wraps(main)
         def run(argv=None) -> int:
             try:
                 return main(argv) or 0
+            except SystemExit as e:
+                if e.code is None or isinstance(e.code, int):
+                    return e.code or 0
+                print(e.code, file=sys.stderr)
+                return 1
             except INPUT_ERRORS as e:
                 print(f"{prog}: error: {describe(e)}", file=sys.stderr)
                 return EXIT_BAD_INPUT
