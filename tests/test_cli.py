@@ -353,3 +353,23 @@ def test_readers_raise_input_errors_on_random_bytes_truncations_and_shapes(tmp_p
     (folder / "manifest.json").write_bytes(rng.bytes(100))
     with pytest.raises(cli.INPUT_ERRORS):
         Dataset(folder)
+
+
+def test_dataset_import_refuses_objects_far_outside_the_hands_size(capsys, tmp_path):
+    data = box_dataset(tmp_path / "data")
+    assert module("dataset").main(["export", str(data), "--format", "dexgraspnet", "--out", str(tmp_path / "npy")]) == 0
+    meshes = tmp_path / "meshes"
+    meshes.mkdir()
+    trimesh.creation.box(extents=[5.0] * 3).export(meshes / "box.obj")
+    argv = ["import", str(tmp_path / "npy"), "--meshes", str(meshes), "--format", "dexgraspnet", "--trust-pickle"]
+    one_line_error(capsys, "dataset", [*argv, "--out", str(tmp_path / "out")], "box.obj", "--any-size")
+    assert not (tmp_path / "out").exists()
+    assert module("dataset").main([*argv, "--out", str(tmp_path / "any"), "--any-size"]) == 0
+
+
+@pytest.mark.parametrize("size", [5.0, 1e-4])
+def test_symopt_refuses_objects_far_outside_the_hands_size(capsys, tmp_path, size):
+    data = box_dataset(tmp_path / "data", size=size)
+    one_line_error(capsys, "symopt", ["--grasps", str(data), "--out", str(tmp_path / "out"), "--no-progress"],
+                   "--any-size")
+    assert not list((tmp_path / "out").glob("grasps/*"))
