@@ -122,6 +122,17 @@ def check_in_path(path, option: str, kind: str = "any") -> None:
         raise InputError(f"{path}: is a file, a folder is expected ({option})")
 
 
+def check_dataset(folder, codes=None, option: str = "DATASET") -> None:
+    """An input dataset folder: its manifest, and the grasp file of every object (or of ``codes``)
+    readable, before any model or kernel is built. Raises DatasetError naming the file."""
+    check_in_path(folder, option, "dir")
+    from .dataset import Dataset
+
+    ds = Dataset(folder)
+    for code in codes or ds.codes:
+        ds.grasps(code)
+
+
 def quiet_warp(verbose: bool = False) -> None:
     """Unless ``verbose``: Warp logs warnings only (no module-load lines), and its start-up (whose
     native code prints a CUDA-driver warning on a machine without a GPU) runs with stderr muted.

@@ -224,7 +224,7 @@ def _main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     cli.start(args)
     if args.command == "export":
-        cli.check_in_path(args.dataset, "DATASET", "dir")
+        cli.check_dataset(args.dataset)
         cli.check_out_dir(args.out)
         files = interop.export_dataset(args.dataset, args.out, args.format)
         print(f"wrote {len(files)} {args.format} files to {args.out}")

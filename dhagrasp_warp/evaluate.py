@@ -302,7 +302,7 @@ def _main(argv=None) -> int:
 
     args = parse_args(argv)
     cli.start(args, args.device)
-    cli.check_in_path(args.dataset, "DATASET", "dir")
+    cli.check_dataset(args.dataset, args.objects)
     out = Path(args.out) if args.out else Path(args.dataset) / "evaluation"
     cli.check_out_dir(out)
     cfg = EvalConfig(metrics=MetricsConfig(grid_spacing=args.grid_mm * 1e-3), hand_points=args.hand_points,

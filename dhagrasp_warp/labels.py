@@ -232,7 +232,7 @@ def _main(argv=None) -> int:
 
     args = parse_args(argv)
     cli.start(args, args.device)
-    cli.check_in_path(args.dataset, "DATASET", "dir")
+    cli.check_dataset(args.dataset, args.objects)
     cli.check_out_dir(args.out, "OUT")
     cfg = LabelConfig(min_fraction=args.min_fraction, n_points=args.points, seed=args.seed,
                       balance=not args.no_balance)

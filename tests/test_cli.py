@@ -118,6 +118,10 @@ def test_counts_and_sizes_must_be_positive(capsys, tmp_path, monkeypatch, name, 
     ("validate", ["{data}", "--backend", "mujoco-c"]),
     ("evaluate", ["{data}", "--quiet", "--no-plot"]),
     ("symopt", ["--grasps", "{data}", "--out", "{tmp}/out", "--no-progress"]),
+    ("labels", ["{data}", "{tmp}/out", "--quiet"]),
+    ("dir2grasp", ["train", "{data}", "--out", "{tmp}/out"]),
+    ("text2dir", ["train", "{data}", "--out", "{tmp}/out"]),
+    ("dataset", ["export", "{data}", "--format", "dexgraspnet", "--out", "{tmp}/out"]),
 ])
 @pytest.mark.parametrize("fault", ["truncate", "garbage"])
 def test_corrupt_npz_is_one_line_naming_the_file(capsys, tmp_path, name, argv, fault):

@@ -72,7 +72,7 @@ def _check(args) -> None:
     from .. import cli
 
     cli.start(args, args.device)
-    cli.check_in_path(args.data, "DATA", "dir")
+    cli.check_dataset(args.data, args.objects, "DATA")
     if args.command == "train":
         cli.check_out_file(args.out)
     else:

@@ -87,7 +87,7 @@ def _check(args) -> None:
     """Paths and device, before any work."""
     cli.start(args, args.device)
     if args.command in ("train", "predict"):
-        cli.check_in_path(args.data, "DATA", "dir")
+        cli.check_dataset(args.data, args.objects, "DATA")
         cli.check_out_dir(args.out)
     if args.command in ("sample", "predict"):
         cli.check_in_path(args.checkpoint, "--checkpoint")
