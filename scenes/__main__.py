@@ -45,7 +45,7 @@ def main(argv=None) -> int:
         print("\n".join(problems) or f"{args.stage}: no errors")
         return 1 if problems else 0
 
-    cli.check_in_path(args.dataset, "DATASET", "dir")
+    cli.check_dataset(args.dataset, [args.object])
     cli.check_out_file(args.out)
     if args.motion:
         cli.check_in_path(args.motion, "--motion", "file")
