@@ -206,7 +206,9 @@ def validate_ray(folder, out, frictions, settings=None, device=None, max_worlds:
 
     path = lambda code, a: parts / f"{code}.{a}.npz"  # noqa: E731
     todo = [k for k in keys if not path(*k).is_file()]
-    options, task_device = task_resources("cpu" if backend == "mujoco-c" else device)
+    from .sim.backends import get_backend
+
+    options, task_device = task_resources(get_backend(backend).task_device(device))
     task = ray.remote(_validate_task).options(max_retries=max_retries, **options)
     submit = lambda k: task.remote(piece(*k), k[1], frictions, settings, task_device, max_worlds, backend)  # noqa: E731
     failed = {}

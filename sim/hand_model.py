@@ -143,3 +143,22 @@ def hand_mjcf(side: str = "right", cache_dir: str | os.PathLike | None = None) -
 def finger_joint_names(side: str = "right") -> list[str]:
     """The 22 joint names of the generated hand in tree order (DexGraspNet's order)."""
     return [j.get("name") for j in palm_body_element(side).iter("joint")]
+
+
+def actuator_force_limits(side: str = "right") -> np.ndarray:
+    """(22,) drive torque limits [N m] of the hand's joints in :func:`finger_joint_names` order: the
+    ``forcerange`` of robot0's position actuators (``shared.xml`` beside robot.xml). The distal joints
+    J0 of the four fingers have no actuator of their own (robot0 couples them to J1 by a tendon):
+    they take their finger's J1 limit."""
+    path = source_mjcf().parent / "shared.xml"
+    limits = {}
+    for act in ET.parse(path).iter("position"):
+        if act.get("joint") and act.get("forcerange"):
+            limits[act.get("joint")] = max(abs(float(x)) for x in act.get("forcerange").split())
+    out = []
+    for name in finger_joint_names(side):
+        key = name if name in limits else name[:-1] + "1"
+        if key not in limits:
+            raise ValueError(f"{path}: no actuator forcerange for joint {name}")
+        out.append(limits[key])
+    return np.array(out)

@@ -43,11 +43,15 @@ def scene_xml(geometry: ObjectGeometry, sides: tuple[str, ...], settings: SimSet
     for side in sides:
         hand = _prefixed(side)
         world.append(hand)
-        for joint in hand.iter("joint"):
-            ET.SubElement(
+        limits = settings.drive_force_limits(side)
+        for k, joint in enumerate(hand.iter("joint")):
+            act = ET.SubElement(
                 actuator, "position", joint=joint.get("name"), kp=f"{settings.drive_ke:g}",
                 kv=f"{settings.drive_kd:g}", ctrlrange=joint.get("range"),
             )
+            if limits is not None:  # the drive's torque clamped, as Newton's joint effort limit
+                act.set("forcelimited", "true")
+                act.set("forcerange", f"{-limits[k]:.9g} {limits[k]:.9g}")
     obj = ET.SubElement(world, "body", name="object")
     ET.SubElement(obj, "freejoint", name="object")
     I = geometry.inertia
@@ -80,8 +84,9 @@ class MujocoReference:
         self.hand_joints = [np.array([j for j in range(m.njnt) if m.joint(j).name.startswith(f"{s}/")]) for s in sides]
         self.object_qpos = m.jnt_qposadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, "object")]
 
-    def run_trial(self, trials: TrialBatch, w: int) -> tuple[np.ndarray, bool]:
-        """Simulate world ``w`` of ``trials``; return the final object transform (p, quat xyzw) and contact."""
+    def run_trial(self, trials: TrialBatch, w: int, motion: list | None = None) -> tuple[np.ndarray, bool]:
+        """Simulate world ``w`` of ``trials``; return the final object transform (p, quat xyzw) and contact.
+        A ``motion`` list receives the object's transform at the start and after every frame."""
         mj, m, d, s = self.mujoco, self.model, self.data, self.settings
         mj.mj_resetData(m, d)
         ctrl = []
@@ -98,12 +103,21 @@ class MujocoReference:
         d.qpos[self.object_qpos:self.object_qpos + 7] = [0, 0, 0, 1, 0, 0, 0]
         m.geom_friction[:, 0] = max(float(trials.friction[w]), MIN_FRICTION)
         m.opt.gravity[:] = trials.gravity_dir[w] * s.gravity
-        for _ in range(s.steps):
+        if motion is not None:
+            mj.mj_kinematics(m, d)
+            motion.append(self._object_pose())
+        for i in range(s.steps):
             mj.mj_step(m, d)
+            if motion is not None and ((i + 1) % s.substeps == 0 or i + 1 == s.steps):
+                mj.mj_kinematics(m, d)
+                motion.append(self._object_pose())
         mj.mj_kinematics(m, d)  # positions of the final state (mj_step integrates after computing them)
-        p = d.xpos[self.object_body].copy()
-        wxyz = d.xquat[self.object_body]
-        return np.concatenate([p, wxyz[1:], wxyz[:1]]), self._touching()
+        return self._object_pose(), self._touching()
+
+    def _object_pose(self) -> np.ndarray:
+        p = self.data.xpos[self.object_body].copy()
+        wxyz = self.data.xquat[self.object_body]
+        return np.concatenate([p, wxyz[1:], wxyz[:1]])
 
     def _touching(self) -> bool:
         tol = self.settings.contact_tolerance
@@ -116,5 +130,15 @@ class MujocoReference:
 
     def run(self, trials: TrialBatch) -> tuple[np.ndarray, np.ndarray]:
         """All worlds of ``trials``: (W, 7) final object transforms and (W,) contact flags."""
-        out = [self.run_trial(trials, w) for w in range(trials.world_count)]
-        return np.array([o[0] for o in out]), np.array([o[1] for o in out])
+        return self.run_recorded(trials, ())[:2]
+
+    def run_recorded(self, trials: TrialBatch, record) -> tuple[np.ndarray, np.ndarray, dict]:
+        """:meth:`run`, and ``{w: (T, 7)}`` the object's transform at every frame (start included)
+        of the worlds ``record``."""
+        record, motion, out = set(record), {}, []
+        for w in range(trials.world_count):
+            frames = [] if w in record else None
+            out.append(self.run_trial(trials, w, frames))
+            if frames is not None:
+                motion[w] = np.array(frames)
+        return np.array([o[0] for o in out]), np.array([o[1] for o in out]), motion

@@ -19,18 +19,25 @@ def success_rates(result: ValidationResult) -> dict[str, list[float]]:
     return {rule: (100.0 * result.success(rule).mean(axis=0)).tolist() for rule in ("ours", "anchors")}
 
 
-def summary_table(result: ValidationResult) -> str:
-    """Markdown table like the paper's Table II: success % per friction, our rule and the anchors'."""
+def _rule_rows(result: ValidationResult, label: str = "") -> list[str]:
     rates = success_rates(result)
+    ours = "ours (moved < {:g} cm, turned < {:g} deg)".format(100 * result.settings.max_translation,
+                                                            result.settings.max_rotation_deg)
+    return [f"| {label}{name} | " + " | ".join(f"{r:.2f}" for r in rates[key]) + " |"
+            for key, name in (("ours", ours), ("anchors", "anchors (contact remains)"))]
+
+
+def summary_table(result: ValidationResult, baseline: ValidationResult | None = None) -> str:
+    """Markdown table like the paper's Table II: success % per friction, our rule and the anchors';
+    with ``baseline`` (the single-hand sources) its rows below the dataset's."""
     head = "| rule | " + " | ".join(f"mu={f:g}" for f in result.frictions) + " |"
     rule = "|---|" + "---|" * len(result.frictions)
-    rows = [
-        "| ours (moved < {:g} cm, turned < {:g} deg) | ".format(100 * result.settings.max_translation,
-                                                              result.settings.max_rotation_deg)
-        + " | ".join(f"{r:.2f}" for r in rates["ours"]) + " |",
-        "| anchors (contact remains) | " + " | ".join(f"{r:.2f}" for r in rates["anchors"]) + " |",
-    ]
-    return "\n".join([head, rule, *rows]) + f"\n\n{len(result.codes)} grasps, {result.trial_count} trials"
+    rows = _rule_rows(result, "dual-hand, " if baseline is not None else "")
+    foot = f"\n\n{len(result.codes)} grasps, {result.trial_count} trials"
+    if baseline is not None:
+        rows += _rule_rows(baseline, "single-hand sources, ")
+        foot += f"; single-hand sources: {len(baseline.codes)} grasps, {baseline.trial_count} trials"
+    return "\n".join([head, rule, *rows]) + foot
 
 
 def save_plot(result: ValidationResult, path) -> None:
@@ -53,18 +60,27 @@ def save_plot(result: ValidationResult, path) -> None:
     plt.close(fig)
 
 
-def write_report(result: ValidationResult, folder) -> str:
-    """Write trials.npz, summary.md, success.png and validation.json into ``folder``; return the table."""
-    from ..dataset import atomic_save_npz, atomic_write_text
+def save_trials(result: ValidationResult, path) -> None:
+    from ..dataset import atomic_save_npz
 
-    folder = Path(folder)
-    folder.mkdir(parents=True, exist_ok=True)
     atomic_save_npz(
-        folder / "trials.npz", codes=np.array(result.codes), grasp_index=result.grasp_index,
+        path, codes=np.array(result.codes), grasp_index=result.grasp_index,
         frictions=result.frictions, directions=np.array(DIRECTION_NAMES), displacement=result.displacement,
         rotation_deg=result.rotation_deg, contact=result.contact, ours=result.ours, anchors=result.anchors,
     )
-    table = summary_table(result)
+
+
+def write_report(result: ValidationResult, folder, baseline: ValidationResult | None = None) -> str:
+    """Write trials.npz, summary.md, success.png and validation.json into ``folder`` (with
+    ``baseline``: also sources-trials.npz and its rows); return the table."""
+    from ..dataset import atomic_write_text
+
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    save_trials(result, folder / "trials.npz")
+    if baseline is not None:
+        save_trials(baseline, folder / "sources-trials.npz")
+    table = summary_table(result, baseline)
     atomic_write_text(folder / "summary.md", table + "\n")
     save_plot(result, folder / "success.png")
     record = {
@@ -76,6 +92,8 @@ def write_report(result: ValidationResult, folder) -> str:
         "device": result.device,
         "wall_time_s": result.wall_time,
         "trials_per_s": result.trial_count / result.wall_time if result.wall_time > 0 else None,
+        "sources_success_percent": None if baseline is None else success_rates(baseline),
+        "sources_grasps": None if baseline is None else len(baseline.codes),
         "versions": versions(("dhagrasp-warp", "newton", "warp-lang", "mujoco", "mujoco-warp", "numpy")),
     }
     atomic_write_text(folder / "validation.json", json.dumps(record, indent=2))

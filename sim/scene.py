@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 import warp as wp
 
-from .hand_model import finger_joint_names, hand_mjcf
+from .hand_model import actuator_force_limits, finger_joint_names, hand_mjcf
 
 wp.config.quiet = True
 
@@ -22,6 +22,7 @@ POSE_DIM = 31
 DIRECTIONS = np.array([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]], dtype=np.float64)
 DIRECTION_NAMES = ("+x", "-x", "+y", "-y", "+z", "-z")
 SOLVERS = ("mujoco", "xpbd", "featherstone")
+DRIVE_LIMITS = ("none", "actuator")
 MIN_FRICTION = 1.01e-5  # just above MuJoCo's mjMINMU (1e-5) in float32: friction 0 is simulated as this
 
 
@@ -37,6 +38,8 @@ class SimSettings:
     drive_ke: float = 1000.0  # joint position-drive stiffness [N m / rad]
     drive_kd: float = 0.0
     squeeze: float = 0.0  # DexGraspNet's squeeze depth [m] (1e-3 there); 0 keeps the grasp's angles
+    drive_limit: str = "none"  # "none" (unbounded drives, the anchors') or "actuator" (robot0's forcerange)
+    stored_squeeze: bool = True  # drive to a dataset's right_squeeze / left_squeeze where it has them
     contact_ke: float = 62500.0  # with contact_kd: MuJoCo solref ~ (0.004, 1)
     contact_kd: float = 500.0
     impratio: float = 10.0
@@ -55,6 +58,8 @@ class SimSettings:
     def __post_init__(self):
         if self.solver not in SOLVERS:
             raise ValueError(f"unknown solver {self.solver!r}; expected one of {SOLVERS}")
+        if self.drive_limit not in DRIVE_LIMITS:
+            raise ValueError(f"unknown drive limit {self.drive_limit!r}; expected one of {DRIVE_LIMITS}")
         for name in ("frame_dt", "duration", "gravity", "density", "contact_ke", "contact_kd"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"SimSettings.{name} must be positive, got {getattr(self, name)}")
@@ -68,6 +73,10 @@ class SimSettings:
     @property
     def steps(self) -> int:
         return int(round(self.duration / self.dt))
+
+    def drive_force_limits(self, side: str = "right") -> np.ndarray | None:
+        """(22,) joint drive torque limits [N m] in finger_joint_names order, or None (unbounded)."""
+        return actuator_force_limits(side) if self.drive_limit == "actuator" else None
 
 
 @dataclass
@@ -190,12 +199,16 @@ def _hand_builder(side: str, settings: SimSettings):
     b.default_shape_cfg.kd = settings.contact_kd
     b.rigid_gap = settings.contact_gap
     b.add_mjcf(str(hand_mjcf(side)), floating=False, parse_visuals=False, enable_self_collisions=False)
+    limits = settings.drive_force_limits(side)
+    names = finger_joint_names(side)
     for j in range(b.joint_count):
         if b.joint_type[j] == newton.JointType.REVOLUTE:
             d = b.joint_qd_start[j]
             b.joint_target_mode[d] = int(newton.JointTargetMode.POSITION)
             b.joint_target_ke[d] = settings.drive_ke
             b.joint_target_kd[d] = settings.drive_kd
+            if limits is not None:  # SolverMuJoCo clamps the drive's torque to it (actfrcrange)
+                b.joint_effort_limit[d] = float(limits[names.index(b.joint_label[j].split("/")[-1])])
     return b
 
 
@@ -271,6 +284,23 @@ class BatchedScene:
         mu = np.repeat(np.maximum(t.friction, MIN_FRICTION).astype(np.float32), template.shape_count)
         m.shape_material_mu.assign(mu)
         m.set_gravity((t.gravity_dir * self.settings.gravity).astype(np.float32))
+
+    def run_recorded(self, record) -> tuple[np.ndarray, np.ndarray, dict]:
+        """:meth:`run`, and ``{w: (T, 7)}`` the object's transform at every frame (start included) of
+        the worlds ``record``; stepped frame by frame, eagerly, reading the transforms after each."""
+        record = list(record)
+        if record:
+            frames, rest = divmod(self.settings.steps, self.settings.substeps)
+            motion = [self.object_poses()[record]]
+            for _ in range(frames):
+                self._steps(self.settings.substeps)
+                motion.append(self.object_poses()[record])
+            self._steps(rest)
+            if rest:
+                motion.append(self.object_poses()[record])
+            motion = np.stack(motion, 1)
+            return self.object_poses(), self.touching(), {w: motion[k] for k, w in enumerate(record)}
+        return (*self.run(), {})
 
     def run(self) -> tuple[np.ndarray, np.ndarray]:
         """Simulate ``settings.duration`` seconds: (W, 7) final object transforms and (W,) contact flags."""

@@ -10,12 +10,16 @@ degrees). A grasp succeeds at a friction when all six directions pass. See docs/
 from __future__ import annotations
 
 import argparse
+import json
+import shutil
 import time
-from dataclasses import dataclass, replace
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
 
 import numpy as np
 
-from .scene import DIRECTIONS, POSE_DIM, SimSettings, TrialBatch, object_geometry
+from .backends import BACKENDS, get_backend
+from .scene import DIRECTION_NAMES, DIRECTIONS, DRIVE_LIMITS, POSE_DIM, SimSettings, TrialBatch, object_geometry
 
 PAPER_FRICTIONS = (0.5, 1.0, 1.5, 2.0, 2.5, 3.0)
 
@@ -30,6 +34,19 @@ class GraspSet:
     right_pose: np.ndarray  # (N, 31)
     left_pose: np.ndarray | None  # (N, 31), None for single-hand grasps
     scale: np.ndarray  # (N,)
+    right_squeeze: np.ndarray | None = None  # (N, 31) stored squeeze poses: the drive targets
+    left_squeeze: np.ndarray | None = None
+    grasp_index: np.ndarray | None = None  # (N,) row of each grasp in its file (default 0..N-1)
+
+    def rows(self, index) -> "GraspSet":
+        """The grasps at positions ``index`` (a slice or integer array)."""
+        cut = lambda a: None if a is None else a[index]  # noqa: E731
+        return replace(self, right_pose=self.right_pose[index], left_pose=cut(self.left_pose),
+                       scale=self.scale[index], right_squeeze=cut(self.right_squeeze),
+                       left_squeeze=cut(self.left_squeeze), grasp_index=self.file_rows()[index])
+
+    def file_rows(self) -> np.ndarray:
+        return np.arange(len(self.right_pose)) if self.grasp_index is None else np.asarray(self.grasp_index)
 
 
 @dataclass
@@ -81,23 +98,26 @@ def read_dataset(folder) -> list[GraspSet]:
         if len(mesh.faces) == 0:
             raise DatasetError(f"{path}: mesh of object {code!r} has no faces")
         sets.append(GraspSet(code, np.asarray(mesh.vertices), np.asarray(mesh.faces), g["right_pose"],
-                             g.get("left_pose"), g["scale"]))
+                             g.get("left_pose"), g["scale"], g.get("right_squeeze"), g.get("left_squeeze")))
     if sum(len(s.right_pose) for s in sets) == 0:
         raise DatasetError(f"{folder}: the dataset holds no grasps")
     return sets
 
 
-def trial_batch(right: np.ndarray, left: np.ndarray | None, frictions) -> TrialBatch:
-    """Worlds in grasp-major order: grasp, then friction, then the six directions."""
+def trial_batch(right: np.ndarray, left: np.ndarray | None, frictions, right_target: np.ndarray | None = None,
+                left_target: np.ndarray | None = None) -> TrialBatch:
+    """Worlds in grasp-major order: grasp, then friction, then the six directions. ``*_target``
+    (N, 22) are the drive targets (default: the poses' own joints)."""
     n, f = len(right), len(frictions)
     rep = 6 * f
+    each = lambda a: None if a is None else np.repeat(a, rep, axis=0)  # noqa: E731
     return TrialBatch(
-        np.repeat(right, rep, axis=0), None if left is None else np.repeat(left, rep, axis=0),
-        np.tile(DIRECTIONS, (n * f, 1)), np.tile(np.repeat(np.asarray(frictions, np.float64), 6), n),
+        each(right), each(left), np.tile(DIRECTIONS, (n * f, 1)),
+        np.tile(np.repeat(np.asarray(frictions, np.float64), 6), n), each(right_target), each(left_target),
     )
 
 
-def _outcomes(poses: np.ndarray, com: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def outcomes(poses: np.ndarray, com: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Centre-of-mass displacement and rotation angle (degrees) of final poses that started at identity."""
     from scipy.spatial.transform import Rotation
 
@@ -107,78 +127,222 @@ def _outcomes(poses: np.ndarray, com: np.ndarray) -> tuple[np.ndarray, np.ndarra
 
 
 def simulate(geometry, trials: TrialBatch, settings: SimSettings, device=None, backend: str = "newton"):
-    """(W, 7) final object poses and (W,) contact flags from Newton (batched) or MuJoCo C ("mujoco-c")."""
-    if backend == "mujoco-c":
-        from .reference import MujocoReference
+    """(W, 7) final object poses and (W,) contact flags from the backend called ``backend``."""
+    out = get_backend(backend).simulate(geometry, trials, settings, device)
+    return out.poses, out.contact
 
-        return MujocoReference(geometry, trials.sides, settings).run(trials)
-    from .scene import BatchedScene
 
-    return BatchedScene(geometry, trials, settings, device).run()
+def drive_targets(gs: GraspSet, settings: SimSettings):
+    """Start poses and drive targets (N, 22) of a grasp set under ``settings``: the computed squeeze
+    (``settings.squeeze`` > 0: start = target = squeezed), else the stored squeeze poses where the
+    dataset has them and ``settings.stored_squeeze`` (start = grasp, target = squeeze), else the grasp."""
+    right, left = np.asarray(gs.right_pose, np.float64), gs.left_pose
+    left = None if left is None else np.asarray(left, np.float64)
+    if settings.stored_squeeze and settings.squeeze == 0 and gs.right_squeeze is not None:
+        rs = np.asarray(gs.right_squeeze, np.float64)
+        ls = None if gs.left_squeeze is None else np.asarray(gs.left_squeeze, np.float64)
+        if rs.shape != right.shape or (left is not None and (ls is None or ls.shape != left.shape)):
+            raise ValueError(f"{gs.code}: right_squeeze / left_squeeze must match the poses' shape {right.shape}")
+        return right, left, rs[:, 9:], None if left is None else ls[:, 9:]
+    return right, left, None, None
+
+
+class PartStore:
+    """Finished batches of a validation run, one atomic npz each under ``folder``, with the settings
+    they were made with (``settings.json``); a store opened with other settings is refused unless
+    ``force`` (which empties it)."""
+
+    def __init__(self, folder, key: dict, force: bool = False):
+        from ..dataset import atomic_write_text
+
+        self.folder = Path(folder)
+        self.key = json.loads(json.dumps(key, sort_keys=True))
+        stamp = self.folder / "settings.json"
+        if stamp.is_file():
+            try:
+                old = json.loads(stamp.read_text())
+            except (OSError, ValueError) as e:
+                raise ValueError(f"{stamp}: unreadable ({e}); rerun with --force to start over") from e
+            if old != self.key:
+                if not force:
+                    changed = sorted(k for k in set(old) | set(self.key) if old.get(k) != self.key.get(k))
+                    raise ValueError(f"{self.folder}: finished batches were made with other settings "
+                                     f"({', '.join(changed)} differ); rerun with --force to start over")
+                shutil.rmtree(self.folder)
+        self.folder.mkdir(parents=True, exist_ok=True)
+        if not stamp.is_file():
+            atomic_write_text(stamp, json.dumps(self.key, indent=2, sort_keys=True))
+
+    def path(self, code: str, rows: np.ndarray) -> Path:
+        return self.folder / f"{code}.{int(rows[0])}-{len(rows)}.npz"
+
+    def load(self, code: str, rows: np.ndarray) -> dict | None:
+        path = self.path(code, rows)
+        if not path.is_file():
+            return None
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                part = {k: z[k] for k in z.files}
+        except (OSError, ValueError) as e:  # a torn file cannot exist (atomic writes), but a bad disk can
+            raise ValueError(f"{path}: unreadable finished batch ({e}); delete it to redo that batch") from e
+        return part if np.array_equal(part["grasp_index"], rows) else None
+
+    def save(self, code: str, rows: np.ndarray, part: dict) -> None:
+        from ..dataset import atomic_save_npz
+
+        atomic_save_npz(self.path(code, rows), **part)
 
 
 def validate_sets(sets: list[GraspSet], frictions=PAPER_FRICTIONS, settings: SimSettings | None = None,
-                  device=None, max_worlds: int = 4096, backend: str = "newton", progress=None) -> ValidationResult:
-    """Run every grasp x friction x direction trial of ``sets``; ``progress(n)`` is called per chunk."""
+                  device=None, max_worlds: int = 4096, backend: str = "newton", progress=None,
+                  parts: PartStore | None = None, record: int = 0, motion_dir=None) -> ValidationResult:
+    """Run every grasp x friction x direction trial of ``sets``; ``progress(n)`` is called per batch.
+
+    ``parts``: finished batches are saved there and found again on a rerun (resume). ``record``: the
+    object's motion of the first ``record`` trials (dataset order) is written to ``motion_dir``."""
     settings = settings or SimSettings()
-    if backend not in ("newton", "mujoco-c"):
-        raise ValueError(f"backend must be 'newton' or 'mujoco-c', got {backend!r}")
+    engine = get_backend(backend)
     frictions = np.asarray(frictions, np.float64)
     if frictions.ndim != 1 or len(frictions) == 0 or (frictions < 0).any() or not np.isfinite(frictions).all():
         raise ValueError(f"frictions must be a non-empty list of finite values >= 0, got {frictions}")
     per_grasp = 6 * len(frictions)
     if max_worlds < per_grasp:
         raise ValueError(f"max_worlds={max_worlds} cannot hold one grasp's {per_grasp} trials")
-    start = time.perf_counter()
-    codes, index, moved, turned, contact = [], [], [], [], []
+    if record < 0:
+        raise ValueError(f"record must be >= 0 trials, got {record}")
+    codes, index, moved, turned, contact, seconds = [], [], [], [], [], 0.0
+    trial0 = 0  # dataset-order index of the batch's first trial
     for gs in sets:
-        right = np.asarray(gs.right_pose, np.float64)
-        left = None if gs.left_pose is None else np.asarray(gs.left_pose, np.float64)
+        right, left, right_target, left_target = drive_targets(gs, settings)
         if right.ndim != 2 or right.shape[1] != POSE_DIM or (left is not None and left.shape != right.shape):
             raise ValueError(f"{gs.code}: poses must be (N, {POSE_DIM}) arrays of equal shape")
+        file_rows = gs.file_rows()
         for scale in np.unique(gs.scale):
             rows = np.flatnonzero(gs.scale == scale)
-            geometry = object_geometry(gs.vertices * scale, gs.faces, settings.density, name=gs.code)
+            geometry = None
             for chunk in np.array_split(rows, int(np.ceil(len(rows) * per_grasp / max_worlds))):
-                r, l = right[chunk], None if left is None else left[chunk]
-                if settings.squeeze > 0:
-                    from .squeeze import squeeze_poses
+                first = trial0 + int(np.searchsorted(rows, chunk[0])) * per_grasp
+                want = [w for w in range(len(chunk) * per_grasp) if first + w < record]
+                part = None if parts is None or want else parts.load(gs.code, file_rows[chunk])
+                if part is None:
+                    t0 = time.perf_counter()
+                    geometry = geometry or object_geometry(gs.vertices * scale, gs.faces, settings.density, name=gs.code)
+                    r, l = right[chunk], None if left is None else left[chunk]
+                    rt = None if right_target is None else right_target[chunk]
+                    lt = None if left_target is None else left_target[chunk]
+                    if settings.squeeze > 0:
+                        from .squeeze import squeeze_poses
 
-                    r, l = squeeze_poses(geometry, r, l, settings.squeeze, settings=settings)
-                trials = trial_batch(r, l, frictions)
-                poses, touch = simulate(geometry, trials, settings, device, backend)
-                d, r = _outcomes(poses, geometry.com)
-                shape = (len(chunk), len(frictions), 6)
-                moved.append(d.reshape(shape))
-                turned.append(r.reshape(shape))
-                contact.append(touch.reshape(shape))
+                        r, l = squeeze_poses(geometry, r, l, settings.squeeze, settings=settings)
+                    trials = trial_batch(r, l, frictions, rt, lt)
+                    out = engine.simulate(geometry, trials, settings, device, record=want)
+                    d, a = outcomes(out.poses, geometry.com)
+                    shape = (len(chunk), len(frictions), 6)
+                    part = {"grasp_index": file_rows[chunk], "displacement": d.reshape(shape),
+                            "rotation_deg": a.reshape(shape), "contact": out.contact.reshape(shape),
+                            "seconds": np.array(time.perf_counter() - t0)}
+                    if out.motion:
+                        write_motion(motion_dir, gs.code, file_rows[chunk], frictions, out.motion, settings)
+                    if parts is not None:
+                        parts.save(gs.code, file_rows[chunk], part)
+                moved.append(part["displacement"])
+                turned.append(part["rotation_deg"])
+                contact.append(part["contact"])
+                seconds += float(part["seconds"])
                 codes += [gs.code] * len(chunk)
-                index.append(chunk)
+                index.append(part["grasp_index"])
                 if progress is not None:
                     progress(len(chunk))
+        trial0 += len(gs.right_pose) * per_grasp
+    if not index:
+        raise ValueError("nothing to validate: no grasps")
     return ValidationResult(codes, np.concatenate(index), frictions, np.concatenate(moved),
                             np.concatenate(turned), np.concatenate(contact), settings,
-                            time.perf_counter() - start, _device_name(device, backend))
+                            seconds, engine.device_name(device))  # seconds of the batches, resumed ones included
 
 
-def _device_name(device, backend: str) -> str:
-    if backend == "mujoco-c":
-        return "cpu (MuJoCo C)"
-    import warp as wp
+def write_motion(folder, code: str, rows: np.ndarray, frictions, motion: dict, settings: SimSettings) -> list[Path]:
+    """One npz per recorded world of a batch (grasp-major order: grasp, friction, direction) as
+    ``<code>-<grasp>-<friction>-<direction>.npz``: object_positions (T, 3) and object_quats (T, 4, wxyz)
+    of the object's body frame in its start frame, fps, gravity (3,) m/s^2."""
+    from ..dataset import atomic_save_npz
 
-    d = wp.get_device(device)
-    return f"{d.alias} ({d.name})"
+    if folder is None:
+        raise ValueError("recording motion needs a folder")
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    written = []
+    for w, T in sorted(motion.items()):
+        g, rest = divmod(w, 6 * len(frictions))
+        f, k = divmod(rest, 6)
+        path = folder / f"{code}-{int(rows[g])}-{frictions[f]:g}-{DIRECTION_NAMES[k]}.npz"
+        atomic_save_npz(path, object_positions=T[:, :3], object_quats=np.concatenate([T[:, 6:7], T[:, 3:6]], 1),
+                        fps=np.array(1.0 / settings.frame_dt), gravity=DIRECTIONS[k] * settings.gravity)
+        written.append(path)
+    return written
+
+
+def run_key(frictions, settings: SimSettings, backend: str, max_worlds: int, limit, what: str) -> dict:
+    """Everything that changes a validation run's finished batches (the resume check)."""
+    return {"frictions": [float(f) for f in frictions], "settings": asdict(settings), "backend": backend,
+            "max_worlds": int(max_worlds), "limit": limit, "grasps": what}
+
+
+def source_sets(folder) -> list[GraspSet]:
+    """The single-hand baseline of a dataset: for a dual-hand (SymOpt) dataset the right-hand source
+    grasps its pairs came from (the distinct ``right_source`` rows of the sources its manifest names:
+    the built-in demo set or a dataset folder in the project's format), for a single-hand dataset its
+    own ``right_pose``; grasp_index = the row in the source file."""
+    from ..dataset import Dataset, DatasetError
+
+    ds = Dataset(folder)
+    out = []
+    for gs in read_dataset(folder):
+        g = ds.grasps(gs.code)
+        if gs.left_pose is None:
+            out.append(replace(gs, right_squeeze=None, left_squeeze=None))
+            continue
+        if "right_source" not in g:
+            raise DatasetError(f"{ds.folder}/grasps/{gs.code}.npz: dual-hand grasps without right_source")
+        origin = str(ds.objects[gs.code].get("source", ""))
+        if origin == "built-in demo set":
+            from ..seed import load_demo_seeds
+
+            src = load_demo_seeds()[gs.code]
+        elif (Path(origin) / "manifest.json").is_file():
+            src = Dataset(origin).grasps(gs.code)
+        else:
+            raise DatasetError(f"{ds.folder}/manifest.json: the sources of {gs.code} ({origin!r}) are neither the "
+                               f"demo set nor a dataset folder; convert them (dataset import) and validate those")
+        rows = np.unique(np.asarray(g["right_source"], np.int64))
+        if len(rows) and (rows.min() < 0 or rows.max() >= len(src["right_pose"])):
+            raise DatasetError(f"{ds.folder}/grasps/{gs.code}.npz: right_source outside the {len(src['right_pose'])} "
+                               f"source grasps of {origin}")
+        out.append(GraspSet(gs.code, gs.vertices, gs.faces, np.asarray(src["right_pose"])[rows], None,
+                            np.asarray(src["scale"])[rows], grasp_index=rows))
+    return out
 
 
 def validate_dataset(folder, frictions=PAPER_FRICTIONS, settings: SimSettings | None = None, device=None,
                      max_worlds: int = 4096, limit: int | None = None, backend: str = "newton",
-                     progress=None) -> ValidationResult:
-    """Validate the grasps of a dataset folder (at most ``limit`` grasps per object)."""
-    sets = read_dataset(folder)
+                     progress=None, parts: PartStore | None = None, record: int = 0, motion_dir=None,
+                     sources: bool = False) -> ValidationResult:
+    """Validate the grasps of a dataset folder (at most ``limit`` grasps per object); ``sources``:
+    its single-hand baseline instead (:func:`source_sets`)."""
+    sets = source_sets(folder) if sources else read_dataset(folder)
     if limit is not None:
-        sets = [replace(s, right_pose=s.right_pose[:limit], scale=s.scale[:limit],
-                        left_pose=None if s.left_pose is None else s.left_pose[:limit]) for s in sets]
-    return validate_sets(sets, frictions, settings, device, max_worlds, backend, progress)
+        sets = [s.rows(slice(None, limit)) for s in sets]
+    return validate_sets(sets, frictions, settings, device, max_worlds, backend, progress, parts, record, motion_dir)
+
+
+def _positive(text: str) -> int:
+    try:
+        n = int(text)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from e
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {n}")
+    return n
 
 
 def _floats(text: str) -> list[float]:
@@ -194,9 +358,10 @@ def main(argv=None) -> int:
     p.add_argument("--friction", type=_floats, default=list(PAPER_FRICTIONS), help="e.g. 0.5,1.0,1.5,2.0,2.5,3.0")
     p.add_argument("--out", default=None, help="output folder (default: DATASET/validation)")
     p.add_argument("--device", default=None, help="Warp device: cpu, cuda, cuda:1 (default: Warp's default)")
-    p.add_argument("--backend", choices=("newton", "mujoco-c"), default="newton")
+    p.add_argument("--backend", choices=sorted(BACKENDS), default="newton",
+                   help="newton (batched, GPU or CPU) or mujoco-c (MuJoCo C, CPU)")
     p.add_argument("--max-worlds", type=int, default=4096, help="worlds per batched model (memory)")
-    p.add_argument("--limit", type=int, default=None, help="at most this many grasps per object")
+    p.add_argument("--limit", type=_positive, default=None, help="at most this many grasps per object")
     p.add_argument("--duration", type=float, default=SimSettings.duration, help="seconds per trial")
     p.add_argument("--substeps", type=int, default=SimSettings.substeps, help="steps per 1/60 s frame")
     p.add_argument("--density", type=float, default=SimSettings.density)
@@ -209,6 +374,18 @@ def main(argv=None) -> int:
                    help="one Ray task per --chunk grasps (a GPU each where the cluster has GPUs), on this machine or "
                         "the cluster at ADDRESS; finished chunks are kept in OUT/parts-*/ and a rerun does the rest")
     p.add_argument("--chunk", type=int, default=64, help="grasps per Ray task (default: %(default)s)")
+    p.add_argument("--drive-limit", choices=DRIVE_LIMITS, default="none",
+                   help="none: unbounded drive torques; actuator: limited to robot0's actuator forcerange "
+                        "(0.72-0.9 N m on the fingers)")
+    p.add_argument("--grasp-targets", action="store_true",
+                   help="drive to the grasp's own angles even where the dataset stores squeeze poses")
+    p.add_argument("--sources", action="store_true",
+                   help="also validate the single-hand baseline (the pairs' right-hand source grasps) and "
+                        "show its rows beside the dual-hand ones")
+    p.add_argument("--record", type=int, default=0, metavar="N",
+                   help="write the object's motion of the first N trials to OUT/motion/ (scenes export --motion)")
+    p.add_argument("--force", action="store_true",
+                   help="discard finished batches in OUT/parts*/ made with other settings instead of refusing")
     args = p.parse_args(argv)
 
     from tqdm import tqdm
@@ -218,8 +395,12 @@ def main(argv=None) -> int:
     try:
         settings = SimSettings(duration=args.duration, substeps=args.substeps, density=args.density,
                                iterations=args.iterations, solver=args.solver, squeeze=args.squeeze,
-                               cuda_graph=not args.no_graph)
+                               cuda_graph=not args.no_graph, drive_limit=args.drive_limit,
+                               stored_squeeze=not args.grasp_targets)
         out = args.out or f"{args.dataset.rstrip('/')}/validation"
+        if Path(out).exists() and not Path(out).is_dir():
+            raise ValueError(f"{out}: --out names a file, not a folder")
+        baseline = None
         if args.ray:
             from ..distributed import TaskFailures, init_ray, validate_ray
 
@@ -230,12 +411,20 @@ def main(argv=None) -> int:
             except TaskFailures as e:
                 p.exit(1, f"error: {e}\n")
         else:
-            with tqdm(unit="grasp", desc="validating") as bar:
-                result = validate_dataset(args.dataset, args.friction, settings, args.device, args.max_worlds,
-                                          args.limit, args.backend, bar.update)
+            runs = [False] + ([True] if args.sources else [])
+            stores = [PartStore(Path(out) / ("parts-sources" if src else "parts"),
+                                run_key(args.friction, settings, args.backend, args.max_worlds, args.limit,
+                                        "sources" if src else "dataset"), args.force) for src in runs]
+            results = []
+            for src, store in zip(runs, stores):
+                with tqdm(unit="grasp", desc="validating sources" if src else "validating") as bar:
+                    results.append(validate_dataset(
+                        args.dataset, args.friction, settings, args.device, args.max_worlds, args.limit,
+                        args.backend, bar.update, store, 0 if src else args.record, Path(out) / "motion", src))
+            result, baseline = results[0], (results[1] if args.sources else None)
     except ValueError as e:  # DatasetError, MeshError and bad arguments: a message, not a traceback
         p.exit(2, f"error: {e}\n")
-    table = write_report(result, out)
+    table = write_report(result, out, baseline)
     print(table)
     print(f"wrote {out}/")
     return 0

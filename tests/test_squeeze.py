@@ -33,7 +33,7 @@ def test_fingertip_squeeze_matches_the_mujoco_c_version(right):
     reference, _ = squeeze_poses(object_geometry(box.vertices, box.faces, 1000.0), IDENTITY, None, 1e-3, 1.5e-3)
     dq, dq_ref = ours[0, 9:] - IDENTITY[0, 9:], reference[0, 9:] - IDENTITY[0, 9:]
     assert set(np.flatnonzero(np.abs(dq) > 1e-9)) == {1, 2, 3}  # only the index finger flexes (FFJ2..0)
-    np.testing.assert_allclose(dq, dq_ref, atol=1.5e-3)  # visual mesh vs capsule: same rows to ~10 %
+    np.testing.assert_allclose(dq, dq_ref, atol=2e-4)  # visual mesh vs capsule: 10.06 vs 9.96 mrad
     np.testing.assert_array_equal(ours[0, :9], IDENTITY[0, :9])  # wrist fixed
 
 

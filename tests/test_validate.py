@@ -185,7 +185,7 @@ def test_cli_writes_the_report(pinch_dataset, tmp_path, capsys):
     assert main([str(pinch_dataset), "--backend", "mujoco-c", "--friction", "1.0", "--duration", "0.1",
                  "--out", str(out)]) == 0
     assert "| 50.00 |" in capsys.readouterr().out  # the pinch holds, the far pair drops
-    assert {p.name for p in out.iterdir()} == {"trials.npz", "summary.md", "success.png", "validation.json"}
+    assert {p.name for p in out.iterdir()} == {"trials.npz", "summary.md", "success.png", "validation.json", "parts"}
     with pytest.raises(SystemExit) as exc:
         main([str(tmp_path / "nowhere")])
     assert exc.value.code == 2 and "no manifest.json" in capsys.readouterr().err

@@ -1,0 +1,89 @@
+"""Validation backends behind one small interface, chosen by name in one place (:func:`get_backend`).
+
+A backend simulates a :class:`~.scene.TrialBatch` against one object and returns, per world, the
+object's final transform (p, quat xyzw, object frame), whether a hand still touches it (the anchors'
+rule), and the object's motion per frame for the worlds asked to be recorded. Two are provided:
+
+- ``newton``: every trial one world of a batched Newton model (:class:`~.scene.BatchedScene`, GPU or CPU);
+- ``mujoco-c``: MuJoCo's own C simulator, trial by trial on the CPU (:class:`~.reference.MujocoReference`).
+
+A new backend implements :class:`Backend` and is added to ``BACKENDS``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+
+from .scene import ObjectGeometry, SimSettings, TrialBatch
+
+
+@dataclass
+class SimOutput:
+    """What a backend returns for a batch of W worlds."""
+
+    poses: np.ndarray  # (W, 7) final object transforms (p, quat xyzw) in the object frame
+    contact: np.ndarray  # (W,) bool: some hand geom within contact_tolerance of the object at the end
+    motion: dict = field(default_factory=dict)  # {world: (T, 7)} transforms at every frame, start included
+
+
+class Backend(Protocol):
+    name: str
+
+    def simulate(self, geometry: ObjectGeometry, trials: TrialBatch, settings: SimSettings, device=None,
+                 record=()) -> SimOutput:
+        """Run every world of ``trials``; record the object's motion of the worlds in ``record``."""
+
+    def device_name(self, device) -> str:
+        """The device the trials ran on, in words, for the report."""
+
+    def task_device(self, device):
+        """The device a worker task should be given (Ray): ``device``, or "cpu" for a CPU-only backend."""
+
+
+class NewtonBackend:
+    name = "newton"
+
+    def simulate(self, geometry, trials, settings, device=None, record=()) -> SimOutput:
+        from .scene import BatchedScene
+
+        scene = BatchedScene(geometry, trials, settings, device)
+        if len(record):
+            return SimOutput(*scene.run_recorded(record))
+        return SimOutput(*scene.run())
+
+    def device_name(self, device) -> str:
+        import warp as wp
+
+        d = wp.get_device(device)
+        return f"{d.alias} ({d.name})"
+
+    def task_device(self, device):
+        return device
+
+
+class MujocoCBackend:
+    name = "mujoco-c"
+
+    def simulate(self, geometry, trials, settings, device=None, record=()) -> SimOutput:
+        from .reference import MujocoReference
+
+        return SimOutput(*MujocoReference(geometry, trials.sides, settings).run_recorded(trials, record))
+
+    def device_name(self, device) -> str:
+        return "cpu (MuJoCo C)"
+
+    def task_device(self, device):
+        return "cpu"
+
+
+BACKENDS: dict[str, Backend] = {b.name: b for b in (NewtonBackend(), MujocoCBackend())}
+
+
+def get_backend(name: str) -> Backend:
+    """The backend called ``name`` (one of ``BACKENDS``); ValueError naming the choices otherwise."""
+    if name not in BACKENDS:
+        raise ValueError(f"unknown backend {name!r}; expected one of {sorted(BACKENDS)}")
+    return BACKENDS[name]
