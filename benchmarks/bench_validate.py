@@ -20,7 +20,7 @@ import numpy as np
 
 from dhagrasp_warp.sim.hand_model import MIRROR
 from dhagrasp_warp.sim.scene import BatchedScene, SimSettings, TrialBatch, object_geometry
-from dhagrasp_warp.sim.validate import _outcomes, read_dataset, trial_batch
+from dhagrasp_warp.sim.validate import outcomes, read_dataset, trial_batch
 
 FRICTIONS = (0.5, 1.0, 1.5, 2.0, 2.5, 3.0)
 
@@ -117,14 +117,14 @@ def main(argv=None) -> None:
     if args.agreement:
         trials = subset(all_trials, args.agreement)
         _, ref_poses, ref_touch = time_mujoco_c(geometry, trials, settings)
-        ref_moved, ref_turned = _outcomes(ref_poses, geometry.com)
+        ref_moved, ref_turned = outcomes(ref_poses, geometry.com)
         ref_ours = (ref_moved < settings.max_translation) & (ref_turned < settings.max_rotation_deg)
         print("\n| solver | trials | ours agrees % | anchors agrees % | median abs. diff. displacement mm | trials/s |")
         print("|---|---|---|---|---|---|")
         for solver in args.solvers.split(","):
             s = SimSettings(duration=duration, solver=solver, cuda_graph=not args.no_graph)
             _, run, poses, touch = time_newton(geometry, trials, s, args.device)
-            moved, turned = _outcomes(poses, geometry.com)
+            moved, turned = outcomes(poses, geometry.com)
             ours = (moved < s.max_translation) & (turned < s.max_rotation_deg)
             diff = np.nanmedian(np.abs(moved - ref_moved)) * 1e3 if np.isfinite(moved).any() else float("nan")
             print(f"| {solver} | {len(ours)} | {100 * np.mean(ours == ref_ours):.1f} | "

@@ -245,3 +245,130 @@ def test_simulated_hands_match_the_project_hand_model(side):
         b = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, name)
         np.testing.assert_allclose(X[k, :3, 3], d.xpos[b], atol=1e-9, err_msg=name)
         np.testing.assert_allclose(X[k, :3, :3], d.xmat[b].reshape(3, 3), atol=1e-9, err_msg=name)
+
+
+QUICK = SimSettings(duration=0.1)  # 96 steps: enough to tell a held box from a falling one
+
+
+class Killed(Exception):
+    pass
+
+
+def test_validate_resumes_after_a_kill_and_refuses_other_settings(pinch_dataset, tmp_path):
+    from dhagrasp_warp.sim.validate import PartStore, run_key
+
+    key = run_key([1.0], QUICK, "mujoco-c", 6, None, "dataset")
+    whole = validate_dataset(pinch_dataset, [1.0], QUICK, max_worlds=6, backend="mujoco-c")
+
+    def kill(n):  # the process dies right after its first batch was written
+        raise Killed
+
+    with pytest.raises(Killed):
+        validate_dataset(pinch_dataset, [1.0], QUICK, max_worlds=6, backend="mujoco-c", progress=kill,
+                         parts=PartStore(tmp_path / "parts", key))
+    (first,) = [p for p in (tmp_path / "parts").glob("*.npz")]
+    assert first.name == "box.0-1.npz"
+    stamp = first.stat().st_mtime_ns
+    done = []
+    again = validate_dataset(pinch_dataset, [1.0], QUICK, max_worlds=6, backend="mujoco-c", progress=done.append,
+                             parts=PartStore(tmp_path / "parts", key))
+    assert first.stat().st_mtime_ns == stamp and len(list((tmp_path / "parts").glob("*.npz"))) == 2
+    np.testing.assert_array_equal(again.displacement, whole.displacement)
+    np.testing.assert_array_equal(again.contact, whole.contact)
+    other = run_key([1.0], SimSettings(duration=0.2), "mujoco-c", 6, None, "dataset")
+    with pytest.raises(ValueError, match="other settings.*--force"):
+        PartStore(tmp_path / "parts", other)
+    PartStore(tmp_path / "parts", other, force=True)
+    assert not list((tmp_path / "parts").glob("*.npz"))
+
+
+def test_recorded_motion_is_exported_by_scenes(pinch_dataset, tmp_path):
+    from scenes.__main__ import main as scenes_main
+
+    result = validate_dataset(pinch_dataset, [1.0], QUICK, backend="mujoco-c", record=7, motion_dir=tmp_path / "motion")
+    files = sorted(p.name for p in (tmp_path / "motion").iterdir())
+    assert files == sorted([f"box-0-1-{d}.npz" for d in ("+x", "-x", "+y", "-y", "+z", "-z")] + ["box-1-1-+x.npz"])
+    with np.load(tmp_path / "motion" / "box-1-1-+x.npz") as z:
+        pos, quat = z["object_positions"], z["object_quats"]
+        assert pos.shape == (7, 3) and quat.shape == (7, 4) and float(z["fps"]) == 60.0
+        np.testing.assert_array_equal(z["gravity"], [9.81, 0, 0])
+    np.testing.assert_allclose(pos[0], 0, atol=1e-12)
+    np.testing.assert_allclose(quat[0], [1, 0, 0, 0], atol=1e-12)
+    assert np.linalg.norm(pos[-1]) == pytest.approx(result.displacement[1, 0, 0], abs=1e-9)  # the far pair falls
+    out = tmp_path / "trial.usda"
+    assert scenes_main(["export", str(pinch_dataset), "--object", "box", "--grasps", "1", "--motion",
+                        str(tmp_path / "motion" / "box-1-1-+x.npz"), "--out", str(out)]) == 0
+    assert out.stat().st_size > 1000
+
+
+def test_stored_squeeze_is_the_drive_target_and_drive_limits_reach_both_backends(tmp_path):
+    import mujoco
+
+    from dhagrasp_warp.sim.hand_model import actuator_force_limits
+    from dhagrasp_warp.sim.reference import MujocoReference
+    from dhagrasp_warp.sim.scene import object_geometry
+    from dhagrasp_warp.sim.validate import GraspSet, drive_targets
+
+    right, left = pinch_poses(0.0)
+    rs, ls = right.copy(), left.copy()
+    rs[9:] += 0.01
+    ls[9:] += 0.02
+    box = trimesh.creation.box(extents=[0.04] * 3)
+    gs = GraspSet("box", box.vertices, box.faces, right[None], left[None], np.ones(1), rs[None], ls[None])
+    r, l, rt, lt = drive_targets(gs, SimSettings())
+    np.testing.assert_array_equal(r[0], right)  # start at the grasp ...
+    np.testing.assert_array_equal(rt[0], rs[9:])  # ... drive to the squeeze
+    np.testing.assert_array_equal(lt[0], ls[9:])
+    assert drive_targets(gs, SimSettings(stored_squeeze=False))[2] is None
+    batch = trial_batch(r, l, [1.0], rt, lt)
+    np.testing.assert_array_equal(batch.right_target[5], rs[9:])
+    np.testing.assert_array_equal(batch.right_pose[5], right)
+
+    limits = actuator_force_limits()
+    assert limits.shape == (22,) and 0.7 <= limits[:17].min() and limits[:17].max() <= 0.9
+    geometry = object_geometry(box.vertices, box.faces, 1000.0)
+    m = MujocoReference(geometry, ("right", "left"), SimSettings(drive_limit="actuator")).model
+    np.testing.assert_allclose(m.actuator_forcerange[:, 1], np.tile(limits, 2))
+    assert m.actuator_forcelimited.all()
+    assert not MujocoReference(geometry, ("right",), SimSettings()).model.actuator_forcelimited.any()
+    with pytest.raises(ValueError, match="drive limit"):
+        SimSettings(drive_limit="soft")
+
+
+@pytest.mark.slow
+def test_newton_takes_the_actuator_limits():
+    from dhagrasp_warp.sim.hand_model import actuator_force_limits
+    from dhagrasp_warp.sim.scene import _hand_builder
+
+    b = _hand_builder("right", SimSettings(drive_limit="actuator"))
+    names = finger_joint_names()
+    got = {b.joint_label[j].split("/")[-1]: b.joint_effort_limit[b.joint_qd_start[j]] for j in range(b.joint_count)
+           if b.joint_label[j].split("/")[-1] in names}
+    np.testing.assert_allclose([got[n] for n in names], actuator_force_limits())
+
+
+def test_sources_baseline_rows(pinch_dataset, tmp_path, capsys):
+    from dhagrasp_warp.sim.validate import source_sets
+    from dhagrasp_warp.validate import main
+
+    box = trimesh.creation.box(extents=[2 * HALF] * 3)
+    near, far = pinch_poses(0.0), pinch_poses(0.10)
+    sources = write_dataset(tmp_path / "sources", {"box": (box, np.stack([far[0], near[0]]), None, np.ones(2))})
+    pairs = write_dataset(tmp_path / "pairs", {"box": (box, np.stack([near[0]] * 3), np.stack([near[1]] * 3),
+                                                       np.ones(3))})
+    with np.load(pairs / "grasps" / "box.npz") as z:
+        arrays = dict(z)
+    np.savez(pairs / "grasps" / "box.npz", **arrays, right_source=np.array([1, 1, 0]))
+    manifest = json.loads((pairs / "manifest.json").read_text())
+    manifest["objects"][0]["source"] = str(sources)
+    (pairs / "manifest.json").write_text(json.dumps(manifest))
+    (gs,) = source_sets(pairs)
+    assert gs.left_pose is None and gs.file_rows().tolist() == [0, 1]
+    np.testing.assert_array_equal(gs.right_pose, [far[0], near[0]])
+    out = tmp_path / "report"
+    assert main([str(pairs), "--backend", "mujoco-c", "--friction", "1.0", "--duration", "0.1", "--sources",
+                 "--out", str(out)]) == 0
+    table = capsys.readouterr().out
+    assert "| dual-hand, anchors (contact remains) | 100.00 |" in table
+    assert "| single-hand sources, ours" in table and "single-hand sources: 2 grasps" in table
+    assert (out / "sources-trials.npz").is_file() and (out / "parts-sources").is_dir()
