@@ -159,12 +159,12 @@ def symopt_ray(sources, out, cfg, device: str = "cpu", skip_bad: bool = False, i
 
 # -------------------------------------------------------------------------------------- validation
 
-def _validate_task(gs, offset: int, frictions, settings, device, max_worlds: int, backend: str) -> dict:
-    """Validate one chunk of one object's grasps; returns the per-trial arrays (rows offset to the file's)."""
+def _validate_task(gs, frictions, settings, device, max_worlds: int, backend: str) -> dict:
+    """Validate one chunk of one object's grasps (``gs.rows``); returns the per-trial arrays (file rows)."""
     from .sim.validate import validate_sets
 
     r = validate_sets([gs], frictions, settings, device, max_worlds, backend)
-    return {"grasp_index": r.grasp_index + offset, "displacement": r.displacement, "rotation_deg": r.rotation_deg,
+    return {"grasp_index": r.grasp_index, "displacement": r.displacement, "rotation_deg": r.rotation_deg,
             "contact": r.contact, "device": np.array(r.device), "seconds": np.array(r.wall_time)}
 
 
@@ -200,9 +200,7 @@ def validate_ray(folder, out, frictions, settings=None, device=None, max_worlds:
 
     def piece(code, a):
         gs = by_code[code]
-        b = min(a + chunk, len(gs.right_pose[:limit]))
-        return replace(gs, right_pose=gs.right_pose[a:b], scale=gs.scale[a:b],
-                       left_pose=None if gs.left_pose is None else gs.left_pose[a:b])
+        return gs.rows(slice(a, min(a + chunk, len(gs.right_pose[:limit]))))  # poses, squeeze, file rows
 
     path = lambda code, a: parts / f"{code}.{a}.npz"  # noqa: E731
     todo = [k for k in keys if not path(*k).is_file()]
@@ -210,7 +208,7 @@ def validate_ray(folder, out, frictions, settings=None, device=None, max_worlds:
 
     options, task_device = task_resources(get_backend(backend).task_device(device))
     task = ray.remote(_validate_task).options(max_retries=max_retries, **options)
-    submit = lambda k: task.remote(piece(*k), k[1], frictions, settings, task_device, max_worlds, backend)  # noqa: E731
+    submit = lambda k: task.remote(piece(*k), frictions, settings, task_device, max_worlds, backend)  # noqa: E731
     failed = {}
     with tqdm(total=len(todo), desc="chunks", unit="chunk", disable=not progress) as bar:
         for k, result, error in stream(submit, todo, max_in_flight):

@@ -13,7 +13,11 @@ pregrasp, a grasp and a squeeze joint target per grasp. For each hand of a grasp
   link gives one row ``-n_l^T J_l dq = depth`` with ``J_l = d x_l / d theta`` the point Jacobian of the
   22 joints (torch autograd of the forward kinematics);
 - ``dq`` is the minimum-norm least-squares solution of those rows (pseudo-inverse, one linear step),
-  and the squeezed joints ``theta + dq`` are clipped to the joint limits.
+  and the squeezed joints ``theta + dq`` are clipped to the joint limits. Directions of joint motion
+  that move the contact points less than ``min_lever`` (5 mm) per radian (singular values of the rows
+  below it) are left out: a contact point near its joint's axis would otherwise ask for radians to
+  move 1 mm (on 60 SymOpt demo pairs the largest step fell from 2.45 rad to 0.05 rad, the median
+  0.017 rad unchanged).
 
 The same construction, on the simulator's collision primitives with MuJoCo's point Jacobians, is
 ``dhagrasp_warp.sim.squeeze`` (the reference the tests compare against). Batched over grasps; no files.
@@ -30,6 +34,7 @@ from .hand import ShadowHand
 
 DEPTH = 1e-3  # DexGraspNet's squeeze depth [m]
 REACH = 1e-2  # links closer to the object than this are contact links [m]
+MIN_LEVER = 5e-3  # smallest singular value of the contact rows used [m / rad]
 
 
 @dataclass
@@ -89,25 +94,27 @@ def point_jacobians(hand: ShadowHand, pose, point: torch.Tensor) -> torch.Tensor
 
 
 def squeeze_hand(hand: ShadowHand, obj_sdf: MeshSDF, pose, scale, depth: float = DEPTH,
-                 reach: float = REACH) -> torch.Tensor:
+                 reach: float = REACH, min_lever: float = MIN_LEVER) -> torch.Tensor:
     """(N, 31) float64 squeeze poses of one hand's grasps ``pose`` (N, 31) on the object ``obj_sdf``
     scaled by ``scale`` (N,) or a number; translation and rotation are returned unchanged."""
-    if not depth >= 0 or not reach > 0:
-        raise ValueError(f"squeeze needs depth >= 0 and reach > 0, got depth={depth}, reach={reach}")
+    if not depth >= 0 or not reach > 0 or not min_lever >= 0:
+        raise ValueError(f"squeeze needs depth >= 0, reach > 0 and min_lever >= 0, got depth={depth}, "
+                         f"reach={reach}, min_lever={min_lever}")
     pose, s = _poses(hand, pose, scale)
     if pose.shape[0] == 0 or depth == 0:
         return pose.clone()
     c = contact_links(hand, obj_sdf, pose, s, reach)
     J = point_jacobians(hand, pose, c.point)                                        # (N, L, 3, 22)
     rows = (c.inward[..., None] * J).sum(-2) * c.contact[..., None]                 # u_l^T J_l, (N, L, 22)
-    dq = (torch.linalg.pinv(rows) @ (depth * c.contact.double())[..., None])[..., 0]  # minimum norm
+    pinv = torch.linalg.pinv(rows, atol=min_lever) if min_lever > 0 else torch.linalg.pinv(rows)
+    dq = (pinv @ (depth * c.contact.double())[..., None])[..., 0]                   # minimum norm
     out = pose.clone()
     out[:, 9:] = torch.clamp(pose[:, 9:] + dq, hand.joint_lower.double(), hand.joint_upper.double())
     return out
 
 
 def squeeze_pairs(hands_or_hand, obj_sdf: MeshSDF, right_pose, left_pose, scale, depth: float = DEPTH,
-                  reach: float = REACH):
+                  reach: float = REACH, min_lever: float = MIN_LEVER):
     """Squeeze poses (N, 31) of both hands of grasps (``left_pose`` None: single-hand grasps).
 
     ``hands_or_hand``: a :class:`~dhagrasp_warp.dual_hands.DualHands` (``.right``, ``.left``) or a
@@ -123,6 +130,6 @@ def squeeze_pairs(hands_or_hand, obj_sdf: MeshSDF, right_pose, left_pose, scale,
         right, left = hands_or_hand.right, hands_or_hand.left
     if right.side != "right" or (left is not None and left.side != "left"):
         raise ValueError("squeeze_pairs needs a right hand and a left hand")
-    r = squeeze_hand(right, obj_sdf, right_pose, scale, depth, reach)
-    l = None if left_pose is None else squeeze_hand(left, obj_sdf, left_pose, scale, depth, reach)
+    r = squeeze_hand(right, obj_sdf, right_pose, scale, depth, reach, min_lever)
+    l = None if left_pose is None else squeeze_hand(left, obj_sdf, left_pose, scale, depth, reach, min_lever)
     return r, l

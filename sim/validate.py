@@ -401,6 +401,8 @@ def main(argv=None) -> int:
         if Path(out).exists() and not Path(out).is_dir():
             raise ValueError(f"{out}: --out names a file, not a folder")
         baseline = None
+        if args.ray and (args.sources or args.record):
+            raise ValueError("--sources and --record run without --ray")
         if args.ray:
             from ..distributed import TaskFailures, init_ray, validate_ray
 

@@ -84,10 +84,13 @@ def test_point_jacobians_equal_mujocos(right, demo_grasps):
 
 
 def test_contact_links_press_depth_into_the_object(right, demo_grasps):
-    """To first order every contact link's closest point moves ``depth`` along the inward normal."""
+    """To first order every contact link's closest point moves ``depth`` along the inward normal
+    (all directions used: min_lever 0); the default cut-off bounds the step."""
     sdf, pose, scale = demo_grasps
     depth = 1e-4
-    squeezed = squeeze_hand(right, sdf, pose, scale, depth=depth)
+    squeezed = squeeze_hand(right, sdf, pose, scale, depth=depth, min_lever=0.0)
+    bounded = squeeze_hand(right, sdf, pose, scale) - torch.as_tensor(pose)
+    assert bounded[:, 9:].abs().max() <= np.sqrt(right.n_links) * 1e-3 / 5e-3  # ||pinv|| <= 1 / min_lever
     lo, hi = right.joint_lower.numpy(), right.joint_upper.numpy()
     c = contact_links(right, sdf, pose, scale)
     J = point_jacobians(right, pose, c.point)
