@@ -372,3 +372,18 @@ def test_sources_baseline_rows(pinch_dataset, tmp_path, capsys):
     assert "| dual-hand, anchors (contact remains) | 100.00 |" in table
     assert "| single-hand sources, ours" in table and "single-hand sources: 2 grasps" in table
     assert (out / "sources-trials.npz").is_file() and (out / "parts-sources").is_dir()
+
+
+@pytest.mark.slow
+def test_newton_records_the_same_motion_as_it_ends(pinch_dataset, tmp_path):
+    from dhagrasp_warp.sim.backends import get_backend
+    from dhagrasp_warp.sim.scene import object_geometry
+
+    (gs,) = read_dataset(pinch_dataset)
+    settings = SimSettings(duration=0.05)
+    geometry = object_geometry(gs.vertices, gs.faces, settings.density)
+    trials = trial_batch(gs.right_pose, gs.left_pose, [1.0])
+    out = get_backend("newton").simulate(geometry, trials, settings, "cpu", record=[0, 7])
+    assert sorted(out.motion) == [0, 7] and out.motion[7].shape == (4, 7)  # start + 3 frames
+    np.testing.assert_allclose(out.motion[7][-1], out.poses[7], atol=1e-6)
+    np.testing.assert_allclose(out.motion[0][0], [0, 0, 0, 0, 0, 0, 1], atol=1e-6)
