@@ -165,7 +165,10 @@ class PartStore:
                 raise ValueError(f"{stamp}: unreadable ({e}); rerun with --force to start over") from e
             if old != self.key:
                 if not force:
-                    changed = sorted(k for k in set(old) | set(self.key) if old.get(k) != self.key.get(k))
+                    flat = lambda d: {f"{k}.{j}" if isinstance(v, dict) else k: (w if isinstance(v, dict) else v)  # noqa: E731
+                                      for k, v in d.items() for j, w in (v.items() if isinstance(v, dict) else [(k, v)])}
+                    a, b = flat(old), flat(self.key)
+                    changed = sorted(k for k in set(a) | set(b) if a.get(k) != b.get(k))
                     raise ValueError(f"{self.folder}: finished batches were made with other settings "
                                      f"({', '.join(changed)} differ); rerun with --force to start over")
                 shutil.rmtree(self.folder)
