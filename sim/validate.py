@@ -370,7 +370,7 @@ def main(argv=None) -> int:
     p.add_argument("--density", type=float, default=SimSettings.density)
     p.add_argument("--iterations", type=int, default=SimSettings.iterations, help="MuJoCo solver iterations")
     p.add_argument("--no-graph", action="store_true", help="step eagerly on CUDA (no CUDA graph)")
-    p.add_argument("--squeeze", type=float, default=0.0, help="DexGraspNet's squeeze depth in m, e.g. 0.001")
+    p.add_argument("--squeeze", type=float, default=0.0, help="DexGraspNet's squeeze depth in m, e.g. 0.001, computed here (replaces a stored squeeze)")
     p.add_argument("--solver", choices=("mujoco", "xpbd", "featherstone"), default="mujoco",
                    help="Newton solver (docs/validation.md: mujoco agrees with MuJoCo C)")
     p.add_argument("--ray", nargs="?", const="local", metavar="ADDRESS",
