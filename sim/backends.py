@@ -64,13 +64,47 @@ class NewtonBackend:
         return device
 
 
+def _mujoco_slice(geometry, trials, settings, start: int, stop: int, record) -> tuple:
+    """Worlds ``start:stop`` of ``trials`` in MuJoCo C (one worker process's share)."""
+    from .reference import MujocoReference
+
+    part = trials.slice(start, stop)
+    local = [w - start for w in record if start <= w < stop]
+    poses, contact, motion = MujocoReference(geometry, trials.sides, settings).run_recorded(part, local)
+    return poses, contact, {w + start: m for w, m in motion.items()}
+
+
 class MujocoCBackend:
+    """MuJoCo C, trial by trial, spread over the machine's cores: each worker process builds its own
+    model and runs a contiguous share of the worlds. Every trial starts from a reset state, so the
+    result does not depend on how the worlds are shared out (bit-identical to one process)."""
+
     name = "mujoco-c"
 
-    def simulate(self, geometry, trials, settings, device=None, record=()) -> SimOutput:
-        from .reference import MujocoReference
+    def __init__(self, workers: int | None = None):
+        self.workers = workers   # None: every core this process may use
+        self._pool = None
 
-        return SimOutput(*MujocoReference(geometry, trials.sides, settings).run_recorded(trials, record))
+    def _worker_count(self) -> int:
+        import os
+
+        return self.workers or len(os.sched_getaffinity(0))
+
+    def simulate(self, geometry, trials, settings, device=None, record=()) -> SimOutput:
+        n, k = trials.world_count, self._worker_count()
+        if k <= 1 or n < 2 * k:
+            return SimOutput(*_mujoco_slice(geometry, trials, settings, 0, n, record))
+        if self._pool is None:   # spawned once and reused: no fork of a process that holds torch/Warp threads
+            import multiprocessing
+            from concurrent.futures import ProcessPoolExecutor
+
+            self._pool = ProcessPoolExecutor(k, mp_context=multiprocessing.get_context("spawn"))
+        bounds = np.linspace(0, n, k + 1).astype(int)
+        jobs = [self._pool.submit(_mujoco_slice, geometry, trials, settings, a, b, tuple(record))
+                for a, b in zip(bounds[:-1], bounds[1:]) if b > a]
+        parts = [j.result() for j in jobs]
+        motion = {w: m for p in parts for w, m in p[2].items()}
+        return SimOutput(np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts]), motion)
 
     def device_name(self, device) -> str:
         return "cpu (MuJoCo C)"

@@ -108,6 +108,12 @@ class TrialBatch:
     def world_count(self) -> int:
         return len(self.right_pose)
 
+    def slice(self, start: int, stop: int) -> "TrialBatch":
+        """Worlds ``start:stop`` as a batch of their own."""
+        cut = (lambda a: None if a is None else a[start:stop])
+        return TrialBatch(self.right_pose[start:stop], cut(self.left_pose), self.gravity_dir[start:stop],
+                          self.friction[start:stop], cut(self.right_target), cut(self.left_target))
+
     @property
     def sides(self) -> tuple[str, ...]:
         return ("right",) if self.left_pose is None else ("right", "left")

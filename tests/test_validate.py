@@ -407,3 +407,22 @@ def test_newton_records_the_same_motion_as_it_ends(pinch_dataset, tmp_path):
     assert sorted(out.motion) == [0, 7] and out.motion[7].shape == (4, 7)  # start + 3 frames
     np.testing.assert_allclose(out.motion[7][-1], out.poses[7], atol=1e-6)
     np.testing.assert_allclose(out.motion[0][0], [0, 0, 0, 0, 0, 0, 1], atol=1e-6)
+
+
+def test_mujoco_c_over_several_processes_equals_one(pinch_dataset):
+    """The MuJoCo C backend shares the worlds out over worker processes; each trial starts from a
+    reset state, so the outcome is bit-identical to one process."""
+    from dhagrasp_warp.sim.backends import MujocoCBackend
+    from dhagrasp_warp.sim.scene import object_geometry
+    from dhagrasp_warp.sim.validate import read_dataset, trial_batch
+
+    gs = read_dataset(pinch_dataset)[0]
+    trials = trial_batch(gs.right_pose, gs.left_pose, [0.5, 1.0])   # 2 grasps x 2 frictions x 6 directions
+    geometry = object_geometry(gs.vertices * gs.scale[0], gs.faces, QUICK.density)
+    one = MujocoCBackend(workers=1).simulate(geometry, trials, QUICK, record=(0, 23))
+    two = MujocoCBackend(workers=2).simulate(geometry, trials, QUICK, record=(0, 23))
+    np.testing.assert_array_equal(one.poses, two.poses)
+    np.testing.assert_array_equal(one.contact, two.contact)
+    assert sorted(two.motion) == [0, 23]
+    for w in (0, 23):
+        np.testing.assert_array_equal(one.motion[w], two.motion[w])
