@@ -1,34 +1,28 @@
 #!/usr/bin/env bash
-# The GPU-machine runs behind docs/performance.md and docs/results.md.
-# Prerequisite: ../shared/device/README.md's wheel staging, with this checkout installed into
-# /tmp/site; a DexGraspNet sample folder (dataset/, meshdata/) at $DGN for the real-data rows.
+# The GPU runs behind docs/performance.md and docs/results.md, on any CUDA machine where the package
+# is installed (`pip install .` or `pip install -e .`; a machine without network can install the
+# wheels of warp-lang, newton, mujoco-warp, mujoco, trimesh and gymnasium-robotics from a folder).
+# DGN: a DexGraspNet folder (dataset/, meshdata/) for the real-data rows (default .dgn).
 #
-#   setsid nohup bash benchmarks/gpu.sh all >/dev/null 2>&1 </dev/null &   # every stage, in order
+#   setsid nohup bash benchmarks/gpu.sh fidelity >/dev/null 2>&1 </dev/null &   # Table II after the fidelity work
+#   setsid nohup bash benchmarks/gpu.sh all >/dev/null 2>&1 </dev/null &        # the earlier benchmark chain
 #   bash benchmarks/gpu.sh collect 540      # wait up to 540 s, then pack $RES into $OUT/res.tgz
 #   bash benchmarks/gpu.sh STAGE            # one stage (see the functions below)
-#   ... gpu.sh learned_only                 # Text2Dir / Dir2Grasp alone, on SymOpt data carried in
-#                                           # .runs/symopt (and .runs/sem, labels), e.g. made on the CPU:
-#   python -m dhagrasp_warp.symopt --device cpu --batch-size 4096 --out .runs/symopt --no-progress  # 42 min, 2 cores
-#   python -m dhagrasp_warp.labels .runs/symopt .runs/sem --device cpu --quiet                     # 2 min
-#   staging calls a, b, c as usual (no Newton needed), then one call carrying .gpuwheels/e, a folder with the
-#   trimesh wheel and .runs: install those and the checkout, start `learned_only` with setsid, `collect`.
+#   ... gpu.sh learned_only                 # Text2Dir / Dir2Grasp alone, on SymOpt data in .runs/symopt
+#                                           # (and .runs/sem, labels), e.g. made on the CPU:
+#   python -m dhagrasp_warp.symopt --device cpu --batch-size 4096 --out .runs/symopt --no-progress
+#   python -m dhagrasp_warp.labels .runs/symopt .runs/sem --device cpu --quiet
 # D2G_MIN / T2D_MIN: training minutes of each Dir2Grasp variant / of Text2Dir (default 8 / 4);
 # EVAL=0 leaves out `learned`'s evaluate runs (collect brings the predicted datasets back in preds.tgz).
+# DGN_SOURCES / DEMO_GRASPS / ABL_GRASPS: sizes of the `fidelity` chain (see fidelity()).
 #
-# `all` runs in the background so that it outlives one device call (10 min at most); a chain of
-# `collect` calls keeps the machine warm and brings back what is finished so far. Timed stages run
-# one at a time (only the Newton compile runs beside the first SymOpt run, on the CPU); the untimed
-# ones (Table II validation, model training) overlap. The stages still missing a GPU figure come
-# first (validation, training); the SymOpt, kernel and seeding benchmarks, measured before, last. The whole chain needs ~25 minutes of a warm GPU.
+# `all` and `fidelity` run in the background so that they outlive a shell session; `collect`
+# brings back what is finished so far. Timed stages run one at a time; untimed ones overlap.
 # SMOKE=1 runs every stage on the CPU with tiny sizes (checks this script, not the numbers).
-# Seen on 2026-12-13: a machine can be taken back between the staging calls and the next call then
-# lands on a bare one (start again at call 1); the cold Newton compile takes ~4.5 min; the SymOpt
-# and seeding stages take ~2 min each. Session 3 (one H100): the whole chain ran in 23 min; Dir2Grasp
-# then ran 46-49 s an epoch (4-5 epochs in 4 min), so it now gets 8 min, and the DexGraspNet sweep
-# (451 of 2,250 pairs in 400 s) 100 pairs an object. Session 5 (one H200, learned_only, D2G_MIN=10,
-# EVAL=0): staging + chain in ~14 min of device time; Dir2Grasp 7.2 s an epoch alone, 11-13 s shared.
+# Seen on 2026-12-13: the cold Newton compile takes ~4.5 min on a fresh machine; the SymOpt and
+# seeding stages ~2 min each; the `all` chain 23 min on one H100.
 set -uo pipefail
-export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1 PYTHONSAFEPATH=1  # -m must not import ./dhagrasp_warp
+export PYTHONUNBUFFERED=1 PYTHONSAFEPATH=1  # -m must import the installed package, not ./dhagrasp_warp
 RES=${RES:-/tmp/res}; DGN=${DGN:-.dgn}; RUNS=${RUNS:-/tmp/runs}; D2G_MIN=${D2G_MIN:-8}; T2D_MIN=${T2D_MIN:-4}
 EVAL=${EVAL:-1}
 mkdir -p "$RES" "$RUNS"
@@ -117,6 +111,42 @@ table2() {  # Table II: the friction sweep on the SymOpt datasets (untimed)
     --out "$RES/validate_demo" --limit $(pick 12 1) $(pick "" "--duration 0.05")
 }
 
+fidelity() {  # Table II of the fidelity work: ablation rows, squeeze, actuator limits, baseline, agreement
+  local n=$(pick ${DGN_SOURCES:-60} 3) g=$(pick ${DEMO_GRASPS:-15} 1) a=$(pick ${ABL_GRASPS:-50} 1)
+  local dur=$(pick "" "--duration 0.05") demo=$(pick "" "--objects demo-bottle-000 --max-sources 4")
+  local dgn=$RUNS/dgn_import V="python -m dhagrasp_warp.validate"
+  # DexGraspNet's .npy into the project's format once, so that --sources can read the single-hand sources
+  stage import_dgn 300 python -m dhagrasp_warp.dataset import "$DGN/dataset" --meshes "$DGN/meshdata" \
+    --format dexgraspnet --trust-pickle --out "$dgn"
+  stage warm_newton 900 $V "$dgn" --device $DEV --max-grasps 1 --friction 1.0 --out "$RUNS/warm" $dur &
+  local warm=$!
+  # the ablation: the paper's energy; + full-mesh acceptance; + contact term (the default); squeeze below
+  stage symopt_dgn 900 python -m dhagrasp_warp.symopt --grasps "$dgn" --device $DEV --batch-size 4096 \
+    --max-sources $n --out "$RUNS/dgn" --no-progress
+  stage symopt_demo 900 python -m dhagrasp_warp.symopt --device $DEV --batch-size 4096 --out "$RUNS/demo" \
+    --no-progress $demo
+  stage symopt_dgn_paper 600 python -m dhagrasp_warp.symopt --grasps "$dgn" --device $DEV --batch-size 4096 \
+    --max-sources $n --out "$RUNS/dgn_paper" --no-progress --energy paper --no-full-check
+  stage symopt_dgn_full 600 python -m dhagrasp_warp.symopt --grasps "$dgn" --device $DEV --batch-size 4096 \
+    --max-sources $n --out "$RUNS/dgn_full" --no-progress --energy paper
+  wait $warm
+  # GPU (Newton): every row; CPU (MuJoCo C on every core) beside it: the agreement runs and the baselines
+  ( stage v_dgn_mjc 1500 $V "$RUNS/dgn" --backend mujoco-c --max-grasps $(pick 100 1) --out "$RES/v_dgn_mjc" $dur
+    stage v_demo_src_mjc 900 $V "$RUNS/demo" --backend mujoco-c --max-grasps $g --sources --out "$RES/v_demo_src_mjc" $dur
+    stage v_dgn_src_mjc 900 $V "$RUNS/dgn" --backend mujoco-c --max-grasps $a --sources --out "$RES/v_dgn_src_mjc" $dur ) &
+  local cpu=$!
+  stage v_dgn 900 $V "$RUNS/dgn" --device $DEV --max-grasps $(pick 100 1) --out "$RES/v_dgn" $dur
+  stage v_demo 900 $V "$RUNS/demo" --device $DEV --max-grasps $g --out "$RES/v_demo" $dur
+  stage v_dgn_act 900 $V "$RUNS/dgn" --device $DEV --max-grasps $(pick 100 1) --drive-limit actuator --out "$RES/v_dgn_act" $dur
+  stage v_demo_act 900 $V "$RUNS/demo" --device $DEV --max-grasps $g --drive-limit actuator --out "$RES/v_demo_act" $dur
+  stage v_dgn_nosq 900 $V "$RUNS/dgn" --device $DEV --max-grasps $a --grasp-targets --out "$RES/v_dgn_nosq" $dur
+  stage v_dgn_paper 900 $V "$RUNS/dgn_paper" --device $DEV --max-grasps $a --grasp-targets --out "$RES/v_dgn_paper" $dur
+  stage v_dgn_full 900 $V "$RUNS/dgn_full" --device $DEV --max-grasps $a --grasp-targets --out "$RES/v_dgn_full" $dur
+  wait $cpu
+  python benchmarks/agreement.py "$RES/v_dgn" "$RES/v_dgn_mjc" >"$RES/agreement_dgn.txt" 2>&1
+  for d in dgn demo dgn_paper dgn_full; do cp "$RUNS/$d/manifest.json" "$RES/manifest_$d.json" 2>/dev/null; done
+}
+
 begin() {  # begin MODULES: the packages the stages need (the learned stages need no Newton)
   rm -f "$RES/DONE"
   # a machine taken back between the staging calls comes back bare: stop at once, not per stage
@@ -143,6 +173,11 @@ case "$1" in
     wait
     symopt_bench; kernel_bench; seed_bench   # timed again, alone on the GPU (figures exist from earlier runs)
     log "all done"; touch "$RES/DONE" ;;
+  fidelity)
+    begin warp,newton
+    if [ -d "$DGN" ]; then rm -rf /tmp/dgn && cp -r "$DGN" /tmp/dgn && DGN=/tmp/dgn; fi
+    fidelity
+    log "fidelity done"; touch "$RES/DONE" ;;
   learned_only)
     begin warp,trimesh
     [ -d .runs/symopt ] || { log ".runs/symopt missing: make it first (this file's header)"; touch "$RES/DONE"; exit 1; }
@@ -159,6 +194,9 @@ case "$1" in
     cp -r "$RUNS/symopt/manifest.json" "$RES/symopt_manifest.json" 2>/dev/null
     tar czf "${OUT:-/tmp/out}/res.tgz" --exclude='*.pt' -C "$RES" .   # checkpoints (~18 MB) apart:
     (cd "$RUNS" && ls -d t2d_pred d2g_* full 2>/dev/null | tar czf "${OUT:-/tmp/out}/preds.tgz" -T -)
+    for d in dgn demo; do   # the fidelity chain's datasets, for the full-mesh check elsewhere
+      [ -d "$RUNS/$d" ] && tar czf "${OUT:-/tmp/out}/runs_$d.tgz" -C "$RUNS" "$d"
+    done
     # without the resume states (15 MB each), in parts: 16 MiB a file comes back; cat models.part.* | tar x
     (cd "$RES" && find . -name '*.pt' ! -name '*resume.pt' | tar cf - -T - | split -b 15M - "${OUT:-/tmp/out}/models.part.")
     ls -la "${OUT:-/tmp/out}"
