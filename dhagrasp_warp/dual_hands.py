@@ -33,6 +33,14 @@ class DualHands:
         return cls(ShadowHand("right", device=device, n_surface_points=n_points, seed=seed),
                    ShadowHand("left", device=device, n_surface_points=n_points, seed=seed), grid_spacing)
 
+    def with_points(self, n_points: int, seed: int = 0) -> "DualHands":
+        """The same hands with ``n_points`` surface points each, sharing this pair's SDFs and capsules."""
+        other = DualHands.build(n_points, self.right.device, seed, self.grid_spacing)
+        other.__dict__["right_sdf"], other.__dict__["left_sdf"] = self.right_sdf, self.left_sdf
+        if "collision" in self.__dict__:
+            other.__dict__["collision"] = self.collision
+        return other
+
     @cached_property
     def right_sdf(self) -> HandSDF:
         return self._sdf(self.right)

@@ -10,10 +10,11 @@ pass; backward only scales it, except HandSDF.depth whose backward kernel also s
 Double backward is not supported.
 """
 
+import numpy as np
 import torch
 import warp as wp
 
-from dhagrasp_warp.kernels import hand_sdf, mesh_sdf, morton
+from dhagrasp_warp.kernels import full_check, hand_sdf, mesh_sdf, morton
 
 CHAMFER_CHUNK = 1 << 24  # pairwise distances held at once by chamfer_distance
 
@@ -270,3 +271,52 @@ def _nearest(a, b):
         torch.cdist(chunk, b, compute_mode="donot_use_mm_for_euclid_dist").amin(dim=2)
         for chunk in a.split(rows, dim=1)
     ], dim=1)
+
+
+class FullGeometryCheck:
+    """The acceptance test on the whole geometry of dual-hand pairs around one object (Warp kernels
+    of ``kernels.full_check``), no gradients.
+
+    ``right``/``left``: the hands' :class:`HandSDF`; ``right_points``/``left_points``: each hand's dense
+    surface points ``(local (N, 3), link (N,))`` in its links' frames (e.g.
+    ``ShadowHand.dense_surface_points``); ``object_vertices``/``object_faces``: the unit-scale object
+    (with a distance grid of step ``object_grid``, default 1/64 of its box diagonal, that skips
+    points surely outside); ``object_points`` (M, 3): dense points of the unit-scale object
+    (vertices and edge samples). One call returns, per pair,
+    the deepest hand point in the object (``depth_ho_full``), the deepest point of either hand in
+    the other (``depth_hh_full``) and the deepest object point in either hand (``depth_oh_full``).
+    """
+
+    def __init__(self, right: HandSDF, left: HandSDF, right_points, left_points, object_vertices, object_faces,
+                 object_points, object_grid: float | None = None):
+        self.right, self.left = right, left
+        self.device, dev = right.device, right.wp_device
+        v = _host_array(object_vertices)
+        spacing = object_grid or float(np.linalg.norm(v.max(0) - v.min(0))) / 64
+        self.object = hand_sdf.build_link_meshes([(v, _host_array(object_faces))], dev, "object", grid_spacing=spacing)
+        self._hand_points = [(wp.array(_host_array(p).astype("float32"), dtype=wp.vec3, device=dev),
+                              wp.array(_host_array(k).astype("int32"), dtype=wp.int32, device=dev))
+                             for p, k in (right_points, left_points)]
+        self._object_points = wp.array(_host_array(object_points).astype("float32"), dtype=wp.vec3, device=dev)
+        self.n_hand_points = tuple(int(p.shape[0]) for p, _ in self._hand_points)
+        self.n_object_points = int(self._object_points.shape[0])
+
+    def __call__(self, right_T: torch.Tensor, left_T: torch.Tensor, scale: torch.Tensor) -> dict:
+        """Link transforms (B, L, 4, 4) of both hands and object scales (B,) -> dict of (B,) depths (m)."""
+        B = right_T.shape[0]
+        Tr = _check_transforms(right_T, B, self.right.num_links, self.device, True)
+        Tl = _check_transforms(left_T, B, self.left.num_links, self.device, True)
+        s = scale.to(torch.float32).contiguous()
+        out = {k: torch.zeros(B, dtype=torch.float32, device=self.device)
+               for k in ("depth_ho_full", "depth_hh_full", "depth_oh_full")}
+        if B == 0:
+            return out
+        stream = _stream(self.device)
+        wTr, wTl, ws = _wp(Tr, dtype=wp.mat44), _wp(Tl, dtype=wp.mat44), _wp(s)
+        hands = ((self.right, wTr, self._hand_points[0], self.left, wTl),
+                 (self.left, wTl, self._hand_points[1], self.right, wTr))
+        for me, T, (local, link), other, other_T in hands:
+            full_check.hand_in_object(self.object, ws, me.links, local, link, T, _wp(out["depth_ho_full"]), stream)
+            full_check.hand_in_hand(other.links, other_T, me.links, local, link, T, _wp(out["depth_hh_full"]), stream)
+            full_check.object_in_hand(me.links, T, self._object_points, ws, _wp(out["depth_oh_full"]), stream)
+        return out

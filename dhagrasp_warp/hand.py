@@ -47,6 +47,7 @@ from ._hand_assets import (
     link_geometry,
     robot0_xml,
 )
+from .dense_points import surface_grid
 from .rotation import (
     euler_sxyz_to_matrix,
     matrix_to_euler_sxyz,
@@ -213,6 +214,18 @@ class ShadowHand:
             pts = pts @ MIRROR_M.T
             nrm = nrm @ MIRROR_M.T
         return pts, nrm, plink.astype(np.int64)
+
+    def dense_surface_points(self, spacing: float = 5.0e-4, face_spacing: float = 2.0e-3) -> tuple[np.ndarray, np.ndarray]:
+        """Dense points of every link's visual mesh in its own frame, for the full-geometry acceptance
+        test: (points (N, 3) float32, link (N,) int32). Every vertex, edge samples at most ``spacing``
+        (m) apart and face grids of step ``face_spacing`` (:func:`dhagrasp_warp.dense_points.surface_grid`,
+        which says why the faces may be coarser); built once per spacing."""
+        cache = self.__dict__.setdefault("_dense_cache", {})
+        if (spacing, face_spacing) not in cache:
+            pts = [surface_grid(V, F, spacing, face_spacing=face_spacing) for V, F in self.link_meshes]
+            cache[spacing, face_spacing] = (np.concatenate(pts).astype(np.float32),
+                              np.concatenate([np.full(len(p), i, np.int32) for i, p in enumerate(pts)]))
+        return cache[spacing, face_spacing]
 
     @property
     def n_links(self) -> int:

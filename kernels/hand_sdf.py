@@ -181,6 +181,51 @@ def closest_if_inside(mesh: wp.uint64, q: wp.vec3, max_dist: float, known_inside
     return r.result and r.sign < 0.0, r.face, r.u, r.v
 
 
+@wp.func
+def point_depth(
+    ids: wp.array(dtype=wp.uint64),
+    lower: wp.array(dtype=wp.vec3),
+    upper: wp.array(dtype=wp.vec3),
+    max_dist: wp.array(dtype=float),
+    grid: wp.array(dtype=float),
+    grid_offset: wp.array(dtype=wp.int32),
+    grid_dims: wp.array(dtype=wp.vec3i),
+    grid_spacing: float,
+    cull: int,
+    link_T: wp.array2d(dtype=wp.mat44),
+    b: int,
+    p: wp.vec3,
+):
+    """(depth, deepest link or -1, d depth / dq in that link's frame) of world point p in hand b.
+
+    The per-point body of ``hand_depth_kernel`` (the caller does the whole-hand box cull)."""
+    best = float(0.0)
+    best_link = int(-1)
+    best_grad = wp.vec3(0.0)
+    for l in range(ids.shape[0]):
+        T = link_T[b, l]
+        q = wp.transpose(rotation(T)) @ (p - translation(T))
+        if cull == 0 or in_box(q, lower[l], upper[l]):
+            inside = int(0)  # 1: the grid proves q inside, so the unsigned query suffices
+            skip = False
+            if cull != 0:
+                s_n, r_n = nearest_node(grid, grid_offset[l], grid_dims[l], grid_spacing, lower[l], q)
+                if s_n > NO_BOUND:  # not near a hole
+                    if r_n - s_n + GRID_TOL <= best:  # depth(q) <= r_n - s_n cannot beat best
+                        skip = True
+                    if s_n + r_n < -GRID_TOL:
+                        inside = 1
+            if not skip:
+                hit, face, u, v = closest_if_inside(ids[l], q, max_dist[l], inside)
+                if hit:
+                    d, outward = distance_and_gradient(ids[l], q, face, u, v, -1.0)
+                    if d > best:
+                        best = d
+                        best_link = l
+                        best_grad = -outward
+    return best, best_link, best_grad
+
+
 @wp.kernel
 def hand_depth_kernel(
     ids: wp.array(dtype=wp.uint64),
@@ -206,7 +251,7 @@ def hand_depth_kernel(
     Also writes the deepest link (-1 if none) and d depth / dq in that link's frame. One thread per
     point, taken in ``order`` (flat indices b * N + n, see morton.py). With culling, a point outside
     the whole hand's world box skips the link loop, and a link whose grid bound cannot beat the
-    current best skips its query.
+    current best skips its query (``point_depth``).
     """
     i = order[wp.tid()]
     b = i // points.shape[1]
@@ -215,30 +260,9 @@ def hand_depth_kernel(
     best = float(0.0)
     best_link = int(-1)
     best_grad = wp.vec3(0.0)
-    if cull != 0 and not in_box(p, hand_lower[b], hand_upper[b]):
-        depth[b, n] = best
-        link[b, n] = best_link
-        grad_local[b, n] = best_grad
-        return
-    for l in range(ids.shape[0]):
-        T = link_T[b, l]
-        q = wp.transpose(rotation(T)) @ (p - translation(T))
-        if cull == 0 or in_box(q, lower[l], upper[l]):
-            inside = int(0)  # 1: the grid proves q inside, so the unsigned query suffices
-            if cull != 0:
-                s_n, r_n = nearest_node(grid, grid_offset[l], grid_dims[l], grid_spacing, lower[l], q)
-                if s_n > NO_BOUND:  # not near a hole
-                    if r_n - s_n + GRID_TOL <= best:  # depth(q) <= r_n - s_n cannot beat best
-                        continue
-                    if s_n + r_n < -GRID_TOL:
-                        inside = 1
-            hit, face, u, v = closest_if_inside(ids[l], q, max_dist[l], inside)
-            if hit:
-                d, outward = distance_and_gradient(ids[l], q, face, u, v, -1.0)
-                if d > best:
-                    best = d
-                    best_link = l
-                    best_grad = -outward
+    if cull == 0 or in_box(p, hand_lower[b], hand_upper[b]):
+        best, best_link, best_grad = point_depth(ids, lower, upper, max_dist, grid, grid_offset, grid_dims,
+                                                 grid_spacing, cull, link_T, b, p)
     depth[b, n] = best
     link[b, n] = best_link
     grad_local[b, n] = best_grad

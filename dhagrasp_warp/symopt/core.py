@@ -22,7 +22,8 @@ import torch
 
 from ..collision import e_pen
 from ..dual_hands import DualHands
-from ..energies import MeshSDF
+from ..dense_points import surface_grid
+from ..energies import FullGeometryCheck, MeshSDF
 from ..hand import ShadowHand, mirror_pose
 from ..mirror import MirrorPlane, find_mirror_plane, surface_centroid
 from ..rotation import matrix_to_rot6d, rot6d_to_matrix
@@ -44,6 +45,17 @@ class SymOptConfig:
     batch_size: int = 1024               # pairs per optimisation batch
     seed: int = 0
     max_sources: int | None = None       # use only the first N source grasps of an object
+    energy: str = "contact"              # "paper": E = l_phh E_phh + l_pho E_pho (Eq. 1-3); "contact": + l_dis E_dis
+    lambda_dis: float = 1.0              # weight of the capped contact term E_dis (energy="contact")
+    contact_cap: float = 5.0e-3          # E_dis counts fingertip points at most this far (m) outside the object
+    full_check: bool = True              # keep a pair only if the full-geometry acceptance test passes
+    full_spacing: float = 5.0e-4         # dense points of the full check: edge step (m), hands and object
+    full_face_spacing: float = 2.0e-3    # dense points of the full check: hand face-grid step (m)
+    refine_points: tuple = (4096,)  # hand points of the refinement rounds of pairs failing the full check
+
+    def __post_init__(self):
+        if self.energy not in ("paper", "contact"):
+            raise ValueError(f"energy must be 'paper' or 'contact', got {self.energy!r}")
 
     def to_json(self) -> dict:
         return asdict(self)
@@ -76,8 +88,34 @@ class PairEnergy:
         s = scale[:, None]
         return (-(s * self.sdf(points / s[..., None]))).clamp_min(0)
 
+    def object_sdf(self, points: torch.Tensor, scale: torch.Tensor) -> torch.Tensor:
+        """Signed distance (B, N) of points (B, N, 3) to the object scaled by scale (B,), negative inside."""
+        s = scale[:, None]
+        return s * self.sdf(points / s[..., None])
+
+    def fingertip_gap(self, pr: torch.Tensor, pl: torch.Tensor, scale: torch.Tensor) -> torch.Tensor:
+        """(B, 10) distance outside the object of each hand's fingertips (the closest sampled point of
+        each distal link, 0 when touching or inside): right hand's five, then the left's."""
+        gaps = []
+        for hand, pts in ((self.hands.right, pr), (self.hands.left, pl)):
+            tips = hand.fingertip_mask
+            d = self.object_sdf(pts[:, tips], scale).clamp_min(0)
+            link = hand.point_link[tips]
+            gaps += [d[:, link == k].amin(-1) for k in torch.unique(link).tolist()]
+        return torch.stack(gaps, -1)
+
+    def e_dis(self, pr: torch.Tensor, pl: torch.Tensor, scale: torch.Tensor) -> torch.Tensor:
+        """Capped contact term (DexGraspNet's E_dis, Wang et al. 2023, Eq. 5, on each hand's fingertip
+        points): sum over fingertip points of their distance outside the object, each point counted only
+        while that distance is below ``contact_cap``; 0 inside (E_pho's side), so it pulls hands back to
+        contact and never through."""
+        pts = torch.cat((pr[:, self.hands.right.fingertip_mask], pl[:, self.hands.left.fingertip_mask]), 1)
+        d = self.object_sdf(pts, scale).clamp_min(0)
+        return torch.where(d < self.cfg.contact_cap, d, torch.zeros_like(d)).sum(-1)
+
     def __call__(self, right_pose: torch.Tensor, left_pose: torch.Tensor, scale: torch.Tensor):
-        """E (Eq. 1-3), E_phh, E_pho, depth_hh, depth_ho (each (B,)) of pose pairs (B, 31) at object scales (B,)."""
+        """E (Eq. 1-3, plus lambda_dis E_dis with energy="contact"), E_phh, E_pho, depth_hh, depth_ho
+        (each (B,)) of pose pairs (B, 31) at object scales (B,)."""
         Tr = self.hands.right.link_transforms(right_pose)
         Tl = self.hands.left.link_transforms(left_pose)
         pr, pl = _points(self.hands.right, Tr), _points(self.hands.left, Tl)
@@ -85,6 +123,8 @@ class PairEnergy:
         d_o = self.hand_object(torch.cat((pr, pl), 1), scale)
         e_pho, depth_ho = d_o.sum(-1), d_o.amax(-1)
         energy = self.cfg.lambda_phh * e_phh + self.cfg.lambda_pho * e_pho
+        if self.cfg.energy == "contact" and self.cfg.lambda_dis:
+            energy = energy + self.cfg.lambda_dis * self.e_dis(pr, pl, scale)
         return energy, e_phh, e_pho, depth_hh, depth_ho
 
 
@@ -125,11 +165,11 @@ def optimise_pairs(energy: PairEnergy, right_pose: torch.Tensor, left_pose: torc
         frozen = x.detach().clone()
         opt.step()
         with torch.no_grad():
+            x[:, 9:31].clamp_(lo, hi)                    # joints of the rows that stepped onto their limits,
+            x[:, 40:62].clamp_(lo, hi)                   # then frozen rows back exactly as they were measured
             keep = torch.ones(B, dtype=torch.bool, device=x.device)
             keep[active] = False
             x[keep] = frozen[keep]
-            x[:, 9:31].clamp_(lo, hi)
-            x[:, 40:62].clamp_(lo, hi)
         steps[active] += 1
     x = x.detach()
     kept = (terms[2] <= cfg.depth_threshold) & (terms[3] <= cfg.depth_threshold)
@@ -177,10 +217,13 @@ def symopt_object(obj, right_pose: np.ndarray, scale: np.ndarray, hands: DualHan
     """
     tick = progress or (lambda n: None)
     right_pose, scale = right_pose[:cfg.max_sources], scale[:cfg.max_sources]
+    right_pose, projection = project_sources(hands.right, right_pose)
     surface, _, _ = obj.sample_surface(cfg.n_object_points, seed=cfg.seed)
     plane = find_mirror_plane(surface, device=device, center=surface_centroid(obj.vertices, obj.faces))
     normal = torch.as_tensor(plane.normal, dtype=torch.float32, device=device)
-    counts = dict(sources=len(right_pose), sources_dropped=0, proposals=0, discarded=0, optimised=0, kept=0)
+    counts = dict(sources=len(right_pose), sources_projected=int((projection > PROJECTION_TOL).sum()),
+                  max_projection=float(projection.max(initial=0.0)), sources_dropped=0, proposals=0, discarded=0,
+                  optimised=0, kept=0)
     energy = PairEnergy(hands, MeshSDF(obj.vertices, obj.faces, device=device, check_finite=False), cfg)
     rp = torch.as_tensor(right_pose, dtype=torch.float32, device=device)
     lp = torch.zeros_like(rp)                            # mirrors of the sources that pass the filter
@@ -202,6 +245,12 @@ def symopt_object(obj, right_pose: np.ndarray, scale: np.ndarray, hands: DualHan
         tick(depth.size - len(ii))
         pairs.append(np.stack((idx[ii], idx[jj])))
     arrays = _optimise_batches(energy, rp, lp, scale, np.concatenate(pairs, 1), cfg, counts, tick)
+    counts["kept_sampled"] = int(len(arrays["right_pose"]))
+    if cfg.full_check:
+        check = full_geometry_check(hands, obj, float(scale.max(initial=1.0)), cfg.full_spacing,
+                                    cfg.full_face_spacing)
+        arrays = accept_full(energy, check, arrays, cfg, counts)
+    arrays = measure_kept(energy, arrays, cfg)
     counts["kept"] = int(len(arrays["right_pose"]))
     counts["mean_steps"] = float(arrays["steps"].mean()) if counts["kept"] else 0.0
     return arrays, counts, plane
@@ -225,6 +274,103 @@ def _optimise_batches(energy: PairEnergy, rp: torch.Tensor, lp: torch.Tensor, sc
         parts.append({key: v[keep] for key, v in res.items()})
         tick(len(bi))
     return {key: np.concatenate([p[key] for p in parts]) for key in parts[0]} if parts else _empty_arrays()
+
+
+PROJECTION_TOL = 1.0e-6  # rad: a source whose joints moved more than this onto the limits counts as projected
+
+
+def project_sources(hand: ShadowHand, right_pose: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Source poses (N, 31) with their joints projected onto the hand's limits, before anything is
+    measured (docs/symopt.md), and how far each moved (N,) (rad, the largest joint change)."""
+    lo, hi = hand.joint_lower.cpu().numpy(), hand.joint_upper.cpu().numpy()
+    pose = np.array(right_pose, dtype=np.float32, copy=True)
+    joints = np.clip(pose[:, 9:], lo, hi)
+    moved = np.abs(joints - pose[:, 9:]).max(axis=1, initial=0.0)
+    pose[:, 9:] = joints
+    return pose, moved
+
+
+def full_geometry_check(hands: DualHands, obj, max_scale: float, spacing: float = 5.0e-4,
+                        face_spacing: float = 2.0e-3) -> FullGeometryCheck:
+    """The full-geometry acceptance test of one object: every hand's dense visual-mesh points (edges
+    ``spacing`` apart, faces on a grid of ``face_spacing``) and the object's vertices and edge
+    samples ``spacing`` (m) apart at its largest scale."""
+    object_points = surface_grid(obj.vertices, obj.faces, spacing / max_scale, interior=False)
+    return FullGeometryCheck(hands.right_sdf, hands.left_sdf, hands.right.dense_surface_points(spacing, face_spacing),
+                             hands.left.dense_surface_points(spacing, face_spacing), obj.vertices, obj.faces,
+                             object_points)
+
+
+def full_depths(check: FullGeometryCheck, hands: DualHands, right_pose, left_pose, scale, batch: int = 64) -> dict:
+    """The full-geometry depths (dict of (B,) numpy) of pose pairs (B, 31) at object scales (B,)."""
+    dev = hands.right.device
+    rp, lp = (torch.as_tensor(np.asarray(x), dtype=torch.float32, device=dev) for x in (right_pose, left_pose))
+    sc = torch.as_tensor(np.asarray(scale), dtype=torch.float32, device=dev)
+    parts = []
+    with torch.no_grad():
+        for k in range(0, len(rp), batch):
+            Tr = hands.right.link_transforms(rp[k:k + batch])
+            Tl = hands.left.link_transforms(lp[k:k + batch])
+            parts.append({key: v.cpu().numpy() for key, v in check(Tr, Tl, sc[k:k + batch]).items()})
+    keys = ("depth_ho_full", "depth_hh_full", "depth_oh_full")
+    return {key: np.concatenate([p[key] for p in parts]) if parts else np.zeros(0, np.float32) for key in keys}
+
+
+def _passes(full: dict, threshold: float) -> np.ndarray:
+    return (full["depth_ho_full"] <= threshold) & (full["depth_hh_full"] <= threshold) & \
+        (full["depth_oh_full"] <= threshold)
+
+
+def accept_full(energy: PairEnergy, check: FullGeometryCheck, arrays: dict, cfg: SymOptConfig, counts: dict) -> dict:
+    """Keep only the pairs that pass the full-geometry acceptance test; pairs that pass the sampled
+    test but fail the full one are optimised further, from where they stopped, with denser hand
+    points (``refine_points``, one round each), and checked again; those still failing are dropped
+    (``counts["failed_full"]``). Adds the full depths to ``arrays``."""
+    hands = energy.hands
+    full = full_depths(check, hands, arrays["right_pose"], arrays["left_pose"], arrays["scale"])
+    ok = _passes(full, cfg.depth_threshold)
+    counts["failed_full_first"] = int((~ok).sum())
+    arrays = dict(arrays, **full)
+    for n_points in cfg.refine_points:
+        bad = np.flatnonzero(~ok)
+        if len(bad) == 0:
+            break
+        dense = PairEnergy(hands.with_points(n_points, cfg.seed), energy.sdf, cfg)
+        dev = hands.right.device
+        for k in range(0, len(bad), cfg.batch_size):
+            rows = bad[k:k + cfg.batch_size]
+            res = optimise_pairs(dense, *(torch.as_tensor(arrays[key][rows], device=dev)
+                                          for key in ("right_pose", "left_pose", "scale")), cfg)
+            for key in ("right_pose", "left_pose"):
+                arrays[key][rows] = res[key]
+            arrays["steps"][rows] += res["steps"]
+        redo = full_depths(check, hands, arrays["right_pose"][bad], arrays["left_pose"][bad], arrays["scale"][bad])
+        for key, v in redo.items():
+            arrays[key][bad] = v
+        ok[bad] = _passes(redo, cfg.depth_threshold)
+        counts[f"failed_full_after_{n_points}"] = int((~ok).sum())
+    counts["failed_full"] = int((~ok).sum())
+    return {key: v[ok] for key, v in arrays.items()}
+
+
+def measure_kept(energy: PairEnergy, arrays: dict, cfg: SymOptConfig) -> dict:
+    """The sampled terms (e_phh, e_pho, depth_hh, depth_ho at the optimiser's points) and the
+    fingertip gaps, measured on the final stored poses, so that every stored number is of the stored pose."""
+    if len(arrays["right_pose"]) == 0:
+        return dict(arrays, tip_gap=np.zeros(0, np.float32))
+    dev = energy.hands.right.device
+    parts = []
+    with torch.no_grad():
+        for k in range(0, len(arrays["right_pose"]), cfg.batch_size):
+            rp, lp, sc = (torch.as_tensor(arrays[key][k:k + cfg.batch_size], device=dev)
+                          for key in ("right_pose", "left_pose", "scale"))
+            _, e_phh, e_pho, d_hh, d_ho = energy(rp, lp, sc)
+            Tr, Tl = energy.hands.right.link_transforms(rp), energy.hands.left.link_transforms(lp)
+            gap = energy.fingertip_gap(_points(energy.hands.right, Tr), _points(energy.hands.left, Tl), sc).mean(-1)
+            parts.append({"e_phh": e_phh, "e_pho": e_pho, "depth_hh": d_hh, "depth_ho": d_ho, "tip_gap": gap})
+    out = dict(arrays)
+    out.update({key: torch.cat([p[key] for p in parts]).cpu().numpy() for key in parts[0]})
+    return out
 
 
 def pair_total(scale: np.ndarray, cfg: SymOptConfig) -> int:
