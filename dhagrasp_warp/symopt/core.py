@@ -15,7 +15,7 @@ output threshold holds for either hand. The dataset driver is :mod:`dhagrasp_war
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 
 import numpy as np
 import torch
@@ -51,7 +51,8 @@ class SymOptConfig:
     full_check: bool = True              # keep a pair only if the full-geometry acceptance test passes
     full_spacing: float = 5.0e-4         # dense points of the full check: edge step (m), hands and object
     full_face_spacing: float = 2.0e-3    # dense points of the full check: hand face-grid step (m)
-    refine_points: tuple = (4096,)  # hand points of the refinement rounds of pairs failing the full check
+    refine_points: tuple = (4096, 16384)  # hand points of the refinement rounds of pairs failing the full check
+    refine_margin: float = 0.5           # refinement rounds stop at this fraction of depth_threshold (sampled)
 
     def __post_init__(self):
         if self.energy not in ("paper", "contact"):
@@ -324,7 +325,8 @@ def _passes(full: dict, threshold: float) -> np.ndarray:
 def accept_full(energy: PairEnergy, check: FullGeometryCheck, arrays: dict, cfg: SymOptConfig, counts: dict) -> dict:
     """Keep only the pairs that pass the full-geometry acceptance test; pairs that pass the sampled
     test but fail the full one are optimised further, from where they stopped, with denser hand
-    points (``refine_points``, one round each), and checked again; those still failing are dropped
+    points (``refine_points``, one round each, stopping once the sampled depths are below
+    ``refine_margin * depth_threshold``), and checked again; those still failing are dropped
     (``counts["failed_full"]``). Adds the full depths to ``arrays``."""
     hands = energy.hands
     full = full_depths(check, hands, arrays["right_pose"], arrays["left_pose"], arrays["scale"])
@@ -335,12 +337,13 @@ def accept_full(energy: PairEnergy, check: FullGeometryCheck, arrays: dict, cfg:
         bad = np.flatnonzero(~ok)
         if len(bad) == 0:
             break
-        dense = PairEnergy(hands.with_points(n_points, cfg.seed), energy.sdf, cfg)
+        tight = replace(cfg, depth_threshold=cfg.depth_threshold * cfg.refine_margin)
+        dense = PairEnergy(hands.with_points(n_points, cfg.seed), energy.sdf, tight)
         dev = hands.right.device
         for k in range(0, len(bad), cfg.batch_size):
             rows = bad[k:k + cfg.batch_size]
             res = optimise_pairs(dense, *(torch.as_tensor(arrays[key][rows], device=dev)
-                                          for key in ("right_pose", "left_pose", "scale")), cfg)
+                                          for key in ("right_pose", "left_pose", "scale")), tight)
             for key in ("right_pose", "left_pose"):
                 arrays[key][rows] = res[key]
             arrays["steps"][rows] += res["steps"]

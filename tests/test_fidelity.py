@@ -1,0 +1,159 @@
+"""The full-geometry acceptance test and honest stored depths (issue 21.1, 21.2).
+
+The full check's Warp kernels are compared with an independent float64 reference (the brute-force
+closest points and winding numbers of test_kernels) on a few hundred real hand points.
+"""
+
+import os
+
+import numpy as np
+import pytest
+import torch
+import trimesh
+
+from dhagrasp_warp.dense_points import surface_grid
+from dhagrasp_warp.dual_hands import DualHands
+from dhagrasp_warp.energies import FullGeometryCheck, MeshSDF
+from dhagrasp_warp.hand import mirror_pose
+from dhagrasp_warp.symopt import core
+from test_kernels import closest_on_triangles, winding_number
+
+
+@pytest.fixture(scope="module")
+def hands():
+    return DualHands.build(256)
+
+
+def reference_depth(points, meshes):
+    """Per point, max over the (world) meshes whose winding number > 1/2 of the distance to that mesh (float64)."""
+    depth = np.zeros(len(points))
+    for v, f in meshes:
+        inside = winding_number(points, v[f]) > 0.5
+        if inside.any():
+            dist = closest_on_triangles(points[inside], v[f])[1].min(axis=1)
+            depth[inside] = np.maximum(depth[inside], dist)
+    return depth
+
+
+def world_links(hand, T):
+    return [(v.astype(np.float64) @ Tl[:3, :3].T + Tl[:3, 3], f) for (v, f), Tl in zip(hand.link_meshes, T)]
+
+
+def test_surface_grid_has_every_vertex_and_no_edge_gap_over_the_spacing():
+    box = trimesh.creation.box((0.02, 0.01, 0.004))
+    h = 5.0e-4
+    pts = surface_grid(box.vertices, box.faces, h, interior=False)
+    assert np.isin(np.round(box.vertices / 1e-7), np.round(pts / 1e-7)).all()
+    for a, b in box.vertices[box.edges_unique]:
+        t = np.linspace(0.0, 1.0, 200)[:, None]
+        on_edge = a + t * (b - a)
+        gap = np.min(np.linalg.norm(on_edge[:, None] - pts[None], axis=-1), axis=1)
+        assert gap.max() <= 0.5 * h + 1e-9
+    faces = surface_grid(box.vertices, box.faces, h, face_spacing=2.0e-3)
+    samples, _ = trimesh.sample.sample_surface(box, 500, seed=0)
+    gap = np.min(np.linalg.norm(samples[:, None] - faces[None], axis=-1), axis=1)
+    assert gap.max() <= 2.0e-3 / np.sqrt(3) + 1e-9 and len(faces) > len(pts)
+
+
+def test_full_check_matches_float64_reference_on_real_hand_points(hands):
+    rng = np.random.default_rng(0)
+    picks = []
+    for hand in (hands.right, hands.left):
+        local, link = hand.dense_surface_points(3.0e-3, 6.0e-3)
+        i = rng.choice(len(local), 150, replace=False)
+        picks.append((local[i], link[i]))
+    sphere = trimesh.creation.icosphere(subdivisions=2, radius=1.0)
+    scale = torch.tensor([0.04, 0.03])
+    check = FullGeometryCheck(hands.right_sdf, hands.left_sdf, picks[0], picks[1], sphere.vertices, sphere.faces,
+                              sphere.vertices)
+    right = hands.right.canonical_pose(2)
+    right[:, 9:] = 0.3 * (hands.right.joint_lower + hands.right.joint_upper)
+    centre = hands.right.surface_points(right)[0, 0]           # a palm point: put the object's centre there
+    right[:, :3] = -centre + torch.tensor([[0.0, 0.0, 0.0], [0.01, -0.01, 0.02]])
+    left = mirror_pose(right, torch.tensor([0.0, 1.0, 0.0]), torch.tensor([0.0, 0.0, 0.0]))
+    Tr, Tl = hands.right.link_transforms(right), hands.left.link_transforms(left)
+    got = {k: v.numpy() for k, v in check(Tr, Tl, scale).items()}
+    for b in range(2):
+        s = float(scale[b])
+        obj = [(sphere.vertices * s, sphere.faces)]
+        ho, hh, oh = 0.0, 0.0, 0.0
+        for hand, T, other, To, (local, link) in ((hands.right, Tr[b], hands.left, Tl[b], picks[0]),
+                                                 (hands.left, Tl[b], hands.right, Tr[b], picks[1])):
+            Tn = T.double().numpy()
+            world = np.einsum("nij,nj->ni", Tn[link, :3, :3], local.astype(np.float64)) + Tn[link, :3, 3]
+            ho = max(ho, reference_depth(world, obj).max())
+            hh = max(hh, reference_depth(world, world_links(other, To.double().numpy())).max())
+            oh = max(oh, reference_depth(sphere.vertices * s, world_links(hand, Tn)).max())
+        np.testing.assert_allclose([got["depth_ho_full"][b], got["depth_hh_full"][b], got["depth_oh_full"][b]],
+                                   [ho, hh, oh], atol=2e-5)
+    for key in ("depth_ho_full", "depth_hh_full", "depth_oh_full"):      # every kernel met real depths
+        assert (got[key] > 1e-3).all()
+
+
+def test_frozen_pose_is_stored_as_measured(hands, one_thread):
+    """A pair kept at step 0 keeps its pose bit for bit, even with joints outside the limits."""
+    sphere = trimesh.creation.icosphere(subdivisions=2, radius=1.0)
+    cfg = core.SymOptConfig(max_steps=3)
+    energy = core.PairEnergy(hands, MeshSDF(sphere.vertices, sphere.faces), cfg)
+    right = hands.right.canonical_pose(1)
+    right[:, :3] = torch.tensor([0.0, 0.0, 0.3])
+    right[:, 9] = hands.right.joint_upper[0] + 0.2
+    left = mirror_pose(right, torch.tensor([0.0, 0.0, 1.0]))
+    res = core.optimise_pairs(energy, right, left, torch.tensor([0.05]), cfg)
+    assert res["kept"][0] and res["steps"][0] == 0
+    np.testing.assert_array_equal(res["right_pose"][0, 9:], right[0, 9:].numpy())
+
+
+def test_project_sources_counts_and_clips(hands):
+    pose = hands.right.canonical_pose(3).numpy()
+    pose[0, 9] = hands.right.joint_upper[0].item() + 0.1
+    pose[2, 20] = hands.right.joint_lower[11].item() - 0.3
+    out, moved = core.project_sources(hands.right, pose)
+    np.testing.assert_allclose(moved, [0.1, 0.0, 0.3], atol=1e-6)
+    lo, hi = hands.right.joint_lower.numpy(), hands.right.joint_upper.numpy()
+    assert ((out[:, 9:] >= lo) & (out[:, 9:] <= hi)).all()
+
+
+def _check_stored(arrays, obj, hands, cfg):
+    lo, hi = hands.right.joint_lower.numpy(), hands.right.joint_upper.numpy()
+    for key in ("right_pose", "left_pose"):
+        assert ((arrays[key][:, 9:] >= lo) & (arrays[key][:, 9:] <= hi)).all()
+    energy = core.PairEnergy(hands, MeshSDF(obj.vertices, obj.faces), cfg)
+    with torch.no_grad():
+        _, e_phh, e_pho, d_hh, d_ho = energy(*(torch.as_tensor(arrays[k]) for k in ("right_pose", "left_pose", "scale")))
+    np.testing.assert_allclose(arrays["depth_hh"], d_hh.numpy(), atol=1e-6)
+    np.testing.assert_allclose(arrays["depth_ho"], d_ho.numpy(), atol=1e-6)
+    check = core.full_geometry_check(hands, obj, float(arrays["scale"].max()), cfg.full_spacing, cfg.full_face_spacing)
+    full = core.full_depths(check, hands, arrays["right_pose"], arrays["left_pose"], arrays["scale"])
+    for key, v in full.items():
+        np.testing.assert_allclose(arrays[key], v, atol=1e-6)
+        assert (v <= cfg.depth_threshold).all()
+
+
+def test_stored_depths_are_those_of_the_stored_poses_on_the_demo_set(one_thread):
+    from dhagrasp_warp.symopt.run import demo_sources
+
+    hands = DualHands.build(1024)
+    obj, right_pose, scale = demo_sources(["demo-bottle-000"])[0].load()
+    cfg = core.SymOptConfig(max_sources=3, refine_points=(2048,))
+    arrays, counts, _ = core.symopt_object(obj, right_pose, scale, hands, cfg)
+    assert counts["kept"] + counts.get("failed_full", 0) == counts["kept_sampled"]
+    assert counts["kept"] > 0
+    _check_stored(arrays, obj, hands, cfg)
+
+
+@pytest.mark.skipif(not os.environ.get("DHAGRASP_DGN_SAMPLE"), reason="DHAGRASP_DGN_SAMPLE not set")
+def test_stored_depths_hold_on_real_dexgraspnet_grasps(one_thread):
+    from pathlib import Path
+
+    from dhagrasp_warp.symopt.run import dexgraspnet_sources
+
+    root = Path(os.environ["DHAGRASP_DGN_SAMPLE"])
+    hands = DualHands.build(1024)
+    src = dexgraspnet_sources(root / "dataset", root / "meshdata", True, hands.right)[0]
+    obj, right_pose, scale = src.load()
+    cfg = core.SymOptConfig(max_sources=12, refine_points=(2048,))
+    arrays, counts, _ = core.symopt_object(obj, right_pose, scale, hands, cfg)
+    assert counts["sources_projected"] >= 0
+    if counts["kept"]:
+        _check_stored(arrays, obj, hands, cfg)
