@@ -56,6 +56,19 @@ def parse_args(argv=None) -> argparse.Namespace:
                      help="surface points per hand for the energies (default: %(default)s)")
     run.add_argument("--object-points", type=int, default=D.n_object_points,
                      help="object surface samples for the mirror plane and source filter (default: %(default)s)")
+    run.add_argument("--energy", choices=("contact", "paper"), default=D.energy,
+                     help="contact: the paper's E plus the capped fingertip contact term lambda_dis E_dis; paper: the "
+                          "paper's E = l_phh E_phh + l_pho E_pho alone (Eq. 1-3, for the ablation) (default: %(default)s)")
+    run.add_argument("--lambda-dis", type=float, default=D.lambda_dis,
+                     help="weight of the contact term E_dis with --energy contact (default: %(default)s)")
+    run.add_argument("--contact-cap", type=float, default=D.contact_cap,
+                     help="E_dis counts fingertip points at most this far (m) outside the object (default: %(default)s)")
+    run.add_argument("--no-full-check", action="store_true",
+                     help="keep pairs on the sampled points alone, without the full-geometry acceptance test")
+    run.add_argument("--full-spacing", type=float, default=D.full_spacing,
+                     help="edge step (m) of the full check's dense hand and object points (default: %(default)s)")
+    run.add_argument("--full-face-spacing", type=float, default=D.full_face_spacing,
+                     help="face-grid step (m) of the full check's dense hand points (default: %(default)s)")
     return p.parse_args(argv)
 
 
@@ -67,7 +80,9 @@ def main(argv=None) -> int:
     cfg = SymOptConfig(lambda_phh=args.lambda_phh, lambda_pho=args.lambda_pho, lr=args.lr, max_steps=args.max_steps,
                        depth_threshold=args.depth_threshold, discard_depth=args.discard_depth,
                        source_pen=args.source_pen, n_object_points=args.object_points, hand_points=args.hand_points,
-                       batch_size=args.batch_size, seed=args.seed, max_sources=args.max_sources)
+                       batch_size=args.batch_size, seed=args.seed, max_sources=args.max_sources, energy=args.energy,
+                       lambda_dis=args.lambda_dis, contact_cap=args.contact_cap, full_check=not args.no_full_check,
+                       full_spacing=args.full_spacing, full_face_spacing=args.full_face_spacing)
     try:
         if args.grasps is None:
             sources, inputs = demo_sources(args.objects), {"source": "built-in demo set"}
