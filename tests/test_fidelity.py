@@ -157,3 +157,18 @@ def test_stored_depths_hold_on_real_dexgraspnet_grasps(one_thread):
     assert counts["sources_projected"] >= 0
     if counts["kept"]:
         _check_stored(arrays, obj, hands, cfg)
+
+
+def test_trajectories_start_at_the_sources_and_end_at_the_results(hands, one_thread):
+    sphere = trimesh.creation.icosphere(subdivisions=2, radius=1.0)
+    cfg = core.SymOptConfig(max_steps=5)
+    energy = core.PairEnergy(hands, MeshSDF(sphere.vertices, sphere.faces), cfg)
+    right = hands.right.canonical_pose(3)
+    right[:, :3] = torch.tensor([[0.0, 0.0, 0.3], [0.0, 0.0, 0.02], [0.0, 0.01, 0.0]])
+    left = mirror_pose(right, torch.tensor([0.0, 0.0, 1.0]))
+    res = core.optimise_pairs(energy, right, left, torch.full((3,), 0.05), cfg, record_every=2, record_pairs=2)
+    T = res["trajectory_right"].shape[0]
+    assert res["trajectory_right"].shape == res["trajectory_left"].shape == (T, 2, 31) and T >= 2
+    np.testing.assert_allclose(res["trajectory_right"][0], right[:2].numpy(), atol=1e-6)
+    np.testing.assert_allclose(res["trajectory_right"][-1], res["right_pose"][:2], atol=1e-6)
+    np.testing.assert_allclose(res["trajectory_left"][-1], res["left_pose"][:2], atol=1e-6)

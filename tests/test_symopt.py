@@ -232,7 +232,8 @@ def test_optimiser_pulls_a_penetrating_pair_apart():
         assert (pose[9:] >= lo - 1e-6).all() and (pose[9:] <= hi + 1e-6).all()
 
 
-SMALL = SymOptConfig(hand_points=128, n_object_points=300, max_steps=20, batch_size=5)
+SMALL = SymOptConfig(hand_points=128, n_object_points=300, max_steps=20, batch_size=5,
+                     full_check=False)                   # batching; the full check: test_fidelity.py
 SCALES = (1.0, 1.1)                                     # x the bottle's own scale
 
 

@@ -46,7 +46,7 @@ class SymOptConfig:
     seed: int = 0
     max_sources: int | None = None       # use only the first N source grasps of an object
     energy: str = "contact"              # "paper": E = l_phh E_phh + l_pho E_pho (Eq. 1-3); "contact": + l_dis E_dis
-    lambda_dis: float = 1.0              # weight of the capped contact term E_dis (energy="contact")
+    lambda_dis: float = 0.1              # weight of the capped contact term E_dis (energy="contact")
     contact_cap: float = 5.0e-3          # E_dis counts fingertip points at most this far (m) outside the object
     full_check: bool = True              # keep a pair only if the full-geometry acceptance test passes
     full_spacing: float = 5.0e-4         # dense points of the full check: edge step (m), hands and object
@@ -135,7 +135,7 @@ def _normalise(pose: torch.Tensor) -> torch.Tensor:
 
 
 def optimise_pairs(energy: PairEnergy, right_pose: torch.Tensor, left_pose: torch.Tensor, scale: torch.Tensor,
-                   cfg: SymOptConfig) -> dict:
+                   cfg: SymOptConfig, record_every: int = 0, record_pairs: int = 16) -> dict:
     """Adam on E of each pair (poses (B, 31), object scales (B,)) with a per-pair early stop (paper
     Sec. III-B). Returns numpy arrays.
 
@@ -143,6 +143,10 @@ def optimise_pairs(energy: PairEnergy, right_pose: torch.Tensor, left_pose: torc
     hand point is deeper than ``depth_threshold`` in the object or the other hand. Adam is
     element-wise and a pair's E depends only on its own poses and scale, so its trajectory does not
     depend on its batch-mates.
+
+    ``record_every=k`` > 0 also returns ``trajectory_right``/``trajectory_left`` (T, K, 31): the poses
+    of the first K = ``record_pairs`` pairs at steps 0, k, 2k, ... and at the last step (left poses
+    in the left hand's convention, as stored).
     """
     lo, hi = energy.hands.right.joint_lower, energy.hands.right.joint_upper
     x = torch.cat((right_pose, left_pose), 1).detach().clone().requires_grad_(True)
@@ -152,7 +156,10 @@ def optimise_pairs(energy: PairEnergy, right_pose: torch.Tensor, left_pose: torc
     init = torch.zeros(2, B, device=x.device)
     steps = torch.zeros(B, dtype=torch.int64, device=x.device)
     active = torch.arange(B, device=x.device)
+    frames = []
     for step in range(cfg.max_steps + 1):
+        if record_every > 0 and step % record_every == 0:
+            frames.append(x[:record_pairs].detach().clone())
         e, e_phh, e_pho, d_hh, d_ho = energy(x[active, :31], x[active, 31:], scale[active])
         terms[:, active] = torch.stack((e_phh, e_pho, d_hh, d_ho)).detach()
         if step == 0:
@@ -173,12 +180,18 @@ def optimise_pairs(energy: PairEnergy, right_pose: torch.Tensor, left_pose: torc
             x[keep] = frozen[keep]
         steps[active] += 1
     x = x.detach()
+    if record_every > 0 and (step % record_every != 0):
+        frames.append(x[:record_pairs].clone())
     kept = (terms[2] <= cfg.depth_threshold) & (terms[3] <= cfg.depth_threshold)
     out = {
         "right_pose": _normalise(x[:, :31]), "left_pose": _normalise(x[:, 31:]), "kept": kept, "steps": steps,
         "e_phh_init": init[0], "e_pho_init": init[1], "e_phh": terms[0], "e_pho": terms[1],
         "depth_hh": terms[2], "depth_ho": terms[3],
     }
+    if record_every > 0:
+        traj = torch.stack(frames)
+        out["trajectory_right"] = torch.stack([_normalise(f[:, :31]) for f in traj])
+        out["trajectory_left"] = torch.stack([_normalise(f[:, 31:]) for f in traj])
     return {k: v.cpu().numpy() for k, v in out.items()}
 
 
@@ -247,10 +260,12 @@ def symopt_object(obj, right_pose: np.ndarray, scale: np.ndarray, hands: DualHan
         pairs.append(np.stack((idx[ii], idx[jj])))
     arrays = _optimise_batches(energy, rp, lp, scale, np.concatenate(pairs, 1), cfg, counts, tick)
     counts["kept_sampled"] = int(len(arrays["right_pose"]))
-    if cfg.full_check:
-        check = full_geometry_check(hands, obj, float(scale.max(initial=1.0)), cfg.full_spacing,
+    if cfg.full_check and len(arrays["right_pose"]):
+        check = full_geometry_check(hands, obj, float(scale.max()), cfg.full_spacing,
                                     cfg.full_face_spacing)
         arrays = accept_full(energy, check, arrays, cfg, counts)
+    elif cfg.full_check:
+        arrays = dict(arrays, **{k: np.zeros(0, np.float32) for k in FULL_KEYS})
     arrays = measure_kept(energy, arrays, cfg)
     counts["kept"] = int(len(arrays["right_pose"]))
     counts["mean_steps"] = float(arrays["steps"].mean()) if counts["kept"] else 0.0
@@ -277,6 +292,7 @@ def _optimise_batches(energy: PairEnergy, rp: torch.Tensor, lp: torch.Tensor, sc
     return {key: np.concatenate([p[key] for p in parts]) for key in parts[0]} if parts else _empty_arrays()
 
 
+FULL_KEYS = ("depth_ho_full", "depth_hh_full", "depth_oh_full")
 PROJECTION_TOL = 1.0e-6  # rad: a source whose joints moved more than this onto the limits counts as projected
 
 
@@ -313,8 +329,7 @@ def full_depths(check: FullGeometryCheck, hands: DualHands, right_pose, left_pos
             Tr = hands.right.link_transforms(rp[k:k + batch])
             Tl = hands.left.link_transforms(lp[k:k + batch])
             parts.append({key: v.cpu().numpy() for key, v in check(Tr, Tl, sc[k:k + batch]).items()})
-    keys = ("depth_ho_full", "depth_hh_full", "depth_oh_full")
-    return {key: np.concatenate([p[key] for p in parts]) if parts else np.zeros(0, np.float32) for key in keys}
+    return {key: np.concatenate([p[key] for p in parts]) if parts else np.zeros(0, np.float32) for key in FULL_KEYS}
 
 
 def _passes(full: dict, threshold: float) -> np.ndarray:
