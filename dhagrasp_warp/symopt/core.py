@@ -10,7 +10,15 @@ optimise the rest of all scales together, in shared batches, with Adam on
 with both hands free, joints projected onto their limits after every step, and a per-pair early
 stop once no hand point is deeper than ``depth_threshold`` in the object or in the other hand.
 E_phh is summed both ways (left points in the right hand and right points in the left hand), so the
-output threshold holds for either hand. The dataset driver is :mod:`dhagrasp_warp.symopt.run`.
+output threshold holds for either hand. With ``energy="contact"`` (the default) E also has the capped
+fingertip contact term lambda_dis E_dis (DexGraspNet's E_dis), so hands leave the object no farther
+than needed; ``energy="paper"`` is the paper's E alone.
+
+Sources are projected onto the joint limits before anything is measured, and a pose is never
+changed after it was measured. A pair is kept only if the full-geometry acceptance test passes
+(every visual-mesh vertex plus dense edge and face samples of both hands, and the object's vertices
+and edge samples; :func:`accept_full`); pairs that pass on the samples but fail it are optimised
+further with denser points. The dataset driver is :mod:`dhagrasp_warp.symopt.run`.
 """
 
 from __future__ import annotations
