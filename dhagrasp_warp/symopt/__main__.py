@@ -73,6 +73,9 @@ def build_parser() -> argparse.ArgumentParser:
                      help="weight of the contact term E_dis with --energy contact (default: %(default)s)")
     run.add_argument("--contact-cap", type=cli.positive_float, default=D.contact_cap,
                      help="E_dis counts fingertip points at most this far (m) outside the object (default: %(default)s)")
+    run.add_argument("--squeeze-depth", type=cli.non_negative_float, default=D.squeeze_depth,
+                     help="store each hand's squeeze pose, every contact link this far (m) into the object, as "
+                          "validation's drive target (default: %(default)s, DexGraspNet's 1 mm; 0: none)")
     run.add_argument("--no-full-check", action="store_true",
                      help="keep pairs on the sampled points alone, without the full-geometry acceptance test")
     run.add_argument("--full-spacing", type=cli.positive_float, default=D.full_spacing,
@@ -116,7 +119,8 @@ def main(argv=None) -> int:
                        source_pen=args.source_pen, n_object_points=args.object_points, hand_points=args.hand_points,
                        batch_size=args.batch_size, seed=args.seed, max_sources=args.max_sources, energy=args.energy,
                        lambda_dis=args.lambda_dis, contact_cap=args.contact_cap, full_check=not args.no_full_check,
-                       full_spacing=args.full_spacing, full_face_spacing=args.full_face_spacing)
+                       full_spacing=args.full_spacing, full_face_spacing=args.full_face_spacing,
+                       squeeze_depth=args.squeeze_depth)
     if args.grasps is None:
         sources, inputs = demo_sources(args.objects), {"source": "built-in demo set"}
     elif (Path(args.grasps) / "manifest.json").is_file():

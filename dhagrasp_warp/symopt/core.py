@@ -35,6 +35,7 @@ from ..energies import FullGeometryCheck, MeshSDF
 from ..hand import ShadowHand, mirror_pose
 from ..mirror import MirrorPlane, find_mirror_plane, surface_centroid
 from ..rotation import matrix_to_rot6d, rot6d_to_matrix
+from ..squeeze import squeeze_pairs
 
 
 @dataclass(frozen=True)
@@ -61,6 +62,7 @@ class SymOptConfig:
     full_face_spacing: float = 2.0e-3    # dense points of the full check: hand face-grid step (m)
     refine_points: tuple = (4096, 16384)  # hand points of the refinement rounds of pairs failing the full check
     refine_margin: float = 0.5           # refinement rounds stop at this fraction of depth_threshold (sampled)
+    squeeze_depth: float = 1.0e-3        # stored squeeze poses push each contact link this far in (0: none)
 
     def __post_init__(self):
         if self.energy not in ("paper", "contact"):
@@ -275,6 +277,8 @@ def symopt_object(obj, right_pose: np.ndarray, scale: np.ndarray, hands: DualHan
     elif cfg.full_check:
         arrays = dict(arrays, **{k: np.zeros(0, np.float32) for k in FULL_KEYS})
     arrays = measure_kept(energy, arrays, cfg)
+    if cfg.squeeze_depth > 0:
+        arrays = add_squeeze(energy, arrays, cfg)
     counts["kept"] = int(len(arrays["right_pose"]))
     counts["mean_steps"] = float(arrays["steps"].mean()) if counts["kept"] else 0.0
     return arrays, counts, plane
@@ -397,6 +401,22 @@ def measure_kept(energy: PairEnergy, arrays: dict, cfg: SymOptConfig) -> dict:
     out = dict(arrays)
     out.update({key: torch.cat([p[key] for p in parts]).cpu().numpy() for key in parts[0]})
     return out
+
+
+def add_squeeze(energy: PairEnergy, arrays: dict, cfg: SymOptConfig) -> dict:
+    """``right_squeeze`` / ``left_squeeze`` (N, 31): each hand's squeeze pose (:mod:`dhagrasp_warp.squeeze`,
+    DexGraspNet's and DexGraspBench's drive target: every contact link ``squeeze_depth`` into the object
+    along its contact normal), computed from the stored poses, which stay as they are."""
+    n, dev = len(arrays["right_pose"]), energy.hands.right.device
+    parts = []
+    for k in range(0, n, cfg.batch_size):
+        rp, lp, sc = (torch.as_tensor(arrays[key][k:k + cfg.batch_size], device=dev)
+                      for key in ("right_pose", "left_pose", "scale"))
+        r, l = squeeze_pairs(energy.hands, energy.sdf, rp, lp, sc, depth=cfg.squeeze_depth)
+        parts.append((r.float().cpu().numpy(), l.float().cpu().numpy()))
+    empty = np.zeros((0, 31), np.float32)
+    return dict(arrays, right_squeeze=np.concatenate([p[0] for p in parts]) if parts else empty,
+                left_squeeze=np.concatenate([p[1] for p in parts]) if parts else empty)
 
 
 def pair_total(scale: np.ndarray, cfg: SymOptConfig) -> int:
