@@ -16,10 +16,11 @@ import numpy as np
 
 from .mjcf import MJCFModel, load_mjcf, mat_to_quat, quat_to_mat
 
-_PREFIX = "robot0:"
+PREFIX = "robot0:"
+"""The model file's name prefix of every joint, body and class."""
 
 JOINT_NAMES: tuple[str, ...] = tuple(
-    _PREFIX + n
+    PREFIX + n
     for n in (
         "FFJ3", "FFJ2", "FFJ1", "FFJ0",
         "MFJ3", "MFJ2", "MFJ1", "MFJ0",
@@ -32,9 +33,9 @@ WRIST_TRANSLATION_NAMES: tuple[str, ...] = ("WRJTx", "WRJTy", "WRJTz")
 WRIST_ROTATION_NAMES: tuple[str, ...] = ("WRJRx", "WRJRy", "WRJRz")
 POSE_DIM = 3 + 6 + len(JOINT_NAMES)  # 31
 
-ROOT_BODY = _PREFIX + "palm"
-VISUAL_CLASS = _PREFIX + "D_Vizual"
-COLLISION_CLASS = _PREFIX + "DC_Hand"
+ROOT_BODY = PREFIX + "palm"
+VISUAL_CLASS = PREFIX + "D_Vizual"
+COLLISION_CLASS = PREFIX + "DC_Hand"
 
 MIRROR_M = np.diag([1.0, -1.0, 1.0])  # the hand-local reflection that makes a left hand
 
@@ -48,8 +49,9 @@ class HandPart(IntEnum):
     PALM = 5
 
 
-def _part_of(link: str) -> HandPart:
-    n = link[len(_PREFIX):] if link.startswith(_PREFIX) else link
+def part_of(link: str) -> HandPart:
+    """The hand part (finger or palm) a link belongs to, by its name (with or without :data:`PREFIX`)."""
+    n = link[len(PREFIX):] if link.startswith(PREFIX) else link
     if n in ("palm", "lfmetacarpal"):
         return HandPart.PALM
     for key, part in (("th", HandPart.THUMB), ("ff", HandPart.INDEX), ("mf", HandPart.MIDDLE),
@@ -60,7 +62,7 @@ def _part_of(link: str) -> HandPart:
 
 
 FINGERTIP_LINKS: tuple[str, ...] = tuple(
-    _PREFIX + n for n in ("ffdistal", "mfdistal", "rfdistal", "lfdistal", "thdistal")
+    PREFIX + n for n in ("ffdistal", "mfdistal", "rfdistal", "lfdistal", "thdistal")
 )
 
 

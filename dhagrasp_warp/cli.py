@@ -126,7 +126,7 @@ def check_dataset(folder, codes=None, option: str = "DATASET") -> None:
     """An input dataset folder: its manifest, and the grasp file of every object (or of ``codes``)
     readable, before any model or kernel is built. Raises DatasetError naming the file."""
     check_in_path(folder, option, "dir")
-    from .dataset import Dataset
+    from .store.reader import Dataset  # numpy and the reader load only where a command checks a dataset
 
     ds = Dataset(folder)
     for code in codes or ds.codes:

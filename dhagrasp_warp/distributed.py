@@ -3,9 +3,9 @@
 ``--ray [ADDRESS]`` on the SymOpt, seed and validation commands lands here: this module connects to
 Ray and streams tasks (:func:`init_ray`, :func:`task_resources`, :func:`stream`); the object runner
 (:mod:`dhagrasp_warp.runner`) runs any pipeline's per-object job as Ray tasks with them, and
-:func:`validate_ray` runs validation chunks. Each task runs the same per-object function as the
-single-process loop on one GPU (``num_gpus=1``) when the device is CUDA, one CPU core otherwise, and
-returns its arrays; the driver writes each result atomically as it arrives, in the single-process
+:mod:`dhagrasp_warp.sim.distributed` runs validation chunks; this module imports no pipeline. Each
+task runs the same per-object function as the single-process loop on one GPU (``num_gpus=1``) when
+the device is CUDA, one CPU core otherwise, and returns its arrays; the driver writes each result atomically as it arrives, in the single-process
 layout. So a lost worker (once Ray's retries are spent) or a killed
 driver loses only unfinished tasks, and rerunning the same command does only what is missing.
 Seed and validation inputs are shipped from the driver by Ray; a SymOpt task loads its own source
@@ -14,15 +14,7 @@ Seed and validation inputs are shipped from the driver by Ray; a SymOpt task loa
 
 from __future__ import annotations
 
-import hashlib
-import json
-from dataclasses import asdict, replace
-from pathlib import Path
 from typing import Callable, Iterable, Iterator
-
-import numpy as np
-
-from .store.atomic import atomic_write_npz
 
 LOCAL = "local"
 
@@ -98,72 +90,3 @@ def cancel_pending(refs) -> None:
 
     for ref in refs:
         ray.cancel(ref, force=True)
-
-
-# -------------------------------------------------------------------------------------- validation
-
-def _validate_task(gs, frictions, settings, device, max_worlds: int, backend: str) -> dict:
-    """Validate one chunk of one object's grasps (``gs.rows``); returns the per-trial arrays (file rows)."""
-    from .sim.validate import validate_sets
-
-    r = validate_sets([gs], frictions, settings, device, max_worlds, backend)
-    return {"grasp_index": r.grasp_index, "displacement": r.displacement, "rotation_deg": r.rotation_deg,
-            "contact": r.contact, "device": np.array(r.device), "seconds": np.array(r.wall_time)}
-
-
-def validation_parts(out, frictions, settings, backend: str, limit, chunk: int) -> Path:
-    """The folder of finished chunks, named by a hash of everything that changes their results."""
-    key = json.dumps([list(map(float, frictions)), asdict(settings), backend, limit, chunk], sort_keys=True)
-    return Path(out) / f"parts-{hashlib.sha1(key.encode()).hexdigest()[:10]}"
-
-
-def validate_ray(folder, out, frictions, settings=None, device=None, max_worlds: int = 4096,
-                 limit: int | None = None, backend: str = "newton", chunk: int = 64, progress: bool = True,
-                 max_retries: int = 3, max_in_flight: int = 256):
-    """:func:`~dhagrasp_warp.sim.validate.validate_dataset` with one Ray task per ``chunk`` grasps of an
-    object. Each finished chunk is written to ``<out>/parts-<hash>/<code>.<first row>.npz`` (atomically);
-    a rerun validates only the missing chunks. Returns the merged ``ValidationResult`` in dataset order
-    (object, then chunk); its ``wall_time`` is the sum of the chunks' task times (device seconds, so
-    trials/s is the rate of one device). Raises :class:`TaskFailures` if any chunk failed."""
-    import ray
-    from tqdm import tqdm
-
-    from .sim.scene import SimSettings
-    from .sim.validate import ValidationResult, read_dataset
-
-    settings = settings or SimSettings()
-    frictions = np.asarray(frictions, np.float64)
-    if chunk < 1:
-        raise ValueError(f"chunk must be >= 1 grasps, got {chunk}")
-    parts = validation_parts(out, frictions, settings, backend, limit, chunk)
-    sets = read_dataset(folder)
-    keys = [(gs.code, a) for gs in sets for a in range(0, len(gs.right_pose[:limit]), chunk)]
-    by_code = {gs.code: gs for gs in sets}
-
-    def piece(code, a):
-        gs = by_code[code]
-        return gs.rows(slice(a, min(a + chunk, len(gs.right_pose[:limit]))))  # poses, squeeze, file rows
-
-    path = lambda code, a: parts / f"{code}.{a}.npz"  # noqa: E731
-    todo = [k for k in keys if not path(*k).is_file()]
-    from .sim.backends import get_backend
-
-    options, task_device = task_resources(get_backend(backend).task_device(device))
-    task = ray.remote(_validate_task).options(max_retries=max_retries, **options)
-    submit = lambda k: task.remote(piece(*k), frictions, settings, task_device, max_worlds, backend)  # noqa: E731
-    failed = {}
-    with tqdm(total=len(todo), desc="chunks", unit="chunk", disable=not progress) as bar:
-        for k, result, error in stream(submit, todo, max_in_flight):
-            bar.update(1)
-            if error is not None:
-                failed[k] = error
-            else:
-                atomic_write_npz(path(*k), **result)
-    if failed:
-        raise TaskFailures(failed, "chunks")
-    loaded = [dict(np.load(path(*k), allow_pickle=False)) for k in keys]
-    codes = [code for (code, _), p in zip(keys, loaded) for _ in p["grasp_index"]]
-    cat = lambda name: np.concatenate([p[name] for p in loaded])  # noqa: E731
-    return ValidationResult(codes, cat("grasp_index"), frictions, cat("displacement"), cat("rotation_deg"),
-                            cat("contact"), settings, float(sum(p["seconds"] for p in loaded)),
-                            f"{loaded[0]['device']} (Ray, {len(loaded)} tasks)")

@@ -36,15 +36,15 @@ from ._hand_assets import (
     JOINT_NAMES,
     MIRROR_M,
     POSE_DIM,
+    PREFIX as _PREFIX,
     WRIST_ROTATION_NAMES,
     WRIST_TRANSLATION_NAMES,
     HandPart,
-    _part_of,
-    _PREFIX,
     hand_asset_dir,
     joint_tables,
     kinematic_tree,
     link_geometry,
+    part_of as _part_of,
     robot0_xml,
 )
 from .rotation import (

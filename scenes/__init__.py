@@ -4,7 +4,8 @@
 """
 
 from .check import validate_stage
-from .export import SceneError, StageOptions, export_grasps, write_trajectory, write_validation
+from .export import SceneError, export_grasps, write_trajectory, write_validation
+from .options import StageOptions
 from .from_dataset import export_dataset
 
 __all__ = ["SceneError", "StageOptions", "export_dataset", "export_grasps", "validate_stage",

@@ -18,30 +18,16 @@ from pathlib import Path
 
 import numpy as np
 
-from dhagrasp_warp.dataset import DatasetError, check_poses
+from dhagrasp_warp.store.errors import DatasetError
+from dhagrasp_warp.store.reader import check_poses
+
+from .options import APPROXIMATIONS, StageOptions
 
 EXTENSIONS = (".usda", ".usd", ".usdc")
 
 
 class SceneError(ValueError):
     """Input a scene cannot be written from; the message names the input and the fault."""
-
-
-@dataclass
-class StageOptions:
-    """Physics settings written into the stage (anchor protocol defaults, DESIGN.md)."""
-
-    friction: float = 1.0  # static and dynamic, hands and object alike
-    object_density: float = 1000.0  # kg/m^3 (BimanGrasp; DexGraspNet used 500)
-    approximation: str = "convexHull"  # object colliders: convexHull (per connected piece),
-    # none (the triangle mesh), convexDecomposition (the whole mesh; Newton needs coacd for it)
-    drive_stiffness: float = 1000.0  # joint position drive, N m / rad (written per degree)
-    drive_damping: float = 0.0  # N m s / rad
-    fixed_hands: bool = True  # a FixedJoint ties each palm to the world
-
-
-APPROXIMATIONS = ("none", "convexHull", "convexDecomposition", "meshSimplification", "boundingCube",
-                  "boundingSphere")
 
 
 @dataclass

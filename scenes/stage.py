@@ -33,7 +33,7 @@ from pxr import Gf, Sdf, Tf, Usd, UsdGeom, UsdPhysics, UsdShade, Vt
 from dhagrasp_warp.mjcf import mat_to_quat
 from dhagrasp_warp.rotation import matrix_to_quat
 
-from .export import StageOptions
+from .options import StageOptions
 from .rig import HandRig, joint_frames
 
 HAND_COLOURS = {"right": (0.22, 0.47, 0.85), "left": (0.92, 0.50, 0.16)}

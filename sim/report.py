@@ -8,8 +8,8 @@ from pathlib import Path
 
 import numpy as np
 
-from dhagrasp_warp.dataset import versions
-
+from ..store.atomic import atomic_save_npz, atomic_write_text
+from ..store.layout import versions
 from .scene import DIRECTION_NAMES
 from .validate import ValidationResult
 
@@ -61,8 +61,6 @@ def save_plot(result: ValidationResult, path) -> None:
 
 
 def save_trials(result: ValidationResult, path) -> None:
-    from ..dataset import atomic_save_npz
-
     atomic_save_npz(
         path, codes=np.array(result.codes), grasp_index=result.grasp_index,
         frictions=result.frictions, directions=np.array(DIRECTION_NAMES), displacement=result.displacement,
@@ -73,8 +71,6 @@ def save_trials(result: ValidationResult, path) -> None:
 def write_report(result: ValidationResult, folder, baseline: ValidationResult | None = None) -> str:
     """Write trials.npz, summary.md, success.png and validation.json into ``folder`` (with
     ``baseline``: also sources-trials.npz and its rows); return the table."""
-    from ..dataset import atomic_write_text
-
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     save_trials(result, folder / "trials.npz")

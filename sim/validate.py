@@ -1,6 +1,6 @@
 """Grasp-holding validation of a dataset in Newton: six gravity directions x a friction sweep.
 
-``python -m dhagrasp_warp.sim.validate DATASET`` (or ``python -m dhagrasp_warp.validate``).
+The library behind ``python -m dhagrasp_warp.validate DATASET`` (its CLI: :mod:`dhagrasp_warp.validate`).
 Every (grasp, friction, direction) trial is one world of a batched Newton model (one model per
 object and scale, chunked to ``max_worlds``). Verdicts per trial: the anchors' rule (some hand-object
 contact remains at the end) and ours (the object moved less than 2 cm and turned less than 15
@@ -9,7 +9,6 @@ degrees). A grasp succeeds at a friction when all six directions pass. See docs/
 
 from __future__ import annotations
 
-import argparse
 import json
 import shutil
 import time
@@ -18,8 +17,11 @@ from pathlib import Path
 
 import numpy as np
 
-from .backends import BACKENDS, get_backend
-from .scene import DIRECTION_NAMES, DIRECTIONS, DRIVE_LIMITS, POSE_DIM, SimSettings, TrialBatch, object_geometry
+from ..store.atomic import atomic_save_npz, atomic_write_text
+from ..store.errors import DatasetError
+from ..store.reader import Dataset
+from .backends import get_backend
+from .scene import DIRECTION_NAMES, DIRECTIONS, POSE_DIM, SimSettings, TrialBatch, object_geometry
 
 PAPER_FRICTIONS = (0.5, 1.0, 1.5, 2.0, 2.5, 3.0)
 
@@ -84,8 +86,6 @@ class ValidationResult:
 def read_dataset(folder) -> list[GraspSet]:
     """The grasp sets of a dataset folder (manifest, objects/, grasps/); clear errors on bad input."""
     import trimesh
-
-    from ..dataset import Dataset, DatasetError
 
     ds = Dataset(folder)
     if not ds.codes:
@@ -153,8 +153,6 @@ class PartStore:
     ``force`` (which empties it)."""
 
     def __init__(self, folder, key: dict, force: bool = False):
-        from ..dataset import atomic_write_text
-
         self.folder = Path(folder)
         self.key = json.loads(json.dumps(key, sort_keys=True))
         stamp = self.folder / "settings.json"
@@ -191,8 +189,6 @@ class PartStore:
         return part if np.array_equal(part["grasp_index"], rows) else None
 
     def save(self, code: str, rows: np.ndarray, part: dict) -> None:
-        from ..dataset import atomic_save_npz
-
         atomic_save_npz(self.path(code, rows), **part)
 
 
@@ -268,8 +264,6 @@ def write_motion(folder, code: str, rows: np.ndarray, frictions, motion: dict, s
     """One npz per recorded world of a batch (grasp-major order: grasp, friction, direction) as
     ``<code>-<grasp>-<friction>-<direction>.npz``: object_positions (T, 3) and object_quats (T, 4, wxyz)
     of the object's body frame in its start frame, fps, gravity (3,) m/s^2."""
-    from ..dataset import atomic_save_npz
-
     if folder is None:
         raise ValueError("recording motion needs a folder")
     folder = Path(folder)
@@ -296,8 +290,6 @@ def source_sets(folder) -> list[GraspSet]:
     grasps its pairs came from (the distinct ``right_source`` rows of the sources its manifest names:
     the built-in demo set or a dataset folder in the project's format), for a single-hand dataset its
     own ``right_pose``; grasp_index = the row in the source file."""
-    from ..dataset import Dataset, DatasetError
-
     ds = Dataset(folder)
     out = []
     for gs in read_dataset(folder):
@@ -336,135 +328,3 @@ def validate_dataset(folder, frictions=PAPER_FRICTIONS, settings: SimSettings | 
     if limit is not None:
         sets = [s.rows(slice(None, limit)) for s in sets]
     return validate_sets(sets, frictions, settings, device, max_worlds, backend, progress, parts, record, motion_dir)
-
-
-def _floats(text: str) -> list[float]:
-    try:
-        values = [float(x) for x in text.split(",") if x.strip()]
-    except ValueError as e:
-        raise argparse.ArgumentTypeError(f"expected comma-separated numbers, got {text!r}") from e
-    if not values or not all(v > 0 for v in values):
-        raise argparse.ArgumentTypeError(f"expected comma-separated positive numbers, got {text!r}")
-    return values
-
-
-PROG = "python -m dhagrasp_warp.validate"
-
-
-def build_parser() -> argparse.ArgumentParser:
-    from dhagrasp_warp import cli
-
-    p = cli.ArgumentParser(prog=PROG, description=__doc__.split("\n")[0])
-    p.add_argument("dataset", help="dataset folder (manifest.json, objects/, grasps/)")
-    p.add_argument("--friction", type=_floats, default=list(PAPER_FRICTIONS),
-                   help="comma-separated friction coefficients (default: 0.5,1.0,1.5,2.0,2.5,3.0)")
-    p.add_argument("--out", default=None, help="output folder (default: DATASET/validation)")
-    cli.add_device(p, None, "Warp device: cpu, cuda, cuda:N (default: Warp's default)")
-    p.add_argument("--backend", choices=sorted(BACKENDS), default="newton",
-                   help="newton: batched Newton worlds (GPU or CPU); mujoco-c: MuJoCo's C engine, one trial at a time")
-    p.add_argument("--max-worlds", type=cli.positive_int, default=4096, help="worlds per batched model (memory)")
-    cli.add_max_grasps(p, "at most this many grasps per object (default: all)")
-    p.add_argument("--duration", type=cli.positive_float, default=SimSettings.duration, help="seconds per trial")
-    p.add_argument("--substeps", type=cli.positive_int, default=SimSettings.substeps, help="steps per 1/60 s frame")
-    p.add_argument("--density", type=cli.positive_float, default=SimSettings.density, help="object density (kg/m^3)")
-    p.add_argument("--iterations", type=cli.positive_int, default=SimSettings.iterations,
-                   help="MuJoCo solver iterations")
-    p.add_argument("--no-graph", action="store_true", help="step eagerly on CUDA (no CUDA graph)")
-    p.add_argument("--squeeze", type=cli.non_negative_float, default=0.0,
-                   help="DexGraspNet's squeeze depth in m, e.g. 0.001, computed here (replaces a stored squeeze; "
-                        "default: %(default)s, none)")
-    p.add_argument("--solver", choices=("mujoco", "xpbd", "featherstone"), default="mujoco",
-                   help="Newton solver (docs/validation.md: mujoco agrees with MuJoCo C)")
-    p.add_argument("--ray", nargs="?", const="local", metavar="ADDRESS",
-                   help="one Ray task per --chunk grasps (a GPU each where the cluster has GPUs), on this machine or "
-                        "the cluster at ADDRESS; finished chunks are kept in OUT/parts-*/ and a rerun does the rest")
-    p.add_argument("--chunk", type=cli.positive_int, default=64, help="grasps per Ray task (default: %(default)s)")
-    p.add_argument("--drive-limit", choices=DRIVE_LIMITS, default="none",
-                   help="none: unbounded drive torques; actuator: limited to robot0's actuator forcerange "
-                        "(0.72-0.9 N m on the fingers)")
-    p.add_argument("--grasp-targets", action="store_true",
-                   help="drive to the grasp's own angles even where the dataset stores squeeze poses")
-    p.add_argument("--sources", action="store_true",
-                   help="also validate the single-hand baseline (the pairs' right-hand source grasps) and "
-                        "show its rows beside the dual-hand ones")
-    p.add_argument("--record", type=cli.non_negative_int, default=0, metavar="N",
-                   help="write the object's motion of the first N trials to OUT/motion/ (scenes export --motion; "
-                        "default: %(default)s, none)")
-    p.add_argument("--force", action="store_true",
-                   help="discard finished batches in OUT/parts*/ made with other settings instead of refusing")
-    return p
-
-
-def explain(result: ValidationResult) -> str:
-    """What the printed success rates mean and how many trials they rest on."""
-    n, f, k = len(result.codes), len(result.frictions), len(set(result.codes))
-    s = result.settings
-    return (f"Success rate = share of the {n} grasps ({k} object{'s' * (k != 1)}) that pass all "
-            f"{len(DIRECTIONS)} gravity directions at that friction: {len(DIRECTIONS)} trials per grasp and friction, "
-            f"{f} frictions, {result.trial_count} trials in all, {s.duration:g} s each. A trial passes under 'ours' "
-            f"if the object moved less than {100 * s.max_translation:g} cm and turned less than "
-            f"{s.max_rotation_deg:g} deg, under 'anchors' if some hand-object contact remains at the end.")
-
-
-def _main(argv=None) -> int:
-    import sys
-
-    from dhagrasp_warp import cli
-
-    args = build_parser().parse_args(argv)
-    cli.start(args, args.device, backend="warp")
-    cli.check_in_path(args.dataset, "DATASET", "dir")
-    out = args.out or f"{args.dataset.rstrip('/')}/validation"
-    cli.check_out_dir(out)
-    read_dataset(args.dataset)  # bad files: one line now, not after a progress bar
-
-    from tqdm import tqdm
-
-    from .report import write_report
-
-    settings = SimSettings(duration=args.duration, substeps=args.substeps, density=args.density,
-                           iterations=args.iterations, solver=args.solver, squeeze=args.squeeze,
-                           cuda_graph=not args.no_graph, drive_limit=args.drive_limit,
-                           stored_squeeze=not args.grasp_targets)
-    baseline = None
-    if args.ray and (args.sources or args.record):
-        raise ValueError("--sources and --record run without --ray")
-    if args.ray:
-        from ..distributed import TaskFailures, init_ray, validate_ray
-
-        init_ray(args.ray)
-        try:
-            result = validate_ray(args.dataset, out, args.friction, settings, args.device, args.max_worlds,
-                                  args.max_grasps, args.backend, args.chunk)
-        except TaskFailures as e:
-            print(f"{PROG}: error: {e}", file=sys.stderr)
-            return 1
-    else:
-        runs = [False] + ([True] if args.sources else [])
-        stores = [PartStore(Path(out) / ("parts-sources" if src else "parts"),
-                            run_key(args.friction, settings, args.backend, args.max_worlds, args.max_grasps,
-                                    "sources" if src else "dataset"), args.force) for src in runs]
-        results = []
-        for src, store in zip(runs, stores):
-            with tqdm(unit="grasp", desc="validating sources" if src else "validating") as bar:
-                results.append(validate_dataset(
-                    args.dataset, args.friction, settings, args.device, args.max_worlds, args.max_grasps,
-                    args.backend, bar.update, store, 0 if src else args.record, Path(out) / "motion", src))
-        result, baseline = results[0], (results[1] if args.sources else None)
-    table = write_report(result, out, baseline)
-    print(table)
-    print(explain(result))
-    print(f"wrote {out}/")
-    print(f"plot: {out}/success.png (success % per friction, both rules)")
-    return 0
-
-
-def main(argv=None) -> int:
-    """``python -m dhagrasp_warp.validate``; bad input: one line, exit code 2 (dhagrasp_warp.cli)."""
-    from dhagrasp_warp import cli
-
-    return cli.command(PROG)(_main)(argv)
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

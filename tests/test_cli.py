@@ -17,7 +17,7 @@ import trimesh
 from dhagrasp_warp import cli
 
 COMMANDS = {  # module -> its main (imported lazily, so a broken command fails its own rows only)
-    "symopt": "dhagrasp_warp.symopt.__main__", "seed": "dhagrasp_warp.seed", "validate": "dhagrasp_warp.sim.validate",
+    "symopt": "dhagrasp_warp.symopt.__main__", "seed": "dhagrasp_warp.seed", "validate": "dhagrasp_warp.validate",
     "evaluate": "dhagrasp_warp.evaluate", "labels": "dhagrasp_warp.labels", "text2dir": "dhagrasp_warp.text2dir.__main__",
     "dir2grasp": "dhagrasp_warp.dir2grasp.__main__", "generate": "dhagrasp_warp.generate",
     "render": "dhagrasp_warp.render", "dataset": "dhagrasp_warp.dataset", "scenes": "dhagrasp_warp.scenes.__main__",
@@ -294,7 +294,8 @@ def test_validate_usage_and_text_help():
 
 def test_validate_summary_says_what_the_rate_means():
     from dhagrasp_warp.sim.scene import SimSettings
-    from dhagrasp_warp.sim.validate import ValidationResult, explain
+    from dhagrasp_warp.sim.validate import ValidationResult
+    from dhagrasp_warp.validate import explain
 
     shape = (4, 2, 6)
     result = ValidationResult(["a", "a", "b", "b"], np.arange(4), np.array([0.5, 1.0]), np.zeros(shape),

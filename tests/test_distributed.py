@@ -14,8 +14,9 @@ import torch
 
 from dhagrasp_warp.dataset import Dataset, DatasetError
 from dhagrasp_warp.demo import demo_object
-from dhagrasp_warp.distributed import TaskFailures, init_ray, validate_ray
+from dhagrasp_warp.distributed import TaskFailures, init_ray
 from dhagrasp_warp.seed import load_demo_seeds
+from dhagrasp_warp.sim.distributed import validate_ray
 from dhagrasp_warp.symopt import Source, SymOptConfig, run_symopt
 
 CFG = SymOptConfig(hand_points=256, n_object_points=500, max_steps=30, batch_size=64)

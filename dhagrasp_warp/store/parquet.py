@@ -22,7 +22,10 @@ from pathlib import Path
 
 import numpy as np
 
-from ..dataset import Dataset, DatasetError, atomic_save_npz, atomic_write_text, write_manifest
+from .atomic import atomic_save_npz, atomic_write_text
+from .errors import DatasetError
+from .reader import Dataset
+from .writer import write_manifest
 
 SHAPES_KEY = b"dhagrasp_shapes"
 
