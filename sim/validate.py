@@ -328,3 +328,9 @@ def validate_dataset(folder, frictions=PAPER_FRICTIONS, settings: SimSettings | 
     if limit is not None:
         sets = [s.rows(slice(None, limit)) for s in sets]
     return validate_sets(sets, frictions, settings, device, max_worlds, backend, progress, parts, record, motion_dir)
+
+
+if __name__ == "__main__":  # the old spelling of the command runs the command (dhagrasp_warp.validate)
+    import runpy
+
+    runpy.run_module("dhagrasp_warp.validate", run_name="__main__", alter_sys=True)
