@@ -171,14 +171,14 @@ def _main(argv=None) -> int:
     args = parse_args(argv)
     cli.start(args, args.device)
     cli.check_out_dir(args.out)
-    for option, path in (("--text2dir", args.text2dir), ("--dir2grasp", args.dir2grasp)):
-        cli.check_in_path(path, option)
     tta = None if args.no_tta else TTAConfig(steps=args.tta_steps)
     meta = {"text": args.text, "text2dir": args.text2dir, "dir2grasp": args.dir2grasp,
             "tta": None if tta is None else tta.to_json(), "seed": args.seed, "device": args.device}
     settings = {**{k: v for k, v in meta.items() if k != "device"}, "object": args.object, "scale": args.scale,
                 "n": args.n}
     writer = generation_writer(args.out, settings, args.force)   # the output rule, before any work
+    for option, path in (("--text2dir", args.text2dir), ("--dir2grasp", args.dir2grasp)):
+        cli.check_in_path(path, option)
     obj = load_target(args.object, args.scale)
     check_object_size(obj, any_size=args.any_size)
     text2dir = Text2Dir.load(args.text2dir, args.device)

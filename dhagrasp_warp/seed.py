@@ -262,7 +262,7 @@ def build_parser():
     p.add_argument("--demo", nargs="?", const="all", default=None,
                    help="the built-in demo set (demo_objects()), or a comma-separated list of demo codes "
                         "(demo-<category>-<variant>, any variant number)")
-    p.add_argument("--demo-variants", type=cli.positive_int, metavar="N",
+    p.add_argument("--demo-variants", type=int, metavar="N",
                    help="the demo codes demo-<category>-<000..N-1> of all nine categories (a DualHands-Sem-like set)")
     p.add_argument("--out", required=True, help="output dataset folder (resumed if it exists)")
     p.add_argument("--scale", type=cli.positive_float, default=None,

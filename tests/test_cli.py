@@ -120,7 +120,7 @@ def test_counts_and_sizes_must_be_positive(capsys, tmp_path, monkeypatch, name, 
     ("symopt", ["--grasps", "{data}", "--out", "{tmp}/out", "--no-progress"]),
     ("labels", ["{data}", "{tmp}/out", "--quiet"]),
     ("dir2grasp", ["train", "{data}", "--out", "{tmp}/out"]),
-    ("text2dir", ["train", "{data}", "--out", "{tmp}/out"]),
+    ("text2dir", ["train", "{data}", "--out", "{tmp}/out", "--text-encoder", "hash"]),
     ("dataset", ["export", "{data}", "--format", "dexgraspnet", "--out", "{tmp}/out"]),
 ])
 @pytest.mark.parametrize("fault", ["truncate", "garbage"])
@@ -161,7 +161,7 @@ def test_cuda_without_cuda_is_one_line_before_work(capsys, tmp_path, monkeypatch
 @pytest.mark.parametrize("name, argv", [
     ("symopt", ["--out", "{file}"]), ("seed", ["--demo", "--out", "{file}"]),
     ("validate", ["{data}", "--out", "{file}"]), ("evaluate", ["{data}", "--out", "{file}"]),
-    ("labels", ["{data}", "{file}"]), ("text2dir", ["train", "{data}", "--out", "{file}"]),
+    ("labels", ["{data}", "{file}"]), ("text2dir", ["train", "{data}", "--out", "{file}", "--text-encoder", "hash"]),
     ("text2dir", ["predict", "{data}", "--out", "{file}", "--checkpoint", "{file}"]),
     ("dir2grasp", ["predict", "{data}", "--dir2grasp", "{file}", "--out", "{file}"]),
     ("generate", ["--object", "demo-bottle-000", "--text", "t", "--out", "{file}"]),

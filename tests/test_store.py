@@ -169,8 +169,8 @@ def test_commands_refuse_bad_outputs_before_any_work(tmp_path, seeds, capsys):
     before = _snapshot(tmp_path / "seeds")
     assert symopt_main(["--grasps", str(tmp_path / "seeds"), "--out", str(tmp_path / "seeds"), "--no-progress"]) == 2
     assert "is the input" in capsys.readouterr().err
-    with pytest.raises(SystemExit, match="is the input"):
-        labels_main([str(tmp_path / "seeds"), str(tmp_path / "seeds"), "--quiet"])
+    assert labels_main([str(tmp_path / "seeds"), str(tmp_path / "seeds"), "--quiet"]) == 2   # one line, exit 2
+    assert "is the input" in capsys.readouterr().err
     assert _snapshot(tmp_path / "seeds") == before
 
     dual = tmp_path / "dual"                  # a SymOpt dataset made with --lr 0.5

@@ -75,18 +75,27 @@ def parse_args(argv=None) -> argparse.Namespace:
 
 
 def _check(args) -> None:
-    """Paths and device, before any work."""
+    """Before any work: the rules on the output (they read nothing), then the inputs and the device;
+    predict's checkpoint and directions are checked once its writer has applied the output rule."""
     from .. import cli
 
     cli.start(args, args.device)
-    cli.check_dataset(args.data, args.objects, "DATA")
     if args.command == "train":
         cli.check_out_file(args.out)
-    else:
-        cli.check_in_path(args.dir2grasp, "--dir2grasp", "file")
-        if args.directions_from:
-            cli.check_in_path(args.directions_from, "--directions-from", "dir")
+        refuse_own_input(args.out, [args.data])
+        for path in (Path(args.out), Path(args.out).with_suffix(".resume.pt")):   # the checkpoint rule
+            check_checkpoint(path, args.resume, args.force)
+    cli.check_dataset(args.data, args.objects, "DATA")
+    if args.command == "predict":
         cli.check_out_dir(args.out)
+
+
+def _check_predict_inputs(args) -> None:
+    from .. import cli
+
+    cli.check_in_path(args.dir2grasp, "--dir2grasp", "file")
+    if args.directions_from:
+        cli.check_in_path(args.directions_from, "--directions-from", "dir")
 
 
 LOSS_CURVES = {"total": "L2", "hand": "L_hand", "con": "L_con", "part": "L_part", "pen": "L_pen"}
@@ -168,9 +177,6 @@ def _main(argv=None) -> int:
         cfg = TrainConfig(epochs=args.epochs, batch_size=args.batch_size, lr=args.lr,
                           hand_points=args.hand_points, seed=args.seed, max_minutes=args.max_minutes,
                           checkpoint_minutes=args.checkpoint_minutes)
-        refuse_own_input(args.out, [args.data])
-        for path in (Path(args.out), Path(args.out).with_suffix(".resume.pt")):   # the checkpoint rule first
-            check_checkpoint(path, args.resume, args.force)
         ts = build_training_set(args.data, args.points, args.device, args.objects, args.seed, progress=True)
         model, history = train(ts, model_cfg, loss_cfg, cfg, args.device, progress=True,
                                state=Path(args.out).with_suffix(".resume.pt"), resume=args.resume)
@@ -184,6 +190,7 @@ def _main(argv=None) -> int:
                     "codes": args.objects}
         writer = predict_writer(args.data, args.out, settings, args.directions_from, args.force,
                                 args.dir2grasp)   # the output rule, before any work
+        _check_predict_inputs(args)
         model = Dir2Grasp.load(args.dir2grasp, args.device)
         n = predict(args.data, model, args.out, args.objects, tta, args.device, args.seed, args.directions_from,
                     writer=writer)

@@ -94,15 +94,24 @@ def _object(name: str):
 
 
 def _check(args) -> None:
-    """Paths and device, before any work."""
+    """Before any work: the rules on the output (they read nothing), then the inputs and the device."""
     cli.start(args, args.device)
+    if args.command == "train":
+        from .encoders import check_text_encoder
+
+        cli.check_out_dir(args.out)
+
+        check_text_encoder(args.text_encoder)
+        refuse_own_input(args.out, [args.data])
+        for name in ("text2dir.pt", "resume.pt"):   # the checkpoint rule
+            check_checkpoint(Path(args.out) / name, args.resume, args.force)
     if args.command in ("train", "predict"):
         cli.check_dataset(args.data, args.objects, "DATA")
         cli.check_out_dir(args.out)
-    if args.command in ("sample", "predict"):
+    if args.command == "sample":
         cli.check_in_path(args.checkpoint, "--checkpoint")
-    if args.command == "sample" and args.out:
-        cli.check_out_file(args.out)
+        if args.out:
+            cli.check_out_file(args.out)
 
 
 @cli.command(PROG)
@@ -112,16 +121,10 @@ def main(argv=None) -> int:
     if args.command == "train":
         from .train import load_labelled, train
 
-        from .encoders import check_text_encoder
-
-        check_text_encoder(args.text_encoder)
         cfg = TrainConfig(epochs=args.epochs, batch_size=args.batch_size, lr=args.lr, seed=args.seed,
                           max_minutes=args.max_minutes, checkpoint_minutes=args.checkpoint_minutes)
         model_cfg = Text2DirConfig(text_encoder=args.text_encoder, width=args.width, layers=args.layers,
                                    steps=args.steps)
-        refuse_own_input(args.out, [args.data])
-        for name in ("text2dir.pt", "resume.pt"):   # the checkpoint rule, before any work
-            check_checkpoint(Path(args.out) / name, args.resume, args.force)
         data = load_labelled(args.data, cfg.n_surface, cfg.seed, args.objects, args.device)
         _, history = train(data, args.out, model_cfg, cfg, progress=not args.quiet, resume=args.resume)
         print(f"{len(data)} grasps on {len(data.codes)} objects, final L1 {history[-1]['loss']:.4g} -> {args.out}")
@@ -131,6 +134,7 @@ def main(argv=None) -> int:
 
         settings = {"checkpoint": args.checkpoint, "guidance": args.guidance, "seed": args.seed, "codes": args.objects}
         writer = predict_writer(args.data, args.out, settings, args.force, args.checkpoint)   # output rule first
+        cli.check_in_path(args.checkpoint, "--checkpoint")
         model = Text2Dir.load(args.checkpoint, args.device)
         manifest = predict_dataset(model, args.data, args.out, args.objects, args.guidance, args.seed, writer=writer)
         print(f"sampled directions for {len(manifest['objects'])} objects -> {args.out}")
