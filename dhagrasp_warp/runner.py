@@ -70,12 +70,11 @@ def run_objects(items: Iterable, job, writer: DatasetWriter, device: str = "cpu"
     result = RunResult()
     bar = tqdm(total=len(todo), desc="objects", unit="obj", disable=not progress)
 
-    def done(item, out):
-        obj, arrays, entry = out
-        writer.write(code(item), obj, arrays, entry)
+    def done(item, out):   # a job returns (object, arrays, entry) or (object, arrays, entry, extra files)
+        writer.write(code(item), *out)
         result.written.append(code(item))
         if postfix:
-            bar.set_postfix({postfix: entry[postfix]})
+            bar.set_postfix({postfix: out[2][postfix]})
 
     with bar:
         if not ray:

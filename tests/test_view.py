@@ -55,7 +55,7 @@ def dual_dataset(tmp_path_factory):
                          "objects": [{"code": code, "mesh": f"objects/{code}.obj", "grasps": 2}]})
     steps = np.linspace(0, 1, 3)[:, None, None]
     atomic_save_npz(out / "trajectories" / f"{code}.npz", right_pose=np.broadcast_to(rp[None], (3, 2, 31)) + 0 * steps,
-                    left_pose=np.broadcast_to(lp[None], (3, 2, 31)).copy(), pairs=np.array([1, 0]))
+                    left_pose=np.broadcast_to(lp[None], (3, 2, 31)).copy(), pair_index=np.array([1, 0]))
     val = root / "validation"
     ours = np.ones((2, 2, 6), bool)
     ours[1, 0, 2] = False

@@ -155,12 +155,16 @@ class DatasetWriter:
     def kept(self, entry: dict) -> int:
         return int(entry.get(self.count_key, 0) or 0)
 
-    def write(self, code: str, obj, arrays: dict, entry: dict) -> None:
-        """Write one object: its mesh, its grasps, then its entry (which marks it finished)."""
+    def write(self, code: str, obj, arrays: dict, entry: dict, extra: dict | None = None) -> None:
+        """Write one object: its mesh, its grasps, its ``extra`` files (``{folder: arrays}``, written as
+        ``<folder>/<code>.npz``, e.g. SymOpt's ``trajectories``), then its entry (which marks it finished)."""
         self.begin()
         (self.folder / "objects").mkdir(parents=True, exist_ok=True)
         write_object(obj, mesh_path(self.folder, code))   # rewritten on a rerun: the entry commits
         atomic_write_npz(grasps_path(self.folder, code), **arrays)
+        for folder, more in (extra or {}).items():
+            if more:
+                atomic_write_npz(self.folder / folder / f"{code}.npz", **more)
         atomic_write_text(self.entry_path(code), json.dumps(entry, indent=2, default=json_default))
 
     def entries(self, codes: Iterable[str] | None = None) -> list[dict]:

@@ -42,6 +42,11 @@ def build_parser() -> argparse.ArgumentParser:
                     help="redo an --out made with other settings (its finished objects are run again)")
     io.add_argument("--retry-empty", action="store_true",
                     help="run again the finished objects that kept no grasp (by default a rerun skips them)")
+    io.add_argument("--save-trajectories", type=cli.non_negative_int, default=0, metavar="K",
+                    help="write trajectories/<code>.npz: the optimisation of the first K pairs of each object, "
+                         "every --trajectory-every steps (scenes export --trajectory, the viewer; default: 0, none)")
+    io.add_argument("--trajectory-every", type=cli.positive_int, default=5, metavar="N",
+                    help="steps between recorded trajectory frames (default: %(default)s)")
     io.add_argument("--no-progress", action="store_true", help="no progress bars")
     io.add_argument("--ray", nargs="?", const="local", metavar="ADDRESS",
                     help="one Ray task per object (a GPU each with --device cuda, else a CPU core): on this machine, "
@@ -141,7 +146,8 @@ def main(argv=None) -> int:
     try:
         report = run_symopt(sources, args.out, cfg, device=args.device, skip_bad=args.skip_bad, inputs=inputs,
                             progress=not args.no_progress, input_paths=paths, force=args.force,
-                            retry_empty=args.retry_empty, ray=bool(args.ray))
+                            retry_empty=args.retry_empty, ray=bool(args.ray),
+                            record=(args.trajectory_every if args.save_trajectories else 0, args.save_trajectories))
     except TaskFailures as e:
         print(f"{PROG}: error: {e}", file=sys.stderr)
         return 1

@@ -230,7 +230,8 @@ def score_pairs(energy: PairEnergy, right_pose: torch.Tensor, left_pose: torch.T
 
 
 def symopt_object(obj, right_pose: np.ndarray, scale: np.ndarray, hands: DualHands, cfg: SymOptConfig,
-                  device: str = "cpu", progress=None) -> tuple[dict, dict, MirrorPlane]:
+                  device: str = "cpu", progress=None, record: tuple[int, int] = (0, 0),
+                  trajectory_out: dict | None = None) -> tuple[dict, dict, MirrorPlane]:
     """Run SymOpt on one object's right-hand grasps (N, 31) with their scales (N,).
 
     ``obj`` is a normalised :class:`~dhagrasp_warp.objects.ObjectMesh`; grasp k lives in the frame of
@@ -268,7 +269,7 @@ def symopt_object(obj, right_pose: np.ndarray, scale: np.ndarray, hands: DualHan
         counts["discarded"] += depth.size - len(ii)
         tick(depth.size - len(ii))
         pairs.append(np.stack((idx[ii], idx[jj])))
-    arrays = _optimise_batches(energy, rp, lp, scale, np.concatenate(pairs, 1), cfg, counts, tick)
+    arrays, trajectory = _optimise_batches(energy, rp, lp, scale, np.concatenate(pairs, 1), cfg, counts, tick, record)
     counts["kept_sampled"] = int(len(arrays["right_pose"]))
     if cfg.full_check and len(arrays["right_pose"]):
         check = full_geometry_check(hands, obj, float(scale.max()), cfg.full_spacing,
@@ -280,28 +281,52 @@ def symopt_object(obj, right_pose: np.ndarray, scale: np.ndarray, hands: DualHan
     if cfg.squeeze_depth > 0:
         arrays = add_squeeze(energy, arrays, cfg)
     counts["kept"] = int(len(arrays["right_pose"]))
+    if trajectory_out is not None:   # the first optimisation phase of the first pairs (record = (every, K))
+        trajectory_out.update(trajectory_rows(trajectory, arrays))
     counts["mean_steps"] = float(arrays["steps"].mean()) if counts["kept"] else 0.0
     return arrays, counts, plane
 
 
 def _optimise_batches(energy: PairEnergy, rp: torch.Tensor, lp: torch.Tensor, scale: np.ndarray, pairs: np.ndarray,
-                      cfg: SymOptConfig, counts: dict, tick) -> dict:
-    """Optimise pairs (2, P) of source rows, of any scales, in batches of ``batch_size``; the kept pairs' arrays.
+                      cfg: SymOptConfig, counts: dict, tick, record: tuple[int, int] = (0, 0)) -> tuple[dict, dict]:
+    """Optimise pairs (2, P) of source rows, of any scales, in batches of ``batch_size``; the kept pairs'
+    arrays, and with ``record = (every, K)`` the trajectory of the first K pairs (``trajectory_right``,
+    ``trajectory_left`` (T, K, 31), ``sources`` (2, K) source rows), else {}.
 
     Mixing scales in a batch changes no result (see :func:`optimise_pairs`) and saves the GPU the
     per-step latency of one batch per scale.
     """
     scale_t = torch.as_tensor(scale, dtype=torch.float32, device=rp.device)
-    parts = []
+    parts, trajectory = [], {}
     for k in range(0, pairs.shape[1], cfg.batch_size):
         bi, bj = pairs[:, k:k + cfg.batch_size]
-        res = optimise_pairs(energy, rp[bi], lp[bj], scale_t[bi], cfg)
+        every = record[0] if k == 0 else 0
+        res = optimise_pairs(energy, rp[bi], lp[bj], scale_t[bi], cfg, record_every=every, record_pairs=record[1])
+        if every:
+            trajectory = {key: res.pop(key) for key in ("trajectory_right", "trajectory_left")}
+            trajectory["sources"] = np.stack((bi, bj))[:, :record[1]]
         counts["optimised"] += int((res["steps"] > 0).sum())
         keep = res.pop("kept")
         res.update(right_source=bi, left_source=bj, scale=scale[bi].astype(np.float32))
         parts.append({key: v[keep] for key, v in res.items()})
         tick(len(bi))
-    return {key: np.concatenate([p[key] for p in parts]) for key in parts[0]} if parts else _empty_arrays()
+    arrays = {key: np.concatenate([p[key] for p in parts]) for key in parts[0]} if parts else _empty_arrays()
+    return arrays, trajectory
+
+
+def trajectory_rows(trajectory: dict, arrays: dict) -> dict:
+    """The recorded trajectory of the kept pairs among the recorded ones, as ``scenes`` and the viewer
+    read it (``trajectories/<code>.npz``): right_pose, left_pose (T, K, 31; left in the left hand's
+    convention), pair_index (K,): each pair's row in the object's grasp file, scale (K,)."""
+    if not trajectory:
+        return {}
+    row = {(int(r), int(l)): i for i, (r, l) in enumerate(zip(arrays["right_source"], arrays["left_source"]))}
+    rows = np.array([row.get((int(a), int(b)), -1) for a, b in trajectory["sources"].T], np.int64)
+    kept = rows >= 0
+    if not kept.any():
+        return {}
+    return {"right_pose": trajectory["trajectory_right"][:, kept], "left_pose": trajectory["trajectory_left"][:, kept],
+            "pair_index": rows[kept], "scale": arrays["scale"][rows[kept]]}
 
 
 FULL_KEYS = ("depth_ho_full", "depth_hh_full", "depth_oh_full")

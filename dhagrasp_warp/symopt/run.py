@@ -57,6 +57,7 @@ class SymOptJob:
     """SymOpt's per-object job for the object runner (:mod:`dhagrasp_warp.runner`)."""
 
     cfg: SymOptConfig
+    record: tuple[int, int] = (0, 0)   # (every, K): write trajectories/<code>.npz of the first K pairs
 
     def setup(self, device: str) -> DualHands:
         return DualHands.build(self.cfg.hand_points, device, self.cfg.seed)
@@ -71,11 +72,13 @@ class SymOptJob:
             raise DatasetError(f"object {src.code} ({src.origin}): no grasps")
         t0 = time.perf_counter()
         with tqdm(total=pair_total(scale, cfg), desc=src.code, unit="pair", leave=False, disable=not progress) as bar:
-            arrays, counts, plane = symopt_object(obj, right_pose, scale, hands, cfg, device, progress=bar.update)
+            trajectory = {}
+            arrays, counts, plane = symopt_object(obj, right_pose, scale, hands, cfg, device, progress=bar.update,
+                                                  record=self.record, trajectory_out=trajectory)
         entry = {"code": src.code, "mesh": mesh_relpath(src.code), "source": src.origin,
                  "category": getattr(obj, "category", None), **counts, "mirror_plane": plane.to_json(),
                  "seconds": time.perf_counter() - t0}
-        return obj, arrays, entry
+        return obj, arrays, entry, {"trajectories": trajectory}
 
 
 def symopt_writer(out: str | Path, cfg: SymOptConfig, inputs: dict | None = None, input_paths=(),
@@ -88,8 +91,10 @@ def symopt_writer(out: str | Path, cfg: SymOptConfig, inputs: dict | None = None
 def run_symopt(sources: Iterable[Source], out: str | Path, cfg: SymOptConfig, device: str = "cpu",
                skip_bad: bool = False, inputs: dict | None = None, progress: bool = True, *,
                input_paths=(), force: bool = False, retry_empty: bool = False, ray: bool = False,
-               max_retries: int = 3, max_in_flight: int = 256) -> RunReport:
+               max_retries: int = 3, max_in_flight: int = 256, record: tuple[int, int] = (0, 0)) -> RunReport:
     """Run SymOpt on every source and write the dataset folder ``out`` (resuming a previous run).
+    ``record = (every, K)``: also write ``trajectories/<code>.npz``, every ``every``-th step of the
+    first K pairs of each object (what ``scenes export --trajectory`` and the viewer play back).
 
     ``ray``: one Ray task per unfinished object (call :func:`dhagrasp_warp.distributed.init_ray`
     first); raises :class:`~dhagrasp_warp.distributed.TaskFailures` after writing the manifest of
@@ -98,7 +103,7 @@ def run_symopt(sources: Iterable[Source], out: str | Path, cfg: SymOptConfig, de
     paths = [*input_paths, *(s.origin for s in sources if s.origin and Path(s.origin).exists())]
     writer = symopt_writer(out, cfg, inputs, paths, force, retry_empty)
     start = time.perf_counter()
-    result = run_objects(sources, SymOptJob(cfg), writer, device, skip_bad=skip_bad, progress=progress, ray=ray,
+    result = run_objects(sources, SymOptJob(cfg, record), writer, device, skip_bad=skip_bad, progress=progress, ray=ray,
                          postfix="kept", max_retries=max_retries, max_in_flight=max_in_flight)
     report = finish_run(writer, RunReport(skipped=result.skipped), device, time.perf_counter() - start,
                         "Ray tasks" if ray else None)

@@ -215,13 +215,13 @@ class ViewData:
         path = self.dataset.folder / "trajectories" / f"{code}.npz"
         if not path.is_file():
             return None
-        z = read_npz(path, ("right_pose", "left_pose", "pairs"))
-        k = np.flatnonzero(np.asarray(z["pairs"]) == index)
+        z = read_npz(path, ("right_pose", "left_pose", "pair_index"))
+        k = np.flatnonzero(np.asarray(z["pair_index"]) == index)
         if not len(k):
             return None
         for side in ("right_pose", "left_pose"):
-            if z[side].ndim != 3 or z[side].shape[1:] != (len(z["pairs"]), 31):
-                raise DatasetError(f"{path}: {side} must be (T, {len(z['pairs'])}, 31), got {z[side].shape}")
+            if z[side].ndim != 3 or z[side].shape[1:] != (len(z["pair_index"]), 31):
+                raise DatasetError(f"{path}: {side} must be (T, {len(z['pair_index'])}, 31), got {z[side].shape}")
         return {"right": z["right_pose"][:, k[0]], "left": z["left_pose"][:, k[0]]}
 
     def motions(self, code: str, index: int) -> list[Motion]:
