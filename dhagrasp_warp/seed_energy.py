@@ -10,13 +10,15 @@ E = E_fc + w_dis E_dis + w_pen E_pen + w_spen E_spen + E_joints (DexGraspNet: 10
 - E_spen: self-penetration, overlap of spheres on the primitives of links that do not touch at rest;
 - E_joints: sum of joint-limit violations.
 
+Each term is a function of :mod:`dhagrasp_warp.terms`; ``SeedEnergy`` composes them.
+
 Contact candidates (``contact_candidates``) are hand surface points that face the grasp pocket in
 the relaxed grasp, moved onto the collision primitives: the fingers' palmar sides, the thumb pad,
 a few palm points.
 
 E_pen in the search is a surrogate on spheres along the primitives (``collision_spheres``): the sum
 over spheres of max(0, radius - sdf(centre)), B x K Warp closest-point queries per step. DexGraspNet's
-own measure (object surface points inside the primitives, ``collision.e_pen``) tests B x M x G
+own measure (object surface points inside the primitives, ``terms.e_pen_capsules``) tests B x M x G
 point-primitive pairs, six times the cost of a whole search step on the CPU here (docs/seed.md);
 ``measure`` evaluates it exactly for the keep filter and the stored E_pen.
 """
@@ -29,10 +31,12 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from .collision import HandCollision, e_pen
+from .collision import HandCollision
 from .energies import MeshSDF
 from .hand import JOINT_NAMES, ShadowHand
 from .rotation import matrix_to_rot6d, quat_to_matrix
+from .terms import (contact_distance, e_pen_capsules, e_pen_spheres, force_closure, joint_violation,
+                    self_penetration)
 
 RELAXED_JOINTS = {"J3": 0.0, "J2": 0.3, "J1": 0.5, "J0": 0.2, "LFJ4": 0.2,
                   "THJ4": 0.3, "THJ3": 1.1, "THJ2": 0.0, "THJ1": -0.2, "THJ0": -0.1}
@@ -258,22 +262,6 @@ def contact_points(frames, c: Candidates, index: torch.Tensor) -> torch.Tensor:
     return (R[b, link] @ c.local[index][..., None])[..., 0] + t[b, link]
 
 
-def force_closure(x: torch.Tensor, n: torch.Tensor) -> torch.Tensor:
-    """E_fc = |sum_i n_i|^2 + |sum_i x_i x n_i|^2 for contacts x (..., n, 3), unit normals n -> (...)."""
-    return n.sum(-2).square().sum(-1) + torch.cross(x, n, dim=-1).sum(-2).square().sum(-1)
-
-
-def joint_violation(hand: ShadowHand, joints: torch.Tensor) -> torch.Tensor:
-    """E_joints = sum of max(0, q - upper) + max(0, lower - q), (B, 22) -> (B,)."""
-    return ((joints - hand.joint_upper).clamp_min(0) + (hand.joint_lower - joints).clamp_min(0)).sum(-1)
-
-
-def self_penetration(x: torch.Tensor, s: Spheres) -> torch.Tensor:
-    """E_spen = sum over checked sphere pairs of max(0, r_i + r_j - |c_i - c_j|), centres x (B, K, 3) -> (B,)."""
-    overlap = (s.radius[:, None] + s.radius[None, :] - torch.cdist(x, x)).clamp_min(0)
-    return (overlap * s.pair_mask).sum((1, 2))
-
-
 class SeedEnergy:
     """The search energy for one object (physical vertices (V, 3) in metres, faces (F, 3))."""
 
@@ -290,7 +278,7 @@ class SeedEnergy:
         x = contact_points(frames, self.candidates, contacts)
         closest, normal = self.sdf.closest(x.detach())
         # |x - closest| is MeshSDF.unsigned(x), with the same gradient, from the query E_fc needs anyway
-        dis = ((x - closest).square().sum(-1) + 1e-12).sqrt()
+        dis = contact_distance(x, closest)
         return {"E_fc": force_closure(x, normal), "E_dis": dis.sum(-1)}
 
     def candidate_state(self, frames):
@@ -319,15 +307,10 @@ class SeedEnergy:
 
     def terms_at(self, frames, pose: torch.Tensor, contacts: torch.Tensor) -> dict[str, torch.Tensor]:
         """``terms`` for link frames already computed from ``pose``."""
-        y = sphere_centres(frames, self.spheres)
-        closest, normal = self.sdf.closest(y.detach())
-        # signed distance of the sphere centres: side from the closest face's normal, value differentiable
-        delta = y - closest
-        side = torch.where((delta * normal).sum(-1) < 0, -1.0, 1.0)
-        depth = (self.spheres.pen_radius - side * (delta.square().sum(-1) + 1e-12).sqrt()).clamp_min(0)
+        pen = e_pen_spheres(self.sdf, sphere_centres(frames, self.spheres), self.spheres.pen_radius)
         return {
             **self.contact_terms(frames, contacts),
-            "E_pen": depth.sum(-1),
+            "E_pen": pen,
             "E_spen": self_penetration(sphere_centres(frames, self.keypoints), self.keypoints),
             "E_joints": joint_violation(self.hand, pose[:, 9:]),
         }
@@ -342,7 +325,7 @@ def measure(energy: SeedEnergy, collision: HandCollision, object_points: torch.T
             pose: torch.Tensor, contacts: torch.Tensor, chunk: int = 64) -> dict[str, torch.Tensor]:
     """The keep-filter measures (B,) of final poses, no grad: E_fc, E_dis, E_spen, E_joints as in
     the search, E_pen as DexGraspNet measures it (sum of depths of ``object_points`` (M, 3) inside
-    the collision primitives, ``collision.e_pen``), and ``pen_visual``, the largest depth of a hand
+    the collision primitives, ``terms.e_pen_capsules``), and ``pen_visual``, the largest depth of a hand
     surface point (visual meshes) inside the object (winding-number sign)."""
     out = []
     with torch.no_grad():
@@ -350,7 +333,7 @@ def measure(energy: SeedEnergy, collision: HandCollision, object_points: torch.T
             p, c = pose[a:a + chunk], contacts[a:a + chunk]
             t = energy.terms(p, c)
             T = energy.hand.link_transforms(p)
-            t["E_pen"] = e_pen(collision, object_points.expand(len(p), -1, -1), T)
+            t["E_pen"] = e_pen_capsules(collision, object_points.expand(len(p), -1, -1), T)
             t["pen_visual"] = (-energy.sdf(energy.hand.surface_points(p))).clamp_min(0).amax(-1)
             out.append(t)
     return {k: torch.cat([o[k] for o in out]) for k in out[0]}

@@ -9,11 +9,11 @@ See docs/dir2grasp.md.
 """
 
 from ..dual_hands import DualHands
-from .losses import LossConfig, dir2grasp_loss, e_pen
+from .losses import LossConfig, dir2grasp_loss, l_pen
 from .model import Dir2Grasp, Dir2GraspConfig, Dir2GraspOutput, object_diameter
 from .train import TrainConfig, TrainingSet, build_training_set, train
 from .tta import TTAConfig, TTAEnergy, TTAResult, adapt
 
 __all__ = ["Dir2Grasp", "Dir2GraspConfig", "Dir2GraspOutput", "DualHands", "LossConfig", "TTAConfig", "TTAEnergy",
-           "TTAResult", "TrainConfig", "TrainingSet", "adapt", "build_training_set", "dir2grasp_loss", "e_pen",
+           "TTAResult", "TrainConfig", "TrainingSet", "adapt", "build_training_set", "dir2grasp_loss", "l_pen",
            "object_diameter", "train"]

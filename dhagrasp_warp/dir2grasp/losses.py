@@ -1,4 +1,4 @@
-"""Dir2Grasp training losses (DHAGrasp Sec. IV-B2) and the penetration energy shared with test-time adaptation.
+"""Dir2Grasp training losses (DHAGrasp Sec. IV-B2).
 
     L_2 = lambda_con L_con + lambda_part L_part + lambda_hand L_hand + lambda_pen L_pen
 
@@ -6,7 +6,8 @@
 - L_part = cross-entropy of the part map P (7 classes: six hand parts and none),
 - L_hand = |tau' - tau'^| + lambda_ori L_geo(R, R^) + lambda_pose |theta - theta^| + lambda_V mean |V - V^|
   (Euclidean norms per hand, per hand-surface point for V; L_geo the rotation angle of R^T R^),
-- L_pen = E_pho(V_r + V_l) + E_phh(V_l in the right hand) (paper Eq. 1-2) on the predicted hands.
+- L_pen = E_pho(V_r + V_l) + E_phh(V_l in the right hand) (paper Eq. 1-2) on the predicted hands
+  (:func:`dhagrasp_warp.terms.e_pho_phh`, which test-time adaptation's E_pen uses too).
 
 Every term is averaged over the batch and the two hands.
 """
@@ -19,8 +20,9 @@ import torch
 import torch.nn.functional as F
 
 from ..dual_hands import DualHands
-from ..energies import MeshSDF, e_pho, e_phh
+from ..energies import MeshSDF
 from ..rotation import rot6d_to_matrix
+from ..terms import e_pho_phh
 from .model import N_CLASSES, Dir2GraspOutput
 
 
@@ -88,25 +90,8 @@ def l_hand(out: Dir2GraspOutput, target_pose: torch.Tensor, hands: DualHands, cf
     return terms
 
 
-def l_pen(hands: DualHands, sdfs: list[MeshSDF], cloud: torch.Tensor, poses: torch.Tensor, points) -> torch.Tensor:
-    """L_pen = E_pho + E_phh (DHAGrasp Eq. 1-2) per sample (B,) of poses (B, 2, 31) with their surface points
-    (right, left), sample b on the object ``sdfs[cloud[b]]``: E_phh in one kernel set for the whole batch,
-    E_pho in one per object. ``cloud`` (B,) int64 is read on the host (passed on the device: one sync)."""
-    pr, pl = points
-    phh = e_phh(hands.right_sdf, pl, hands.right.link_transforms(poses[:, 0]))
-    host = cloud.cpu()
-    objects = torch.unique(host).tolist()
-    rows = [torch.nonzero(host == c)[:, 0] for c in objects]
-    order = torch.cat(rows).to(pl.device, non_blocking=True)  # the batch grouped by object
-    both = torch.cat((pr, pl), 1).index_select(0, order).split([len(r) for r in rows])
-    pho = torch.cat([e_pho(sdfs[c], x) for c, x in zip(objects, both)])
-    return torch.zeros_like(phh).index_copy(0, order, pho) + phh
-
-
-def e_pen(hands: DualHands, sdf: MeshSDF, poses: torch.Tensor, points=None) -> torch.Tensor:
-    """E_pen = E_pho + E_phh (DHAGrasp Eq. 1-2; L_pen on one object, for test-time adaptation): (B, 2, 31) -> (B,)."""
-    points = points if points is not None else hands.points(poses)
-    return l_pen(hands, [sdf], torch.zeros(len(poses), dtype=torch.long), poses, points)
+l_pen = e_pho_phh
+"""L_pen = E_pho + E_phh (DHAGrasp Sec. IV-B2): :func:`dhagrasp_warp.terms.e_pho_phh`, per sample (B,)."""
 
 
 def dir2grasp_loss(out: Dir2GraspOutput, contact: torch.Tensor, part: torch.Tensor, pose: torch.Tensor,

@@ -1,6 +1,8 @@
 """Test-time adaptation (DHAGrasp Sec. IV-B3): a few Adam steps on the generated poses of one object,
 
-    E_T = lambda_pen E_pen + lambda_con E_con + lambda_D E_D                      (paper Eq. 5)
+    E_T = lambda_pen E_pen + lambda_con E_con + lambda_D E_D                      (paper Eq. 6)
+
+with the terms of :mod:`dhagrasp_warp.terms` (``e_pho_phh``, ``e_con``, ``e_d``):
 
 - E_pen = E_pho + E_phh, as L_pen (Warp kernels: winding-number object SDF, per-link hand SDF),
 - E_con = sum over hands of the mean unsigned distance of the fingertip surface points to the object,
@@ -18,11 +20,10 @@ from dataclasses import asdict, dataclass
 
 import torch
 
-from ..contact import NUM_PARTS
 from ..energies import MeshSDF
 from ..rotation import matrix_to_rot6d, rot6d_to_matrix
 from ..dual_hands import DualHands
-from .losses import e_pen
+from ..terms import e_con, e_d, e_pho_phh
 
 
 @dataclass(frozen=True)
@@ -69,14 +70,11 @@ class TTAEnergy:
     def __call__(self, poses: torch.Tensor, hit: torch.Tensor, valid: torch.Tensor) -> dict[str, torch.Tensor]:
         """Per-grasp E_T and its terms, (B,) each, of poses (B, 2, 31)."""
         pr, pl = self.hands.points(poses)
-        terms = {"E_pen": e_pen(self.hands, self.sdf, poses, (pr, pl))}
+        one_object = torch.zeros(len(poses), dtype=torch.long)
+        terms = {"E_pen": e_pho_phh(self.hands, [self.sdf], one_object, poses, (pr, pl))}
         both = torch.stack((pr, pl), 1)  # (B, 2, Nh, 3)
-        terms["E_con"] = self.sdf.unsigned(both[:, :, self.tips]).mean(-1).sum(-1)
-        dist = torch.cdist(hit.reshape(-1, NUM_PARTS, 3), both.reshape(-1, *both.shape[2:]))  # (2B, 6, Nh)
-        own = self.part_of_point[None] == torch.arange(NUM_PARTS, device=dist.device)[:, None]  # (6, Nh)
-        nearest = dist.masked_fill(~own, float("inf")).amin(-1).reshape(valid.shape)  # (B, 2, 6)
-        per_hand = torch.where(valid, nearest, torch.zeros_like(nearest)).sum(-1) / valid.sum(-1).clamp_min(1)
-        terms["E_D"] = per_hand.sum(-1)
+        terms["E_con"] = e_con(self.sdf, both, self.tips)
+        terms["E_D"] = e_d(hit, valid, both, self.part_of_point)
         cfg = self.cfg
         terms["E_T"] = cfg.lambda_pen * terms["E_pen"] + cfg.lambda_con * terms["E_con"] + cfg.lambda_D * terms["E_D"]
         return terms

@@ -28,7 +28,6 @@ from dataclasses import asdict, dataclass, replace
 import numpy as np
 import torch
 
-from ..collision import e_pen
 from ..dual_hands import DualHands
 from ..dense_points import surface_grid
 from ..energies import FullGeometryCheck, MeshSDF
@@ -36,6 +35,7 @@ from ..hand import ShadowHand, mirror_pose
 from ..mirror import MirrorPlane, find_mirror_plane, surface_centroid
 from ..rotation import matrix_to_rot6d, rot6d_to_matrix
 from ..squeeze import squeeze_pairs
+from ..terms import e_dis, e_pen_capsules, e_phh_both, fingertip_gap, object_depth
 
 
 @dataclass(frozen=True)
@@ -79,7 +79,8 @@ def _points(hand: ShadowHand, T: torch.Tensor) -> torch.Tensor:
 
 
 class PairEnergy:
-    """E_phh, E_pho and the maximum depths of dual-hand proposals against one object at per-pair scales.
+    """E_phh, E_pho and the maximum depths of dual-hand proposals against one object at per-pair scales,
+    composed of :mod:`dhagrasp_warp.terms` (``e_phh_both``, ``object_depth``, ``e_dis``).
 
     ``sdf`` is the object's unit-scale (normalised) mesh; pair b's object is that mesh times scale[b].
     """
@@ -87,55 +88,18 @@ class PairEnergy:
     def __init__(self, hands: DualHands, sdf: MeshSDF, cfg: SymOptConfig):
         self.hands, self.sdf, self.cfg = hands, sdf, cfg
 
-    def hand_hand(self, Tr, Tl, pr, pl):
-        """Per-pair E_phh (both ways) and the deepest point of either hand in the other."""
-        d_lr = self.hands.right_sdf.depth(pl, Tr)
-        d_rl = self.hands.left_sdf.depth(pr, Tl)
-        e = d_lr.sum(-1) + d_rl.sum(-1)
-        return e, torch.maximum(d_lr.amax(-1), d_rl.amax(-1))
-
-    def hand_object(self, points: torch.Tensor, scale: torch.Tensor) -> torch.Tensor:
-        """Depth (B, N) of points (B, N, 3) in the object scaled by scale (B,): sdf_s(p) = s sdf_1(p / s)."""
-        s = scale[:, None]
-        return (-(s * self.sdf(points / s[..., None]))).clamp_min(0)
-
-    def object_sdf(self, points: torch.Tensor, scale: torch.Tensor) -> torch.Tensor:
-        """Signed distance (B, N) of points (B, N, 3) to the object scaled by scale (B,), negative inside."""
-        s = scale[:, None]
-        return s * self.sdf(points / s[..., None])
-
-    def fingertip_gap(self, pr: torch.Tensor, pl: torch.Tensor, scale: torch.Tensor) -> torch.Tensor:
-        """(B, 10) distance outside the object of each hand's fingertips (the closest sampled point of
-        each distal link, 0 when touching or inside): right hand's five, then the left's."""
-        gaps = []
-        for hand, pts in ((self.hands.right, pr), (self.hands.left, pl)):
-            tips = hand.fingertip_mask
-            d = self.object_sdf(pts[:, tips], scale).clamp_min(0)
-            link = hand.point_link[tips]
-            gaps += [d[:, link == k].amin(-1) for k in torch.unique(link).tolist()]
-        return torch.stack(gaps, -1)
-
-    def e_dis(self, pr: torch.Tensor, pl: torch.Tensor, scale: torch.Tensor) -> torch.Tensor:
-        """Capped contact term (DexGraspNet's E_dis, Wang et al. 2023, Eq. 5, on each hand's fingertip
-        points): sum over fingertip points of their distance outside the object, each point counted only
-        while that distance is below ``contact_cap``; 0 inside (E_pho's side), so it pulls hands back to
-        contact and never through."""
-        pts = torch.cat((pr[:, self.hands.right.fingertip_mask], pl[:, self.hands.left.fingertip_mask]), 1)
-        d = self.object_sdf(pts, scale).clamp_min(0)
-        return torch.where(d < self.cfg.contact_cap, d, torch.zeros_like(d)).sum(-1)
-
     def __call__(self, right_pose: torch.Tensor, left_pose: torch.Tensor, scale: torch.Tensor):
         """E (Eq. 1-3, plus lambda_dis E_dis with energy="contact"), E_phh, E_pho, depth_hh, depth_ho
         (each (B,)) of pose pairs (B, 31) at object scales (B,)."""
         Tr = self.hands.right.link_transforms(right_pose)
         Tl = self.hands.left.link_transforms(left_pose)
         pr, pl = _points(self.hands.right, Tr), _points(self.hands.left, Tl)
-        e_phh, depth_hh = self.hand_hand(Tr, Tl, pr, pl)
-        d_o = self.hand_object(torch.cat((pr, pl), 1), scale)
+        e_phh, depth_hh = e_phh_both(self.hands, Tr, Tl, pr, pl)
+        d_o = object_depth(self.sdf, torch.cat((pr, pl), 1), scale)
         e_pho, depth_ho = d_o.sum(-1), d_o.amax(-1)
         energy = self.cfg.lambda_phh * e_phh + self.cfg.lambda_pho * e_pho
         if self.cfg.energy == "contact" and self.cfg.lambda_dis:
-            energy = energy + self.cfg.lambda_dis * self.e_dis(pr, pl, scale)
+            energy = energy + self.cfg.lambda_dis * e_dis(self.hands, self.sdf, pr, pl, scale, self.cfg.contact_cap)
         return energy, e_phh, e_pho, depth_hh, depth_ho
 
 
@@ -208,7 +172,7 @@ def optimise_pairs(energy: PairEnergy, right_pose: torch.Tensor, left_pose: torc
 def filter_sources(hands: DualHands, object_points: torch.Tensor, right_pose: torch.Tensor, cfg: SymOptConfig):
     """DexGraspNet's own source check: E_pen (object points inside the hand's capsules) < source_pen."""
     T = hands.right.link_transforms(right_pose)
-    pen = e_pen(hands.collision, object_points.expand(len(T), -1, -1), T)
+    pen = e_pen_capsules(hands.collision, object_points.expand(len(T), -1, -1), T)
     return (pen < cfg.source_pen).cpu().numpy(), pen.cpu().numpy()
 
 
@@ -222,8 +186,8 @@ def score_pairs(energy: PairEnergy, right_pose: torch.Tensor, left_pose: torch.T
         i, j = torch.meshgrid(torch.arange(n), torch.arange(n), indexing="ij")
         i, j = i.reshape(-1).to(Tr.device), j.reshape(-1).to(Tr.device)
         depth = torch.cat([
-            energy.hand_hand(Tr[i[k:k + cfg.batch_size]], Tl[j[k:k + cfg.batch_size]],
-                             pr[i[k:k + cfg.batch_size]], pl[j[k:k + cfg.batch_size]])[1]
+            e_phh_both(hands, Tr[i[k:k + cfg.batch_size]], Tl[j[k:k + cfg.batch_size]],
+                       pr[i[k:k + cfg.batch_size]], pl[j[k:k + cfg.batch_size]])[1]
             for k in range(0, n * n, cfg.batch_size)
         ])
     return depth.reshape(n, n).cpu().numpy()
@@ -396,7 +360,8 @@ def measure_kept(energy: PairEnergy, arrays: dict, cfg: SymOptConfig) -> dict:
                           for key in ("right_pose", "left_pose", "scale"))
             _, e_phh, e_pho, d_hh, d_ho = energy(rp, lp, sc)
             Tr, Tl = energy.hands.right.link_transforms(rp), energy.hands.left.link_transforms(lp)
-            gap = energy.fingertip_gap(_points(energy.hands.right, Tr), _points(energy.hands.left, Tl), sc).mean(-1)
+            gap = fingertip_gap(energy.hands, energy.sdf, _points(energy.hands.right, Tr), _points(energy.hands.left, Tl),
+                                sc).mean(-1)
             parts.append({"e_phh": e_phh, "e_pho": e_pho, "depth_hh": d_hh, "depth_ho": d_ho, "tip_gap": gap})
     out = dict(arrays)
     out.update({key: torch.cat([p[key] for p in parts]).cpu().numpy() for key in parts[0]})

@@ -1,0 +1,181 @@
+"""The energy terms of the paper and of DexGraspNet, one named function each; the pipelines compose them.
+
+DHAGrasp (the paper) numbers its equations: Eq. 1 E_phh, Eq. 2 E_pho, Eq. 3 E = lambda_phh E_phh +
+lambda_pho E_pho, Eq. 6 E_T = lambda_pen E_pen + lambda_con E_con + lambda_D E_D; L_pen (Sec. IV-B2) and
+E_con, E_D (after Eq. 6) are defined in the text. The seeding terms are DexGraspNet's (Wang et al., ICRA
+2023, Sec. III-B: E = E_fc + w_dis E_dis + w_pen E_pen + w_spen E_spen + E_joints).
+
+=====================  ================================  ============================  =====================================
+function               term                              equation                      used by
+=====================  ================================  ============================  =====================================
+``e_phh``              E_phh, left points in right hand  DHAGrasp Eq. 1                Dir2Grasp L_pen, TTA E_pen
+``e_phh_both``         E_phh summed both ways, max depth DHAGrasp Eq. 1, both hands    SymOpt (``PairEnergy``, pair scoring)
+``e_pho``              E_pho, both hands in the object   DHAGrasp Eq. 2                Dir2Grasp L_pen, TTA E_pen
+``object_depth``       per-point depths of E_pho, scaled DHAGrasp Eq. 2                SymOpt (E_pho and depth_ho)
+``e_pho_phh``          E_pho + E_phh (one way)           DHAGrasp L_pen; E_pen, Eq. 6  Dir2Grasp L_pen, TTA E_pen
+``e_con``              E_con, fingertip contact          DHAGrasp Eq. 6 (E_con)        TTA
+``e_d``                E_D, affordance directions        DHAGrasp Eq. 6 (E_D)          TTA
+``e_dis``              capped fingertip E_dis            DexGraspNet E_dis, capped     SymOpt (energy="contact")
+``fingertip_gap``      fingertip distance (a measure)    --                            SymOpt (stored ``tip_gap``)
+``e_pen_capsules``     E_pen, object in the primitives   DexGraspNet E_pen             SymOpt source filter, seed measure
+``e_pen_spheres``      E_pen surrogate on spheres        DexGraspNet E_pen (surrogate) seed search
+``force_closure``      E_fc                              DexGraspNet E_fc              seed search
+``contact_distance``   E_dis per contact (uncapped)      DexGraspNet E_dis             seed search
+``self_penetration``   E_spen                            DexGraspNet E_spen            seed search
+``joint_violation``    E_joints                          DexGraspNet E_joints          seed search
+=====================  ================================  ============================  =====================================
+
+The Warp-backed torch wrappers (``energies.MeshSDF``, ``energies.HandSDF``, ``collision.HandCollision``)
+stay where they are; the terms here call them. A new energy term goes here, with its equation.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import torch
+
+from .collision import HandCollision, e_pen
+from .contact import NUM_PARTS
+from .energies import MeshSDF, e_phh, e_pho
+
+if TYPE_CHECKING:
+    from .dual_hands import DualHands
+    from .hand import ShadowHand
+    from .seed_energy import Spheres
+
+__all__ = ["contact_distance", "e_con", "e_d", "e_dis", "e_pen_capsules", "e_pen_spheres", "e_phh", "e_phh_both",
+           "e_pho", "e_pho_phh", "fingertip_gap", "force_closure", "joint_violation", "object_depth", "object_sdf",
+           "self_penetration"]
+
+
+# --- DHAGrasp: E_phh, E_pho (Eq. 1-2), L_pen / E_pen (Sec. IV-B2, Eq. 6) -------------------------------------------
+
+def e_phh_both(hands: DualHands, Tr, Tl, pr, pl):
+    """E_phh (DHAGrasp Eq. 1) summed both ways, left points ``pl`` (B, N, 3) in the right hand and right
+    points ``pr`` in the left hand (link transforms ``Tr``, ``Tl`` (B, L, 4, 4)), and the deepest point of
+    either hand in the other: ((B,), (B,)). SymOpt's, so its depth threshold holds for either hand."""
+    d_lr = hands.right_sdf.depth(pl, Tr)
+    d_rl = hands.left_sdf.depth(pr, Tl)
+    e = d_lr.sum(-1) + d_rl.sum(-1)
+    return e, torch.maximum(d_lr.amax(-1), d_rl.amax(-1))
+
+
+def object_sdf(sdf: MeshSDF, points: torch.Tensor, scale: torch.Tensor) -> torch.Tensor:
+    """Signed distance (B, N) of points (B, N, 3) to the unit-scale object ``sdf`` scaled by scale (B,),
+    negative inside: sdf_s(p) = s sdf_1(p / s)."""
+    s = scale[:, None]
+    return s * sdf(points / s[..., None])
+
+
+def object_depth(sdf: MeshSDF, points: torch.Tensor, scale: torch.Tensor) -> torch.Tensor:
+    """Depth (B, N) of points (B, N, 3) in the unit-scale object ``sdf`` scaled by scale (B,):
+    max(0, -sdf_s(p)); summed over both hands' points it is E_pho (DHAGrasp Eq. 2) at per-pair scales."""
+    s = scale[:, None]
+    return (-(s * sdf(points / s[..., None]))).clamp_min(0)
+
+
+def e_pho_phh(hands: DualHands, sdfs: list[MeshSDF], cloud: torch.Tensor, poses: torch.Tensor, points) -> torch.Tensor:
+    """E_pho + E_phh (DHAGrasp Eq. 2 + Eq. 1, E_phh one way: left points in the right hand): the paper's
+    L_pen (Sec. IV-B2) and TTA's E_pen (Eq. 6, "defined the same as L_pen"; not DexGraspNet's E_pen, see
+    :func:`e_pen_capsules`). Per sample (B,) of poses (B, 2, 31) with their surface points (right, left),
+    sample b on the object ``sdfs[cloud[b]]``: E_phh in one kernel set for the whole batch, E_pho in one
+    per object. ``cloud`` (B,) int64 is read on the host (passed on the device: one sync)."""
+    pr, pl = points
+    phh = e_phh(hands.right_sdf, pl, hands.right.link_transforms(poses[:, 0]))
+    host = cloud.cpu()
+    objects = torch.unique(host).tolist()
+    rows = [torch.nonzero(host == c)[:, 0] for c in objects]
+    order = torch.cat(rows).to(pl.device, non_blocking=True)  # the batch grouped by object
+    both = torch.cat((pr, pl), 1).index_select(0, order).split([len(r) for r in rows])
+    pho = torch.cat([e_pho(sdfs[c], x) for c, x in zip(objects, both)])
+    return torch.zeros_like(phh).index_copy(0, order, pho) + phh
+
+
+# --- DHAGrasp: TTA's E_con and E_D (Eq. 6) -------------------------------------------------------------------------
+
+def e_con(sdf: MeshSDF, both: torch.Tensor, tips: torch.Tensor) -> torch.Tensor:
+    """E_con (DHAGrasp Eq. 6: AD(V_r^t, V_o) + AD(V_l^t, V_o)): sum over hands of the mean unsigned
+    distance of the fingertip points ``tips`` (Nh,) bool of both hands' points (B, 2, Nh, 3) to the object -> (B,)."""
+    return sdf.unsigned(both[:, :, tips]).mean(-1).sum(-1)
+
+
+def e_d(hit: torch.Tensor, valid: torch.Tensor, both: torch.Tensor, part_of_point: torch.Tensor) -> torch.Tensor:
+    """E_D (DHAGrasp Eq. 6: AD(V_r, V^I(D_r)) + AD(V_l, V^I(D_l))): sum over hands of the mean, over the
+    parts k with a valid hit V^I(D_k) (``hit`` (B, 2, 6, 3), ``valid`` (B, 2, 6)), of the distance from the
+    hit to the nearest point of hand part k (``part_of_point`` (Nh,)) of both hands' points (B, 2, Nh, 3) -> (B,)."""
+    dist = torch.cdist(hit.reshape(-1, NUM_PARTS, 3), both.reshape(-1, *both.shape[2:]))  # (2B, 6, Nh)
+    own = part_of_point[None] == torch.arange(NUM_PARTS, device=dist.device)[:, None]  # (6, Nh)
+    nearest = dist.masked_fill(~own, float("inf")).amin(-1).reshape(valid.shape)  # (B, 2, 6)
+    per_hand = torch.where(valid, nearest, torch.zeros_like(nearest)).sum(-1) / valid.sum(-1).clamp_min(1)
+    return per_hand.sum(-1)
+
+
+# --- SymOpt's contact term: DexGraspNet's E_dis, capped, on fingertip points ----------------------------------------
+
+def e_dis(hands: DualHands, sdf: MeshSDF, pr: torch.Tensor, pl: torch.Tensor, scale: torch.Tensor,
+          cap: float) -> torch.Tensor:
+    """Capped contact term (DexGraspNet's E_dis, Wang et al. 2023, Sec. III-B, on each hand's fingertip
+    points of ``pr``, ``pl`` (B, N, 3), object ``sdf`` at scales (B,)): sum over fingertip points of their
+    distance outside the object, each point counted only while that distance is below ``cap`` (m); 0
+    inside (E_pho's side), so it pulls hands back to contact and never through -> (B,)."""
+    pts = torch.cat((pr[:, hands.right.fingertip_mask], pl[:, hands.left.fingertip_mask]), 1)
+    d = object_sdf(sdf, pts, scale).clamp_min(0)
+    return torch.where(d < cap, d, torch.zeros_like(d)).sum(-1)
+
+
+def fingertip_gap(hands: DualHands, sdf: MeshSDF, pr: torch.Tensor, pl: torch.Tensor,
+                  scale: torch.Tensor) -> torch.Tensor:
+    """(B, 10) distance outside the object of each hand's fingertips (the closest sampled point of
+    each distal link, 0 when touching or inside): right hand's five, then the left's. A measure, not an
+    energy: SymOpt stores its mean as ``tip_gap``."""
+    gaps = []
+    for hand, pts in ((hands.right, pr), (hands.left, pl)):
+        tips = hand.fingertip_mask
+        d = object_sdf(sdf, pts[:, tips], scale).clamp_min(0)
+        link = hand.point_link[tips]
+        gaps += [d[:, link == k].amin(-1) for k in torch.unique(link).tolist()]
+    return torch.stack(gaps, -1)
+
+
+# --- DexGraspNet: E_pen, E_fc, E_dis, E_spen, E_joints (Sec. III-B) -------------------------------------------------
+
+def e_pen_capsules(collision: HandCollision, object_points: torch.Tensor, link_T: torch.Tensor,
+                   chunk: int = 256) -> torch.Tensor:
+    """DexGraspNet's E_pen (Wang et al. 2023, Sec. III-B): sum over object surface points (B, M, 3) of
+    their depth inside the hand's collision primitives (capsules, boxes; link transforms (B, L, 4, 4)) -> (B,).
+    The primitive query is :func:`dhagrasp_warp.collision.e_pen`."""
+    return e_pen(collision, object_points, link_T, chunk)
+
+
+def e_pen_spheres(sdf: MeshSDF, y: torch.Tensor, pen_radius: torch.Tensor) -> torch.Tensor:
+    """The seed search's surrogate of DexGraspNet's E_pen: sum over spheres (centres ``y`` (B, K, 3),
+    radii ``pen_radius`` (K,)) on the collision primitives of max(0, radius - sdf(centre)) -> (B,)."""
+    closest, normal = sdf.closest(y.detach())
+    # signed distance of the sphere centres: side from the closest face's normal, value differentiable
+    delta = y - closest
+    side = torch.where((delta * normal).sum(-1) < 0, -1.0, 1.0)
+    depth = (pen_radius - side * (delta.square().sum(-1) + 1e-12).sqrt()).clamp_min(0)
+    return depth.sum(-1)
+
+
+def force_closure(x: torch.Tensor, n: torch.Tensor) -> torch.Tensor:
+    """E_fc = |sum_i n_i|^2 + |sum_i x_i x n_i|^2 for contacts x (..., n, 3), unit normals n -> (...)."""
+    return n.sum(-2).square().sum(-1) + torch.cross(x, n, dim=-1).sum(-2).square().sum(-1)
+
+
+def contact_distance(x: torch.Tensor, closest: torch.Tensor) -> torch.Tensor:
+    """Distance (..., n) of contacts x to their closest object points (DexGraspNet's E_dis is its sum over
+    the contacts): |x - closest|, with a finite gradient at 0 (``MeshSDF.unsigned``'s gradient)."""
+    return ((x - closest).square().sum(-1) + 1e-12).sqrt()
+
+
+def joint_violation(hand: ShadowHand, joints: torch.Tensor) -> torch.Tensor:
+    """E_joints = sum of max(0, q - upper) + max(0, lower - q), (B, 22) -> (B,)."""
+    return ((joints - hand.joint_upper).clamp_min(0) + (hand.joint_lower - joints).clamp_min(0)).sum(-1)
+
+
+def self_penetration(x: torch.Tensor, s: Spheres) -> torch.Tensor:
+    """E_spen = sum over checked sphere pairs of max(0, r_i + r_j - |c_i - c_j|), centres x (B, K, 3) -> (B,)."""
+    overlap = (s.radius[:, None] + s.radius[None, :] - torch.cdist(x, x)).clamp_min(0)
+    return (overlap * s.pair_mask).sum((1, 2))
