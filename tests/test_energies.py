@@ -207,3 +207,110 @@ def test_bad_inputs_raise_value_error_before_launch(ellipsoid, hand):
     box = trimesh.creation.box()
     _raises_before_launch("mesh: faces must have shape", MeshSDF, box.vertices, np.zeros((0, 3), dtype=int))
     _raises_before_launch(r"link_meshes\[0\]: vertices", HandSDF, [(np.zeros((0, 3)), box.faces)])
+
+
+# --- dhagrasp_warp.terms: each term against a float64 reference ----------------------------------------------------
+
+def test_terms_e_phh_both_and_scaled_object_depth(hand, ellipsoid):
+    from types import SimpleNamespace
+
+    from dhagrasp_warp.terms import e_phh_both, object_depth, object_sdf
+    links, T, hsdf = hand
+    rng = np.random.default_rng(40)
+    pr, pl = (torch.tensor(rng.uniform(-0.05, 0.05, (2, 150, 3))) for _ in range(2))
+    Tl = T.flip(0).contiguous()
+    e, depth = e_phh_both(SimpleNamespace(right_sdf=hsdf, left_sdf=hsdf), T, Tl, pr, pl)
+    d_lr = np.stack([reference_hand_depth(pl[b].numpy(), links, T[b].numpy()) for b in range(2)])
+    d_rl = np.stack([reference_hand_depth(pr[b].numpy(), links, Tl[b].numpy()) for b in range(2)])
+    assert (d_lr > 0).any() and (d_rl > 0).any()
+    torch.testing.assert_close(e, torch.tensor(d_lr.sum(-1) + d_rl.sum(-1)), atol=300 * TOL, rtol=0)
+    torch.testing.assert_close(depth, torch.tensor(np.maximum(d_lr.max(-1), d_rl.max(-1))), atol=TOL, rtol=0)
+    v, f, sdf = ellipsoid
+    scale = torch.tensor([0.5, 2.0], dtype=torch.float64)
+    p = torch.stack([near_points(rng, v * s, f, 60) for s in scale.tolist()])
+    ref = torch.tensor(np.stack([s * reference_sdf(x / s, v, f)[0] for x, s in zip(p.numpy(), scale.tolist())]))
+    torch.testing.assert_close(object_sdf(sdf, p, scale), ref, atol=2 * TOL, rtol=0)
+    torch.testing.assert_close(object_depth(sdf, p, scale), (-ref).clamp_min(0), atol=2 * TOL, rtol=0)
+
+
+def test_terms_capped_e_dis_fingertip_gap_and_e_con(ellipsoid):
+    from types import SimpleNamespace
+
+    from dhagrasp_warp.terms import e_con, e_dis, fingertip_gap
+    v, f, sdf = ellipsoid
+    rng = np.random.default_rng(41)
+    n = 40
+    tips = torch.zeros(n, dtype=torch.bool)
+    tips[::2] = True
+    link = torch.arange(n) % 4                                         # fingertip points on links 0 and 2
+    side = SimpleNamespace(fingertip_mask=tips, point_link=link)
+    hands = SimpleNamespace(right=side, left=side)
+    pr, pl = (torch.stack([near_points(rng, v, f, n) for _ in range(2)]) for _ in range(2))
+    scale, cap = torch.ones(2, dtype=torch.float64), 5e-3
+    out = np.stack([reference_sdf(x, v, f)[0] for x in torch.cat((pr[:, tips], pl[:, tips]), 1).numpy()]).clip(0)
+    ref = np.where(out < cap, out, 0).sum(-1)
+    assert (out > cap).any() and ((out > 0) & (out < cap)).any()
+    torch.testing.assert_close(e_dis(hands, sdf, pr, pl, scale, cap), torch.tensor(ref), atol=n * TOL, rtol=0)
+    gap = fingertip_gap(hands, sdf, pr, pl, scale)
+    k = n // 2                                                         # right hand's tip points, then the left's
+    per_link = [out[:, h * k:(h + 1) * k][:, link[tips].numpy() == li].min(-1) for h in range(2) for li in (0, 2)]
+    torch.testing.assert_close(gap, torch.tensor(np.stack(per_link, -1)), atol=TOL, rtol=0)
+    both = torch.stack((pr, pl), 1)
+    dist = np.abs(np.stack([[reference_sdf(x, v, f)[0] for x in b] for b in both[:, :, tips].numpy()]))
+    torch.testing.assert_close(e_con(sdf, both, tips), torch.tensor(dist.mean(-1).sum(-1)), atol=TOL, rtol=0)
+
+
+def test_terms_e_d_brute_force():
+    from dhagrasp_warp.contact import NUM_PARTS
+    from dhagrasp_warp.terms import e_d
+    rng = np.random.default_rng(42)
+    B, Nh = 3, 30
+    both = torch.tensor(rng.normal(size=(B, 2, Nh, 3)))
+    hit = torch.tensor(rng.normal(size=(B, 2, NUM_PARTS, 3)))
+    valid = torch.tensor(rng.random((B, 2, NUM_PARTS)) < 0.6)
+    valid[0, 0] = False                                                # a hand without directions: 0
+    part = torch.tensor(np.arange(Nh) % NUM_PARTS)
+    ref = np.zeros(B)
+    for b in range(B):
+        for h in range(2):
+            d = [np.linalg.norm(both[b, h, part == k].numpy() - hit[b, h, k].numpy(), axis=-1).min()
+                 for k in range(NUM_PARTS) if valid[b, h, k]]
+            ref[b] += np.mean(d) if d else 0.0
+    torch.testing.assert_close(e_d(hit, valid, both, part), torch.tensor(ref), atol=1e-12, rtol=0)
+
+
+def test_terms_seeding_terms_against_numpy(ellipsoid):
+    from types import SimpleNamespace
+
+    from dhagrasp_warp.terms import contact_distance, e_pen_spheres, force_closure, joint_violation, self_penetration
+    rng = np.random.default_rng(43)
+    x, n = rng.normal(size=(4, 5, 3)), rng.normal(size=(4, 5, 3))
+    n /= np.linalg.norm(n, axis=-1, keepdims=True)
+    G = [np.vstack([np.hstack([np.eye(3)] * 5),                         # grasp matrix: forces, then torques x_i x n_i
+                    np.hstack([np.array([[0, -p[2], p[1]], [p[2], 0, -p[0]], [-p[1], p[0], 0]]) for p in xb])])
+         for xb in x]
+    ref = [np.sum((g @ nb.reshape(-1)) ** 2) for g, nb in zip(G, n)]
+    torch.testing.assert_close(force_closure(torch.tensor(x), torch.tensor(n)), torch.tensor(ref), rtol=1e-12, atol=1e-12)
+    lo, hi = torch.tensor([-1.0, 0.0, 0.5]), torch.tensor([1.0, 0.2, 2.0])
+    q = torch.tensor([[1.5, -0.1, 1.0], [0.0, 0.1, 0.0]])
+    hand = SimpleNamespace(joint_lower=lo, joint_upper=hi)
+    torch.testing.assert_close(joint_violation(hand, q), torch.tensor([0.6, 0.5]))
+    c = rng.normal(scale=0.004, size=(2, 6, 3))
+    r = rng.uniform(0.002, 0.008, 6)
+    mask = np.triu(rng.random((6, 6)) < 0.7, 1).astype(float)
+    ref = [sum(mask[i, j] * max(0.0, r[i] + r[j] - np.linalg.norm(cb[i] - cb[j])) for i in range(6) for j in range(6))
+           for cb in c]
+    s = SimpleNamespace(radius=torch.tensor(r), pair_mask=torch.tensor(mask))
+    got = self_penetration(torch.tensor(c), s)
+    assert (got > 0).all()
+    torch.testing.assert_close(got, torch.tensor(ref), rtol=1e-10, atol=1e-12)
+    v, f, sdf = ellipsoid
+    y = torch.stack([near_points(rng, v, f, 50, min_dist=3e-3) for _ in range(2)])
+    radius = torch.full((50,), 5e-3, dtype=torch.float64)
+    ref = np.stack([np.maximum(5e-3 - reference_sdf(b, v, f)[0], 0).sum() for b in y.numpy()])
+    assert (ref > 0).all()
+    torch.testing.assert_close(e_pen_spheres(sdf, y, radius), torch.tensor(ref), atol=50 * TOL, rtol=0)
+    closest = torch.tensor(rng.normal(size=(2, 7, 3)), requires_grad=True)
+    p = torch.tensor(rng.normal(size=(2, 7, 3)), requires_grad=True)
+    torch.testing.assert_close(contact_distance(p, closest), (p - closest).norm(dim=-1), atol=1e-9, rtol=0)
+    assert torch.autograd.gradcheck(contact_distance, (p, closest))
