@@ -5,25 +5,25 @@ lambda_pho E_pho, Eq. 6 E_T = lambda_pen E_pen + lambda_con E_con + lambda_D E_D
 E_con, E_D (after Eq. 6) are defined in the text. The seeding terms are DexGraspNet's (Wang et al., ICRA
 2023, Sec. III-B: E = E_fc + w_dis E_dis + w_pen E_pen + w_spen E_spen + E_joints).
 
-=====================  ================================  ============================  =====================================
-function               term                              equation                      used by
-=====================  ================================  ============================  =====================================
-``e_phh``              E_phh, left points in right hand  DHAGrasp Eq. 1                Dir2Grasp L_pen, TTA E_pen
-``e_phh_both``         E_phh summed both ways, max depth DHAGrasp Eq. 1, both hands    SymOpt (``PairEnergy``, pair scoring)
-``e_pho``              E_pho, both hands in the object   DHAGrasp Eq. 2                Dir2Grasp L_pen, TTA E_pen
-``object_depth``       per-point depths of E_pho, scaled DHAGrasp Eq. 2                SymOpt (E_pho and depth_ho)
-``e_pho_phh``          E_pho + E_phh (one way)           DHAGrasp L_pen; E_pen, Eq. 6  Dir2Grasp L_pen, TTA E_pen
-``e_con``              E_con, fingertip contact          DHAGrasp Eq. 6 (E_con)        TTA
-``e_d``                E_D, affordance directions        DHAGrasp Eq. 6 (E_D)          TTA
-``e_dis``              capped fingertip E_dis            DexGraspNet E_dis, capped     SymOpt (energy="contact")
-``fingertip_gap``      fingertip distance (a measure)    --                            SymOpt (stored ``tip_gap``)
-``e_pen_capsules``     E_pen, object in the primitives   DexGraspNet E_pen             SymOpt source filter, seed measure
-``e_pen_spheres``      E_pen surrogate on spheres        DexGraspNet E_pen (surrogate) seed search
-``force_closure``      E_fc                              DexGraspNet E_fc              seed search
-``contact_distance``   E_dis per contact (uncapped)      DexGraspNet E_dis             seed search
-``self_penetration``   E_spen                            DexGraspNet E_spen            seed search
-``joint_violation``    E_joints                          DexGraspNet E_joints          seed search
-=====================  ================================  ============================  =====================================
+====================  ==================================  =============================  ============================
+function              term                                equation                       used by
+====================  ==================================  =============================  ============================
+``e_phh``             E_phh, left points in right hand    DHAGrasp Eq. 1                 L_pen, TTA E_pen
+``e_phh_both``        E_phh both ways, and the max depth  DHAGrasp Eq. 1, both hands     SymOpt
+``e_pho``             E_pho, both hands in the object     DHAGrasp Eq. 2                 L_pen, TTA E_pen
+``object_depth``      E_pho's per-point depths, scaled    DHAGrasp Eq. 2                 SymOpt (E_pho, depth_ho)
+``e_pho_phh``         E_pho + E_phh (one way)             L_pen (IV-B2); E_pen, Eq. 6    Dir2Grasp L_pen, TTA
+``e_con``             E_con, fingertip contact            DHAGrasp Eq. 6                 TTA
+``e_d``               E_D, affordance directions          DHAGrasp Eq. 6                 TTA
+``e_dis``             E_dis on fingertips, capped         DexGraspNet E_dis, capped      SymOpt (energy="contact")
+``fingertip_gap``     fingertip distance (a measure)      --                             SymOpt (stored tip_gap)
+``e_pen_capsules``    E_pen, object in the primitives     DexGraspNet E_pen              SymOpt filter, seed measure
+``e_pen_spheres``     E_pen surrogate on spheres          DexGraspNet E_pen (surrogate)  seed search
+``force_closure``     E_fc                                DexGraspNet E_fc               seed search
+``contact_distance``  E_dis per contact (uncapped)        DexGraspNet E_dis              seed search
+``self_penetration``  E_spen                              DexGraspNet E_spen             seed search
+``joint_violation``   E_joints                            DexGraspNet E_joints           seed search
+====================  ==================================  =============================  ============================
 
 The Warp-backed torch wrappers (``energies.MeshSDF``, ``energies.HandSDF``, ``collision.HandCollision``)
 stay where they are; the terms here call them. A new energy term goes here, with its equation.
@@ -160,7 +160,8 @@ def e_pen_spheres(sdf: MeshSDF, y: torch.Tensor, pen_radius: torch.Tensor) -> to
 
 
 def force_closure(x: torch.Tensor, n: torch.Tensor) -> torch.Tensor:
-    """E_fc = |sum_i n_i|^2 + |sum_i x_i x n_i|^2 for contacts x (..., n, 3), unit normals n -> (...)."""
+    """DexGraspNet's E_fc (Wang et al. 2023, Sec. III-B): |G n|^2 = |sum_i n_i|^2 + |sum_i x_i x n_i|^2, unit normal
+    forces with zero net wrench, for contacts x (..., n, 3) (about the object origin), unit normals n -> (...)."""
     return n.sum(-2).square().sum(-1) + torch.cross(x, n, dim=-1).sum(-2).square().sum(-1)
 
 
@@ -171,11 +172,13 @@ def contact_distance(x: torch.Tensor, closest: torch.Tensor) -> torch.Tensor:
 
 
 def joint_violation(hand: ShadowHand, joints: torch.Tensor) -> torch.Tensor:
-    """E_joints = sum of max(0, q - upper) + max(0, lower - q), (B, 22) -> (B,)."""
+    """DexGraspNet's E_joints (Wang et al. 2023, Sec. III-B) = sum of max(0, q - upper) + max(0, lower - q),
+    (B, 22) -> (B,)."""
     return ((joints - hand.joint_upper).clamp_min(0) + (hand.joint_lower - joints).clamp_min(0)).sum(-1)
 
 
 def self_penetration(x: torch.Tensor, s: Spheres) -> torch.Tensor:
-    """E_spen = sum over checked sphere pairs of max(0, r_i + r_j - |c_i - c_j|), centres x (B, K, 3) -> (B,)."""
+    """DexGraspNet's E_spen (Wang et al. 2023, Sec. III-B) on spheres: sum over checked sphere pairs of
+    max(0, r_i + r_j - |c_i - c_j|), centres x (B, K, 3) -> (B,)."""
     overlap = (s.radius[:, None] + s.radius[None, :] - torch.cdist(x, x)).clamp_min(0)
     return (overlap * s.pair_mask).sum((1, 2))

@@ -290,7 +290,8 @@ def test_terms_seeding_terms_against_numpy(ellipsoid):
                     np.hstack([np.array([[0, -p[2], p[1]], [p[2], 0, -p[0]], [-p[1], p[0], 0]]) for p in xb])])
          for xb in x]
     ref = [np.sum((g @ nb.reshape(-1)) ** 2) for g, nb in zip(G, n)]
-    torch.testing.assert_close(force_closure(torch.tensor(x), torch.tensor(n)), torch.tensor(ref), rtol=1e-12, atol=1e-12)
+    torch.testing.assert_close(force_closure(torch.tensor(x), torch.tensor(n)), torch.tensor(ref), rtol=1e-12,
+                               atol=1e-12)
     lo, hi = torch.tensor([-1.0, 0.0, 0.5]), torch.tensor([1.0, 0.2, 2.0])
     q = torch.tensor([[1.5, -0.1, 1.0], [0.0, 0.1, 0.0]])
     hand = SimpleNamespace(joint_lower=lo, joint_upper=hi)

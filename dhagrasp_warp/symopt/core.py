@@ -360,8 +360,8 @@ def measure_kept(energy: PairEnergy, arrays: dict, cfg: SymOptConfig) -> dict:
                           for key in ("right_pose", "left_pose", "scale"))
             _, e_phh, e_pho, d_hh, d_ho = energy(rp, lp, sc)
             Tr, Tl = energy.hands.right.link_transforms(rp), energy.hands.left.link_transforms(lp)
-            gap = fingertip_gap(energy.hands, energy.sdf, _points(energy.hands.right, Tr), _points(energy.hands.left, Tl),
-                                sc).mean(-1)
+            pr, pl = _points(energy.hands.right, Tr), _points(energy.hands.left, Tl)
+            gap = fingertip_gap(energy.hands, energy.sdf, pr, pl, sc).mean(-1)
             parts.append({"e_phh": e_phh, "e_pho": e_pho, "depth_hh": d_hh, "depth_ho": d_ho, "tip_gap": gap})
     out = dict(arrays)
     out.update({key: torch.cat([p[key] for p in parts]).cpu().numpy() for key in parts[0]})
