@@ -16,6 +16,7 @@ import time
 import numpy as np
 import torch
 
+from dhagrasp_warp.pose import JOINTS, N_JOINTS, POSE_DIM, TRANSLATION
 from dhagrasp_warp.dual_hands import DualHands
 from dhagrasp_warp.kernels.hand_sdf import GRID_SPACING
 from dhagrasp_warp.symopt import SymOptConfig, symopt_object
@@ -35,9 +36,9 @@ def demo_inputs(n_objects: int, n_sources: int, seed: int, cfg: SymOptConfig):
     for obj in [o for o in demo_objects() if o.code in seeds][:n_objects]:
         pose, scale = seeds[obj.code]["right_pose"], seeds[obj.code]["scale"]
         k = rng.integers(0, len(pose), 8 * n_sources)
-        jitter = np.zeros((len(k), 31), np.float32)
-        jitter[:, :3] = rng.normal(0, 5e-4, (len(k), 3))
-        jitter[:, 9:] = rng.normal(0, 0.01, (len(k), 22))
+        jitter = np.zeros((len(k), POSE_DIM), np.float32)
+        jitter[:, TRANSLATION] = rng.normal(0, 5e-4, (len(k), 3))
+        jitter[:, JOINTS] = rng.normal(0, 0.01, (len(k), N_JOINTS))
         cand, cand_scale = pose[k] + jitter, scale[k]
         surface = obj.sample_surface(cfg.n_object_points, seed=cfg.seed)[0]
         ok = np.zeros(len(k), bool)

@@ -15,6 +15,7 @@ from enum import IntEnum
 import numpy as np
 
 from .mjcf import MJCFModel, load_mjcf, mat_to_quat, quat_to_mat
+from .pose import N_JOINTS
 
 PREFIX = "robot0:"
 """The model file's name prefix of every joint, body and class."""
@@ -31,7 +32,7 @@ JOINT_NAMES: tuple[str, ...] = tuple(
 )
 WRIST_TRANSLATION_NAMES: tuple[str, ...] = ("WRJTx", "WRJTy", "WRJTz")
 WRIST_ROTATION_NAMES: tuple[str, ...] = ("WRJRx", "WRJRy", "WRJRz")
-POSE_DIM = 3 + 6 + len(JOINT_NAMES)  # 31
+assert len(JOINT_NAMES) == N_JOINTS, "the pose layout (dhagrasp_warp.pose) names 22 joints"
 
 ROOT_BODY = PREFIX + "palm"
 VISUAL_CLASS = PREFIX + "D_Vizual"

@@ -26,6 +26,7 @@ import torch
 import warp as wp
 
 from .energies import HandSDF
+from .pose import POSE_DIM
 from .kernels.hand_nearest import nearest_hand_point_kernel
 
 NUM_PARTS = 6  # HandPart: thumb, index, middle, ring, little, palm
@@ -147,7 +148,7 @@ class ContactModel:
     def __call__(self, pose: torch.Tensor, points: torch.Tensor, normals: torch.Tensor) -> HandContact:
         """The representation of B grasps ``pose`` (B, 31) on object points (B, N, 3) or (N, 3)
         with unit outward normals of the same shape, all in the object frame (metres)."""
-        pose = _check(pose, "pose", (None, 31), self.device)
+        pose = _check(pose, "pose", (None, POSE_DIM), self.device)
         B = pose.shape[0]
         if isinstance(points, torch.Tensor) and points.dim() == 2:
             points = points.expand(B, *points.shape)

@@ -35,7 +35,6 @@ from ._hand_assets import (
     FINGERTIP_LINKS,
     JOINT_NAMES,
     MIRROR_M,
-    POSE_DIM,
     PREFIX as _PREFIX,
     WRIST_ROTATION_NAMES,
     WRIST_TRANSLATION_NAMES,
@@ -48,6 +47,7 @@ from ._hand_assets import (
     robot0_xml,
 )
 from .dense_points import surface_grid
+from .pose import JOINTS, PALM, POSE_DIM, ROT6D, split
 from .rotation import (
     euler_sxyz_to_matrix,
     matrix_to_euler_sxyz,
@@ -91,9 +91,8 @@ def mirror_pose(pose: torch.Tensor, normal, center=None) -> torch.Tensor:
     if pose.shape[-1] != POSE_DIM:
         raise ValueError(f"mirror_pose expects (..., {POSE_DIM}), got {tuple(pose.shape)}")
     S = reflection_matrix(normal, dtype=pose.dtype, device=pose.device)
-    t = pose[..., 0:3]
-    a1 = pose[..., 3:6]
-    a2 = pose[..., 6:9]
+    t, rot6d, joints = split(pose)
+    a1, a2 = rot6d[..., 0:3], rot6d[..., 3:6]
     if center is None:
         t2 = (S @ t[..., None])[..., 0]
     else:
@@ -101,7 +100,7 @@ def mirror_pose(pose: torch.Tensor, normal, center=None) -> torch.Tensor:
         t2 = (S @ (t - c)[..., None])[..., 0] + c
     b1 = (S @ a1[..., None])[..., 0]
     b2 = -(S @ a2[..., None])[..., 0]
-    return torch.cat((t2, b1, b2, pose[..., 9:]), dim=-1)
+    return torch.cat((t2, b1, b2, joints), dim=-1)
 
 
 class ShadowHand:
@@ -274,9 +273,9 @@ class ShadowHand:
         pose = self._check_pose(pose)
         lead = pose.shape[:-1]
         pose = pose.reshape(-1, POSE_DIM)
-        Rroot = rot6d_to_matrix(pose[:, 3:9])
+        Rroot = rot6d_to_matrix(pose[:, ROT6D])
         troot = pose[:, 0:3]
-        R, p = self._palm_frame_fk(pose[:, 9:])
+        R, p = self._palm_frame_fk(pose[:, JOINTS])
         R = R[:, self._link_body_t]
         p = p[:, self._link_body_t]
         if self.side == "left":
@@ -351,10 +350,10 @@ class ShadowHand:
     def qpos_from_pose(self, pose: torch.Tensor) -> list[dict]:
         """(B, 31) pose -> DexGraspNet qpos dicts (keys as DexGraspNet writes them)."""
         pose = self._check_pose(pose).detach().to("cpu", torch.float64).reshape(-1, POSE_DIM)
-        euler = matrix_to_euler_sxyz(rot6d_to_matrix(pose[:, 3:9]))
+        euler = matrix_to_euler_sxyz(rot6d_to_matrix(pose[:, ROT6D]))
         out = []
         for b in range(pose.shape[0]):
-            d = {n: float(v) for n, v in zip(JOINT_NAMES, pose[b, 9:].tolist())}
+            d = {n: float(v) for n, v in zip(JOINT_NAMES, pose[b, JOINTS].tolist())}
             d.update({n: float(v) for n, v in zip(WRIST_ROTATION_NAMES, euler[b].tolist())})
             d.update({n: float(v) for n, v in zip(WRIST_TRANSLATION_NAMES, pose[b, 0:3].tolist())})
             out.append(d)
@@ -367,13 +366,13 @@ class ShadowHand:
         pose = torch.zeros(batch, POSE_DIM, dtype=self.dtype, device=self.device)
         pose[:, 3] = 1.0
         pose[:, 7] = 1.0
-        pose[:, 9:] = torch.clamp(torch.zeros_like(self.joint_lower), self.joint_lower, self.joint_upper)
+        pose[:, JOINTS] = torch.clamp(torch.zeros_like(self.joint_lower), self.joint_lower, self.joint_upper)
         return pose
 
     def clamp_joints(self, pose: torch.Tensor) -> torch.Tensor:
         """The pose with its joint angles clamped to the limits (differentiable where inside)."""
-        th = torch.maximum(torch.minimum(pose[..., 9:], self.joint_upper.to(pose)), self.joint_lower.to(pose))
-        return torch.cat((pose[..., :9], th), dim=-1)
+        th = torch.maximum(torch.minimum(pose[..., JOINTS], self.joint_upper.to(pose)), self.joint_lower.to(pose))
+        return torch.cat((pose[..., PALM], th), dim=-1)
 
     def __repr__(self) -> str:
         return (f"ShadowHand(side={self.side!r}, device={str(self.device)!r}, links={self.n_links}, "

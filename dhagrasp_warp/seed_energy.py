@@ -32,6 +32,7 @@ import torch
 from .collision import HandCollision, e_pen
 from .energies import MeshSDF
 from .hand import JOINT_NAMES, ShadowHand
+from .pose import JOINTS
 from .rotation import matrix_to_rot6d, quat_to_matrix
 
 RELAXED_JOINTS = {"J3": 0.0, "J2": 0.3, "J1": 0.5, "J0": 0.2, "LFJ4": 0.2,
@@ -55,7 +56,7 @@ def relaxed_joints(device="cpu") -> torch.Tensor:
 def relaxed_pose(hand: ShadowHand, batch: int = 1) -> torch.Tensor:
     """Identity palm at the origin, joints at the relaxed grasp, (batch, 31)."""
     pose = hand.canonical_pose(batch)
-    pose[:, 9:] = relaxed_joints(hand.device).to(pose.dtype)
+    pose[:, JOINTS] = relaxed_joints(hand.device).to(pose.dtype)
     return pose
 
 
@@ -329,7 +330,7 @@ class SeedEnergy:
             **self.contact_terms(frames, contacts),
             "E_pen": depth.sum(-1),
             "E_spen": self_penetration(sphere_centres(frames, self.keypoints), self.keypoints),
-            "E_joints": joint_violation(self.hand, pose[:, 9:]),
+            "E_joints": joint_violation(self.hand, pose[:, JOINTS]),
         }
 
     def total(self, terms: dict[str, torch.Tensor]) -> torch.Tensor:

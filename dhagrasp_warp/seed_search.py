@@ -13,6 +13,7 @@ from dataclasses import asdict, dataclass
 
 import torch
 
+from .pose import JOINTS
 from .seed_energy import SeedEnergy
 
 
@@ -137,7 +138,7 @@ def adam_search(energy: SeedEnergy, pose, contacts, config: SeedConfig, g: torch
             1 + math.cos(math.pi * k / config.steps))
         opt.step()
         with torch.no_grad():
-            pose[:, 9:] = torch.maximum(torch.minimum(pose[:, 9:], hand.joint_upper), hand.joint_lower)
+            pose[:, JOINTS] = torch.maximum(torch.minimum(pose[:, JOINTS], hand.joint_upper), hand.joint_lower)
         if progress is not None:
             progress(1)
     return pose.detach(), contacts

@@ -31,6 +31,7 @@ import torch
 
 from .energies import MeshSDF
 from .hand import ShadowHand
+from .pose import JOINTS, PALM, POSE_DIM
 
 DEPTH = 1e-3  # DexGraspNet's squeeze depth [m]
 REACH = 1e-2  # links closer to the object than this are contact links [m]
@@ -49,8 +50,8 @@ class ContactLinks:
 
 def _poses(hand: ShadowHand, pose, scale):
     pose = torch.as_tensor(pose, device=hand.device).to(torch.float64)
-    if pose.ndim != 2 or pose.shape[1] != 31:
-        raise ValueError(f"poses must be (N, 31), got {tuple(pose.shape)}")
+    if pose.ndim != 2 or pose.shape[1] != POSE_DIM:
+        raise ValueError(f"poses must be (N, {POSE_DIM}), got {tuple(pose.shape)}")
     s = torch.as_tensor(scale, dtype=torch.float64, device=hand.device).expand(pose.shape[0])
     if not bool(torch.isfinite(pose).all()) or not bool((s > 0).all()):
         raise ValueError("squeeze needs finite poses and positive scales")
@@ -82,8 +83,8 @@ def point_jacobians(hand: ShadowHand, pose, point: torch.Tensor) -> torch.Tensor
     with torch.no_grad():
         R0, t0 = (a.double() for a in hand.link_frames(pose.to(hand.dtype)))
         local = ((point - t0)[..., None, :] @ R0)[..., 0, :]                       # in the link frames
-    theta = pose[:, 9:].clone().requires_grad_(True)
-    R, t = hand.link_frames(torch.cat((pose[:, :9], theta), 1).to(hand.dtype))
+    theta = pose[:, JOINTS].clone().requires_grad_(True)
+    R, t = hand.link_frames(torch.cat((pose[:, PALM], theta), 1).to(hand.dtype))
     x = (R.double() @ local[..., None])[..., 0] + t.double()                        # (N, L, 3)
     J = torch.zeros(*x.shape, 22, dtype=torch.float64, device=hand.device)
     for li in range(x.shape[1]):
@@ -109,7 +110,7 @@ def squeeze_hand(hand: ShadowHand, obj_sdf: MeshSDF, pose, scale, depth: float =
     pinv = torch.linalg.pinv(rows, atol=min_lever) if min_lever > 0 else torch.linalg.pinv(rows)
     dq = (pinv @ (depth * c.contact.double())[..., None])[..., 0]                   # minimum norm
     out = pose.clone()
-    out[:, 9:] = torch.clamp(pose[:, 9:] + dq, hand.joint_lower.double(), hand.joint_upper.double())
+    out[:, JOINTS] = torch.clamp(pose[:, JOINTS] + dq, hand.joint_lower.double(), hand.joint_upper.double())
     return out
 
 

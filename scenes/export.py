@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from dhagrasp_warp.store.errors import DatasetError
+from dhagrasp_warp.pose import JOINTS
 from dhagrasp_warp.store.reader import check_poses
 
 from .options import APPROXIMATIONS, StageOptions
@@ -161,7 +162,7 @@ def write_cells(out, obj, cells: list[GraspCell], options=None, spacing: float |
             pose = getattr(cell, side)
             d = default % len(pose)
             bodies = st.add_hand(stage, f"{path}/{side.capitalize()}Hand", sides[side], hand_protos[side],
-                                 looks, group, pose[d, 9:], offset @ T[d, 0], options)
+                                 looks, group, pose[d, JOINTS], offset @ T[d, 0], options)
             for k, b in enumerate(bodies):
                 st.XformWriter(b).set(T[:, k], d)
     out.parent.mkdir(parents=True, exist_ok=True)

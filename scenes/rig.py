@@ -20,6 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from dhagrasp_warp.pose import ROT6D, TRANSLATION
 M3 = np.diag([1.0, -1.0, 1.0])
 M4 = np.diag([1.0, -1.0, 1.0, 1.0])
 _PREFIX = "robot0:"
@@ -143,8 +144,8 @@ def pose_root(pose: np.ndarray) -> np.ndarray:
     from dhagrasp_warp.rotation import rot6d_to_matrix
 
     T = np.tile(np.eye(4), (len(pose), 1, 1))
-    T[:, :3, :3] = rot6d_to_matrix(torch.from_numpy(np.ascontiguousarray(pose[:, 3:9], np.float64))).numpy()
-    T[:, :3, 3] = pose[:, :3]
+    T[:, :3, :3] = rot6d_to_matrix(torch.from_numpy(np.ascontiguousarray(pose[:, ROT6D], np.float64))).numpy()
+    T[:, :3, 3] = pose[:, TRANSLATION]
     return T
 
 

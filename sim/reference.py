@@ -14,6 +14,7 @@ import xml.etree.ElementTree as ET
 
 import numpy as np
 
+from ..pose import JOINTS
 from .hand_model import palm_body_element
 from .scene import MIN_FRICTION, ObjectGeometry, SimSettings, TrialBatch, pose_transforms
 
@@ -97,7 +98,7 @@ class MujocoReference:
             m.body_pos[root] = X[:3]
             m.body_quat[root] = [X[6], X[3], X[4], X[5]]
             lo, hi = m.jnt_range[joints].T
-            d.qpos[m.jnt_qposadr[joints]] = np.clip(pose[w, 9:], lo, hi)
+            d.qpos[m.jnt_qposadr[joints]] = np.clip(pose[w, JOINTS], lo, hi)
             ctrl.append(np.clip(goal[w], lo, hi))
         d.ctrl[:] = np.concatenate(ctrl)
         d.qpos[self.object_qpos:self.object_qpos + 7] = [0, 0, 0, 1, 0, 0, 0]

@@ -14,9 +14,9 @@ from dataclasses import dataclass
 import numpy as np
 import warp as wp
 
+from ..pose import JOINTS, ROT6D, TRANSLATION
 from .hand_model import actuator_force_limits, finger_joint_names, hand_mjcf
 
-POSE_DIM = 31
 DIRECTIONS = np.array([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]], dtype=np.float64)
 DIRECTION_NAMES = ("+x", "-x", "+y", "-y", "+z", "-z")
 SOLVERS = ("mujoco", "xpbd", "featherstone")
@@ -100,9 +100,9 @@ class TrialBatch:
 
     def __post_init__(self):
         if self.right_target is None:
-            self.right_target = self.right_pose[:, 9:]
+            self.right_target = self.right_pose[:, JOINTS]
         if self.left_pose is not None and self.left_target is None:
-            self.left_target = self.left_pose[:, 9:]
+            self.left_target = self.left_pose[:, JOINTS]
 
     @property
     def world_count(self) -> int:
@@ -189,8 +189,8 @@ def pose_transforms(poses: np.ndarray) -> np.ndarray:
 
     from ..rotation import rot6d_to_matrix
 
-    R = rot6d_to_matrix(torch.from_numpy(np.asarray(poses[:, 3:9], np.float64))).numpy()
-    return np.concatenate([poses[:, :3], Rotation.from_matrix(R).as_quat()], axis=1)
+    R = rot6d_to_matrix(torch.from_numpy(np.asarray(poses[:, ROT6D], np.float64))).numpy()
+    return np.concatenate([poses[:, TRANSLATION], Rotation.from_matrix(R).as_quat()], axis=1)
 
 
 def _hand_builder(side: str, settings: SimSettings):

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..pose import JOINTS
 from .reference import MujocoReference
 from .scene import ObjectGeometry, SimSettings, pose_transforms
 
@@ -31,7 +32,7 @@ def squeeze_poses(geometry: ObjectGeometry, right_pose: np.ndarray, left_pose: n
         for root, joints, pose in zip(ref.roots, ref.hand_joints, poses):
             X = pose_transforms(pose[i:i + 1])[0]
             m.body_pos[root], m.body_quat[root] = X[:3], [X[6], X[3], X[4], X[5]]
-            d.qpos[m.jnt_qposadr[joints]] = pose[i, 9:]
+            d.qpos[m.jnt_qposadr[joints]] = pose[i, JOINTS]
         mujoco.mj_kinematics(m, d)
         mujoco.mj_comPos(m, d)
         for root, joints, pose in zip(ref.roots, ref.hand_joints, poses):
@@ -52,7 +53,7 @@ def squeeze_poses(geometry: ObjectGeometry, right_pose: np.ndarray, left_pose: n
                 targets.append(depth)
             if rows:
                 dq = np.linalg.lstsq(np.array(rows), np.array(targets), rcond=None)[0]  # minimum norm
-                pose[i, 9:] = np.clip(pose[i, 9:] + dq, m.jnt_range[joints, 0], m.jnt_range[joints, 1])
+                pose[i, JOINTS] = np.clip(pose[i, JOINTS] + dq, m.jnt_range[joints, 0], m.jnt_range[joints, 1])
     return poses[0], (poses[1] if left_pose is not None else None)
 
 

@@ -21,7 +21,8 @@ from ..store.atomic import atomic_save_npz, atomic_write_text
 from ..store.errors import DatasetError
 from ..store.reader import Dataset
 from .backends import get_backend
-from .scene import DIRECTION_NAMES, DIRECTIONS, POSE_DIM, SimSettings, TrialBatch, object_geometry
+from ..pose import JOINTS, POSE_DIM
+from .scene import DIRECTION_NAMES, DIRECTIONS, SimSettings, TrialBatch, object_geometry
 
 PAPER_FRICTIONS = (0.5, 1.0, 1.5, 2.0, 2.5, 3.0)
 
@@ -143,7 +144,7 @@ def drive_targets(gs: GraspSet, settings: SimSettings):
         ls = None if gs.left_squeeze is None else np.asarray(gs.left_squeeze, np.float64)
         if rs.shape != right.shape or (left is not None and (ls is None or ls.shape != left.shape)):
             raise ValueError(f"{gs.code}: right_squeeze / left_squeeze must match the poses' shape {right.shape}")
-        return right, left, rs[:, 9:], None if left is None else ls[:, 9:]
+        return right, left, rs[:, JOINTS], None if left is None else ls[:, JOINTS]
     return right, left, None, None
 
 

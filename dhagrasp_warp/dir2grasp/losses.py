@@ -20,6 +20,7 @@ import torch.nn.functional as F
 
 from ..dual_hands import DualHands
 from ..energies import MeshSDF, e_pho, e_phh
+from ..pose import JOINTS, ROT6D, TRANSLATION
 from ..rotation import rot6d_to_matrix
 from .model import N_CLASSES, Dir2GraspOutput
 
@@ -74,13 +75,13 @@ def l_hand(out: Dir2GraspOutput, target_pose: torch.Tensor, hands: DualHands, cf
            points=None) -> dict[str, torch.Tensor]:
     """L_hand's terms for target poses (B, 2, 31); translation compared as predicted (tau / d or tau);
     ``points``: :func:`hand_points` of the predicted and target poses (computed here when None)."""
-    tau = target_pose[..., :3]
+    tau = target_pose[..., TRANSLATION]
     tau_t = tau / out.diameter[:, None, None] if out.scale_translation else tau
     pred, true = points if points is not None else hand_points(hands, out.poses(), target_pose)
     terms = {
         "trans": _norm(out.translation - tau_t).mean(),
-        "geo": geodesic(out.rotation, rot6d_to_matrix(target_pose[..., 3:9])).mean(),
-        "joints": _norm(out.joints - target_pose[..., 9:]).mean(),
+        "geo": geodesic(out.rotation, rot6d_to_matrix(target_pose[..., ROT6D])).mean(),
+        "joints": _norm(out.joints - target_pose[..., JOINTS]).mean(),
         "verts": 0.5 * sum(_norm(p - t).mean() for p, t in zip(pred, true)),
     }
     terms["hand"] = terms["trans"] + cfg.lambda_ori * terms["geo"] + cfg.lambda_pose * terms["joints"] \

@@ -25,7 +25,7 @@ import torch
 from torch import nn
 
 from ..contact import NUM_PARTS
-from ..hand import POSE_DIM
+from ..pose import JOINTS, POSE_DIM, ROT6D, TRANSLATION
 from ..rotation import matrix_to_rot6d, rot6d_to_matrix
 
 CHECKPOINT_FORMAT = "dhagrasp-warp-dir2grasp"
@@ -212,7 +212,7 @@ class Dir2Grasp(nn.Module):
         pooled = self.hand_points(torch.cat((h, part_p, contact), -1)).amax(dim=1)
         hand = self.hand_head(torch.cat((pooled, g), -1)).reshape(B, 2, POSE_DIM)
         return Dir2GraspOutput(part_logits=part.reshape(B, N, 2, N_CLASSES), contact=contact,
-                               translation=hand[..., :3], rot6d=hand[..., 3:9], joints=hand[..., 9:],
+                               translation=hand[..., TRANSLATION], rot6d=hand[..., ROT6D], joints=hand[..., JOINTS],
                                diameter=diameter, scale_translation=cfg.scale_translation)
 
     def save(self, path, meta: dict | None = None) -> None:

@@ -20,6 +20,7 @@ import torch
 
 from ..contact import NUM_PARTS
 from ..energies import MeshSDF
+from ..pose import JOINTS, ROT6D, TRANSLATION
 from ..rotation import matrix_to_rot6d, rot6d_to_matrix
 from ..dual_hands import DualHands
 from .losses import e_pen
@@ -84,7 +85,7 @@ class TTAEnergy:
 
 def _project(x: torch.Tensor, hands: DualHands) -> None:
     """Clamp both hands' joints of (B, 2, 31) poses onto their limits, in place."""
-    x[..., 9:].clamp_(hands.right.joint_lower, hands.right.joint_upper)
+    x[..., JOINTS].clamp_(hands.right.joint_lower, hands.right.joint_upper)
 
 
 def adapt(energy: TTAEnergy, poses: torch.Tensor, directions: torch.Tensor, mask: torch.Tensor) -> TTAResult:
@@ -113,7 +114,7 @@ def adapt(energy: TTAEnergy, poses: torch.Tensor, directions: torch.Tensor, mask
         opt.step()
         with torch.no_grad():
             _project(x, energy.hands)
-    best = torch.cat((best[..., :3], matrix_to_rot6d(rot6d_to_matrix(best[..., 3:9])), best[..., 9:]), -1)
+    best = torch.cat((best[..., TRANSLATION], matrix_to_rot6d(rot6d_to_matrix(best[..., ROT6D])), best[..., JOINTS]), -1)
     with torch.no_grad():
         final = energy(best, hit, valid)
     return TTAResult(poses=best, e_t_init=e_init, e_t=final["E_T"], terms={k: v for k, v in final.items()})

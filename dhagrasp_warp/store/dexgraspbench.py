@@ -37,6 +37,7 @@ import numpy as np
 
 from .atomic import atomic_save_npz, atomic_write_text
 from .errors import DatasetError
+from ..pose import JOINTS, ROT6D, TRANSLATION
 from .reader import Dataset
 from .writer import write_manifest
 
@@ -51,8 +52,8 @@ def pose_to_qpos(pose: np.ndarray) -> np.ndarray:
     from ..rotation import matrix_to_quat, rot6d_to_matrix
 
     p = torch.as_tensor(np.asarray(pose, np.float64))
-    q = matrix_to_quat(rot6d_to_matrix(p[:, 3:9]))
-    return torch.cat([p[:, :3], q, p[:, 9:]], dim=1).numpy()
+    q = matrix_to_quat(rot6d_to_matrix(p[:, ROT6D]))
+    return torch.cat([p[:, TRANSLATION], q, p[:, JOINTS]], dim=1).numpy()
 
 
 def qpos_to_pose(qpos: np.ndarray) -> np.ndarray:

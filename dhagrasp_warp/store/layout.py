@@ -16,9 +16,10 @@ from pathlib import Path
 
 import numpy as np
 
+from ..pose import POSE_DIM
+
 FORMAT = "dhagrasp-warp-dataset"
 VERSION = 1
-POSE_DIM = 31
 MANIFEST = "manifest.json"
 
 

@@ -34,6 +34,7 @@ from ..dense_points import surface_grid
 from ..energies import FullGeometryCheck, MeshSDF
 from ..hand import ShadowHand, mirror_pose
 from ..mirror import MirrorPlane, find_mirror_plane, surface_centroid
+from ..pose import JOINTS, LEFT, LEFT_JOINTS, POSE_DIM, RIGHT, RIGHT_JOINTS, ROT6D, TRANSLATION
 from ..rotation import matrix_to_rot6d, rot6d_to_matrix
 from ..squeeze import squeeze_pairs
 
@@ -141,7 +142,7 @@ class PairEnergy:
 
 def _normalise(pose: torch.Tensor) -> torch.Tensor:
     """Re-orthonormalise the rot6d block of (B, 31) poses."""
-    return torch.cat((pose[:, :3], matrix_to_rot6d(rot6d_to_matrix(pose[:, 3:9])), pose[:, 9:]), 1)
+    return torch.cat((pose[:, TRANSLATION], matrix_to_rot6d(rot6d_to_matrix(pose[:, ROT6D])), pose[:, JOINTS]), 1)
 
 
 def optimise_pairs(energy: PairEnergy, right_pose: torch.Tensor, left_pose: torch.Tensor, scale: torch.Tensor,
@@ -170,7 +171,7 @@ def optimise_pairs(energy: PairEnergy, right_pose: torch.Tensor, left_pose: torc
     for step in range(cfg.max_steps + 1):
         if record_every > 0 and step % record_every == 0:
             frames.append(x[:record_pairs].detach().clone())
-        e, e_phh, e_pho, d_hh, d_ho = energy(x[active, :31], x[active, 31:], scale[active])
+        e, e_phh, e_pho, d_hh, d_ho = energy(x[active, RIGHT], x[active, LEFT], scale[active])
         terms[:, active] = torch.stack((e_phh, e_pho, d_hh, d_ho)).detach()
         if step == 0:
             init[:] = terms[:2]
@@ -183,8 +184,8 @@ def optimise_pairs(energy: PairEnergy, right_pose: torch.Tensor, left_pose: torc
         frozen = x.detach().clone()
         opt.step()
         with torch.no_grad():
-            x[:, 9:31].clamp_(lo, hi)                    # joints of the rows that stepped onto their limits,
-            x[:, 40:62].clamp_(lo, hi)                   # then frozen rows back exactly as they were measured
+            x[:, RIGHT_JOINTS].clamp_(lo, hi)                    # joints of the rows that stepped onto their limits,
+            x[:, LEFT_JOINTS].clamp_(lo, hi)                   # then frozen rows back exactly as they were measured
             keep = torch.ones(B, dtype=torch.bool, device=x.device)
             keep[active] = False
             x[keep] = frozen[keep]
@@ -194,14 +195,14 @@ def optimise_pairs(energy: PairEnergy, right_pose: torch.Tensor, left_pose: torc
         frames.append(x[:record_pairs].clone())
     kept = (terms[2] <= cfg.depth_threshold) & (terms[3] <= cfg.depth_threshold)
     out = {
-        "right_pose": _normalise(x[:, :31]), "left_pose": _normalise(x[:, 31:]), "kept": kept, "steps": steps,
+        "right_pose": _normalise(x[:, RIGHT]), "left_pose": _normalise(x[:, LEFT]), "kept": kept, "steps": steps,
         "e_phh_init": init[0], "e_pho_init": init[1], "e_phh": terms[0], "e_pho": terms[1],
         "depth_hh": terms[2], "depth_ho": terms[3],
     }
     if record_every > 0:
         traj = torch.stack(frames)
-        out["trajectory_right"] = torch.stack([_normalise(f[:, :31]) for f in traj])
-        out["trajectory_left"] = torch.stack([_normalise(f[:, 31:]) for f in traj])
+        out["trajectory_right"] = torch.stack([_normalise(f[:, RIGHT]) for f in traj])
+        out["trajectory_left"] = torch.stack([_normalise(f[:, LEFT]) for f in traj])
     return {k: v.cpu().numpy() for k, v in out.items()}
 
 
@@ -313,9 +314,9 @@ def project_sources(hand: ShadowHand, right_pose: np.ndarray) -> tuple[np.ndarra
     measured (docs/symopt.md), and how far each moved (N,) (rad, the largest joint change)."""
     lo, hi = hand.joint_lower.cpu().numpy(), hand.joint_upper.cpu().numpy()
     pose = np.array(right_pose, dtype=np.float32, copy=True)
-    joints = np.clip(pose[:, 9:], lo, hi)
-    moved = np.abs(joints - pose[:, 9:]).max(axis=1, initial=0.0)
-    pose[:, 9:] = joints
+    joints = np.clip(pose[:, JOINTS], lo, hi)
+    moved = np.abs(joints - pose[:, JOINTS]).max(axis=1, initial=0.0)
+    pose[:, JOINTS] = joints
     return pose, moved
 
 
@@ -414,7 +415,7 @@ def add_squeeze(energy: PairEnergy, arrays: dict, cfg: SymOptConfig) -> dict:
                       for key in ("right_pose", "left_pose", "scale"))
         r, l = squeeze_pairs(energy.hands, energy.sdf, rp, lp, sc, depth=cfg.squeeze_depth)
         parts.append((r.float().cpu().numpy(), l.float().cpu().numpy()))
-    empty = np.zeros((0, 31), np.float32)
+    empty = np.zeros((0, POSE_DIM), np.float32)
     return dict(arrays, right_squeeze=np.concatenate([p[0] for p in parts]) if parts else empty,
                 left_squeeze=np.concatenate([p[1] for p in parts]) if parts else empty)
 
@@ -427,7 +428,7 @@ def pair_total(scale: np.ndarray, cfg: SymOptConfig) -> int:
 
 def _empty_arrays() -> dict:
     f = np.zeros(0, dtype=np.float32)
-    return {"right_pose": np.zeros((0, 31), np.float32), "left_pose": np.zeros((0, 31), np.float32),
+    return {"right_pose": np.zeros((0, POSE_DIM), np.float32), "left_pose": np.zeros((0, POSE_DIM), np.float32),
             "steps": np.zeros(0, np.int64), "e_phh_init": f, "e_pho_init": f, "e_phh": f, "e_pho": f,
             "depth_hh": f, "depth_ho": f, "right_source": np.zeros(0, np.int64),
             "left_source": np.zeros(0, np.int64), "scale": f}

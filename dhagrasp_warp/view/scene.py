@@ -28,6 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from ..dataset import Dataset, DatasetError, read_npz
+from ..pose import POSE_DIM
 
 #: Hand colours (RGB 0-255), the same as :mod:`dhagrasp_warp.render`'s.
 HAND_RGB = {"right": (224, 138, 60), "left": (208, 80, 143)}
@@ -220,8 +221,8 @@ class ViewData:
         if not len(k):
             return None
         for side in ("right_pose", "left_pose"):
-            if z[side].ndim != 3 or z[side].shape[1:] != (len(z["pairs"]), 31):
-                raise DatasetError(f"{path}: {side} must be (T, {len(z['pairs'])}, 31), got {z[side].shape}")
+            if z[side].ndim != 3 or z[side].shape[1:] != (len(z["pairs"]), POSE_DIM):
+                raise DatasetError(f"{path}: {side} must be (T, {len(z['pairs'])}, {POSE_DIM}), got {z[side].shape}")
         return {"right": z["right_pose"][:, k[0]], "left": z["left_pose"][:, k[0]]}
 
     def motions(self, code: str, index: int) -> list[Motion]:
