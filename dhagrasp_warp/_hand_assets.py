@@ -14,8 +14,9 @@ from enum import IntEnum
 
 import numpy as np
 
-from .mjcf import MJCFModel, load_mjcf, mat_to_quat, quat_to_mat
+from .mjcf import MJCFModel, load_mjcf
 from .pose import N_JOINTS
+from .rotation import mat_to_quat, quat_to_mat
 
 PREFIX = "robot0:"
 """The model file's name prefix of every joint, body and class."""

@@ -47,7 +47,7 @@ from ._hand_assets import (
     robot0_xml,
 )
 from .dense_points import surface_grid
-from .pose import JOINTS, PALM, POSE_DIM, ROT6D, split
+from .pose import JOINTS, PALM, POSE_DIM, ROT6D, TRANSLATION, split
 from .rotation import (
     euler_sxyz_to_matrix,
     matrix_to_euler_sxyz,
@@ -274,12 +274,12 @@ class ShadowHand:
         lead = pose.shape[:-1]
         pose = pose.reshape(-1, POSE_DIM)
         Rroot = rot6d_to_matrix(pose[:, ROT6D])
-        troot = pose[:, 0:3]
+        troot = pose[:, TRANSLATION]
         R, p = self._palm_frame_fk(pose[:, JOINTS])
         R = R[:, self._link_body_t]
         p = p[:, self._link_body_t]
         if self.side == "left":
-            m = torch.tensor([1.0, -1.0, 1.0], dtype=pose.dtype, device=pose.device)
+            m = torch.as_tensor(MIRROR_M.diagonal().copy(), dtype=pose.dtype, device=pose.device)
             R = R * m[:, None] * m[None, :]  # M R M
             p = p * m  # M p
         Rw = Rroot[:, None] @ R

@@ -16,52 +16,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["MJJoint", "MJGeom", "MJBody", "MJMesh", "MJCFModel", "load_mjcf", "mat_to_quat", "quat_mul", "quat_to_mat"]
+from .rotation import mat_to_quat, quat_mul, quat_to_mat
 
-
-# ---------------------------------------------------------------------------------------------
-# small quaternion helpers (numpy, w x y z)
-
-
-def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    aw, ax, ay, az = a
-    bw, bx, by, bz = b
-    return np.array(
-        [
-            aw * bw - ax * bx - ay * by - az * bz,
-            aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw,
-        ]
-    )
-
-
-def quat_to_mat(q: np.ndarray) -> np.ndarray:
-    q = np.asarray(q, dtype=np.float64)
-    w, x, y, z = q / np.linalg.norm(q)
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-        ]
-    )
-
-
-def mat_to_quat(R: np.ndarray) -> np.ndarray:
-    R = np.asarray(R, dtype=np.float64)
-    tr = np.trace(R)
-    cands = np.array(
-        [
-            [1 + tr, R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]],
-            [R[2, 1] - R[1, 2], 1 + R[0, 0] - R[1, 1] - R[2, 2], R[0, 1] + R[1, 0], R[0, 2] + R[2, 0]],
-            [R[0, 2] - R[2, 0], R[0, 1] + R[1, 0], 1 - R[0, 0] + R[1, 1] - R[2, 2], R[1, 2] + R[2, 1]],
-            [R[1, 0] - R[0, 1], R[0, 2] + R[2, 0], R[1, 2] + R[2, 1], 1 - R[0, 0] - R[1, 1] + R[2, 2]],
-        ]
-    )
-    q = cands[int(np.argmax([tr, R[0, 0], R[1, 1], R[2, 2]]))]
-    q = q / np.linalg.norm(q)
-    return -q if q[0] < 0 else q
+__all__ = ["MJJoint", "MJGeom", "MJBody", "MJMesh", "MJCFModel", "load_mjcf"]
 
 
 def _axisangle_quat(axis, angle) -> np.ndarray:

@@ -7,10 +7,16 @@ Conventions
   ``rot6d_to_matrix`` recovers R by Gram-Schmidt on those two columns.
 - Euler 'sxyz' (static / extrinsic x, then y, then z), as in transforms3d's ``axes='sxyz'``
   and DexGraspNet's WRJRx/WRJRy/WRJRz: ``R = Rz(c) @ Ry(b) @ Rx(a)`` for angles ``(a, b, c)``.
+- Quaternions are ``(w, x, y, z)`` (scalar first, as MuJoCo and MJCF write them) everywhere in the
+  project: the torch ``quat_to_matrix`` / ``matrix_to_quat`` and the numpy ``quat_to_mat`` /
+  ``mat_to_quat`` / ``quat_mul`` (single quaternions, for model files). Libraries that demand
+  ``(x, y, z, w)`` (Warp transforms, scipy's ``Rotation``) are met at the boundary only, through
+  ``wxyz_to_xyzw`` / ``xyzw_to_wxyz`` and ``matrix_to_quat_xyzw``.
 """
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 
 __all__ = [
@@ -21,6 +27,12 @@ __all__ = [
     "axis_angle_to_matrix",
     "quat_to_matrix",
     "matrix_to_quat",
+    "quat_mul",
+    "quat_to_mat",
+    "mat_to_quat",
+    "wxyz_to_xyzw",
+    "xyzw_to_wxyz",
+    "matrix_to_quat_xyzw",
 ]
 
 _EPS = 1e-12
@@ -145,3 +157,76 @@ def matrix_to_quat(R: torch.Tensor) -> torch.Tensor:
     q = torch.gather(cands, -2, idx[..., None, None].expand(*idx.shape, 1, 4)).squeeze(-2)
     q = q / q.norm(dim=-1, keepdim=True).clamp_min(_EPS)
     return torch.where(q[..., :1] < 0, -q, q)
+
+
+# ---------------------------------------------------------------------------------------------
+# numpy helpers for single quaternions (w x y z), as model files need them
+
+
+def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Hamilton product a b of two quaternions (w, x, y, z) (numpy (4,))."""
+    aw, ax, ay, az = a
+    bw, bx, by, bz = b
+    return np.array(
+        [
+            aw * bw - ax * bx - ay * by - az * bz,
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+        ]
+    )
+
+
+def quat_to_mat(q: np.ndarray) -> np.ndarray:
+    """(4,) quaternion (w, x, y, z), normalised here -> (3, 3) float64 (numpy; :func:`quat_to_matrix` batched in torch)."""
+    q = np.asarray(q, dtype=np.float64)
+    w, x, y, z = q / np.linalg.norm(q)
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+def mat_to_quat(R: np.ndarray) -> np.ndarray:
+    """(3, 3) rotation -> unit quaternion (w, x, y, z), w >= 0 (numpy; Shepperd's method as :func:`matrix_to_quat`)."""
+    R = np.asarray(R, dtype=np.float64)
+    tr = np.trace(R)
+    cands = np.array(
+        [
+            [1 + tr, R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]],
+            [R[2, 1] - R[1, 2], 1 + R[0, 0] - R[1, 1] - R[2, 2], R[0, 1] + R[1, 0], R[0, 2] + R[2, 0]],
+            [R[0, 2] - R[2, 0], R[0, 1] + R[1, 0], 1 - R[0, 0] + R[1, 1] - R[2, 2], R[1, 2] + R[2, 1]],
+            [R[1, 0] - R[0, 1], R[0, 2] + R[2, 0], R[1, 2] + R[2, 1], 1 - R[0, 0] - R[1, 1] + R[2, 2]],
+        ]
+    )
+    q = cands[int(np.argmax([tr, R[0, 0], R[1, 1], R[2, 2]]))]
+    q = q / np.linalg.norm(q)
+    return -q if q[0] < 0 else q
+
+
+# ---------------------------------------------------------------------------------------------
+# the (x, y, z, w) boundary: Warp transforms and scipy
+
+
+def wxyz_to_xyzw(q):
+    """(..., 4) quaternions (w, x, y, z) -> (x, y, z, w) (numpy), the order Warp and scipy use."""
+    q = np.asarray(q)
+    return np.concatenate([q[..., 1:4], q[..., 0:1]], axis=-1)
+
+
+def xyzw_to_wxyz(q):
+    """(..., 4) quaternions (x, y, z, w) of Warp or scipy -> the project's (w, x, y, z) (numpy)."""
+    q = np.asarray(q)
+    return np.concatenate([q[..., 3:4], q[..., 0:3]], axis=-1)
+
+
+def matrix_to_quat_xyzw(R: np.ndarray) -> np.ndarray:
+    """(N, 3, 3) rotations -> (N, 4) unit quaternions (x, y, z, w) for Warp transforms, by scipy's
+    ``Rotation.from_matrix(R).as_quat()`` (the simulator's convention since it was written; its sign
+    is scipy's, not the w >= 0 of :func:`matrix_to_quat`)."""
+    from scipy.spatial.transform import Rotation
+
+    return Rotation.from_matrix(R).as_quat()

@@ -20,9 +20,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from dhagrasp_warp.pose import ROT6D, TRANSLATION
-M3 = np.diag([1.0, -1.0, 1.0])
-M4 = np.diag([1.0, -1.0, 1.0, 1.0])
+from dhagrasp_warp.hand import MIRROR_M
+from dhagrasp_warp.pose import JOINTS, ROT6D, TRANSLATION
+
+M3 = MIRROR_M  # the left hand's reflection, defined once (dhagrasp_warp.hand)
+M4 = np.diag(np.append(MIRROR_M.diagonal(), 1.0))
 _PREFIX = "robot0:"
 
 
@@ -35,7 +37,7 @@ class HandRig:
     parent: np.ndarray  # (B,) parent body, -1 for the palm
     rest: np.ndarray  # (B, 4, 4) body frame in its parent's frame at zero joint angles
     joint_names: list  # (B,) short joint name ("FFJ3") or None for the palm
-    joint_index: np.ndarray  # (B,) column of the joint in pose[9:], -1 for the palm
+    joint_index: np.ndarray  # (B,) column of the joint in pose[JOINTS], -1 for the palm
     joint_axis: np.ndarray  # (B, 3) unit hinge axis in the body frame
     joint_pos: np.ndarray  # (B, 3) hinge anchor in the body frame
     joint_ref: np.ndarray  # (B,) MJCF reference angle (rad)
@@ -77,7 +79,7 @@ def hand_rig(side: str = "right") -> HandRig:
     """The articulation of ``ShadowHand(side)`` (cached per side)."""
     import torch
 
-    from dhagrasp_warp.mjcf import mat_to_quat, quat_to_mat
+    from dhagrasp_warp.rotation import mat_to_quat, quat_to_mat
     from dhagrasp_warp.hand import JOINT_NAMES, ShadowHand, kinematic_tree, robot0_xml
 
     hand = ShadowHand(side, n_surface_points=1, dtype=torch.float64)
@@ -159,7 +161,7 @@ def body_transforms(rig: HandRig, pose: np.ndarray) -> np.ndarray:
         if par < 0:
             out[:, k] = root
             continue
-        q = pose[:, 9 + rig.joint_index[k]] - rig.joint_ref[k]
+        q = pose[:, JOINTS.start + rig.joint_index[k]] - rig.joint_ref[k]
         J = np.tile(np.eye(4), (len(pose), 1, 1))
         J[:, :3, :3] = axis_rotation(rig.joint_axis[k], q)
         J[:, :3, 3] = rig.joint_pos[k] - J[:, :3, :3] @ rig.joint_pos[k]

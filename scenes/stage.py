@@ -30,8 +30,7 @@ import numpy as np
 import torch
 from pxr import Gf, Sdf, Tf, Usd, UsdGeom, UsdPhysics, UsdShade, Vt
 
-from dhagrasp_warp.mjcf import mat_to_quat
-from dhagrasp_warp.rotation import matrix_to_quat
+from dhagrasp_warp.rotation import mat_to_quat, matrix_to_quat
 
 from .options import StageOptions
 from .rig import HandRig, joint_frames

@@ -15,6 +15,7 @@ import xml.etree.ElementTree as ET
 import numpy as np
 
 from ..pose import JOINTS
+from ..rotation import xyzw_to_wxyz
 from .hand_model import palm_body_element
 from .scene import MIN_FRICTION, ObjectGeometry, SimSettings, TrialBatch, pose_transforms
 
@@ -96,7 +97,7 @@ class MujocoReference:
                                                (trials.right_target, trials.left_target)):
             X = pose_transforms(pose[w:w + 1])[0]
             m.body_pos[root] = X[:3]
-            m.body_quat[root] = [X[6], X[3], X[4], X[5]]
+            m.body_quat[root] = xyzw_to_wxyz(X[3:7])
             lo, hi = m.jnt_range[joints].T
             d.qpos[m.jnt_qposadr[joints]] = np.clip(pose[w, JOINTS], lo, hi)
             ctrl.append(np.clip(goal[w], lo, hi))

@@ -185,12 +185,11 @@ def object_geometry(vertices: np.ndarray, faces: np.ndarray, density: float, nam
 def pose_transforms(poses: np.ndarray) -> np.ndarray:
     """(W, 31) poses -> (W, 7) Warp transforms (p, quat xyzw) of the palm frames; rot6d = R's first two columns."""
     import torch
-    from scipy.spatial.transform import Rotation
 
-    from ..rotation import rot6d_to_matrix
+    from ..rotation import matrix_to_quat_xyzw, rot6d_to_matrix
 
     R = rot6d_to_matrix(torch.from_numpy(np.asarray(poses[:, ROT6D], np.float64))).numpy()
-    return np.concatenate([poses[:, TRANSLATION], Rotation.from_matrix(R).as_quat()], axis=1)
+    return np.concatenate([poses[:, TRANSLATION], matrix_to_quat_xyzw(R)], axis=1)
 
 
 def _hand_builder(side: str, settings: SimSettings):

@@ -13,6 +13,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..pose import JOINTS
+from ..rotation import xyzw_to_wxyz
 from .reference import MujocoReference
 from .scene import ObjectGeometry, SimSettings, pose_transforms
 
@@ -31,7 +32,7 @@ def squeeze_poses(geometry: ObjectGeometry, right_pose: np.ndarray, left_pose: n
     for i in range(len(poses[0])):
         for root, joints, pose in zip(ref.roots, ref.hand_joints, poses):
             X = pose_transforms(pose[i:i + 1])[0]
-            m.body_pos[root], m.body_quat[root] = X[:3], [X[6], X[3], X[4], X[5]]
+            m.body_pos[root], m.body_quat[root] = X[:3], xyzw_to_wxyz(X[3:7])
             d.qpos[m.jnt_qposadr[joints]] = pose[i, JOINTS]
         mujoco.mj_kinematics(m, d)
         mujoco.mj_comPos(m, d)

@@ -22,6 +22,7 @@ from ..store.errors import DatasetError
 from ..store.reader import Dataset
 from .backends import get_backend
 from ..pose import JOINTS, POSE_DIM
+from ..rotation import xyzw_to_wxyz
 from .scene import DIRECTION_NAMES, DIRECTIONS, SimSettings, TrialBatch, object_geometry
 
 PAPER_FRICTIONS = (0.5, 1.0, 1.5, 2.0, 2.5, 3.0)
@@ -274,7 +275,7 @@ def write_motion(folder, code: str, rows: np.ndarray, frictions, motion: dict, s
         g, rest = divmod(w, 6 * len(frictions))
         f, k = divmod(rest, 6)
         path = folder / f"{code}-{int(rows[g])}-{frictions[f]:g}-{DIRECTION_NAMES[k]}.npz"
-        atomic_save_npz(path, object_positions=T[:, :3], object_quats=np.concatenate([T[:, 6:7], T[:, 3:6]], 1),
+        atomic_save_npz(path, object_positions=T[:, :3], object_quats=xyzw_to_wxyz(T[:, 3:7]),
                         fps=np.array(1.0 / settings.frame_dt), gravity=DIRECTIONS[k] * settings.gravity)
         written.append(path)
     return written

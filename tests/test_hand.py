@@ -337,7 +337,7 @@ def test_left_geometry_and_collision_geoms(right, left):
     np.testing.assert_array_equal(left.local_normals.numpy(), right.local_normals.numpy() @ MIRROR_M)
     assert torch.equal(left.point_link, right.point_link) and torch.equal(left.point_part, right.point_part)
     assert torch.equal(left.joint_lower, right.joint_lower) and torch.equal(left.joint_upper, right.joint_upper)
-    from dhagrasp_warp.mjcf import quat_to_mat
+    from dhagrasp_warp.rotation import quat_to_mat
 
     for gr, gl in zip(right.collision_geoms, left.collision_geoms):
         for a, b in zip(gr, gl):
@@ -488,7 +488,8 @@ _SYNTH = """<mujoco>
 
 def test_mjcf_reader_against_mujoco(tmp_path):
     mujoco = pytest.importorskip("mujoco")
-    from dhagrasp_warp.mjcf import load_mjcf, quat_to_mat
+    from dhagrasp_warp.mjcf import load_mjcf
+    from dhagrasp_warp.rotation import quat_to_mat
 
     (tmp_path / "defaults.xml").write_text(_SYNTH_DEFAULTS)
     (tmp_path / "model.xml").write_text(_SYNTH)

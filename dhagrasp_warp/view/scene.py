@@ -74,11 +74,11 @@ class Motion:
 
 
 def quat_matrix(q: np.ndarray) -> np.ndarray:
-    """Unit quaternion (w, x, y, z) -> (3, 3) rotation matrix (float64)."""
-    w, x, y, z = np.asarray(q, np.float64) / np.linalg.norm(q)
-    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-                     [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-                     [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+    """Unit quaternion (w, x, y, z) -> (3, 3) rotation matrix (float64), by
+    :func:`dhagrasp_warp.rotation.quat_to_mat`."""
+    from ..rotation import quat_to_mat
+
+    return quat_to_mat(q)
 
 
 def matrix_quat(r: np.ndarray) -> np.ndarray:
