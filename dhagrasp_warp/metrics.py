@@ -122,7 +122,7 @@ def hand_object(hand, sdf, pose: torch.Tensor, scale: torch.Tensor, cfg: Metrics
     Signed distances scale linearly, so one mesh serves every scale: d(x) = s d_1(x / s).
     """
     if pose.dim() != 2 or pose.shape[1] != POSE_DIM or scale.shape != pose.shape[:1]:
-        raise ValueError(f"hand_object: expected pose (B, 31) and scale (B,), got {tuple(pose.shape)} "
+        raise ValueError(f"hand_object: expected pose (B, {POSE_DIM}) and scale (B,), got {tuple(pose.shape)} "
                          f"and {tuple(scale.shape)}")
     L = hand.n_links
     link_mask = hand.point_link[None, :] == torch.arange(L, device=hand.device)[:, None]  # (L, N)

@@ -31,7 +31,7 @@ import torch
 
 from .energies import MeshSDF
 from .hand import ShadowHand
-from .pose import JOINTS, PALM, POSE_DIM
+from .pose import JOINTS, N_JOINTS, PALM, POSE_DIM
 
 DEPTH = 1e-3  # DexGraspNet's squeeze depth [m]
 REACH = 1e-2  # links closer to the object than this are contact links [m]
@@ -86,7 +86,7 @@ def point_jacobians(hand: ShadowHand, pose, point: torch.Tensor) -> torch.Tensor
     theta = pose[:, JOINTS].clone().requires_grad_(True)
     R, t = hand.link_frames(torch.cat((pose[:, PALM], theta), 1).to(hand.dtype))
     x = (R.double() @ local[..., None])[..., 0] + t.double()                        # (N, L, 3)
-    J = torch.zeros(*x.shape, 22, dtype=torch.float64, device=hand.device)
+    J = torch.zeros(*x.shape, N_JOINTS, dtype=torch.float64, device=hand.device)
     for li in range(x.shape[1]):
         for k in range(3):
             (g,) = torch.autograd.grad(x[:, li, k].sum(), theta, retain_graph=True)  # grasps are independent
