@@ -155,6 +155,7 @@ class ShadowHand:
         L = len(self.link_names)
         self.link_parts = [int(_part_of(n)) for n in self.link_names]
         self._link_body_t = torch.tensor([t.row[b] for b in links.body], **long)  # link -> row of the FK
+        self._body_row_t = torch.tensor([t.row[b] for b in range(len(model.bodies))], **long)  # body -> row
 
         # ---- whole-hand mesh (link frames), vertex -> link ----
         vl, fl, off = [], [], 0
@@ -270,14 +271,23 @@ class ShadowHand:
 
     def link_frames(self, pose: torch.Tensor):
         """pose (..., 31) -> (R (..., L, 3, 3), t (..., L, 3)): each link's body frame in the world."""
+        return self._world_frames(pose, self._link_body_t)
+
+    def body_frames(self, pose: torch.Tensor):
+        """pose (..., 31) -> (R (..., B, 3, 3), t (..., B, 3)): the world frame of every body of the
+        kinematic tree (``kinematic_tree().bodies`` order: the palm, the links and the mesh-less
+        ``thbase`` / ``thhub``)."""
+        return self._world_frames(pose, self._body_row_t)
+
+    def _world_frames(self, pose: torch.Tensor, rows: torch.Tensor):
         pose = self._check_pose(pose)
         lead = pose.shape[:-1]
         pose = pose.reshape(-1, POSE_DIM)
         Rroot = rot6d_to_matrix(pose[:, ROT6D])
         troot = pose[:, TRANSLATION]
         R, p = self._palm_frame_fk(pose[:, JOINTS])
-        R = R[:, self._link_body_t]
-        p = p[:, self._link_body_t]
+        R = R[:, rows]
+        p = p[:, rows]
         if self.side == "left":
             m = torch.as_tensor(MIRROR_M.diagonal().copy(), dtype=pose.dtype, device=pose.device)
             R = R * m[:, None] * m[None, :]  # M R M

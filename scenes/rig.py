@@ -10,7 +10,8 @@ of that MJCF (``<inertial>`` elements).
 The left hand is the right hand conjugated by Mh = diag(1, -1, 1, 1) (hand.py): a body's rest
 frame becomes Mh T Mh, a hinge anchor M p, and a hinge axis a becomes -M a (reflecting a rotation
 flips its sense: M Rot(a, q) M = Rot(-M a, q)), so the same joint angles give the mirrored hand
-with proper rigid transforms throughout.
+with proper rigid transforms throughout. Posed bodies (:func:`body_transforms`) come from the
+hand's own forward kinematics, :meth:`dhagrasp_warp.hand.ShadowHand.body_frames`.
 """
 
 from __future__ import annotations
@@ -21,7 +22,6 @@ from dataclasses import dataclass
 import numpy as np
 
 from dhagrasp_warp.hand import MIRROR_M
-from dhagrasp_warp.pose import JOINTS, ROT6D, TRANSLATION
 
 M3 = MIRROR_M  # the left hand's reflection, defined once (dhagrasp_warp.hand)
 M4 = np.diag(np.append(MIRROR_M.diagonal(), 1.0))
@@ -75,14 +75,22 @@ def _mass_properties(xml: str, names: list):
 
 
 @functools.lru_cache(maxsize=2)
-def hand_rig(side: str = "right") -> HandRig:
-    """The articulation of ``ShadowHand(side)`` (cached per side)."""
+def _fk_hand(side: str):
+    """The float64 ShadowHand of ``side`` whose kinematics the rig exports (cached per side)."""
     import torch
 
-    from dhagrasp_warp.rotation import mat_to_quat, quat_to_mat
-    from dhagrasp_warp.hand import JOINT_NAMES, ShadowHand, kinematic_tree, robot0_xml
+    from dhagrasp_warp.hand import ShadowHand
 
-    hand = ShadowHand(side, n_surface_points=1, dtype=torch.float64)
+    return ShadowHand(side, n_surface_points=1, dtype=torch.float64)
+
+
+@functools.lru_cache(maxsize=2)
+def hand_rig(side: str = "right") -> HandRig:
+    """The articulation of ``ShadowHand(side)`` (cached per side)."""
+    from dhagrasp_warp.hand import JOINT_NAMES, kinematic_tree, robot0_xml
+    from dhagrasp_warp.rotation import mat_to_quat, quat_to_mat
+
+    hand = _fk_hand(side)
     xml = robot0_xml()
     bodies = kinematic_tree().bodies
     full_names = [b.name for b in bodies]
@@ -139,33 +147,16 @@ def axis_rotation(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
     return np.eye(3) + s * K + (1.0 - c) * (K @ K)
 
 
-def pose_root(pose: np.ndarray) -> np.ndarray:
-    """(T, 31) poses -> (T, 4, 4) palm frames: R from the 6D columns by Gram-Schmidt, t."""
+def body_transforms(rig: HandRig, pose: np.ndarray) -> np.ndarray:
+    """(T, 31) poses -> (T, B, 4, 4) world (object-frame) transform of every body: the hand's own
+    forward kinematics (:meth:`dhagrasp_warp.hand.ShadowHand.body_frames`, torch float64), bodies in
+    ``rig.names`` order (both follow ``kinematic_tree().bodies``)."""
     import torch
 
-    from dhagrasp_warp.rotation import rot6d_to_matrix
-
-    T = np.tile(np.eye(4), (len(pose), 1, 1))
-    T[:, :3, :3] = rot6d_to_matrix(torch.from_numpy(np.ascontiguousarray(pose[:, ROT6D], np.float64))).numpy()
-    T[:, :3, 3] = pose[:, TRANSLATION]
-    return T
-
-
-def body_transforms(rig: HandRig, pose: np.ndarray) -> np.ndarray:
-    """(T, 31) poses -> (T, B, 4, 4) world (object-frame) transform of every body, composed
-    joint by joint: T_child = T_parent rest [Rot(a, q - ref) about the anchor p]."""
-    pose = np.asarray(pose, dtype=np.float64)
-    out = np.empty((len(pose), len(rig.names), 4, 4))
-    root = pose_root(pose)
-    for k, par in enumerate(rig.parent):
-        if par < 0:
-            out[:, k] = root
-            continue
-        q = pose[:, JOINTS.start + rig.joint_index[k]] - rig.joint_ref[k]
-        J = np.tile(np.eye(4), (len(pose), 1, 1))
-        J[:, :3, :3] = axis_rotation(rig.joint_axis[k], q)
-        J[:, :3, 3] = rig.joint_pos[k] - J[:, :3, :3] @ rig.joint_pos[k]
-        out[:, k] = out[:, par] @ rig.rest[k] @ J
+    R, t = _fk_hand(rig.side).body_frames(torch.from_numpy(np.ascontiguousarray(pose, np.float64)))
+    out = np.tile(np.eye(4), (*R.shape[:-2], 1, 1))
+    out[..., :3, :3] = R.numpy()
+    out[..., :3, 3] = t.numpy()
     return out
 
 
