@@ -17,6 +17,7 @@ from dhagrasp_warp.hand import (
     HandPart,
     ShadowHand,
     hand_asset_dir,
+    kinematic_tree,
     mirror_pose,
 )
 from dhagrasp_warp.rotation import matrix_to_rot6d
@@ -230,6 +231,30 @@ def test_fk_matches_mujoco_with_free_palm(mj_palm, dtype, tol):
             np.testing.assert_allclose(T[b, li, :3, :3], data.xmat[body].reshape(3, 3), atol=tol, rtol=0,
                                        err_msg=name)
             np.testing.assert_allclose(T[b, li, 3], [0, 0, 0, 1])
+
+
+def test_body_frames_of_every_body_match_mujoco(right, mj_palm):
+    """body_frames covers the whole tree (thbase, thhub included) in kinematic_tree order; its
+    link rows are link_frames exactly."""
+    mujoco, model = mj_palm
+    data = mujoco.MjData(model)
+    pose, R, t, theta = random_poses(right, 4, seed=5)
+    Rb, tb = right.body_frames(pose)
+    names = [b.name for b in kinematic_tree().bodies]
+    assert Rb.shape == (4, len(names), 3, 3) and {"robot0:thbase", "robot0:thhub"} <= set(names)
+    Rl, tl = right.link_frames(pose)
+    rows = [names.index(n) for n in right.link_names]
+    assert torch.equal(Rb[:, rows], Rl) and torch.equal(tb[:, rows], tl)
+    for b in range(4):
+        data.qpos[:] = 0
+        data.qpos[0:3] = t[b]
+        data.qpos[3:7] = Rotation.from_matrix(R[b]).as_quat()[[3, 0, 1, 2]]
+        _set_joints(mujoco, model, data, right.joint_names, theta[b])
+        mujoco.mj_kinematics(model, data)
+        for k, name in enumerate(names):
+            body = model.body(name).id
+            np.testing.assert_allclose(tb[b, k].numpy(), data.xpos[body], atol=1e-9, rtol=0, err_msg=name)
+            np.testing.assert_allclose(Rb[b, k].numpy(), data.xmat[body].reshape(3, 3), atol=1e-9, rtol=0, err_msg=name)
 
 
 def test_fk_matches_mujoco_relative_to_palm_in_the_env_model(right):
