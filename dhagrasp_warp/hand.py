@@ -35,7 +35,6 @@ from ._hand_assets import (
     FINGERTIP_LINKS,
     JOINT_NAMES,
     MIRROR_M,
-    POSE_DIM,
     PREFIX as _PREFIX,
     WRIST_ROTATION_NAMES,
     WRIST_TRANSLATION_NAMES,
@@ -48,6 +47,7 @@ from ._hand_assets import (
     robot0_xml,
 )
 from .dense_points import surface_grid
+from .pose import JOINTS, PALM, POSE_DIM, ROT6D, TRANSLATION, split
 from .rotation import (
     euler_sxyz_to_matrix,
     matrix_to_euler_sxyz,
@@ -91,9 +91,8 @@ def mirror_pose(pose: torch.Tensor, normal, center=None) -> torch.Tensor:
     if pose.shape[-1] != POSE_DIM:
         raise ValueError(f"mirror_pose expects (..., {POSE_DIM}), got {tuple(pose.shape)}")
     S = reflection_matrix(normal, dtype=pose.dtype, device=pose.device)
-    t = pose[..., 0:3]
-    a1 = pose[..., 3:6]
-    a2 = pose[..., 6:9]
+    t, rot6d, joints = split(pose)
+    a1, a2 = rot6d[..., 0:3], rot6d[..., 3:6]
     if center is None:
         t2 = (S @ t[..., None])[..., 0]
     else:
@@ -101,7 +100,7 @@ def mirror_pose(pose: torch.Tensor, normal, center=None) -> torch.Tensor:
         t2 = (S @ (t - c)[..., None])[..., 0] + c
     b1 = (S @ a1[..., None])[..., 0]
     b2 = -(S @ a2[..., None])[..., 0]
-    return torch.cat((t2, b1, b2, pose[..., 9:]), dim=-1)
+    return torch.cat((t2, b1, b2, joints), dim=-1)
 
 
 class ShadowHand:
@@ -156,6 +155,7 @@ class ShadowHand:
         L = len(self.link_names)
         self.link_parts = [int(_part_of(n)) for n in self.link_names]
         self._link_body_t = torch.tensor([t.row[b] for b in links.body], **long)  # link -> row of the FK
+        self._body_row_t = torch.tensor([t.row[b] for b in range(len(model.bodies))], **long)  # body -> row
 
         # ---- whole-hand mesh (link frames), vertex -> link ----
         vl, fl, off = [], [], 0
@@ -271,16 +271,25 @@ class ShadowHand:
 
     def link_frames(self, pose: torch.Tensor):
         """pose (..., 31) -> (R (..., L, 3, 3), t (..., L, 3)): each link's body frame in the world."""
+        return self._world_frames(pose, self._link_body_t)
+
+    def body_frames(self, pose: torch.Tensor):
+        """pose (..., 31) -> (R (..., B, 3, 3), t (..., B, 3)): the world frame of every body of the
+        kinematic tree (``kinematic_tree().bodies`` order: the palm, the links and the mesh-less
+        ``thbase`` / ``thhub``)."""
+        return self._world_frames(pose, self._body_row_t)
+
+    def _world_frames(self, pose: torch.Tensor, rows: torch.Tensor):
         pose = self._check_pose(pose)
         lead = pose.shape[:-1]
         pose = pose.reshape(-1, POSE_DIM)
-        Rroot = rot6d_to_matrix(pose[:, 3:9])
-        troot = pose[:, 0:3]
-        R, p = self._palm_frame_fk(pose[:, 9:])
-        R = R[:, self._link_body_t]
-        p = p[:, self._link_body_t]
+        Rroot = rot6d_to_matrix(pose[:, ROT6D])
+        troot = pose[:, TRANSLATION]
+        R, p = self._palm_frame_fk(pose[:, JOINTS])
+        R = R[:, rows]
+        p = p[:, rows]
         if self.side == "left":
-            m = torch.tensor([1.0, -1.0, 1.0], dtype=pose.dtype, device=pose.device)
+            m = torch.as_tensor(MIRROR_M.diagonal().copy(), dtype=pose.dtype, device=pose.device)
             R = R * m[:, None] * m[None, :]  # M R M
             p = p * m  # M p
         Rw = Rroot[:, None] @ R
@@ -351,10 +360,10 @@ class ShadowHand:
     def qpos_from_pose(self, pose: torch.Tensor) -> list[dict]:
         """(B, 31) pose -> DexGraspNet qpos dicts (keys as DexGraspNet writes them)."""
         pose = self._check_pose(pose).detach().to("cpu", torch.float64).reshape(-1, POSE_DIM)
-        euler = matrix_to_euler_sxyz(rot6d_to_matrix(pose[:, 3:9]))
+        euler = matrix_to_euler_sxyz(rot6d_to_matrix(pose[:, ROT6D]))
         out = []
         for b in range(pose.shape[0]):
-            d = {n: float(v) for n, v in zip(JOINT_NAMES, pose[b, 9:].tolist())}
+            d = {n: float(v) for n, v in zip(JOINT_NAMES, pose[b, JOINTS].tolist())}
             d.update({n: float(v) for n, v in zip(WRIST_ROTATION_NAMES, euler[b].tolist())})
             d.update({n: float(v) for n, v in zip(WRIST_TRANSLATION_NAMES, pose[b, 0:3].tolist())})
             out.append(d)
@@ -367,13 +376,13 @@ class ShadowHand:
         pose = torch.zeros(batch, POSE_DIM, dtype=self.dtype, device=self.device)
         pose[:, 3] = 1.0
         pose[:, 7] = 1.0
-        pose[:, 9:] = torch.clamp(torch.zeros_like(self.joint_lower), self.joint_lower, self.joint_upper)
+        pose[:, JOINTS] = torch.clamp(torch.zeros_like(self.joint_lower), self.joint_lower, self.joint_upper)
         return pose
 
     def clamp_joints(self, pose: torch.Tensor) -> torch.Tensor:
         """The pose with its joint angles clamped to the limits (differentiable where inside)."""
-        th = torch.maximum(torch.minimum(pose[..., 9:], self.joint_upper.to(pose)), self.joint_lower.to(pose))
-        return torch.cat((pose[..., :9], th), dim=-1)
+        th = torch.maximum(torch.minimum(pose[..., JOINTS], self.joint_upper.to(pose)), self.joint_lower.to(pose))
+        return torch.cat((pose[..., PALM], th), dim=-1)
 
     def __repr__(self) -> str:
         return (f"ShadowHand(side={self.side!r}, device={str(self.device)!r}, links={self.n_links}, "

@@ -34,6 +34,7 @@ import torch
 from .collision import HandCollision
 from .energies import MeshSDF
 from .hand import JOINT_NAMES, ShadowHand
+from .pose import JOINTS
 from .rotation import matrix_to_rot6d, quat_to_matrix
 from .terms import (contact_distance, e_pen_capsules, e_pen_spheres, force_closure, joint_violation,
                     self_penetration)
@@ -59,7 +60,7 @@ def relaxed_joints(device="cpu") -> torch.Tensor:
 def relaxed_pose(hand: ShadowHand, batch: int = 1) -> torch.Tensor:
     """Identity palm at the origin, joints at the relaxed grasp, (batch, 31)."""
     pose = hand.canonical_pose(batch)
-    pose[:, 9:] = relaxed_joints(hand.device).to(pose.dtype)
+    pose[:, JOINTS] = relaxed_joints(hand.device).to(pose.dtype)
     return pose
 
 
@@ -312,7 +313,7 @@ class SeedEnergy:
             **self.contact_terms(frames, contacts),
             "E_pen": pen,
             "E_spen": self_penetration(sphere_centres(frames, self.keypoints), self.keypoints),
-            "E_joints": joint_violation(self.hand, pose[:, 9:]),
+            "E_joints": joint_violation(self.hand, pose[:, JOINTS]),
         }
 
     def total(self, terms: dict[str, torch.Tensor]) -> torch.Tensor:

@@ -28,6 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from ..dataset import Dataset, DatasetError, read_npz
+from ..pose import POSE_DIM
 
 #: Hand colours (RGB 0-255), the same as :mod:`dhagrasp_warp.render`'s.
 HAND_RGB = {"right": (224, 138, 60), "left": (208, 80, 143)}
@@ -73,11 +74,11 @@ class Motion:
 
 
 def quat_matrix(q: np.ndarray) -> np.ndarray:
-    """Unit quaternion (w, x, y, z) -> (3, 3) rotation matrix (float64)."""
-    w, x, y, z = np.asarray(q, np.float64) / np.linalg.norm(q)
-    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-                     [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-                     [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+    """Unit quaternion (w, x, y, z) -> (3, 3) rotation matrix (float64), by
+    :func:`dhagrasp_warp.rotation.quat_to_mat`."""
+    from ..rotation import quat_to_mat
+
+    return quat_to_mat(q)
 
 
 def matrix_quat(r: np.ndarray) -> np.ndarray:
@@ -220,8 +221,8 @@ class ViewData:
         if not len(k):
             return None
         for side in ("right_pose", "left_pose"):
-            if z[side].ndim != 3 or z[side].shape[1:] != (len(z["pair_index"]), 31):
-                raise DatasetError(f"{path}: {side} must be (T, {len(z['pair_index'])}, 31), got {z[side].shape}")
+            if z[side].ndim != 3 or z[side].shape[1:] != (len(z["pair_index"]), POSE_DIM):
+                raise DatasetError(f"{path}: {side} must be (T, {len(z['pair_index'])}, {POSE_DIM}), got {z[side].shape}")
         return {"right": z["right_pose"][:, k[0]], "left": z["left_pose"][:, k[0]]}
 
     def motions(self, code: str, index: int) -> list[Motion]:
