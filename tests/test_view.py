@@ -139,7 +139,6 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-@pytest.mark.slow
 @pytest.mark.skipif(CHROMIUM is None, reason="headless Chromium is not installed (apt-get install -y chromium, "
                                               "or .ci/install-chromium)")
 def test_page_shows_both_hands_in_chromium(dual_dataset, tmp_path):
