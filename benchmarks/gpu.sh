@@ -14,7 +14,8 @@
 #   python -m dhagrasp_warp.labels .runs/symopt .runs/sem --device cpu --quiet
 # D2G_MIN / T2D_MIN: training minutes of each Dir2Grasp variant / of Text2Dir (default 8 / 4);
 # EVAL=0 leaves out `learned`'s evaluate runs (collect brings the predicted datasets back in preds.tgz).
-# DGN_SOURCES / DEMO_GRASPS / ABL_GRASPS: sizes of the `fidelity` chain (see fidelity()).
+# DGN_SOURCES / DEMO_GRASPS / ABL_GRASPS: sizes of the `fidelity` chain (see fidelity()); ABLATION=0
+# leaves its ablation SymOpt runs and rows out.
 #
 # `all` and `fidelity` run in the background so that they outlive a shell session; `collect`
 # brings back what is finished so far. Timed stages run one at a time; untimed ones overlap.
@@ -24,7 +25,7 @@
 set -uo pipefail
 export PYTHONUNBUFFERED=1 PYTHONSAFEPATH=1  # -m must import the installed package, not ./dhagrasp_warp
 RES=${RES:-/tmp/res}; DGN=${DGN:-.dgn}; RUNS=${RUNS:-/tmp/runs}; D2G_MIN=${D2G_MIN:-8}; T2D_MIN=${T2D_MIN:-4}
-EVAL=${EVAL:-1}
+EVAL=${EVAL:-1}; ABLATION=${ABLATION:-1}   # ABLATION=0: the fidelity chain without the ablation rows
 mkdir -p "$RES" "$RUNS"
 if [ -n "${SMOKE:-}" ]; then
   DEV=cpu; S=1
@@ -125,10 +126,12 @@ fidelity() {  # Table II of the fidelity work: ablation rows, squeeze, actuator 
     --max-sources $n --out "$RUNS/dgn" --no-progress
   stage symopt_demo 900 python -m dhagrasp_warp.symopt --device $DEV --batch-size 4096 --out "$RUNS/demo" \
     --no-progress $demo
-  stage symopt_dgn_paper 600 python -m dhagrasp_warp.symopt --grasps "$dgn" --device $DEV --batch-size 4096 \
-    --max-sources $n --out "$RUNS/dgn_paper" --no-progress --energy paper --no-full-check
-  stage symopt_dgn_full 600 python -m dhagrasp_warp.symopt --grasps "$dgn" --device $DEV --batch-size 4096 \
-    --max-sources $n --out "$RUNS/dgn_full" --no-progress --energy paper
+  if [ "$ABLATION" = 1 ]; then
+    stage symopt_dgn_paper 600 python -m dhagrasp_warp.symopt --grasps "$dgn" --device $DEV --batch-size 4096 \
+      --max-sources $n --out "$RUNS/dgn_paper" --no-progress --energy paper --no-full-check
+    stage symopt_dgn_full 600 python -m dhagrasp_warp.symopt --grasps "$dgn" --device $DEV --batch-size 4096 \
+      --max-sources $n --out "$RUNS/dgn_full" --no-progress --energy paper
+  fi
   wait $warm
   # GPU (Newton): every row; CPU (MuJoCo C on every core) beside it: the agreement runs and the baselines
   ( stage v_dgn_mjc 1500 $V "$RUNS/dgn" --backend mujoco-c --max-grasps $(pick 100 1) --out "$RES/v_dgn_mjc" $dur
@@ -138,10 +141,12 @@ fidelity() {  # Table II of the fidelity work: ablation rows, squeeze, actuator 
   stage v_dgn 900 $V "$RUNS/dgn" --device $DEV --max-grasps $(pick 100 1) --out "$RES/v_dgn" $dur
   stage v_demo 900 $V "$RUNS/demo" --device $DEV --max-grasps $g --out "$RES/v_demo" $dur
   stage v_dgn_act 900 $V "$RUNS/dgn" --device $DEV --max-grasps $(pick 100 1) --drive-limit actuator --out "$RES/v_dgn_act" $dur
-  stage v_demo_act 900 $V "$RUNS/demo" --device $DEV --max-grasps $g --drive-limit actuator --out "$RES/v_demo_act" $dur
   stage v_dgn_nosq 900 $V "$RUNS/dgn" --device $DEV --max-grasps $a --grasp-targets --out "$RES/v_dgn_nosq" $dur
-  stage v_dgn_paper 900 $V "$RUNS/dgn_paper" --device $DEV --max-grasps $a --grasp-targets --out "$RES/v_dgn_paper" $dur
-  stage v_dgn_full 900 $V "$RUNS/dgn_full" --device $DEV --max-grasps $a --grasp-targets --out "$RES/v_dgn_full" $dur
+  if [ "$ABLATION" = 1 ]; then
+    stage v_demo_act 900 $V "$RUNS/demo" --device $DEV --max-grasps $g --drive-limit actuator --out "$RES/v_demo_act" $dur
+    stage v_dgn_paper 900 $V "$RUNS/dgn_paper" --device $DEV --max-grasps $a --grasp-targets --out "$RES/v_dgn_paper" $dur
+    stage v_dgn_full 900 $V "$RUNS/dgn_full" --device $DEV --max-grasps $a --grasp-targets --out "$RES/v_dgn_full" $dur
+  fi
   wait $cpu
   python benchmarks/agreement.py "$RES/v_dgn" "$RES/v_dgn_mjc" >"$RES/agreement_dgn.txt" 2>&1
   for d in dgn demo dgn_paper dgn_full; do cp "$RUNS/$d/manifest.json" "$RES/manifest_$d.json" 2>/dev/null; done
