@@ -19,7 +19,8 @@ from dhagrasp_warp.seed import load_demo_seeds
 from dhagrasp_warp.sim.distributed import validate_ray
 from dhagrasp_warp.symopt import Source, SymOptConfig, run_symopt
 
-CFG = SymOptConfig(hand_points=256, n_object_points=500, max_steps=30, batch_size=64)
+CFG = SymOptConfig(hand_points=256, n_object_points=500, max_steps=30, batch_size=64,
+                  full_check=False, squeeze_depth=0.0)   # Ray mechanics; the full check and squeeze: test_fidelity, test_squeeze
 CODES = ("demo-bottle-000", "demo-flashlight-000")
 SEEDS = 6  # right-hand seeds per object: 36 pairs each
 
@@ -174,7 +175,8 @@ def test_symopt_cli_on_ray(local_ray, tmp_path, capsys):
     atomic_save_npz(tmp_path / "seeds" / "grasps" / f"{CODES[0]}.npz", right_pose=pose[:2], scale=scale[:2])
     write_manifest(tmp_path / "seeds", {"kind": "single-hand", "objects": [{"code": CODES[0]}]})
     args = ["--grasps", str(tmp_path / "seeds"), "--out", str(tmp_path / "dual"), "--max-steps", "5",
-            "--hand-points", "128", "--object-points", "300", "--no-progress", "--ray"]
+            "--hand-points", "128", "--object-points", "300", "--no-progress", "--ray", "--no-full-check",
+            "--squeeze-depth", "0"]
     assert main(args) == 0
     assert "1 objects, 2 sources" in capsys.readouterr().out
     ds = Dataset(tmp_path / "dual")
