@@ -373,17 +373,23 @@ def accept_full(energy: PairEnergy, check: FullGeometryCheck, arrays: dict, cfg:
     return {key: v[ok] for key, v in arrays.items()}
 
 
+def _stored_batches(energy: PairEnergy, arrays: dict, cfg: SymOptConfig):
+    """The stored (right_pose, left_pose, scale) of ``arrays`` as tensors on the hands' device, in
+    batches of ``batch_size`` pairs."""
+    dev = energy.hands.right.device
+    for k in range(0, len(arrays["right_pose"]), cfg.batch_size):
+        yield tuple(torch.as_tensor(arrays[key][k:k + cfg.batch_size], device=dev)
+                    for key in ("right_pose", "left_pose", "scale"))
+
+
 def measure_kept(energy: PairEnergy, arrays: dict, cfg: SymOptConfig) -> dict:
     """The sampled terms (e_phh, e_pho, depth_hh, depth_ho at the optimiser's points) and the
     fingertip gaps, measured on the final stored poses, so that every stored number is of the stored pose."""
     if len(arrays["right_pose"]) == 0:
         return dict(arrays, tip_gap=np.zeros(0, np.float32))
-    dev = energy.hands.right.device
     parts = []
     with torch.no_grad():
-        for k in range(0, len(arrays["right_pose"]), cfg.batch_size):
-            rp, lp, sc = (torch.as_tensor(arrays[key][k:k + cfg.batch_size], device=dev)
-                          for key in ("right_pose", "left_pose", "scale"))
+        for rp, lp, sc in _stored_batches(energy, arrays, cfg):
             _, e_phh, e_pho, d_hh, d_ho = energy(rp, lp, sc)
             Tr, Tl = energy.hands.right.link_transforms(rp), energy.hands.left.link_transforms(lp)
             pr, pl = _points(energy.hands.right, Tr), _points(energy.hands.left, Tl)
@@ -398,11 +404,8 @@ def add_squeeze(energy: PairEnergy, arrays: dict, cfg: SymOptConfig) -> dict:
     """``right_squeeze`` / ``left_squeeze`` (N, 31): each hand's squeeze pose (:mod:`dhagrasp_warp.squeeze`,
     DexGraspNet's and DexGraspBench's drive target: every contact link ``squeeze_depth`` into the object
     along its contact normal), computed from the stored poses, which stay as they are."""
-    n, dev = len(arrays["right_pose"]), energy.hands.right.device
     parts = []
-    for k in range(0, n, cfg.batch_size):
-        rp, lp, sc = (torch.as_tensor(arrays[key][k:k + cfg.batch_size], device=dev)
-                      for key in ("right_pose", "left_pose", "scale"))
+    for rp, lp, sc in _stored_batches(energy, arrays, cfg):
         r, l = squeeze_pairs(energy.hands, energy.sdf, rp, lp, sc, depth=cfg.squeeze_depth)
         parts.append((r.float().cpu().numpy(), l.float().cpu().numpy()))
     empty = np.zeros((0, POSE_DIM), np.float32)
