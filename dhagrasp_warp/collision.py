@@ -4,6 +4,11 @@ DexGraspNet optimised and filtered its grasps against these primitives, not the 
 its E_pen is the sum, over object surface points, of their depth inside the hand's collision
 geometry, and grasps are kept when E_pen < 1 mm. ``e_pen`` reproduces that measure so SymOpt can
 filter source grasps the way they were made (see docs/symopt.md).
+
+The same primitives are the hand the simulator holds the object with (docs/validation.md), so the
+contacts that count for holding are measured on them: ``link_contact_distance`` gives each link's
+distance to the object (capsules by their axis, boxes by their surface), and ``opposed_contact`` is
+SymOpt's contact rule on it (docs/symopt.md).
 """
 
 from __future__ import annotations
@@ -11,6 +16,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from ._hand_assets import HandPart
 from .rotation import quat_to_matrix
 
 
@@ -36,6 +42,33 @@ class HandCollision:
         self.pos = torch.as_tensor(np.stack(pos), dtype=torch.float32, device=dev)    # (G, 3)
         self.size = torch.as_tensor(np.stack(size), dtype=torch.float32, device=dev)  # capsule (r, h), box half sizes
         self.is_box = torch.as_tensor(kind, device=dev).bool()
+        self.num_links = len(hand.collision_geoms)
+        self.link_parts = torch.as_tensor(hand.link_parts, device=dev)  # HandPart of each link
+
+    def contact_samples(self, axis_spacing: float = 5.0e-4, face_spacing: float = 2.0e-3):
+        """Points that measure each geom's distance to an object: (P, 3) link-frame points, (P,) their
+        link, (P,) an offset to subtract from a point's distance. A capsule is its axis sampled
+        ``axis_spacing`` apart, offset by its radius (exact on the samples: a capsule is the set of
+        points within r of its axis); a box is its surface, faces on a ``face_spacing`` grid and edges
+        ``axis_spacing`` apart, offset 0."""
+        pts, link, off = [], [], []
+        for g in range(len(self.link)):
+            size = self.size[g].double().cpu().numpy()
+            if bool(self.is_box[g]):
+                local = _box_surface(size, face_spacing, axis_spacing)
+                offset = 0.0
+            else:
+                n = int(np.ceil(2 * size[1] / axis_spacing)) + 1
+                local = np.stack((np.zeros(n), np.zeros(n), np.linspace(-size[1], size[1], n)), 1)
+                offset = float(size[0])
+            R, t = self.rot[g].double().cpu().numpy(), self.pos[g].double().cpu().numpy()
+            pts.append(local @ R.T + t)
+            link.append(np.full(len(local), int(self.link[g])))
+            off.append(np.full(len(local), offset))
+        dev = self.link.device
+        return (torch.as_tensor(np.concatenate(pts), dtype=torch.float32, device=dev),
+                torch.as_tensor(np.concatenate(link), device=dev),
+                torch.as_tensor(np.concatenate(off), dtype=torch.float32, device=dev))
 
     def signed_distance(self, points: torch.Tensor, link_T: torch.Tensor) -> torch.Tensor:
         """Signed distance (negative inside) of world ``points`` (B, M, 3) to the union of the geoms.
@@ -53,6 +86,50 @@ class HandCollision:
         d_box = e.clamp_min(0).norm(dim=-1) + e.max(dim=-1).values.clamp_max(0)
         d = torch.where(self.is_box, d_box, d_capsule)
         return d.min(dim=-1).values
+
+
+def _box_surface(half: np.ndarray, face_spacing: float, edge_spacing: float) -> np.ndarray:
+    """Points on the surface of a box of half sizes ``half``: each face on a grid, its edges denser."""
+    out = []
+    for axis in range(3):
+        u, v = [a for a in range(3) if a != axis]
+        gu = np.linspace(-half[u], half[u], int(np.ceil(2 * half[u] / face_spacing)) + 1)
+        gv = np.linspace(-half[v], half[v], int(np.ceil(2 * half[v] / face_spacing)) + 1)
+        U, V = (x.ravel() for x in np.meshgrid(gu, gv, indexing="ij"))
+        for sign in (-1.0, 1.0):
+            face = np.zeros((len(U), 3))
+            face[:, axis], face[:, u], face[:, v] = sign * half[axis], U, V
+            out.append(face)
+        e = np.linspace(-half[axis], half[axis], int(np.ceil(2 * half[axis] / edge_spacing)) + 1)
+        for su in (-1.0, 1.0):
+            for sv in (-1.0, 1.0):
+                edge = np.zeros((len(e), 3))
+                edge[:, axis], edge[:, u], edge[:, v] = e, su * half[u], sv * half[v]
+                out.append(edge)
+    return np.concatenate(out)
+
+
+def link_contact_distance(collision: HandCollision, samples, object_sdf, link_T: torch.Tensor) -> torch.Tensor:
+    """Each link's signed distance to the object (B, L), measured on its collision primitives: the
+    minimum over the link's ``samples`` (:meth:`HandCollision.contact_samples`) of the object's signed
+    distance minus the sample's offset; ``inf`` for a link without primitives. ``object_sdf`` maps
+    world points (B, P, 3) to signed distances (B, P) (negative inside); ``link_T`` (B, L, 4, 4)."""
+    local, link, offset = samples
+    T = link_T[:, link]
+    world = (T[..., :3, :3] @ local[:, :, None])[..., 0] + T[..., :3, 3]
+    d = object_sdf(world) - offset
+    out = torch.full((len(link_T), collision.num_links), float("inf"), dtype=d.dtype, device=d.device)
+    return out.scatter_reduce(1, link.expand(len(link_T), -1), d, reduce="amin", include_self=True)
+
+
+def opposed_contact(link_distance: torch.Tensor, link_parts: torch.Tensor, tolerance: float,
+                    min_links: int) -> torch.Tensor:
+    """SymOpt's contact rule per hand (B,) bool: the thumb and at least one other finger touch the
+    object (a link within ``tolerance``), with at least ``min_links`` links touching in all."""
+    touch = link_distance <= tolerance
+    thumb = (touch & (link_parts == int(HandPart.THUMB))).any(-1)
+    finger = (touch & (link_parts >= int(HandPart.INDEX)) & (link_parts <= int(HandPart.LITTLE))).any(-1)
+    return thumb & finger & (touch.sum(-1) >= min_links)
 
 
 def e_pen(collision: HandCollision, object_points: torch.Tensor, link_T: torch.Tensor, chunk: int = 256) -> torch.Tensor:

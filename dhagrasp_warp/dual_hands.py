@@ -37,8 +37,9 @@ class DualHands:
         """The same hands with ``n_points`` surface points each, sharing this pair's SDFs and capsules."""
         other = DualHands.build(n_points, self.right.device, seed, self.grid_spacing)
         other.__dict__["right_sdf"], other.__dict__["left_sdf"] = self.right_sdf, self.left_sdf
-        if "collision" in self.__dict__:
-            other.__dict__["collision"] = self.collision
+        for key in ("collision", "left_collision"):
+            if key in self.__dict__:
+                other.__dict__[key] = self.__dict__[key]
         return other
 
     @cached_property
@@ -53,6 +54,11 @@ class DualHands:
     def collision(self) -> HandCollision:
         """The right hand's collision capsules (DexGraspNet's E_pen)."""
         return HandCollision(self.right)
+
+    @cached_property
+    def left_collision(self) -> HandCollision:
+        """The left hand's collision primitives (the mirror of the right's)."""
+        return HandCollision(self.left)
 
     def _sdf(self, hand: ShadowHand) -> HandSDF:
         return HandSDF(hand.link_meshes, device=hand.device, check_finite=False, grid_spacing=self.grid_spacing)

@@ -137,7 +137,8 @@ def test_stored_depths_are_those_of_the_stored_poses_on_the_demo_set(one_thread)
     obj, right_pose, scale = demo_sources(["demo-bottle-000"])[0].load()
     cfg = core.SymOptConfig(max_sources=3, refine_points=(2048,))
     arrays, counts, _ = core.symopt_object(obj, right_pose, scale, hands, cfg)
-    assert counts["kept"] + counts.get("failed_full", 0) == counts["kept_sampled"]
+    dropped = sum(counts.get(k, 0) for k in ("failed_full", "failed_contact_first", "failed_contact"))
+    assert counts["kept"] + dropped == counts["kept_sampled"]
     assert counts["kept"] > 0
     _check_stored(arrays, obj, hands, cfg)
 

@@ -87,6 +87,15 @@ def build_parser() -> argparse.ArgumentParser:
                      help="edge step (m) of the full check's dense hand and object points (default: %(default)s)")
     run.add_argument("--full-face-spacing", type=cli.positive_float, default=D.full_face_spacing,
                      help="face-grid step (m) of the full check's dense hand points (default: %(default)s)")
+    run.add_argument("--no-contact-rule", action="store_true",
+                     help="keep pairs without the contact rule (each hand touches the object with its thumb and another "
+                          "finger on --min-contact-links links, on its collision primitives; for the ablation)")
+    run.add_argument("--contact-tolerance", type=cli.positive_float, default=D.contact_tolerance,
+                     help="a link touches the object when its collision primitives are this close (m) "
+                          "(default: %(default)s, the simulator's contact gap)")
+    run.add_argument("--min-contact-links", type=cli.positive_int, default=D.min_contact_links,
+                     help="links of each hand that must touch the object, the thumb and one other finger among them "
+                          "(default: %(default)s)")
     return p
 
 
@@ -125,7 +134,8 @@ def main(argv=None) -> int:
                        batch_size=args.batch_size, seed=args.seed, max_sources=args.max_sources, energy=args.energy,
                        lambda_dis=args.lambda_dis, contact_cap=args.contact_cap, full_check=not args.no_full_check,
                        full_spacing=args.full_spacing, full_face_spacing=args.full_face_spacing,
-                       squeeze_depth=args.squeeze_depth)
+                       squeeze_depth=args.squeeze_depth, contact_rule=not args.no_contact_rule,
+                       contact_tolerance=args.contact_tolerance, min_contact_links=args.min_contact_links)
     if args.grasps is None:
         sources, inputs = demo_sources(args.objects), {"source": "built-in demo set"}
     elif (Path(args.grasps) / "manifest.json").is_file():

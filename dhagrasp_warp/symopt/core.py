@@ -18,7 +18,10 @@ Sources are projected onto the joint limits before anything is measured, and a p
 changed after it was measured. A pair is kept only if the full-geometry acceptance test passes
 (every visual-mesh vertex plus dense edge and face samples of both hands, and the object's vertices
 and edge samples; :func:`accept_full`); pairs that pass on the samples but fail it are optimised
-further with denser points. The dataset driver is :mod:`dhagrasp_warp.symopt.run`.
+further with denser points. With ``contact_rule`` (the default) a pair is kept only if each hand also
+holds the object the way a grasp does in the simulator: its thumb and at least one other finger touch
+the object, on at least ``min_contact_links`` links, measured on the hand's collision primitives
+(:func:`accept_contact`; docs/symopt.md says why). The dataset driver is :mod:`dhagrasp_warp.symopt.run`.
 """
 
 from __future__ import annotations
@@ -28,6 +31,7 @@ from dataclasses import asdict, dataclass, replace
 import numpy as np
 import torch
 
+from ..collision import link_contact_distance, opposed_contact
 from ..dual_hands import DualHands
 from ..dense_points import surface_grid
 from ..energies import FullGeometryCheck, MeshSDF
@@ -36,7 +40,7 @@ from ..mirror import MirrorPlane, find_mirror_plane, surface_centroid
 from ..pose import JOINTS, LEFT, LEFT_JOINTS, POSE_DIM, RIGHT, RIGHT_JOINTS, ROT6D, TRANSLATION
 from ..rotation import matrix_to_rot6d, rot6d_to_matrix
 from ..squeeze import squeeze_pairs
-from ..terms import e_dis, e_pen_capsules, e_phh_both, fingertip_gap, object_depth
+from ..terms import e_dis, e_pen_capsules, e_phh_both, fingertip_gap, object_depth, object_sdf
 
 
 @dataclass(frozen=True)
@@ -64,6 +68,9 @@ class SymOptConfig:
     refine_points: tuple = (4096, 16384)  # hand points of the refinement rounds of pairs failing the full check
     refine_margin: float = 0.5           # refinement rounds stop at this fraction of depth_threshold (sampled)
     squeeze_depth: float = 1.0e-3        # stored squeeze poses push each contact link this far in (0: none)
+    contact_rule: bool = True            # keep a pair only if each hand holds with thumb and finger (accept_contact)
+    contact_tolerance: float = 2.0e-3    # a link touches when its collision primitives are this close (m)
+    min_contact_links: int = 3           # links touching per hand, thumb and one other finger among them
 
     def __post_init__(self):
         if self.energy not in ("paper", "contact"):
@@ -236,12 +243,14 @@ def symopt_object(obj, right_pose: np.ndarray, scale: np.ndarray, hands: DualHan
         pairs.append(np.stack((idx[ii], idx[jj])))
     arrays, trajectory = _optimise_batches(energy, rp, lp, scale, np.concatenate(pairs, 1), cfg, counts, tick, record)
     counts["kept_sampled"] = int(len(arrays["right_pose"]))
+    arrays = accept_contact(energy, arrays, cfg, counts, "failed_contact_first")
     if cfg.full_check and len(arrays["right_pose"]):
         check = full_geometry_check(hands, obj, float(scale.max()), cfg.full_spacing,
                                     cfg.full_face_spacing)
         arrays = accept_full(energy, check, arrays, cfg, counts)
     elif cfg.full_check:
         arrays = dict(arrays, **{k: np.zeros(0, np.float32) for k in FULL_KEYS})
+    arrays = accept_contact(energy, arrays, cfg, counts, "failed_contact")  # the refined poses, again
     arrays = measure_kept(energy, arrays, cfg)
     if cfg.squeeze_depth > 0:
         arrays = add_squeeze(energy, arrays, cfg)
@@ -371,6 +380,44 @@ def accept_full(energy: PairEnergy, check: FullGeometryCheck, arrays: dict, cfg:
         counts[f"failed_full_after_{n_points}"] = int((~ok).sum())
     counts["failed_full"] = int((~ok).sum())
     return {key: v[ok] for key, v in arrays.items()}
+
+
+CONTACT_KEYS = ("contact_links_right", "contact_links_left")
+
+
+def contact_links(energy: PairEnergy, arrays: dict, cfg: SymOptConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Per pair and hand: whether the hand passes the contact rule (:func:`~dhagrasp_warp.collision.opposed_contact`)
+    and how many of its links touch the object, measured on the collision primitives (the simulator's
+    hand) at the stored poses: ((N, 2) bool, (N, 2) int)."""
+    hands, ok, links = energy.hands, [], []
+    cols = (hands.collision, hands.left_collision)
+    samples = [c.contact_samples() for c in cols]
+    with torch.no_grad():
+        for rp, lp, sc in _stored_batches(energy, arrays, cfg):
+            side_ok, side_n = [], []
+            for hand, col, smp, pose in zip((hands.right, hands.left), cols, samples, (rp, lp)):
+                d = link_contact_distance(col, smp, lambda p: object_sdf(energy.sdf, p, sc), hand.link_transforms(pose))
+                side_ok.append(opposed_contact(d, col.link_parts, cfg.contact_tolerance, cfg.min_contact_links))
+                side_n.append((d <= cfg.contact_tolerance).sum(-1))
+            ok.append(torch.stack(side_ok, 1).cpu().numpy())
+            links.append(torch.stack(side_n, 1).cpu().numpy())
+    if not ok:
+        return np.zeros((0, 2), bool), np.zeros((0, 2), np.int64)
+    return np.concatenate(ok), np.concatenate(links)
+
+
+def accept_contact(energy: PairEnergy, arrays: dict, cfg: SymOptConfig, counts: dict, key: str) -> dict:
+    """With ``cfg.contact_rule``, keep only the pairs whose two hands each touch the object with the
+    thumb and another finger on at least ``min_contact_links`` links (within ``contact_tolerance``, on
+    the collision primitives; ``counts[key]`` the pairs dropped); always store each hand's number of
+    touching links (``contact_links_right`` / ``contact_links_left``). Measures, never moves, a pose."""
+    ok, links = contact_links(energy, arrays, cfg)
+    arrays = dict(arrays, contact_links_right=links[:, 0], contact_links_left=links[:, 1])
+    if not cfg.contact_rule:
+        return arrays
+    keep = ok.all(1)
+    counts[key] = int((~keep).sum())
+    return {k: v[keep] for k, v in arrays.items()}
 
 
 def _stored_batches(energy: PairEnergy, arrays: dict, cfg: SymOptConfig):

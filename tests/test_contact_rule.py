@@ -1,0 +1,118 @@
+"""SymOpt's contact rule: link distances on the collision primitives against MuJoCo's own geom
+distances, the rule itself, and the kept pairs of a demo run obeying it."""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+import pytest
+import torch
+
+from dhagrasp_warp.collision import HandCollision, link_contact_distance, opposed_contact
+from dhagrasp_warp.demo import demo_object
+from dhagrasp_warp.dual_hands import DualHands
+from dhagrasp_warp.energies import MeshSDF
+from dhagrasp_warp.hand import HandPart, mirror_pose
+from dhagrasp_warp.pose import JOINTS
+from dhagrasp_warp.rotation import xyzw_to_wxyz
+from dhagrasp_warp.seed import load_demo_seeds
+from dhagrasp_warp.sim.reference import MujocoReference
+from dhagrasp_warp.sim.scene import SimSettings, object_geometry, pose_transforms
+from dhagrasp_warp.terms import object_sdf
+
+CODE = "demo-bottle-000"
+
+
+@pytest.fixture(scope="module")
+def hands():
+    return DualHands.build(64)
+
+
+def _mujoco_link_distances(obj, scale, right, left):
+    """Per side, {link name: min over its collision geoms of mj_geomDistance to the object's hulls}."""
+    ref = MujocoReference(object_geometry(obj.vertices * scale, obj.faces, 1000.0), ("right", "left"), SimSettings())
+    m, d = ref.model, ref.data
+    for root, joints, pose in zip(ref.roots, ref.hand_joints, (right, left)):
+        X = pose_transforms(pose[None].astype(np.float64))[0]
+        m.body_pos[root], m.body_quat[root] = X[:3], xyzw_to_wxyz(X[3:7])
+        d.qpos[m.jnt_qposadr[joints]] = pose[JOINTS]
+    mujoco.mj_kinematics(m, d)
+    fromto, out = np.zeros(6), []
+    for side in ("right", "left"):
+        dist = {}
+        for h in ref.hand_geoms:
+            name = m.body(int(m.geom_bodyid[h])).name
+            if not name.startswith(side + "/"):
+                continue
+            g = min(mujoco.mj_geomDistance(m, d, int(h), int(o), 0.05, fromto) for o in ref.object_geoms)
+            link = name.split("/", 1)[1]
+            dist[link] = min(dist.get(link, np.inf), g)
+        out.append(dist)
+    return out
+
+
+def test_link_distances_match_mujoco_geom_distances(hands):
+    """The simulator's own distances (MuJoCo C, convex hulls of the demo object's convex parts) against
+    the capsule-axis / box-surface samples on the Warp signed distance: within 0.1 mm."""
+    obj = demo_object("bottle")
+    seeds = load_demo_seeds()[CODE]
+    right = seeds["right_pose"][:4].astype(np.float32)
+    scale = seeds["scale"][:4].astype(np.float32)
+    sdf = MeshSDF(obj.vertices, obj.faces)
+    normal = torch.tensor([1.0, 0.0, 0.0])
+    left = torch.stack([mirror_pose(torch.as_tensor(r[None]), normal)[0] for r in right]).numpy()
+    sc = torch.as_tensor(scale)
+    ours = []
+    for hand, col, poses in ((hands.right, hands.collision, right), (hands.left, hands.left_collision, left)):
+        T = hand.link_transforms(torch.as_tensor(poses))
+        ours.append(link_contact_distance(col, col.contact_samples(), lambda p: object_sdf(sdf, p, sc), T).numpy())
+    compared = 0
+    for i in range(len(right)):
+        ref = _mujoco_link_distances(obj, float(scale[i]), right[i], left[i])
+        for side in range(2):
+            for li, name in enumerate(hands.right.link_names):
+                if name in ref[side] and ref[side][name] < 0.01:
+                    assert abs(ours[side][i, li] - ref[side][name]) < 1e-4, (i, side, name)
+                    compared += 1
+                elif name not in ref[side]:
+                    assert np.isinf(ours[side][i, li])  # a link without collision primitives
+    assert compared >= 20
+
+
+def test_the_rule_wants_thumb_another_finger_and_enough_links(hands):
+    parts = hands.collision.link_parts
+    names = hands.right.link_names
+    far = torch.full((1, len(names)), 0.05)
+
+    def touching(*links):
+        d = far.clone()
+        for n in links:
+            d[0, names.index("robot0:" + n)] = 0.001
+        return bool(opposed_contact(d, parts, 2e-3, 3)[0])
+
+    assert touching("thdistal", "ffdistal", "mfdistal")
+    assert touching("thdistal", "thmiddle", "ffdistal")
+    assert not touching("thdistal", "thmiddle", "palm")              # no other finger
+    assert not touching("ffdistal", "mfdistal", "rfdistal", "lfdistal")  # no thumb: a hook, not a grasp
+    assert not touching("thdistal", "ffdistal")                       # two links
+    assert int(parts[names.index("robot0:thdistal")]) == int(HandPart.THUMB)
+
+
+def test_kept_pairs_obey_the_rule(hands):
+    from dhagrasp_warp.symopt import core
+    from dhagrasp_warp.symopt.run import demo_sources
+
+    obj, right_pose, scale = demo_sources([CODE])[0].load()
+    cfg = core.SymOptConfig(max_sources=5, hand_points=256, full_check=False, squeeze_depth=0.0)
+    arrays, counts, _ = core.symopt_object(obj, right_pose, scale, DualHands.build(256), cfg)
+    assert counts["kept"] > 0 and counts["failed_contact_first"] > 0
+    assert counts["kept"] + counts["failed_contact_first"] + counts["failed_contact"] == counts["kept_sampled"]
+    energy = core.PairEnergy(DualHands.build(256), MeshSDF(obj.vertices, obj.faces), cfg)
+    ok, links = core.contact_links(energy, arrays, cfg)
+    assert ok.all()
+    np.testing.assert_array_equal(links, np.stack((arrays["contact_links_right"], arrays["contact_links_left"]), 1))
+    assert (links >= cfg.min_contact_links).all()
+    off = core.SymOptConfig(**{**cfg.to_json(), "contact_rule": False})
+    loose, n, _ = core.symopt_object(obj, right_pose, scale, DualHands.build(256), off)
+    assert n["kept"] == n["kept_sampled"] == counts["kept_sampled"] and "failed_contact" not in n
+    assert n["kept"] >= counts["kept"]
