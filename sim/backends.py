@@ -27,10 +27,12 @@ class SimOutput:
     poses: np.ndarray  # (W, 7) final object transforms (p, quat xyzw) in the object frame
     contact: np.ndarray  # (W,) bool: some hand geom within contact_tolerance of the object at the end
     motion: dict = field(default_factory=dict)  # {world: (T, 7)} transforms at every frame, start included
+    stats: dict = field(default_factory=dict)  # optional: build_seconds (model, solver, graph capture), device_bytes
 
 
 class Backend(Protocol):
     name: str
+    packs_objects: bool  # simulate() also takes a list of objects with trials.object_index (several per call)
 
     def simulate(self, geometry: ObjectGeometry, trials: TrialBatch, settings: SimSettings, device=None,
                  record=()) -> SimOutput:
@@ -44,15 +46,29 @@ class Backend(Protocol):
 
 
 class NewtonBackend:
+    """Every trial one world of a batched Newton model; ``geometry`` may be a list of objects
+    (``trials.object_index``), all in one model. ``stats``: the seconds of building the model and
+    solver (and capturing the CUDA graph), and the device memory in use (Warp's memory pool) at the
+    end of the run, the scene still alive (0 on the CPU)."""
+
     name = "newton"
+    packs_objects = True
 
     def simulate(self, geometry, trials, settings, device=None, record=()) -> SimOutput:
+        import time
+
+        import warp as wp
+
         from .scene import BatchedScene
 
+        t0 = time.perf_counter()
         scene = BatchedScene(geometry, trials, settings, device)
-        if len(record):
-            return SimOutput(*scene.run_recorded(record))
-        return SimOutput(*scene.run())
+        wp.synchronize_device(scene.device)
+        build = time.perf_counter() - t0
+        out = SimOutput(*scene.run_recorded(record)) if len(record) else SimOutput(*scene.run())
+        used = wp.get_mempool_used_mem_current(scene.device) if scene.device.is_cuda and scene.device.is_mempool_enabled else 0
+        out.stats = {"build_seconds": build + scene.capture_seconds, "device_bytes": int(used)}
+        return out
 
     def device_name(self, device) -> str:
         import warp as wp
@@ -80,6 +96,7 @@ class MujocoCBackend:
     result does not depend on how the worlds are shared out (bit-identical to one process)."""
 
     name = "mujoco-c"
+    packs_objects = False
 
     def __init__(self, workers: int | None = None):
         self.workers = workers   # None: every core this process may use

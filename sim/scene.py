@@ -2,9 +2,11 @@
 
 Every world holds the fixed-base right hand, optionally the fixed-base left hand (the mirrored MJCF
 of :mod:`.hand_model`), and the object as a free body whose collision geometry is the convex hulls
-of its connected components. All worlds share one object mesh and scale (Newton's MuJoCo solver
-needs structurally identical worlds); hand placements, joint targets, friction and gravity differ
-per world and are written into the finalised model's arrays.
+of its connected components. Worlds may hold different objects (and scales): every world has the same
+structure (hands + one free body with H hull shapes, H the most hulls of any object in the model,
+see :func:`padded_hulls`), and Newton's MuJoCo solver gives each world its own mesh assets, mass,
+centre of mass and inertia. Hand placements, joint targets, friction and gravity differ per world and
+are written into the finalised model's arrays.
 """
 
 from __future__ import annotations
@@ -97,6 +99,7 @@ class TrialBatch:
     friction: np.ndarray  # (W,)
     right_target: np.ndarray | None = None  # (W, 22) drive targets; default: the pose's joints
     left_target: np.ndarray | None = None
+    object_index: np.ndarray | None = None  # (W,) which object of a geometry list each world holds (None: one object)
 
     def __post_init__(self):
         if self.right_target is None:
@@ -112,7 +115,8 @@ class TrialBatch:
         """Worlds ``start:stop`` as a batch of their own."""
         cut = (lambda a: None if a is None else a[start:stop])
         return TrialBatch(self.right_pose[start:stop], cut(self.left_pose), self.gravity_dir[start:stop],
-                          self.friction[start:stop], cut(self.right_target), cut(self.left_target))
+                          self.friction[start:stop], cut(self.right_target), cut(self.left_target),
+                          cut(self.object_index))
 
     @property
     def sides(self) -> tuple[str, ...]:
@@ -182,6 +186,43 @@ def object_geometry(vertices: np.ndarray, faces: np.ndarray, density: float, nam
     return ObjectGeometry(pieces, float(masses.sum()), com, inertia)
 
 
+def filler_hull(geometry: ObjectGeometry) -> tuple[np.ndarray, np.ndarray]:
+    """A tiny tetrahedron deep inside the object: centred on the deepest interior point (Chebyshev
+    centre) of the hull with the largest inscribed ball, of circumradius a fifth of that ball's radius
+    (at most 1 mm), so every point of it lies at least 4/5 of the radius inside the hull's surface,
+    where no hand geom reaches (hands touch the surface; contacts are found 2 mm out). It fills the
+    spare hull slots of objects with fewer hulls than others in a model (:func:`padded_hulls`)."""
+    from scipy.optimize import linprog
+    from scipy.spatial import ConvexHull
+
+    best = (-1.0, None)
+    for v, _ in geometry.hulls:
+        eq = ConvexHull(np.asarray(v, np.float64)).equations  # n.x + d <= 0 inside, |n| = 1
+        # maximise r subject to n.x + r <= -d
+        res = linprog(np.r_[0.0, 0.0, 0.0, -1.0], A_ub=np.c_[eq[:, :3], np.ones(len(eq))], b_ub=-eq[:, 3],
+                      bounds=[(None, None)] * 3 + [(0.0, None)], method="highs")
+        if res.status == 0 and res.x[3] > best[0]:
+            best = (float(res.x[3]), res.x[:3])
+    radius, centre = best
+    if centre is None or radius <= 0:
+        raise ValueError("object geometry has no hull with an interior")
+    size = min(0.2 * radius, 1e-3)
+    tet = np.array([[1.0, 1.0, 1.0], [1.0, -1.0, -1.0], [-1.0, 1.0, -1.0], [-1.0, -1.0, 1.0]]) / np.sqrt(3.0)
+    faces = np.array([[0, 1, 2], [0, 3, 1], [0, 2, 3], [1, 3, 2]])  # outward normals
+    return centre + size * tet, faces
+
+
+def padded_hulls(geometry: ObjectGeometry, count: int) -> list[tuple[np.ndarray, np.ndarray]]:
+    """The object's hulls followed by ``count - len(hulls)`` copies of its :func:`filler_hull`: the
+    same number of hull shapes for every object of a batched model (identical world structure).
+    The fillers carry no mass (the body's mass and inertia are the object's own) and sit in the
+    same body as the hulls, which MuJoCo never collides with each other."""
+    spare = count - len(geometry.hulls)
+    if spare < 0:
+        raise ValueError(f"cannot pad {len(geometry.hulls)} hulls down to {count}")
+    return list(geometry.hulls) + ([filler_hull(geometry)] * spare if spare else [])
+
+
 def pose_transforms(poses: np.ndarray) -> np.ndarray:
     """(W, 31) poses -> (W, 7) Warp transforms (p, quat xyzw) of the palm frames; rot6d = R's first two columns."""
     import torch
@@ -215,7 +256,7 @@ def _hand_builder(side: str, settings: SimSettings):
     return b
 
 
-def _world_builder(geometry: ObjectGeometry, sides: tuple[str, ...], settings: SimSettings):
+def _hands_builder(sides: tuple[str, ...], settings: SimSettings):
     import newton
     from newton.solvers import SolverMuJoCo
 
@@ -223,29 +264,61 @@ def _world_builder(geometry: ObjectGeometry, sides: tuple[str, ...], settings: S
     SolverMuJoCo.register_custom_attributes(b)
     for side in sides:
         b.add_builder(_hand_builder(side, settings), label_prefix=side)
+    return b
+
+
+def _world_builder(geometry: ObjectGeometry, sides: tuple[str, ...], settings: SimSettings,
+                   hull_count: int | None = None, hands=None):
+    """One world's builder: the hands (``hands``, a :func:`_hands_builder`, or built here) and the
+    object body with its hulls (padded to ``hull_count``)."""
+    import newton
+    from newton.solvers import SolverMuJoCo
+
+    if hands is None:
+        b = _hands_builder(sides, settings)
+    else:
+        b = newton.ModelBuilder()
+        SolverMuJoCo.register_custom_attributes(b)
+        b.add_builder(hands)
     body = b.add_body(
         mass=geometry.mass, com=wp.vec3(*geometry.com), inertia=wp.mat33(*geometry.inertia.ravel()),
         lock_inertia=True, label="object",
     )
     cfg = newton.ModelBuilder.ShapeConfig(density=0.0, ke=settings.contact_ke, kd=settings.contact_kd,
                                           gap=settings.contact_gap)
-    for i, (v, f) in enumerate(geometry.hulls):
+    hulls = geometry.hulls if hull_count is None else padded_hulls(geometry, hull_count)
+    for i, (v, f) in enumerate(hulls):
         mesh = newton.Mesh(v.astype(np.float32), f.astype(np.int32).ravel(), compute_inertia=False)
         b.add_shape_convex_hull(body, mesh=mesh, cfg=cfg, label=f"object_hull{i}")
     return b, body
 
 
 class BatchedScene:
-    """The finalised Newton model of a :class:`TrialBatch`, its solver and states (allocated once)."""
+    """The finalised Newton model of a :class:`TrialBatch`, its solver and states (allocated once).
 
-    def __init__(self, geometry: ObjectGeometry, trials: TrialBatch, settings: SimSettings, device=None):
+    ``geometry`` is one object for every world, or a list of objects with ``trials.object_index``
+    naming each world's; every object's hulls are padded to the most hulls of the list
+    (:func:`padded_hulls`), and each run of consecutive worlds of one object is one
+    ``replicate`` of that object's world template."""
+
+    def __init__(self, geometry, trials: TrialBatch, settings: SimSettings, device=None):
         import newton
 
         self.settings, self.trials = settings, trials
         self.device = wp.get_device(device)
-        template, self.object_body_local = _world_builder(geometry, trials.sides, settings)
+        self.capture_seconds = 0.0  # time spent capturing the CUDA graph in run()
+        objects, index = world_objects(geometry, trials)
+        hull_count = None if len(objects) == 1 else max(len(g.hulls) for g in objects)
+        templates = {}
+        hands = _hands_builder(trials.sides, settings) if len(objects) > 1 else None
         builder = newton.ModelBuilder()
-        builder.replicate(template, trials.world_count)
+        starts = np.flatnonzero(np.r_[True, index[1:] != index[:-1]])
+        for a, b in zip(starts, np.r_[starts[1:], len(index)]):
+            k = int(index[a])
+            if k not in templates:
+                templates[k] = _world_builder(objects[k], trials.sides, settings, hull_count, hands)
+            builder.replicate(templates[k][0], int(b - a))
+        template, self.object_body_local = templates[int(index[0])]
         self.model = builder.finalize(device=self.device)
         self._bodies_per_world = template.body_count
         self._write_trials(template)
@@ -307,10 +380,14 @@ class BatchedScene:
 
     def run(self) -> tuple[np.ndarray, np.ndarray]:
         """Simulate ``settings.duration`` seconds: (W, 7) final object transforms and (W,) contact flags."""
+        import time
+
         pairs, odd = divmod(self.settings.steps, 2)
         if self.device.is_cuda and self.settings.cuda_graph and pairs > 0:  # replay two steps as one CUDA graph (the state swap cancels out)
+            t0 = time.perf_counter()
             with wp.ScopedCapture(device=self.device) as capture:  # records, does not run
                 self._steps(2)
+            self.capture_seconds = time.perf_counter() - t0
             for _ in range(pairs):
                 wp.capture_launch(capture.graph)
         else:
@@ -349,6 +426,30 @@ class BatchedScene:
         """(W, 7) object transforms (p, quat xyzw) in the object frame."""
         body_q = self.state_0.body_q.numpy().reshape(self.trials.world_count, self._bodies_per_world, 7)
         return body_q[:, self.object_body_local]
+
+
+def world_objects(geometry, trials: TrialBatch) -> tuple[list[ObjectGeometry], np.ndarray]:
+    """The objects of a batch and (W,) each world's index into them: ``geometry`` is one
+    :class:`ObjectGeometry` (every world) or a list indexed by ``trials.object_index``."""
+    W = trials.world_count
+    if isinstance(geometry, ObjectGeometry):
+        return [geometry], np.zeros(W, np.int64)
+    objects = list(geometry)
+    index = trials.object_index
+    if index is None:
+        if len(objects) != 1:
+            raise ValueError(f"{len(objects)} objects need trials.object_index naming each world's")
+        index = np.zeros(W, np.int64)
+    index = np.asarray(index, np.int64)
+    if index.shape != (W,) or (W and (index.min() < 0 or index.max() >= len(objects))):
+        raise ValueError(f"trials.object_index must be ({W},) indices into the {len(objects)} objects")
+    return objects, index
+
+
+def world_com(geometry, trials: TrialBatch) -> np.ndarray:
+    """(W, 3) centre of mass of each world's object (object frame)."""
+    objects, index = world_objects(geometry, trials)
+    return np.stack([g.com for g in objects])[index]
 
 
 def _make_solver(model, settings: SimSettings):

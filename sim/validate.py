@@ -1,8 +1,8 @@
 """Grasp-holding validation of a dataset in Newton: six gravity directions x a friction sweep.
 
 The library behind ``python -m dhagrasp_warp.validate DATASET`` (its CLI: :mod:`dhagrasp_warp.validate`).
-Every (grasp, friction, direction) trial is one world of a batched Newton model (one model per
-object and scale, chunked to ``max_worlds``). Verdicts per trial: the anchors' rule (some hand-object
+Every (grasp, friction, direction) trial is one world of a batched Newton model (by default one model
+per ``max_worlds`` trials of any objects and scales; ``pack="object"``: one per object and scale). Verdicts per trial: the anchors' rule (some hand-object
 contact remains at the end) and ours (the object moved less than 2 cm and turned less than 15
 degrees). A grasp succeeds at a friction when all six directions pass. See docs/validation.md.
 """
@@ -66,6 +66,8 @@ class ValidationResult:
     settings: SimSettings
     wall_time: float = 0.0
     device: str = "cpu"
+    build_time: float = 0.0  # seconds of wall_time spent building models and solvers (and capturing graphs)
+    peak_device_bytes: int = 0  # most device memory in use at the end of one batch (CUDA; 0 on the CPU)
 
     @property
     def ours(self) -> np.ndarray:
@@ -177,10 +179,18 @@ class PartStore:
             atomic_write_text(stamp, json.dumps(self.key, indent=2, sort_keys=True))
 
     def path(self, code: str, rows: np.ndarray) -> Path:
-        return self.folder / f"{code}.{int(rows[0])}-{len(rows)}.npz"
+        return self.part_path(f"{code}.{int(rows[0])}-{len(rows)}")
+
+    def part_path(self, name: str) -> Path:
+        return self.folder / f"{name}.npz"
 
     def load(self, code: str, rows: np.ndarray) -> dict | None:
-        path = self.path(code, rows)
+        return self.load_part(f"{code}.{int(rows[0])}-{len(rows)}", rows)
+
+    def load_part(self, name: str, rows: np.ndarray, codes=None) -> dict | None:
+        """The finished batch ``name`` if it holds the grasps ``rows`` (file rows) of objects ``codes``
+        (one per grasp; not checked where None or where the part predates packing); else None."""
+        path = self.part_path(name)
         if not path.is_file():
             return None
         try:
@@ -188,21 +198,74 @@ class PartStore:
                 part = {k: z[k] for k in z.files}
         except (OSError, ValueError) as e:  # a torn file cannot exist (atomic writes), but a bad disk can
             raise ValueError(f"{path}: unreadable finished batch ({e}); delete it to redo that batch") from e
-        return part if np.array_equal(part["grasp_index"], rows) else None
+        if not np.array_equal(part["grasp_index"], rows):
+            return None
+        if codes is not None and "codes" in part and not np.array_equal(part["codes"], np.asarray(codes)):
+            return None
+        return part
 
     def save(self, code: str, rows: np.ndarray, part: dict) -> None:
-        atomic_save_npz(self.path(code, rows), **part)
+        self.save_part(f"{code}.{int(rows[0])}-{len(rows)}", part)
+
+    def save_part(self, name: str, part: dict) -> None:
+        atomic_save_npz(self.part_path(name), **part)
+
+
+PACKS = ("objects", "object")  # one model per batch of any objects and scales / per object and scale
+
+
+@dataclass
+class _Segment:
+    """Grasps ``positions`` of set ``set_index`` at one scale, the worlds ``first_world:`` of a batch."""
+
+    set_index: int
+    scale: float
+    positions: np.ndarray  # positions in the set (into its poses)
+    first_world: int = 0
+
+
+def plan_batches(sets: list[GraspSet], per_grasp: int, max_worlds: int, pack: str = "objects") -> list[list[_Segment]]:
+    """The batches of a validation run, each a list of segments (one object and scale each), in
+    dataset order: object, then scale (ascending), then grasp. ``pack="objects"``: the grasps are
+    cut into consecutive batches of ``max_worlds // per_grasp`` grasps across objects and scales
+    (one model per batch); ``"object"``: every (object, scale) group is split on its own into about
+    equal chunks of at most ``max_worlds`` trials (one model per chunk)."""
+    if pack not in PACKS:
+        raise ValueError(f"unknown pack {pack!r}; expected one of {PACKS}")
+    groups = [(i, float(scale), np.flatnonzero(gs.scale == scale))
+              for i, gs in enumerate(sets) for scale in np.unique(gs.scale)]
+    if pack == "object":
+        return [[_Segment(i, scale, chunk)] for i, scale, rows in groups
+                for chunk in np.array_split(rows, int(np.ceil(len(rows) * per_grasp / max_worlds)))]
+    cap = max_worlds // per_grasp
+    batches, current, room = [], [], cap
+    for i, scale, rows in groups:
+        while len(rows):
+            take, rows = rows[:room], rows[room:]
+            current.append(_Segment(i, scale, take, (cap - room) * per_grasp))
+            room -= len(take)
+            if room == 0:
+                batches.append(current)
+                current, room = [], cap
+    if current:
+        batches.append(current)
+    return batches
 
 
 def validate_sets(sets: list[GraspSet], frictions=PAPER_FRICTIONS, settings: SimSettings | None = None,
                   device=None, max_worlds: int = 4096, backend: str = "newton", progress=None,
-                  parts: PartStore | None = None, record: int = 0, motion_dir=None) -> ValidationResult:
+                  parts: PartStore | None = None, record: int = 0, motion_dir=None,
+                  pack: str = "objects") -> ValidationResult:
     """Run every grasp x friction x direction trial of ``sets``; ``progress(n)`` is called per batch.
 
-    ``parts``: finished batches are saved there and found again on a rerun (resume). ``record``: the
-    object's motion of the first ``record`` trials (dataset order) is written to ``motion_dir``."""
+    ``pack``: "objects" (default) fills each batched model with up to ``max_worlds`` trials of any
+    objects and scales (:func:`plan_batches`); "object" builds one model per object and scale (the
+    only way for a backend that simulates one object at a time, e.g. MuJoCo C, which always takes
+    it). ``parts``: finished batches are saved there and found again on a rerun (resume). ``record``:
+    the object's motion of the first ``record`` trials (dataset order) is written to ``motion_dir``."""
     settings = settings or SimSettings()
     engine = get_backend(backend)
+    pack = effective_pack(pack, backend)
     frictions = np.asarray(frictions, np.float64)
     if frictions.ndim != 1 or len(frictions) == 0 or (frictions < 0).any() or not np.isfinite(frictions).all():
         raise ValueError(f"frictions must be a non-empty list of finite values >= 0, got {frictions}")
@@ -211,55 +274,94 @@ def validate_sets(sets: list[GraspSet], frictions=PAPER_FRICTIONS, settings: Sim
         raise ValueError(f"max_worlds={max_worlds} cannot hold one grasp's {per_grasp} trials")
     if record < 0:
         raise ValueError(f"record must be >= 0 trials, got {record}")
-    codes, index, moved, turned, contact, seconds = [], [], [], [], [], 0.0
-    trial0 = 0  # dataset-order index of the batch's first trial
+    poses = []
     for gs in sets:
         right, left, right_target, left_target = drive_targets(gs, settings)
         if right.ndim != 2 or right.shape[1] != POSE_DIM or (left is not None and left.shape != right.shape):
             raise ValueError(f"{gs.code}: poses must be (N, {POSE_DIM}) arrays of equal shape")
-        file_rows = gs.file_rows()
-        for scale in np.unique(gs.scale):
-            rows = np.flatnonzero(gs.scale == scale)
-            geometry = None
-            for chunk in np.array_split(rows, int(np.ceil(len(rows) * per_grasp / max_worlds))):
-                first = trial0 + int(np.searchsorted(rows, chunk[0])) * per_grasp
-                want = [w for w in range(len(chunk) * per_grasp) if first + w < record]
-                part = None if parts is None or want else parts.load(gs.code, file_rows[chunk])
-                if part is None:
-                    t0 = time.perf_counter()
-                    geometry = geometry or object_geometry(gs.vertices * scale, gs.faces, settings.density, name=gs.code)
-                    r, l = right[chunk], None if left is None else left[chunk]
-                    rt = None if right_target is None else right_target[chunk]
-                    lt = None if left_target is None else left_target[chunk]
-                    if settings.squeeze > 0:
-                        from .squeeze import squeeze_poses
+        poses.append((right, left, right_target, left_target))
+    if len({p[1] is None for p in poses}) > 1 and pack == "objects":
+        raise ValueError("single-hand and dual-hand grasp sets cannot share a batch; validate them apart")
+    geometries = {}  # (set, scale) -> ObjectGeometry, dropped once its group is done
+    codes, index, moved, turned, contact, seconds, build, peak = [], [], [], [], [], 0.0, 0.0, 0
+    grasp0 = 0  # dataset-order position of the batch's first grasp
+    for batch in plan_batches(sets, per_grasp, max_worlds, pack):
+        count = sum(len(seg.positions) for seg in batch)
+        batch_codes = np.array([sets[seg.set_index].code for seg in batch for _ in seg.positions])
+        rows = np.concatenate([sets[seg.set_index].file_rows()[seg.positions] for seg in batch])
+        want = [w for w in range(count * per_grasp) if grasp0 * per_grasp + w < record]
+        name = (f"{batch_codes[0]}.{int(rows[0])}-{len(rows)}" if pack == "object"
+                else f"batch-{grasp0:08d}-{count}")
+        part = None if parts is None or want else parts.load_part(name, rows, batch_codes)
+        if part is None:
+            t0 = time.perf_counter()
+            objects, pieces = [], []
+            for k, seg in enumerate(batch):
+                gs, key = sets[seg.set_index], (seg.set_index, seg.scale)
+                if key not in geometries:
+                    geometries[key] = object_geometry(gs.vertices * seg.scale, gs.faces, settings.density, name=gs.code)
+                geometry = geometries[key]
+                right, left, right_target, left_target = poses[seg.set_index]
+                cut = lambda a: None if a is None else a[seg.positions]  # noqa: E731
+                r, l = right[seg.positions], cut(left)
+                if settings.squeeze > 0:
+                    from .squeeze import squeeze_poses
 
-                        r, l = squeeze_poses(geometry, r, l, settings.squeeze, settings=settings)
-                    trials = trial_batch(r, l, frictions, rt, lt)
-                    out = engine.simulate(geometry, trials, settings, device, record=want)
-                    d, a = outcomes(out.poses, geometry.com)
-                    shape = (len(chunk), len(frictions), 6)
-                    part = {"grasp_index": file_rows[chunk], "displacement": d.reshape(shape),
-                            "rotation_deg": a.reshape(shape), "contact": out.contact.reshape(shape),
-                            "seconds": np.array(time.perf_counter() - t0)}
-                    if out.motion:
-                        write_motion(motion_dir, gs.code, file_rows[chunk], frictions, out.motion, settings)
-                    if parts is not None:
-                        parts.save(gs.code, file_rows[chunk], part)
-                moved.append(part["displacement"])
-                turned.append(part["rotation_deg"])
-                contact.append(part["contact"])
-                seconds += float(part["seconds"])
-                codes += [gs.code] * len(chunk)
-                index.append(part["grasp_index"])
-                if progress is not None:
-                    progress(len(chunk))
-        trial0 += len(gs.right_pose) * per_grasp
+                    r, l = squeeze_poses(geometry, r, l, settings.squeeze, settings=settings)
+                objects.append(geometry)
+                pieces.append(trial_batch(r, l, frictions, cut(right_target), cut(left_target)))
+            trials = _concatenate(pieces)
+            trials.object_index = np.repeat(np.arange(len(batch)), [p.world_count for p in pieces])
+            out = engine.simulate(objects[0] if len(objects) == 1 else objects, trials, settings, device, record=want)
+            d, a = outcomes(out.poses, np.stack([g.com for g in objects])[trials.object_index])
+            shape = (count, len(frictions), 6)
+            part = {"grasp_index": rows, "codes": batch_codes, "displacement": d.reshape(shape),
+                    "rotation_deg": a.reshape(shape), "contact": out.contact.reshape(shape),
+                    "seconds": np.array(time.perf_counter() - t0),
+                    "build_seconds": np.array(out.stats.get("build_seconds", 0.0))}
+            peak = max(peak, int(out.stats.get("device_bytes", 0)))
+            if out.motion:
+                for seg in batch:
+                    n = len(seg.positions) * per_grasp
+                    mine = {w - seg.first_world: m for w, m in out.motion.items() if 0 <= w - seg.first_world < n}
+                    if mine:
+                        gs = sets[seg.set_index]
+                        write_motion(motion_dir, gs.code, gs.file_rows()[seg.positions], frictions, mine, settings)
+            if parts is not None:
+                parts.save_part(name, part)
+        moved.append(part["displacement"])
+        turned.append(part["rotation_deg"])
+        contact.append(part["contact"])
+        seconds += float(part["seconds"])
+        build += float(part.get("build_seconds", 0.0))
+        codes += list(batch_codes)
+        index.append(part["grasp_index"])
+        grasp0 += count
+        live = {(seg.set_index, seg.scale) for seg in batch[-1:]}
+        geometries = {k: g for k, g in geometries.items() if k in live}
+        if progress is not None:
+            progress(count)
     if not index:
         raise ValueError("nothing to validate: no grasps")
     return ValidationResult(codes, np.concatenate(index), frictions, np.concatenate(moved),
                             np.concatenate(turned), np.concatenate(contact), settings,
-                            seconds, engine.device_name(device))  # seconds of the batches, resumed ones included
+                            seconds, engine.device_name(device), build, peak)  # seconds of the batches, resumed ones included
+
+
+def effective_pack(pack: str, backend: str) -> str:
+    """The packing a run really uses: ``pack``, or "object" for a backend that takes one object per call."""
+    if pack not in PACKS:
+        raise ValueError(f"unknown pack {pack!r}; expected one of {PACKS}")
+    return pack if getattr(get_backend(backend), "packs_objects", False) else "object"
+
+
+def _concatenate(batches: list[TrialBatch]) -> TrialBatch:
+    if len(batches) == 1:
+        return batches[0]
+    cat = lambda name: (None if getattr(batches[0], name) is None  # noqa: E731
+                        else np.concatenate([getattr(b, name) for b in batches]))
+    return TrialBatch(cat("right_pose"), cat("left_pose"), cat("gravity_dir"), cat("friction"),
+                      cat("right_target"), cat("left_target"))
 
 
 def write_motion(folder, code: str, rows: np.ndarray, frictions, motion: dict, settings: SimSettings) -> list[Path]:
@@ -281,10 +383,11 @@ def write_motion(folder, code: str, rows: np.ndarray, frictions, motion: dict, s
     return written
 
 
-def run_key(frictions, settings: SimSettings, backend: str, max_worlds: int, limit, what: str) -> dict:
+def run_key(frictions, settings: SimSettings, backend: str, max_worlds: int, limit, what: str,
+            pack: str = "objects") -> dict:
     """Everything that changes a validation run's finished batches (the resume check)."""
     return {"frictions": [float(f) for f in frictions], "settings": asdict(settings), "backend": backend,
-            "max_worlds": int(max_worlds), "limit": limit, "grasps": what}
+            "max_worlds": int(max_worlds), "limit": limit, "grasps": what, "pack": effective_pack(pack, backend)}
 
 
 def source_sets(folder) -> list[GraspSet]:
@@ -323,13 +426,14 @@ def source_sets(folder) -> list[GraspSet]:
 def validate_dataset(folder, frictions=PAPER_FRICTIONS, settings: SimSettings | None = None, device=None,
                      max_worlds: int = 4096, limit: int | None = None, backend: str = "newton",
                      progress=None, parts: PartStore | None = None, record: int = 0, motion_dir=None,
-                     sources: bool = False) -> ValidationResult:
+                     sources: bool = False, pack: str = "objects") -> ValidationResult:
     """Validate the grasps of a dataset folder (at most ``limit`` grasps per object); ``sources``:
     its single-hand baseline instead (:func:`source_sets`)."""
     sets = source_sets(folder) if sources else read_dataset(folder)
     if limit is not None:
         sets = [s.rows(slice(None, limit)) for s in sets]
-    return validate_sets(sets, frictions, settings, device, max_worlds, backend, progress, parts, record, motion_dir)
+    return validate_sets(sets, frictions, settings, device, max_worlds, backend, progress, parts, record, motion_dir,
+                         pack)
 
 
 if __name__ == "__main__":  # the old spelling of the command runs the command (dhagrasp_warp.validate)

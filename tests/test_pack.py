@@ -1,0 +1,140 @@
+"""Many objects in one Newton model: per-world meshes, mass and inertia; packed validation equals the
+per-object path (Newton on the CPU runs mujoco_warp) and resumes after a kill -9."""
+
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+
+import numpy as np
+import pytest
+import trimesh
+
+from dhagrasp_warp.sim.scene import (
+    BatchedScene, SimSettings, TrialBatch, filler_hull, object_geometry, padded_hulls,
+)
+from dhagrasp_warp.sim.validate import PartStore, plan_batches, read_dataset, run_key, validate_dataset
+
+from test_validate import pinch_poses, write_dataset
+
+QUICK = SimSettings(duration=0.1)  # 96 steps: a free fall of 4.9 cm, a held box moves micrometres
+
+
+def cross():
+    """A 3 cm cube with a 1 x 1 x 5 cm bar through it along z: two overlapping convex pieces (two hulls)."""
+    cube = trimesh.creation.box(extents=[0.03] * 3)
+    bar = trimesh.creation.box(extents=[0.01, 0.01, 0.05])
+    return trimesh.util.concatenate([cube, bar])
+
+
+@pytest.fixture(scope="module")
+def two_objects(tmp_path_factory):
+    """box: the 4 cm pinch (held) and far hands (falls); cross at scale 1 (3 cm: the palms miss it,
+    it falls) and 4/3 (4 cm: held)."""
+    near, far = pinch_poses(0.0), pinch_poses(0.10)
+    box = trimesh.creation.box(extents=[0.04] * 3)
+    objects = {
+        "box": (box, np.stack([near[0], far[0]]), np.stack([near[1], far[1]]), np.array([1.0, 1.0])),
+        "cross": (cross(), np.stack([near[0], near[0]]), np.stack([near[1], near[1]]), np.array([1.0, 4.0 / 3.0])),
+    }
+    return write_dataset(tmp_path_factory.mktemp("two-objects"), objects)
+
+
+def test_filler_lies_deep_inside_and_pads_every_object_to_one_hull_count():
+    g = object_geometry(cross().vertices, cross().faces, 1000.0)
+    assert len(g.hulls) == 2
+    v, f = filler_hull(g)
+    cube = max((trimesh.Trimesh(*h) for h in g.hulls), key=lambda h: h.volume)
+    # every filler vertex is at least 4/5 of the deepest hull's inradius (the cube's 1.5 cm) inside it
+    depth = trimesh.proximity.signed_distance(cube, v)
+    assert depth.min() > 0.8 * 0.015 - 1e-9
+    assert trimesh.Trimesh(v, f).volume > 0  # outward faces: a valid convex piece
+    box = object_geometry(*(lambda m: (m.vertices, m.faces))(trimesh.creation.box(extents=[0.04] * 3)), 1000.0)
+    padded = padded_hulls(box, 3)
+    assert len(padded) == 3 and padded[0] is box.hulls[0] and padded[1] is padded[2]
+    with pytest.raises(ValueError, match="cannot pad"):
+        padded_hulls(g, 1)
+
+
+def test_each_world_gets_its_own_mesh_mass_and_inertia():
+    """Two worlds, two objects of different size, hull count and mass: MuJoCo-Warp's per-world mesh
+    ids, masses and principal inertias are each world's own (the scene is built, not run)."""
+    box = trimesh.creation.box(extents=[0.04] * 3)
+    a = object_geometry(box.vertices, box.faces, 1000.0)
+    b = object_geometry(cross().vertices * 1.2, cross().faces, 500.0)
+    r, l = pinch_poses(0.0)
+    trials = TrialBatch(np.stack([r, r]), np.stack([l, l]), np.array([[0, 0, -1.0]] * 2), np.ones(2),
+                        object_index=np.array([0, 1]))
+    scene = BatchedScene([a, b], trials, QUICK, "cpu")
+    m = scene.solver.mjw_model
+    obj = scene.object_body_local + 1  # MuJoCo body 0 is the world
+    np.testing.assert_allclose(m.body_mass.numpy()[:, obj], [a.mass, b.mass], rtol=1e-6)
+    for w, g in enumerate((a, b)):
+        np.testing.assert_allclose(np.sort(m.body_inertia.numpy()[w, obj]), np.linalg.eigvalsh(g.inertia), rtol=1e-5)
+        np.testing.assert_allclose(m.body_ipos.numpy()[w, obj], g.com, atol=1e-7)
+    dataid = m.geom_dataid.numpy()
+    object_geoms = np.flatnonzero(m.geom_bodyid.numpy() == obj)
+    assert len(object_geoms) == 2 and dataid.shape[0] == 2
+    assert set(dataid[0, object_geoms]).isdisjoint(dataid[1, object_geoms])  # world 1 has its own meshes
+
+
+@pytest.fixture(scope="module")
+def packed_after_kill(two_objects, tmp_path_factory):
+    """The packed run of ``two_objects`` (batches of 3 grasps, so the first spans both objects):
+    a process validating it is killed with SIGKILL right after its first batch was written, and
+    the same run again resumes from that batch."""
+    out = tmp_path_factory.mktemp("packed")
+    key = run_key([1.0], QUICK, "newton", 18, None, "dataset", "objects")
+    script = textwrap.dedent(f"""
+        import os, signal
+        from dhagrasp_warp.sim.scene import SimSettings
+        from dhagrasp_warp.sim.validate import PartStore, run_key, validate_dataset
+        key = run_key([1.0], SimSettings(duration=0.1), "newton", 18, None, "dataset", "objects")
+        validate_dataset({str(two_objects)!r}, [1.0], SimSettings(duration=0.1), "cpu", max_worlds=18,
+                         parts=PartStore({str(out / 'parts')!r}, key),
+                         progress=lambda n: os.kill(os.getpid(), signal.SIGKILL))
+    """)
+    env = dict(os.environ, OMP_NUM_THREADS="1")
+    proc = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == -signal.SIGKILL, proc.stderr[-2000:]
+    first = sorted((out / "parts").glob("*.npz"))
+    stamps = {p.name: p.stat().st_mtime_ns for p in first}
+    done = []
+    result = validate_dataset(two_objects, [1.0], QUICK, "cpu", max_worlds=18, progress=done.append,
+                              parts=PartStore(out / "parts", key))
+    return result, stamps, done, out
+
+
+def test_batches_span_objects_in_dataset_order(two_objects):
+    sets = read_dataset(two_objects)
+    packed = plan_batches(sets, 6, 18, "objects")
+    assert [[(s.set_index, s.scale, list(s.positions), s.first_world) for s in b] for b in packed] == [
+        [(0, 1.0, [0, 1], 0), (1, 1.0, [0], 12)], [(1, 4.0 / 3.0, [1], 0)]]
+    per_object = plan_batches(sets, 6, 18, "object")
+    assert [[(s.set_index, list(s.positions)) for s in b] for b in per_object] == [[(0, [0, 1])], [(1, [0])], [(1, [1])]]
+
+
+def test_packed_validation_equals_the_per_object_path_and_resumes_after_kill_9(two_objects, packed_after_kill):
+    packed, stamps, done, out = packed_after_kill
+    assert list(stamps) == ["batch-00000000-3.npz"]  # the killed process finished the first batch only
+    assert {p.name: p.stat().st_mtime_ns for p in (out / "parts").glob("batch-00000000-*.npz")} == stamps
+    assert done == [3, 1] and sorted(p.name for p in (out / "parts").glob("*.npz")) == [
+        "batch-00000000-3.npz", "batch-00000003-1.npz"]
+    single = validate_dataset(two_objects, [1.0], QUICK, "cpu", max_worlds=18, pack="object")
+    assert packed.codes == single.codes == ["box", "box", "cross", "cross"]
+    np.testing.assert_array_equal(packed.grasp_index, single.grasp_index)
+    np.testing.assert_array_equal(packed.ours, single.ours)
+    np.testing.assert_array_equal(packed.anchors, single.anchors)
+    np.testing.assert_allclose(packed.displacement, single.displacement, atol=1e-4)
+    np.testing.assert_allclose(packed.rotation_deg, single.rotation_deg, atol=1e-2)
+    # the objects really differ inside one model: the 3 cm cross falls beside the held 4 cm box
+    assert packed.success()[:, 0].tolist() == [True, False, False, True]
+
+
+def test_pack_is_part_of_the_resume_key(two_objects, packed_after_kill, tmp_path):
+    _, _, _, out = packed_after_kill
+    with pytest.raises(ValueError, match="pack"):
+        PartStore(out / "parts", run_key([1.0], QUICK, "newton", 18, None, "dataset", "object"))
+    # MuJoCo C simulates one object at a time: its runs are per object whatever is asked
+    assert run_key([1.0], QUICK, "mujoco-c", 18, None, "dataset", "objects")["pack"] == "object"
