@@ -3,12 +3,23 @@
     python benchmarks/bench_validate.py --device cuda --worlds 512,2048,8192
     python benchmarks/bench_validate.py --device cpu            # small defaults
     python benchmarks/bench_validate.py --dataset DIR --device cuda --agreement 72
+    python benchmarks/bench_validate.py --sweep DIR --device cuda     # the Table II sweep of a dataset
+    python benchmarks/bench_validate.py --sweep DIR --device cpu      # small defaults
 
 Trials come from ``--dataset`` (its first object's grasps, repeated to fill the worlds) or, by
 default, from jittered two-palm pinches of a 4 cm box (some hold, some slip). Table 1: trials/s of
 one batched model per world count (build and run timed apart; the first, compiling run is a
 warm-up) and of MuJoCo C on one CPU core for the same trials. Table 2 (``--agreement N``): verdicts
 of each Newton solver against MuJoCo C on N trials.
+
+``--sweep DIR``: the Table II job itself on a dataset folder, all its objects and scales, through
+``validate_sets`` (the command's path), once per packing in the same process: ``objects`` (models of
+up to ``--max-worlds`` trials across objects and scales) and ``object`` (one model per object and
+scale, the per-object baseline). Per packing: models built, trials, end-to-end seconds (files read
+before), the part of it spent building models and solvers and capturing CUDA graphs, trials/s of the
+whole and of the simulation alone, the most device memory one batch held (Warp's pool, CUDA), and
+the verdicts' agreement with the baseline. On the CPU the defaults are small (1 grasp per object,
+friction 1.0, 0.1 s trials).
 """
 
 from __future__ import annotations
@@ -20,7 +31,7 @@ import numpy as np
 
 from dhagrasp_warp.sim.hand_model import MIRROR
 from dhagrasp_warp.sim.scene import BatchedScene, SimSettings, TrialBatch, object_geometry
-from dhagrasp_warp.sim.validate import outcomes, read_dataset, trial_batch
+from dhagrasp_warp.sim.validate import PACKS, PAPER_FRICTIONS, outcomes, read_dataset, trial_batch, validate_sets
 
 FRICTIONS = (0.5, 1.0, 1.5, 2.0, 2.5, 3.0)
 
@@ -81,6 +92,46 @@ def subset(trials: TrialBatch, n: int) -> TrialBatch:
                       None if trials.left_target is None else trials.left_target[k])
 
 
+def sweep(args) -> None:
+    """Table 3: the Table II sweep of ``args.sweep`` per packing (see the module docstring)."""
+    from dhagrasp_warp.sim.validate import plan_batches
+
+    cpu = args.device == "cpu"
+    limit = args.limit if args.limit is not None else (1 if cpu else None)
+    frictions = [float(f) for f in (args.frictions or ("1.0" if cpu else ",".join(map(str, PAPER_FRICTIONS)))).split(",")]
+    duration = args.duration if args.duration is not None else (0.1 if cpu else 2.0)
+    max_worlds = args.max_worlds or (4096 if not cpu else 6 * len(frictions) * 2)
+    settings = SimSettings(duration=duration, cuda_graph=not args.no_graph)
+    sets = read_dataset(args.sweep)
+    if limit is not None:
+        sets = [s.rows(slice(None, limit)) for s in sets]
+    grasps = sum(len(s.right_pose) for s in sets)
+    scales = sum(len(np.unique(s.scale)) for s in sets)
+    print(f"{len(sets)} objects, {scales} (object, scale) groups, {grasps} grasps, {len(frictions)} frictions: "
+          f"{grasps * 6 * len(frictions)} trials of {settings.steps} steps; --max-worlds {max_worlds}; {args.device}")
+    warm = SimSettings(duration=settings.dt * 4, cuda_graph=settings.cuda_graph)
+    few = [s.rows(slice(None, 1)) for s in sets[:2]]
+    for pack in args.packs.split(","):  # compile every kernel both paths use, untimed
+        validate_sets(few, frictions[:1], warm, args.device, 6 * len(few), pack=pack)
+    print("\n| packing | models | trials | end-to-end s | build s | run s | trials/s end to end | trials/s run "
+          "| peak device MiB | verdicts equal to per-object % | max abs. displacement diff. mm |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    results = {}
+    for pack in args.packs.split(","):
+        t0 = time.perf_counter()
+        r = validate_sets(sets, frictions, settings, args.device, max_worlds, pack=pack)
+        total = time.perf_counter() - t0
+        results[pack] = r
+        base = results.get("object")
+        agree = "-" if base is None or pack == "object" else f"{100 * np.mean(np.r_[(r.ours == base.ours).ravel(), (r.anchors == base.anchors).ravel()]):.2f}"
+        diff = "-" if base is None or pack == "object" else f"{np.abs(r.displacement - base.displacement).max() * 1e3:.3f}"
+        models = len(plan_batches(sets, 6 * len(frictions), max_worlds, pack))
+        run = total - r.build_time
+        print(f"| {pack} | {models} | {r.trial_count} | {total:.1f} | {r.build_time:.1f} | {run:.1f} | "
+              f"{r.trial_count / total:.1f} | {r.trial_count / run:.1f} | {r.peak_device_bytes / 2**20:.0f} | "
+              f"{agree} | {diff} |", flush=True)
+
+
 def main(argv=None) -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--device", default="cpu")
@@ -92,7 +143,17 @@ def main(argv=None) -> None:
     p.add_argument("--agreement", type=int, default=0, help="trials for the solver-agreement table (0: skip)")
     p.add_argument("--solvers", default="mujoco,xpbd")
     p.add_argument("--no-graph", action="store_true", help="step eagerly on CUDA (no CUDA graph)")
+    p.add_argument("--sweep", default=None, metavar="DIR",
+                   help="the Table II sweep of this dataset folder (all objects and scales), per packing")
+    p.add_argument("--packs", default="object,objects",
+                   help=f"packings for --sweep, in this order (of {','.join(PACKS)}; 'object' is the baseline)")
+    p.add_argument("--limit", type=int, default=None, help="--sweep: grasps per object (default: all; 1 on cpu)")
+    p.add_argument("--frictions", default=None, help="--sweep: comma-separated (default: Table II's; 1.0 on cpu)")
+    p.add_argument("--max-worlds", type=int, default=None,
+                   help="--sweep: worlds per model (default: the command's 4096; 2 grasps' trials on cpu)")
     args = p.parse_args(argv)
+    if args.sweep is not None:
+        return sweep(args)
 
     cpu = args.device == "cpu"
     worlds = [int(w) for w in (args.worlds or ("36" if cpu else "576,2304,9216")).split(",")]

@@ -20,7 +20,7 @@ from .sim.distributed import validate_ray
 from .sim.report import write_report
 from .sim.scene import DIRECTIONS, DRIVE_LIMITS, SimSettings
 from .sim.validate import (  # noqa: F401  (the library names this command used to export)
-    PAPER_FRICTIONS, PartStore, ValidationResult, outcomes, read_dataset, run_key, source_sets, validate_dataset,
+    PACKS, PAPER_FRICTIONS, PartStore, ValidationResult, outcomes, read_dataset, run_key, source_sets, validate_dataset,
     validate_sets,
 )
 
@@ -48,6 +48,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--backend", choices=sorted(BACKENDS), default="newton",
                    help="newton: batched Newton worlds (GPU or CPU); mujoco-c: MuJoCo's C engine, one trial at a time")
     p.add_argument("--max-worlds", type=cli.positive_int, default=4096, help="worlds per batched model (memory)")
+    p.add_argument("--pack", choices=PACKS, default="objects",
+                   help="objects: each batched model holds up to --max-worlds trials of any objects and scales; "
+                        "object: one model per object and scale (MuJoCo C and --ray always run per object; "
+                        "default: %(default)s)")
     cli.add_max_grasps(p, "at most this many grasps per object (default: all)")
     p.add_argument("--duration", type=cli.positive_float, default=SimSettings.duration, help="seconds per trial")
     p.add_argument("--substeps", type=cli.positive_int, default=SimSettings.substeps, help="steps per 1/60 s frame")
@@ -120,13 +124,14 @@ def _main(argv=None) -> int:
         runs = [False] + ([True] if args.sources else [])
         stores = [PartStore(Path(out) / ("parts-sources" if src else "parts"),
                             run_key(args.friction, settings, args.backend, args.max_worlds, args.max_grasps,
-                                    "sources" if src else "dataset"), args.force) for src in runs]
+                                    "sources" if src else "dataset", args.pack), args.force) for src in runs]
         results = []
         for src, store in zip(runs, stores):
             with tqdm(unit="grasp", desc="validating sources" if src else "validating") as bar:
                 results.append(validate_dataset(
                     args.dataset, args.friction, settings, args.device, args.max_worlds, args.max_grasps,
-                    args.backend, bar.update, store, 0 if src else args.record, Path(out) / "motion", src))
+                    args.backend, bar.update, store, 0 if src else args.record, Path(out) / "motion", src,
+                    args.pack))
         result, baseline = results[0], (results[1] if args.sources else None)
     table = write_report(result, out, baseline)
     print(table)
