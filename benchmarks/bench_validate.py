@@ -16,9 +16,9 @@ of each Newton solver against MuJoCo C on N trials.
 ``validate_sets`` (the command's path), once per packing in the same process: ``objects`` (models of
 up to ``--max-worlds`` trials across objects and scales) and ``object`` (one model per object and
 scale, the per-object baseline). Per packing: models built, trials, end-to-end seconds (files read
-before), the part of it spent building models and solvers and capturing CUDA graphs, trials/s of the
-whole and of the simulation alone, the most device memory one batch held (Warp's pool, CUDA), and
-the verdicts' agreement with the baseline. On the CPU the defaults are small (1 grasp per object,
+before), the part of it spent building models and solvers and capturing CUDA graphs ("build") and
+the rest (simulation, hulls, outcomes), trials/s of the whole and without the build, the most device
+memory one batch held (Warp's pool, CUDA), and the verdicts' agreement with the baseline. On the CPU the defaults are small (1 grasp per object,
 friction 1.0, 0.1 s trials).
 """
 
@@ -113,8 +113,8 @@ def sweep(args) -> None:
     few = [s.rows(slice(None, 1)) for s in sets[:2]]
     for pack in args.packs.split(","):  # compile every kernel both paths use, untimed
         validate_sets(few, frictions[:1], warm, args.device, 6 * len(few), pack=pack)
-    print("\n| packing | models | trials | end-to-end s | build s | run s | trials/s end to end | trials/s run "
-          "| peak device MiB | verdicts equal to per-object % | max abs. displacement diff. mm |")
+    print("\n| packing | models | trials | end-to-end s | build s | rest s | trials/s end to end | trials/s without build "
+          "| peak device MiB | verdicts equal to per-object % | max abs. displacement diff. m |")
     print("|---|---|---|---|---|---|---|---|---|---|---|")
     results = {}
     for pack in args.packs.split(","):
@@ -124,7 +124,7 @@ def sweep(args) -> None:
         results[pack] = r
         base = results.get("object")
         agree = "-" if base is None or pack == "object" else f"{100 * np.mean(np.r_[(r.ours == base.ours).ravel(), (r.anchors == base.anchors).ravel()]):.2f}"
-        diff = "-" if base is None or pack == "object" else f"{np.abs(r.displacement - base.displacement).max() * 1e3:.3f}"
+        diff = "-" if base is None or pack == "object" else f"{np.abs(r.displacement - base.displacement).max():.2g}"
         models = len(plan_batches(sets, 6 * len(frictions), max_worlds, pack))
         run = total - r.build_time
         print(f"| {pack} | {models} | {r.trial_count} | {total:.1f} | {r.build_time:.1f} | {run:.1f} | "
