@@ -229,7 +229,8 @@ def plan_batches(sets: list[GraspSet], per_grasp: int, max_worlds: int, pack: st
     dataset order: object, then scale (ascending), then grasp. ``pack="objects"``: the grasps are
     cut into consecutive batches of ``max_worlds // per_grasp`` grasps across objects and scales
     (one model per batch); ``"object"``: every (object, scale) group is split on its own into about
-    equal chunks of at most ``max_worlds`` trials (one model per chunk)."""
+    equal chunks of at most ``max_worlds`` trials (one model per chunk). Single-hand and dual-hand
+    sets never share a batch."""
     if pack not in PACKS:
         raise ValueError(f"unknown pack {pack!r}; expected one of {PACKS}")
     groups = [(i, float(scale), np.flatnonzero(gs.scale == scale))
@@ -240,6 +241,9 @@ def plan_batches(sets: list[GraspSet], per_grasp: int, max_worlds: int, pack: st
     cap = max_worlds // per_grasp
     batches, current, room = [], [], cap
     for i, scale, rows in groups:
+        if current and (sets[i].left_pose is None) != (sets[current[0].set_index].left_pose is None):
+            batches.append(current)  # one- and two-hand worlds differ in structure: never in one model
+            current, room = [], cap
         while len(rows):
             take, rows = rows[:room], rows[room:]
             current.append(_Segment(i, scale, take, (cap - room) * per_grasp))
@@ -280,8 +284,6 @@ def validate_sets(sets: list[GraspSet], frictions=PAPER_FRICTIONS, settings: Sim
         if right.ndim != 2 or right.shape[1] != POSE_DIM or (left is not None and left.shape != right.shape):
             raise ValueError(f"{gs.code}: poses must be (N, {POSE_DIM}) arrays of equal shape")
         poses.append((right, left, right_target, left_target))
-    if len({p[1] is None for p in poses}) > 1 and pack == "objects":
-        raise ValueError("single-hand and dual-hand grasp sets cannot share a batch; validate them apart")
     geometries = {}  # (set, scale) -> ObjectGeometry, dropped once its group is done
     codes, index, moved, turned, contact, seconds, build, peak = [], [], [], [], [], 0.0, 0.0, 0
     grasp0 = 0  # dataset-order position of the batch's first grasp

@@ -1,20 +1,22 @@
 """Many objects in one Newton model: per-world meshes, mass and inertia; packed validation equals the
-per-object path (Newton on the CPU runs mujoco_warp) and resumes after a kill -9."""
+per-object path (Newton on the CPU runs mujoco_warp) and resumes after a kill -9 (slow: ~1 min on
+the 2-core CPU; the default run checks the packed scene against one model per object)."""
 
 import os
 import signal
 import subprocess
 import sys
 import textwrap
+from dataclasses import replace
 
 import numpy as np
 import pytest
 import trimesh
 
 from dhagrasp_warp.sim.scene import (
-    BatchedScene, SimSettings, TrialBatch, filler_hull, object_geometry, padded_hulls,
+    BatchedScene, SimSettings, TrialBatch, filler_hull, object_geometry, padded_hulls, world_com,
 )
-from dhagrasp_warp.sim.validate import PartStore, plan_batches, read_dataset, run_key, validate_dataset
+from dhagrasp_warp.sim.validate import PartStore, outcomes, plan_batches, read_dataset, run_key, validate_dataset
 
 from test_validate import pinch_poses, write_dataset
 
@@ -59,14 +61,16 @@ def test_filler_lies_deep_inside_and_pads_every_object_to_one_hull_count():
 
 def test_each_world_gets_its_own_mesh_mass_and_inertia():
     """Two worlds, two objects of different size, hull count and mass: MuJoCo-Warp's per-world mesh
-    ids, masses and principal inertias are each world's own (the scene is built, not run)."""
+    ids, masses and principal inertias are each world's own, and each world moves as the object's
+    own one-world model does (the 4 cm box stays in the pinch, the 3 cm cross falls out of it)."""
     box = trimesh.creation.box(extents=[0.04] * 3)
     a = object_geometry(box.vertices, box.faces, 1000.0)
-    b = object_geometry(cross().vertices * 1.2, cross().faces, 500.0)
+    b = object_geometry(cross().vertices, cross().faces, 500.0)
     r, l = pinch_poses(0.0)
     trials = TrialBatch(np.stack([r, r]), np.stack([l, l]), np.array([[0, 0, -1.0]] * 2), np.ones(2),
                         object_index=np.array([0, 1]))
-    scene = BatchedScene([a, b], trials, QUICK, "cpu")
+    short = SimSettings(duration=0.05)  # 48 steps: a free fall of 1.2 cm
+    scene = BatchedScene([a, b], trials, short, "cpu")
     m = scene.solver.mjw_model
     obj = scene.object_body_local + 1  # MuJoCo body 0 is the world
     np.testing.assert_allclose(m.body_mass.numpy()[:, obj], [a.mass, b.mass], rtol=1e-6)
@@ -77,6 +81,13 @@ def test_each_world_gets_its_own_mesh_mass_and_inertia():
     object_geoms = np.flatnonzero(m.geom_bodyid.numpy() == obj)
     assert len(object_geoms) == 2 and dataid.shape[0] == 2
     assert set(dataid[0, object_geoms]).isdisjoint(dataid[1, object_geoms])  # world 1 has its own meshes
+    poses, touching = scene.run()
+    moved, _ = outcomes(poses, world_com([a, b], trials))
+    assert moved[0] < 1e-3 < 1e-2 < moved[1] and touching.tolist() == [True, False]
+    for w, g in enumerate((a, b)):
+        alone, touch = BatchedScene(g, trials.slice(w, w + 1), short, "cpu").run()
+        np.testing.assert_allclose(outcomes(alone, g.com)[0], moved[w], atol=1e-4)
+        assert touch[0] == touching[w]
 
 
 @pytest.fixture(scope="module")
@@ -115,6 +126,7 @@ def test_batches_span_objects_in_dataset_order(two_objects):
     assert [[(s.set_index, list(s.positions)) for s in b] for b in per_object] == [[(0, [0, 1])], [(1, [0])], [(1, [1])]]
 
 
+@pytest.mark.slow
 def test_packed_validation_equals_the_per_object_path_and_resumes_after_kill_9(two_objects, packed_after_kill):
     packed, stamps, done, out = packed_after_kill
     assert list(stamps) == ["batch-00000000-3.npz"]  # the killed process finished the first batch only
@@ -132,9 +144,16 @@ def test_packed_validation_equals_the_per_object_path_and_resumes_after_kill_9(t
     assert packed.success()[:, 0].tolist() == [True, False, False, True]
 
 
-def test_pack_is_part_of_the_resume_key(two_objects, packed_after_kill, tmp_path):
-    _, _, _, out = packed_after_kill
+def test_pack_is_part_of_the_resume_key(tmp_path):
+    PartStore(tmp_path / "parts", run_key([1.0], QUICK, "newton", 18, None, "dataset", "objects"))
     with pytest.raises(ValueError, match="pack"):
-        PartStore(out / "parts", run_key([1.0], QUICK, "newton", 18, None, "dataset", "object"))
+        PartStore(tmp_path / "parts", run_key([1.0], QUICK, "newton", 18, None, "dataset", "object"))
     # MuJoCo C simulates one object at a time: its runs are per object whatever is asked
     assert run_key([1.0], QUICK, "mujoco-c", 18, None, "dataset", "objects")["pack"] == "object"
+
+
+def test_one_and_two_hand_sets_never_share_a_batch(two_objects):
+    box, cross_set = read_dataset(two_objects)
+    single = replace(cross_set, left_pose=None)
+    batches = plan_batches([box, single], 6, 60, "objects")
+    assert [[(s.set_index, len(s.positions)) for s in b] for b in batches] == [[(0, 2)], [(1, 1), (1, 1)]]
