@@ -17,9 +17,9 @@ of each Newton solver against MuJoCo C on N trials.
 up to ``--max-worlds`` trials across objects and scales) and ``object`` (one model per object and
 scale, the per-object baseline). Per packing: models built, trials, end-to-end seconds (files read
 before), the part of it spent building models and solvers and capturing CUDA graphs ("build") and
-the rest (simulation, hulls, outcomes), trials/s of the whole and without the build, the most device
-memory one batch held (Warp's pool, CUDA), and the verdicts' agreement with the baseline. On the CPU the defaults are small (1 grasp per object,
-friction 1.0, 0.1 s trials).
+the rest (simulation, hulls, outcomes), trials/s of the whole and without the build, the most
+device memory one batch held (Warp's pool, CUDA), and the verdicts' agreement with the baseline.
+On the CPU the defaults are small (1 grasp per object, friction 1.0, 0.1 s trials).
 """
 
 from __future__ import annotations
@@ -98,7 +98,8 @@ def sweep(args) -> None:
 
     cpu = args.device == "cpu"
     limit = args.limit if args.limit is not None else (1 if cpu else None)
-    frictions = [float(f) for f in (args.frictions or ("1.0" if cpu else ",".join(map(str, PAPER_FRICTIONS)))).split(",")]
+    default = "1.0" if cpu else ",".join(map(str, PAPER_FRICTIONS))
+    frictions = [float(f) for f in (args.frictions or default).split(",")]
     duration = args.duration if args.duration is not None else (0.1 if cpu else 2.0)
     max_worlds = args.max_worlds or (4096 if not cpu else 6 * len(frictions) * 2)
     settings = SimSettings(duration=duration, cuda_graph=not args.no_graph)
@@ -113,8 +114,9 @@ def sweep(args) -> None:
     few = [s.rows(slice(None, 1)) for s in sets[:2]]
     for pack in args.packs.split(","):  # compile every kernel both paths use, untimed
         validate_sets(few, frictions[:1], warm, args.device, 6 * len(few), pack=pack)
-    print("\n| packing | models | trials | end-to-end s | build s | rest s | trials/s end to end | trials/s without build "
-          "| peak device MiB | verdicts equal to per-object % | max abs. displacement diff. m |")
+    print("\n| packing | models | trials | end-to-end s | build s | rest s | trials/s end to end "
+          "| trials/s without build | peak device MiB | verdicts equal to per-object % "
+          "| max abs. displacement diff. m |")
     print("|---|---|---|---|---|---|---|---|---|---|---|")
     results = {}
     for pack in args.packs.split(","):
@@ -123,8 +125,11 @@ def sweep(args) -> None:
         total = time.perf_counter() - t0
         results[pack] = r
         base = results.get("object")
-        agree = "-" if base is None or pack == "object" else f"{100 * np.mean(np.r_[(r.ours == base.ours).ravel(), (r.anchors == base.anchors).ravel()]):.2f}"
-        diff = "-" if base is None or pack == "object" else f"{np.abs(r.displacement - base.displacement).max():.2g}"
+        agree = diff = "-"
+        if base is not None and pack != "object":
+            same = np.r_[(r.ours == base.ours).ravel(), (r.anchors == base.anchors).ravel()]
+            agree = f"{100 * same.mean():.2f}"
+            diff = f"{np.abs(r.displacement - base.displacement).max():.2g}"
         models = len(plan_batches(sets, 6 * len(frictions), max_worlds, pack))
         run = total - r.build_time
         print(f"| {pack} | {models} | {r.trial_count} | {total:.1f} | {r.build_time:.1f} | {run:.1f} | "

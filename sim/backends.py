@@ -66,7 +66,8 @@ class NewtonBackend:
         wp.synchronize_device(scene.device)
         build = time.perf_counter() - t0
         out = SimOutput(*scene.run_recorded(record)) if len(record) else SimOutput(*scene.run())
-        used = wp.get_mempool_used_mem_current(scene.device) if scene.device.is_cuda and scene.device.is_mempool_enabled else 0
+        pooled = scene.device.is_cuda and scene.device.is_mempool_enabled
+        used = wp.get_mempool_used_mem_current(scene.device) if pooled else 0
         out.stats = {"build_seconds": build + scene.capture_seconds, "device_bytes": int(used)}
         return out
 

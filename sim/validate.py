@@ -2,9 +2,10 @@
 
 The library behind ``python -m dhagrasp_warp.validate DATASET`` (its CLI: :mod:`dhagrasp_warp.validate`).
 Every (grasp, friction, direction) trial is one world of a batched Newton model (by default one model
-per ``max_worlds`` trials of any objects and scales; ``pack="object"``: one per object and scale). Verdicts per trial: the anchors' rule (some hand-object
-contact remains at the end) and ours (the object moved less than 2 cm and turned less than 15
-degrees). A grasp succeeds at a friction when all six directions pass. See docs/validation.md.
+per ``max_worlds`` trials of any objects and scales; ``pack="object"``: one per object and scale).
+Verdicts per trial: the anchors' rule (some hand-object contact remains at the end) and ours (the
+object moved less than 2 cm and turned less than 15 degrees). A grasp succeeds at a friction when
+all six directions pass. See docs/validation.md.
 """
 
 from __future__ import annotations
@@ -215,7 +216,7 @@ PACKS = ("objects", "object")  # one model per batch of any objects and scales /
 
 
 @dataclass
-class _Segment:
+class BatchSegment:
     """Grasps ``positions`` of set ``set_index`` at one scale, the worlds ``first_world:`` of a batch."""
 
     set_index: int
@@ -224,7 +225,8 @@ class _Segment:
     first_world: int = 0
 
 
-def plan_batches(sets: list[GraspSet], per_grasp: int, max_worlds: int, pack: str = "objects") -> list[list[_Segment]]:
+def plan_batches(sets: list[GraspSet], per_grasp: int, max_worlds: int,
+                 pack: str = "objects") -> list[list[BatchSegment]]:
     """The batches of a validation run, each a list of segments (one object and scale each), in
     dataset order: object, then scale (ascending), then grasp. ``pack="objects"``: the grasps are
     cut into consecutive batches of ``max_worlds // per_grasp`` grasps across objects and scales
@@ -236,7 +238,7 @@ def plan_batches(sets: list[GraspSet], per_grasp: int, max_worlds: int, pack: st
     groups = [(i, float(scale), np.flatnonzero(gs.scale == scale))
               for i, gs in enumerate(sets) for scale in np.unique(gs.scale)]
     if pack == "object":
-        return [[_Segment(i, scale, chunk)] for i, scale, rows in groups
+        return [[BatchSegment(i, scale, chunk)] for i, scale, rows in groups
                 for chunk in np.array_split(rows, int(np.ceil(len(rows) * per_grasp / max_worlds)))]
     cap = max_worlds // per_grasp
     batches, current, room = [], [], cap
@@ -246,7 +248,7 @@ def plan_batches(sets: list[GraspSet], per_grasp: int, max_worlds: int, pack: st
             current, room = [], cap
         while len(rows):
             take, rows = rows[:room], rows[room:]
-            current.append(_Segment(i, scale, take, (cap - room) * per_grasp))
+            current.append(BatchSegment(i, scale, take, (cap - room) * per_grasp))
             room -= len(take)
             if room == 0:
                 batches.append(current)
@@ -347,7 +349,7 @@ def validate_sets(sets: list[GraspSet], frictions=PAPER_FRICTIONS, settings: Sim
         raise ValueError("nothing to validate: no grasps")
     return ValidationResult(codes, np.concatenate(index), frictions, np.concatenate(moved),
                             np.concatenate(turned), np.concatenate(contact), settings,
-                            seconds, engine.device_name(device), build, peak)  # seconds of the batches, resumed ones included
+                            seconds, engine.device_name(device), build, peak)  # seconds of the batches, resumed too
 
 
 def effective_pack(pack: str, backend: str) -> str:

@@ -123,7 +123,8 @@ def test_batches_span_objects_in_dataset_order(two_objects):
     assert [[(s.set_index, s.scale, list(s.positions), s.first_world) for s in b] for b in packed] == [
         [(0, 1.0, [0, 1], 0), (1, 1.0, [0], 12)], [(1, 4.0 / 3.0, [1], 0)]]
     per_object = plan_batches(sets, 6, 18, "object")
-    assert [[(s.set_index, list(s.positions)) for s in b] for b in per_object] == [[(0, [0, 1])], [(1, [0])], [(1, [1])]]
+    assert [[(s.set_index, list(s.positions)) for s in b] for b in per_object] == [
+        [(0, [0, 1])], [(1, [0])], [(1, [1])]]
 
 
 @pytest.mark.slow
