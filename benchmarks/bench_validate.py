@@ -19,7 +19,9 @@ scale, the per-object baseline). Per packing: models built, trials, end-to-end s
 before), the part of it spent building models and solvers and capturing CUDA graphs ("build") and
 the rest (simulation, hulls, outcomes), trials/s of the whole and without the build, the most
 device memory one batch held (Warp's pool, CUDA), and the verdicts' agreement with the baseline.
-On the CPU the defaults are small (1 grasp per object, friction 1.0, 0.1 s trials).
+On the CPU the defaults are small (1 grasp per object, friction 1.0, 0.1 s trials). mujoco_warp
+compiles its kernels anew for every new world count (cached on disk afterwards), and that compile
+lands in the first round's build seconds; ``--repeat 2`` shows a second round with warm kernels.
 """
 
 from __future__ import annotations
@@ -119,7 +121,7 @@ def sweep(args) -> None:
           "| max abs. displacement diff. m |")
     print("|---|---|---|---|---|---|---|---|---|---|---|")
     results = {}
-    for pack in args.packs.split(","):
+    for pack in [p for _ in range(args.repeat) for p in args.packs.split(",")]:
         t0 = time.perf_counter()
         r = validate_sets(sets, frictions, settings, args.device, max_worlds, pack=pack)
         total = time.perf_counter() - t0
@@ -152,6 +154,8 @@ def main(argv=None) -> None:
                    help="the Table II sweep of this dataset folder (all objects and scales), per packing")
     p.add_argument("--packs", default="object,objects",
                    help=f"packings for --sweep, in this order (of {','.join(PACKS)}; 'object' is the baseline)")
+    p.add_argument("--repeat", type=int, default=1,
+                   help="--sweep: run the packings this many times (later rounds: every world count compiled)")
     p.add_argument("--limit", type=int, default=None, help="--sweep: grasps per object (default: all; 1 on cpu)")
     p.add_argument("--frictions", default=None, help="--sweep: comma-separated (default: Table II's; 1.0 on cpu)")
     p.add_argument("--max-worlds", type=int, default=None,

@@ -118,6 +118,13 @@ class TrialBatch:
                           self.friction[start:stop], cut(self.right_target), cut(self.left_target),
                           cut(self.object_index))
 
+    def take(self, index) -> "TrialBatch":
+        """The worlds ``index`` (an integer array, repeats allowed) as a batch of their own."""
+        cut = (lambda a: None if a is None else a[index])
+        return TrialBatch(self.right_pose[index], cut(self.left_pose), self.gravity_dir[index],
+                          self.friction[index], cut(self.right_target), cut(self.left_target),
+                          cut(self.object_index))
+
     @property
     def sides(self) -> tuple[str, ...]:
         return ("right",) if self.left_pose is None else ("right", "left")

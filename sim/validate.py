@@ -261,17 +261,23 @@ def plan_batches(sets: list[GraspSet], per_grasp: int, max_worlds: int,
 def validate_sets(sets: list[GraspSet], frictions=PAPER_FRICTIONS, settings: SimSettings | None = None,
                   device=None, max_worlds: int = 4096, backend: str = "newton", progress=None,
                   parts: PartStore | None = None, record: int = 0, motion_dir=None,
-                  pack: str = "objects") -> ValidationResult:
+                  pack: str = "objects", fill: bool | None = None) -> ValidationResult:
     """Run every grasp x friction x direction trial of ``sets``; ``progress(n)`` is called per batch.
 
     ``pack``: "objects" (default) fills each batched model with up to ``max_worlds`` trials of any
     objects and scales (:func:`plan_batches`); "object" builds one model per object and scale (the
     only way for a backend that simulates one object at a time, e.g. MuJoCo C, which always takes
-    it). ``parts``: finished batches are saved there and found again on a rerun (resume). ``record``:
-    the object's motion of the first ``record`` trials (dataset order) is written to ``motion_dir``."""
+    it). ``fill``: a packed batch with fewer worlds than the others is filled up with copies of its
+    last world (their results dropped), so every model of the run has one world count; mujoco_warp
+    specialises kernels on the per-world arrays' sizes, and each new world count compiles anew
+    (default: on CUDA, where that compile costs more than the extra worlds). ``parts``: finished
+    batches are saved there and found again on a rerun (resume). ``record``: the object's motion
+    of the first ``record`` trials (dataset order) is written to ``motion_dir``."""
     settings = settings or SimSettings()
     engine = get_backend(backend)
     pack = effective_pack(pack, backend)
+    if fill is None:
+        fill = pack == "objects" and _is_cuda(device)
     frictions = np.asarray(frictions, np.float64)
     if frictions.ndim != 1 or len(frictions) == 0 or (frictions < 0).any() or not np.isfinite(frictions).all():
         raise ValueError(f"frictions must be a non-empty list of finite values >= 0, got {frictions}")
@@ -316,8 +322,13 @@ def validate_sets(sets: list[GraspSet], frictions=PAPER_FRICTIONS, settings: Sim
                 pieces.append(trial_batch(r, l, frictions, cut(right_target), cut(left_target)))
             trials = _concatenate(pieces)
             trials.object_index = np.repeat(np.arange(len(batch)), [p.world_count for p in pieces])
+            worlds = trials.world_count
+            full = max_worlds // per_grasp * per_grasp
+            if fill and pack == "objects" and worlds < full:
+                trials = trials.take(np.minimum(np.arange(full), worlds - 1))
             out = engine.simulate(objects[0] if len(objects) == 1 else objects, trials, settings, device, record=want)
-            d, a = outcomes(out.poses, np.stack([g.com for g in objects])[trials.object_index])
+            out.poses, out.contact = out.poses[:worlds], out.contact[:worlds]
+            d, a = outcomes(out.poses, np.stack([g.com for g in objects])[trials.object_index[:worlds]])
             shape = (count, len(frictions), 6)
             part = {"grasp_index": rows, "codes": batch_codes, "displacement": d.reshape(shape),
                     "rotation_deg": a.reshape(shape), "contact": out.contact.reshape(shape),
@@ -357,6 +368,12 @@ def effective_pack(pack: str, backend: str) -> str:
     if pack not in PACKS:
         raise ValueError(f"unknown pack {pack!r}; expected one of {PACKS}")
     return pack if getattr(get_backend(backend), "packs_objects", False) else "object"
+
+
+def _is_cuda(device) -> bool:
+    import warp as wp
+
+    return wp.get_device(device).is_cuda
 
 
 def _concatenate(batches: list[TrialBatch]) -> TrialBatch:

@@ -16,7 +16,9 @@ import trimesh
 from dhagrasp_warp.sim.scene import (
     BatchedScene, SimSettings, TrialBatch, filler_hull, object_geometry, padded_hulls, world_com,
 )
-from dhagrasp_warp.sim.validate import PartStore, outcomes, plan_batches, read_dataset, run_key, validate_dataset
+from dhagrasp_warp.sim.validate import (
+    PartStore, outcomes, plan_batches, read_dataset, run_key, validate_dataset, validate_sets,
+)
 
 from test_validate import pinch_poses, write_dataset
 
@@ -158,3 +160,13 @@ def test_one_and_two_hand_sets_never_share_a_batch(two_objects):
     single = replace(cross_set, left_pose=None)
     batches = plan_batches([box, single], 6, 60, "objects")
     assert [[(s.set_index, len(s.positions)) for s in b] for b in batches] == [[(0, 2)], [(1, 1), (1, 1)]]
+
+
+@pytest.mark.slow
+def test_filling_a_short_batch_with_copies_changes_no_result(two_objects):
+    box = read_dataset(two_objects)[0].rows(slice(0, 1))
+    short = SimSettings(duration=0.05)
+    plain = validate_sets([box], [1.0], short, "cpu", max_worlds=18, fill=False)
+    filled = validate_sets([box], [1.0], short, "cpu", max_worlds=18, fill=True)  # 18 worlds, 6 kept
+    np.testing.assert_array_equal(filled.displacement, plain.displacement)
+    np.testing.assert_array_equal(filled.contact, plain.contact)
