@@ -33,7 +33,8 @@ import numpy as np
 
 from dhagrasp_warp.sim.hand_model import MIRROR
 from dhagrasp_warp.sim.scene import BatchedScene, SimSettings, TrialBatch, object_geometry
-from dhagrasp_warp.sim.validate import PACKS, PAPER_FRICTIONS, outcomes, read_dataset, trial_batch, validate_sets
+from dhagrasp_warp.sim.pack import PACKS, plan_batches
+from dhagrasp_warp.sim.validate import PAPER_FRICTIONS, outcomes, read_dataset, trial_batch, validate_sets
 
 FRICTIONS = (0.5, 1.0, 1.5, 2.0, 2.5, 3.0)
 
@@ -96,8 +97,6 @@ def subset(trials: TrialBatch, n: int) -> TrialBatch:
 
 def sweep(args) -> None:
     """Table 3: the Table II sweep of ``args.sweep`` per packing (see the module docstring)."""
-    from dhagrasp_warp.sim.validate import plan_batches
-
     cpu = args.device == "cpu"
     limit = args.limit if args.limit is not None else (1 if cpu else None)
     default = "1.0" if cpu else ",".join(map(str, PAPER_FRICTIONS))

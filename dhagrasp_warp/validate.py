@@ -17,10 +17,11 @@ from . import cli
 from .distributed import TaskFailures, init_ray
 from .sim.backends import BACKENDS
 from .sim.distributed import validate_ray
+from .sim.pack import PACKS
 from .sim.report import write_report
 from .sim.scene import DIRECTIONS, DRIVE_LIMITS, SimSettings
 from .sim.validate import (  # noqa: F401  (the library names this command used to export)
-    PACKS, PAPER_FRICTIONS, PartStore, ValidationResult, outcomes, read_dataset, run_key, source_sets, validate_dataset,
+    PAPER_FRICTIONS, PartStore, ValidationResult, outcomes, read_dataset, run_key, source_sets, validate_dataset,
     validate_sets,
 )
 

@@ -24,6 +24,7 @@ from ..store.reader import Dataset
 from .backends import get_backend
 from ..pose import JOINTS, POSE_DIM
 from ..rotation import xyzw_to_wxyz
+from .pack import concatenate, effective_pack, plan_batches
 from .scene import DIRECTION_NAMES, DIRECTIONS, SimSettings, TrialBatch, object_geometry
 
 PAPER_FRICTIONS = (0.5, 1.0, 1.5, 2.0, 2.5, 3.0)
@@ -212,52 +213,6 @@ class PartStore:
         atomic_save_npz(self.part_path(name), **part)
 
 
-PACKS = ("objects", "object")  # one model per batch of any objects and scales / per object and scale
-
-
-@dataclass
-class BatchSegment:
-    """Grasps ``positions`` of set ``set_index`` at one scale, the worlds ``first_world:`` of a batch."""
-
-    set_index: int
-    scale: float
-    positions: np.ndarray  # positions in the set (into its poses)
-    first_world: int = 0
-
-
-def plan_batches(sets: list[GraspSet], per_grasp: int, max_worlds: int,
-                 pack: str = "objects") -> list[list[BatchSegment]]:
-    """The batches of a validation run, each a list of segments (one object and scale each), in
-    dataset order: object, then scale (ascending), then grasp. ``pack="objects"``: the grasps are
-    cut into consecutive batches of ``max_worlds // per_grasp`` grasps across objects and scales
-    (one model per batch); ``"object"``: every (object, scale) group is split on its own into about
-    equal chunks of at most ``max_worlds`` trials (one model per chunk). Single-hand and dual-hand
-    sets never share a batch."""
-    if pack not in PACKS:
-        raise ValueError(f"unknown pack {pack!r}; expected one of {PACKS}")
-    groups = [(i, float(scale), np.flatnonzero(gs.scale == scale))
-              for i, gs in enumerate(sets) for scale in np.unique(gs.scale)]
-    if pack == "object":
-        return [[BatchSegment(i, scale, chunk)] for i, scale, rows in groups
-                for chunk in np.array_split(rows, int(np.ceil(len(rows) * per_grasp / max_worlds)))]
-    cap = max_worlds // per_grasp
-    batches, current, room = [], [], cap
-    for i, scale, rows in groups:
-        if current and (sets[i].left_pose is None) != (sets[current[0].set_index].left_pose is None):
-            batches.append(current)  # one- and two-hand worlds differ in structure: never in one model
-            current, room = [], cap
-        while len(rows):
-            take, rows = rows[:room], rows[room:]
-            current.append(BatchSegment(i, scale, take, (cap - room) * per_grasp))
-            room -= len(take)
-            if room == 0:
-                batches.append(current)
-                current, room = [], cap
-    if current:
-        batches.append(current)
-    return batches
-
-
 def validate_sets(sets: list[GraspSet], frictions=PAPER_FRICTIONS, settings: SimSettings | None = None,
                   device=None, max_worlds: int = 4096, backend: str = "newton", progress=None,
                   parts: PartStore | None = None, record: int = 0, motion_dir=None,
@@ -267,10 +222,10 @@ def validate_sets(sets: list[GraspSet], frictions=PAPER_FRICTIONS, settings: Sim
     ``pack``: "objects" (default) fills each batched model with up to ``max_worlds`` trials of any
     objects and scales (:func:`plan_batches`); "object" builds one model per object and scale (the
     only way for a backend that simulates one object at a time, e.g. MuJoCo C, which always takes
-    it). ``fill``: a packed batch with fewer worlds than the others is filled up with copies of its
-    last world (their results dropped), so every model of the run has one world count; mujoco_warp
-    specialises kernels on the per-world arrays' sizes, and each new world count compiles anew
-    (default: on CUDA, where that compile costs more than the extra worlds). ``parts``: finished
+    it). ``fill``: in a packed run of several batches, a batch with fewer worlds than the others is
+    filled up with copies of its last world (their results dropped), so every model of the run has
+    one world count: mujoco_warp specialises kernels on the per-world arrays' sizes, and each new
+    world count compiles anew (default: on CUDA, where that compile costs more than the extra worlds). ``parts``: finished
     batches are saved there and found again on a rerun (resume). ``record``: the object's motion
     of the first ``record`` trials (dataset order) is written to ``motion_dir``."""
     settings = settings or SimSettings()
@@ -295,7 +250,9 @@ def validate_sets(sets: list[GraspSet], frictions=PAPER_FRICTIONS, settings: Sim
     geometries = {}  # (set, scale) -> ObjectGeometry, dropped once its group is done
     codes, index, moved, turned, contact, seconds, build, peak = [], [], [], [], [], 0.0, 0.0, 0
     grasp0 = 0  # dataset-order position of the batch's first grasp
-    for batch in plan_batches(sets, per_grasp, max_worlds, pack):
+    batches = plan_batches(sets, per_grasp, max_worlds, pack)
+    full = max_worlds // per_grasp * per_grasp if fill and pack == "objects" and len(batches) > 1 else 0
+    for batch in batches:
         count = sum(len(seg.positions) for seg in batch)
         batch_codes = np.array([sets[seg.set_index].code for seg in batch for _ in seg.positions])
         rows = np.concatenate([sets[seg.set_index].file_rows()[seg.positions] for seg in batch])
@@ -305,26 +262,9 @@ def validate_sets(sets: list[GraspSet], frictions=PAPER_FRICTIONS, settings: Sim
         part = None if parts is None or want else parts.load_part(name, rows, batch_codes)
         if part is None:
             t0 = time.perf_counter()
-            objects, pieces = [], []
-            for k, seg in enumerate(batch):
-                gs, key = sets[seg.set_index], (seg.set_index, seg.scale)
-                if key not in geometries:
-                    geometries[key] = object_geometry(gs.vertices * seg.scale, gs.faces, settings.density, name=gs.code)
-                geometry = geometries[key]
-                right, left, right_target, left_target = poses[seg.set_index]
-                cut = lambda a: None if a is None else a[seg.positions]  # noqa: E731
-                r, l = right[seg.positions], cut(left)
-                if settings.squeeze > 0:
-                    from .squeeze import squeeze_poses
-
-                    r, l = squeeze_poses(geometry, r, l, settings.squeeze, settings=settings)
-                objects.append(geometry)
-                pieces.append(trial_batch(r, l, frictions, cut(right_target), cut(left_target)))
-            trials = _concatenate(pieces)
-            trials.object_index = np.repeat(np.arange(len(batch)), [p.world_count for p in pieces])
+            objects, trials = _batch_trials(batch, sets, poses, geometries, frictions, settings)
             worlds = trials.world_count
-            full = max_worlds // per_grasp * per_grasp
-            if fill and pack == "objects" and worlds < full:
+            if worlds < full:
                 trials = trials.take(np.minimum(np.arange(full), worlds - 1))
             out = engine.simulate(objects[0] if len(objects) == 1 else objects, trials, settings, device, record=want)
             out.poses, out.contact = out.poses[:worlds], out.contact[:worlds]
@@ -363,26 +303,33 @@ def validate_sets(sets: list[GraspSet], frictions=PAPER_FRICTIONS, settings: Sim
                             seconds, engine.device_name(device), build, peak)  # seconds of the batches, resumed too
 
 
-def effective_pack(pack: str, backend: str) -> str:
-    """The packing a run really uses: ``pack``, or "object" for a backend that takes one object per call."""
-    if pack not in PACKS:
-        raise ValueError(f"unknown pack {pack!r}; expected one of {PACKS}")
-    return pack if getattr(get_backend(backend), "packs_objects", False) else "object"
+def _batch_trials(batch, sets, poses, geometries: dict, frictions, settings: SimSettings):
+    """The objects of a batch (one per segment; ``geometries`` caches them by (set, scale)) and its
+    trials, segment after segment, each world's object in ``object_index``."""
+    objects, pieces = [], []
+    for seg in batch:
+        gs, key = sets[seg.set_index], (seg.set_index, seg.scale)
+        if key not in geometries:
+            geometries[key] = object_geometry(gs.vertices * seg.scale, gs.faces, settings.density, name=gs.code)
+        geometry = geometries[key]
+        right, left, right_target, left_target = poses[seg.set_index]
+        cut = lambda a: None if a is None else a[seg.positions]  # noqa: E731
+        r, l = right[seg.positions], cut(left)
+        if settings.squeeze > 0:
+            from .squeeze import squeeze_poses
+
+            r, l = squeeze_poses(geometry, r, l, settings.squeeze, settings=settings)
+        objects.append(geometry)
+        pieces.append(trial_batch(r, l, frictions, cut(right_target), cut(left_target)))
+    trials = concatenate(pieces)
+    trials.object_index = np.repeat(np.arange(len(batch)), [p.world_count for p in pieces])
+    return objects, trials
 
 
 def _is_cuda(device) -> bool:
     import warp as wp
 
     return wp.get_device(device).is_cuda
-
-
-def _concatenate(batches: list[TrialBatch]) -> TrialBatch:
-    if len(batches) == 1:
-        return batches[0]
-    cat = lambda name: (None if getattr(batches[0], name) is None  # noqa: E731
-                        else np.concatenate([getattr(b, name) for b in batches]))
-    return TrialBatch(cat("right_pose"), cat("left_pose"), cat("gravity_dir"), cat("friction"),
-                      cat("right_target"), cat("left_target"))
 
 
 def write_motion(folder, code: str, rows: np.ndarray, frictions, motion: dict, settings: SimSettings) -> list[Path]:

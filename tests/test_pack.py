@@ -16,8 +16,9 @@ import trimesh
 from dhagrasp_warp.sim.scene import (
     BatchedScene, SimSettings, TrialBatch, filler_hull, object_geometry, padded_hulls, world_com,
 )
+from dhagrasp_warp.sim.pack import plan_batches
 from dhagrasp_warp.sim.validate import (
-    PartStore, outcomes, plan_batches, read_dataset, run_key, validate_dataset, validate_sets,
+    PartStore, outcomes, read_dataset, run_key, validate_dataset, validate_sets,
 )
 
 from test_validate import pinch_poses, write_dataset
@@ -164,9 +165,10 @@ def test_one_and_two_hand_sets_never_share_a_batch(two_objects):
 
 @pytest.mark.slow
 def test_filling_a_short_batch_with_copies_changes_no_result(two_objects):
-    box = read_dataset(two_objects)[0].rows(slice(0, 1))
+    box, cross_set = read_dataset(two_objects)
+    sets = [box, cross_set.rows(slice(0, 1))]  # batches of 2 grasps: the box's two, then the cross's one
     short = SimSettings(duration=0.05)
-    plain = validate_sets([box], [1.0], short, "cpu", max_worlds=18, fill=False)
-    filled = validate_sets([box], [1.0], short, "cpu", max_worlds=18, fill=True)  # 18 worlds, 6 kept
+    plain = validate_sets(sets, [1.0], short, "cpu", max_worlds=12, fill=False)
+    filled = validate_sets(sets, [1.0], short, "cpu", max_worlds=12, fill=True)  # the cross's 6 worlds + 6 copies
     np.testing.assert_array_equal(filled.displacement, plain.displacement)
     np.testing.assert_array_equal(filled.contact, plain.contact)

@@ -1,0 +1,81 @@
+"""Which trials share a batched model: packing the grasps of many objects and scales into batches.
+
+Validation (:mod:`.validate`) cuts a run's grasps into batches, one Newton model each: with
+``pack="objects"`` consecutive grasps of any objects and scales fill every model to ``max_worlds``
+worlds, with ``pack="object"`` each (object, scale) group is chunked on its own. A backend that
+simulates one object per call (``packs_objects`` False, MuJoCo C) always runs per object. The
+worlds of a packed model hold different objects through :class:`~.scene.BatchedScene`'s list of
+geometries (``TrialBatch.object_index``). See docs/validation.md.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .backends import get_backend
+from .scene import TrialBatch
+
+PACKS = ("objects", "object")  # one model per batch of any objects and scales / per object and scale
+
+
+@dataclass
+class BatchSegment:
+    """Grasps ``positions`` of set ``set_index`` at one scale, the worlds ``first_world:`` of a batch."""
+
+    set_index: int
+    scale: float
+    positions: np.ndarray  # positions in the set (into its poses)
+    first_world: int = 0
+
+
+def plan_batches(sets: list, per_grasp: int, max_worlds: int,
+                 pack: str = "objects") -> list[list[BatchSegment]]:
+    """The batches of a validation run, each a list of segments (one object and scale each), in
+    dataset order: object, then scale (ascending), then grasp. ``pack="objects"``: the grasps are
+    cut into consecutive batches of ``max_worlds // per_grasp`` grasps across objects and scales
+    (one model per batch); ``"object"``: every (object, scale) group is split on its own into about
+    equal chunks of at most ``max_worlds`` trials (one model per chunk). Single-hand and dual-hand
+    sets never share a batch. ``sets``: :class:`~.validate.GraspSet` objects (their ``scale`` and
+    ``left_pose`` are read)."""
+    if pack not in PACKS:
+        raise ValueError(f"unknown pack {pack!r}; expected one of {PACKS}")
+    groups = [(i, float(scale), np.flatnonzero(gs.scale == scale))
+              for i, gs in enumerate(sets) for scale in np.unique(gs.scale)]
+    if pack == "object":
+        return [[BatchSegment(i, scale, chunk)] for i, scale, rows in groups
+                for chunk in np.array_split(rows, int(np.ceil(len(rows) * per_grasp / max_worlds)))]
+    cap = max_worlds // per_grasp
+    batches, current, room = [], [], cap
+    for i, scale, rows in groups:
+        if current and (sets[i].left_pose is None) != (sets[current[0].set_index].left_pose is None):
+            batches.append(current)  # one- and two-hand worlds differ in structure: never in one model
+            current, room = [], cap
+        while len(rows):
+            take, rows = rows[:room], rows[room:]
+            current.append(BatchSegment(i, scale, take, (cap - room) * per_grasp))
+            room -= len(take)
+            if room == 0:
+                batches.append(current)
+                current, room = [], cap
+    if current:
+        batches.append(current)
+    return batches
+
+
+def effective_pack(pack: str, backend: str) -> str:
+    """The packing a run really uses: ``pack``, or "object" for a backend that takes one object per call."""
+    if pack not in PACKS:
+        raise ValueError(f"unknown pack {pack!r}; expected one of {PACKS}")
+    return pack if getattr(get_backend(backend), "packs_objects", False) else "object"
+
+
+def concatenate(batches: list[TrialBatch]) -> TrialBatch:
+    """The worlds of ``batches`` one after another, as one batch (object_index not carried)."""
+    if len(batches) == 1:
+        return batches[0]
+    cat = lambda name: (None if getattr(batches[0], name) is None  # noqa: E731
+                        else np.concatenate([getattr(b, name) for b in batches]))
+    return TrialBatch(cat("right_pose"), cat("left_pose"), cat("gravity_dir"), cat("friction"),
+                      cat("right_target"), cat("left_target"))
