@@ -172,3 +172,13 @@ def test_filling_a_short_batch_with_copies_changes_no_result(two_objects):
     filled = validate_sets(sets, [1.0], short, "cpu", max_worlds=12, fill=True)  # the cross's 6 worlds + 6 copies
     np.testing.assert_array_equal(filled.displacement, plain.displacement)
     np.testing.assert_array_equal(filled.contact, plain.contact)
+
+
+def test_the_command_takes_pack():
+    from dhagrasp_warp.validate import build_parser
+
+    assert build_parser().parse_args(["DATA"]).pack == "objects"
+    assert build_parser().parse_args(["DATA", "--pack", "object"]).pack == "object"
+    with pytest.raises(SystemExit) as e:
+        build_parser().parse_args(["DATA", "--pack", "worlds"])
+    assert e.value.code == 2
