@@ -14,7 +14,8 @@
 #   python -m dhagrasp_warp.labels .runs/symopt .runs/sem --device cpu --quiet
 # D2G_MIN / T2D_MIN: training minutes of each Dir2Grasp variant / of Text2Dir (default 8 / 4);
 # EVAL=0 leaves out `learned`'s evaluate runs (collect brings the predicted datasets back in preds.tgz).
-# DGN_SOURCES / DEMO_GRASPS / ABL_GRASPS: sizes of the `fidelity` chain (see fidelity()); ABLATION=0
+# DGN_SOURCES / DGN_GRASPS / DEMO_GRASPS / ABL_SOURCES / ABL_GRASPS / MJC_GRASPS: sizes of the `fidelity`
+# chain (see fidelity()); ABLATION=0
 # leaves its ablation SymOpt runs and rows out.
 #
 # `all` and `fidelity` run in the background so that they outlive a shell session; `collect`
@@ -112,44 +113,44 @@ table2() {  # Table II: the friction sweep on the SymOpt datasets (untimed)
     --out "$RES/validate_demo" --limit $(pick 12 1) $(pick "" "--duration 0.05")
 }
 
-fidelity() {  # Table II of the fidelity work: ablation rows, squeeze, actuator limits, baseline, agreement
-  local n=$(pick ${DGN_SOURCES:-60} 3) g=$(pick ${DEMO_GRASPS:-15} 1) a=$(pick ${ABL_GRASPS:-50} 1)
+fidelity() {  # Table II of the fidelity work: the contact rule, agreement, baselines, ablation rows, actuators
+  local n=$(pick ${DGN_SOURCES:-120} 3) g=$(pick ${DEMO_GRASPS:-15} 1) v=$(pick ${DGN_GRASPS:-100} 1)
+  local an=$(pick ${ABL_SOURCES:-40} 3) a=$(pick ${ABL_GRASPS:-25} 1) m=$(pick ${MJC_GRASPS:-50} 1)
   local dur=$(pick "" "--duration 0.05") demo=$(pick "" "--objects demo-bottle-000 --max-sources 4")
-  local dgn=$RUNS/dgn_import V="python -m dhagrasp_warp.validate"
+  local dgn=$RUNS/dgn_import V="python -m dhagrasp_warp.validate" S="python -m dhagrasp_warp.symopt"
   # DexGraspNet's .npy into the project's format once, so that --sources can read the single-hand sources
   stage import_dgn 300 python -m dhagrasp_warp.dataset import "$DGN/dataset" --meshes "$DGN/meshdata" \
     --format dexgraspnet --trust-pickle --out "$dgn"
   stage warm_newton 900 $V "$dgn" --device $DEV --max-grasps 1 --friction 1.0 --out "$RUNS/warm" $dur &
   local warm=$!
-  # the ablation: the paper's energy; + full-mesh acceptance; + contact term (the default); squeeze below
-  stage symopt_dgn 900 python -m dhagrasp_warp.symopt --grasps "$dgn" --device $DEV --batch-size 4096 \
-    --max-sources $n --out "$RUNS/dgn" --no-progress
-  stage symopt_demo 900 python -m dhagrasp_warp.symopt --device $DEV --batch-size 4096 --out "$RUNS/demo" \
-    --no-progress $demo
-  if [ "$ABLATION" = 1 ]; then
-    stage symopt_dgn_paper 600 python -m dhagrasp_warp.symopt --grasps "$dgn" --device $DEV --batch-size 4096 \
-      --max-sources $n --out "$RUNS/dgn_paper" --no-progress --energy paper --no-full-check
-    stage symopt_dgn_full 600 python -m dhagrasp_warp.symopt --grasps "$dgn" --device $DEV --batch-size 4096 \
-      --max-sources $n --out "$RUNS/dgn_full" --no-progress --energy paper
+  stage symopt_dgn 900 $S --grasps "$dgn" --device $DEV --batch-size 4096 --max-sources $n --out "$RUNS/dgn" --no-progress
+  stage symopt_demo 900 $S --device $DEV --batch-size 4096 --out "$RUNS/demo" --no-progress $demo
+  # CPU (MuJoCo C on every core) beside the GPU: the agreement trials and the single-hand baselines
+  ( stage v_dgn_mjc 1500 $V "$RUNS/dgn" --backend mujoco-c --max-grasps $m --out "$RES/v_dgn_mjc" $dur
+    stage v_dgn_src_mjc 900 $V "$RUNS/dgn" --backend mujoco-c --max-grasps $a --sources --out "$RES/v_dgn_src_mjc" $dur
+    stage v_demo_src_mjc 900 $V "$RUNS/demo" --backend mujoco-c --max-grasps $(pick 4 1) --sources --out "$RES/v_demo_src_mjc" $dur ) &
+  local cpu=$!
+  if [ "$ABLATION" = 1 ]; then   # the ablation on fewer sources: paper E; + full check; + contact term; + contact rule
+    local base="--grasps $dgn --device $DEV --batch-size 4096 --max-sources $an --no-progress"
+    stage symopt_abl_paper 600 $S $base --out "$RUNS/abl_paper" --energy paper --no-full-check --no-contact-rule
+    stage symopt_abl_full 600 $S $base --out "$RUNS/abl_full" --energy paper --no-contact-rule
+    stage symopt_abl_dis 600 $S $base --out "$RUNS/abl_dis" --no-contact-rule
+    stage symopt_abl_rule 600 $S $base --out "$RUNS/abl_rule"
   fi
   wait $warm
-  # GPU (Newton): every row; CPU (MuJoCo C on every core) beside it: the agreement runs and the baselines
-  ( stage v_dgn_mjc 1500 $V "$RUNS/dgn" --backend mujoco-c --max-grasps $(pick 100 1) --out "$RES/v_dgn_mjc" $dur
-    stage v_demo_src_mjc 900 $V "$RUNS/demo" --backend mujoco-c --max-grasps $g --sources --out "$RES/v_demo_src_mjc" $dur
-    stage v_dgn_src_mjc 900 $V "$RUNS/dgn" --backend mujoco-c --max-grasps $a --sources --out "$RES/v_dgn_src_mjc" $dur ) &
-  local cpu=$!
-  stage v_dgn 900 $V "$RUNS/dgn" --device $DEV --max-grasps $(pick 100 1) --out "$RES/v_dgn" $dur
+  stage v_dgn 900 $V "$RUNS/dgn" --device $DEV --max-grasps $v --out "$RES/v_dgn" $dur
   stage v_demo 900 $V "$RUNS/demo" --device $DEV --max-grasps $g --out "$RES/v_demo" $dur
-  stage v_dgn_act 900 $V "$RUNS/dgn" --device $DEV --max-grasps $(pick 100 1) --drive-limit actuator --out "$RES/v_dgn_act" $dur
-  stage v_dgn_nosq 900 $V "$RUNS/dgn" --device $DEV --max-grasps $a --grasp-targets --out "$RES/v_dgn_nosq" $dur
-  if [ "$ABLATION" = 1 ]; then
-    stage v_demo_act 900 $V "$RUNS/demo" --device $DEV --max-grasps $g --drive-limit actuator --out "$RES/v_demo_act" $dur
-    stage v_dgn_paper 900 $V "$RUNS/dgn_paper" --device $DEV --max-grasps $a --grasp-targets --out "$RES/v_dgn_paper" $dur
-    stage v_dgn_full 900 $V "$RUNS/dgn_full" --device $DEV --max-grasps $a --grasp-targets --out "$RES/v_dgn_full" $dur
+  if [ "$ABLATION" = 1 ]; then   # without squeeze (grasp targets) for the first three; the last with and without
+    for r in paper full dis rule; do
+      stage v_abl_$r 600 $V "$RUNS/abl_$r" --device $DEV --max-grasps $a --grasp-targets --out "$RES/v_abl_$r" $dur
+    done
+    stage v_abl_rule_sq 600 $V "$RUNS/abl_rule" --device $DEV --max-grasps $a --out "$RES/v_abl_rule_sq" $dur
+    stage v_abl_dis_sq 600 $V "$RUNS/abl_dis" --device $DEV --max-grasps $a --out "$RES/v_abl_dis_sq" $dur
   fi
+  stage v_dgn_act 900 $V "$RUNS/dgn" --device $DEV --max-grasps $v --drive-limit actuator --out "$RES/v_dgn_act" $dur
   wait $cpu
   python benchmarks/agreement.py "$RES/v_dgn" "$RES/v_dgn_mjc" >"$RES/agreement_dgn.txt" 2>&1
-  for d in dgn demo dgn_paper dgn_full; do cp "$RUNS/$d/manifest.json" "$RES/manifest_$d.json" 2>/dev/null; done
+  for d in dgn demo abl_paper abl_full abl_dis abl_rule; do cp "$RUNS/$d/manifest.json" "$RES/manifest_$d.json" 2>/dev/null; done
 }
 
 begin() {  # begin MODULES: the packages the stages need (the learned stages need no Newton)

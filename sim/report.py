@@ -88,6 +88,8 @@ def write_report(result: ValidationResult, folder, baseline: ValidationResult | 
         "device": result.device,
         "wall_time_s": result.wall_time,
         "trials_per_s": result.trial_count / result.wall_time if result.wall_time > 0 else None,
+        "build_time_s": result.build_time,  # of wall_time: building models and solvers, capturing graphs
+        "peak_device_mib": result.peak_device_bytes / 2**20,
         "sources_success_percent": None if baseline is None else success_rates(baseline),
         "sources_grasps": None if baseline is None else len(baseline.codes),
         "versions": versions(("dhagrasp-warp", "newton", "warp-lang", "mujoco", "mujoco-warp", "numpy")),
