@@ -1,4 +1,5 @@
-"""Torch front end of the Warp distance kernels: mesh signed distance, E_pho, E_phh, Chamfer.
+"""Torch front end of the Warp distance kernels: mesh signed distance (one mesh, or a set of meshes with an
+object per batch row), E_pho, E_phh, Chamfer.
 
 Warp arrays alias the torch tensors (``wp.from_torch``) and kernels run on torch's current stream:
 no host copies and no device synchronisation, except the optional finite check on inputs
@@ -78,6 +79,22 @@ class _KernelGradient(torch.autograd.Function):
         return grad_value.reshape(grad_value.shape + (1,) * (grad.dim() - grad_value.dim())) * grad, None
 
 
+def _distance(points, device, check_finite: bool, sort: bool, launch, ndim: int | None = None):
+    """Distances (...,) of points (..., 3) from ``launch(points, order, dist, grad, stream)`` (Warp arrays),
+    differentiable w.r.t. the points through the gradient the kernel writes."""
+    x = _query(points, "points", device, check_finite, ndim)
+    flat = x.reshape(-1, 3)
+
+    def run(p):
+        dist = torch.empty(p.shape[0], dtype=torch.float32, device=device)
+        grad = torch.empty_like(p)
+        order = _order(p, sort)
+        launch(_wp(p, dtype=wp.vec3), _wp(order), _wp(dist), _wp(grad, dtype=wp.vec3), _stream(device))
+        return dist, grad
+
+    return _KernelGradient.apply(flat, run).reshape(x.shape[:-1]).to(points.dtype)
+
+
 class MeshSDF:
     """Signed distance to a triangle mesh (negative inside, winding-number sign), built once.
 
@@ -94,19 +111,9 @@ class MeshSDF:
         self.sort_points = sort_points
         self.tri = mesh_sdf.build_mesh(_host_array(vertices), _host_array(faces), self.wp_device, name)
 
-    def _distance(self, points, launch):
-        x = _query(points, "points", self.device, self.check_finite)
-        flat = x.reshape(-1, 3)
-
-        def run(p):
-            dist = torch.empty(p.shape[0], dtype=torch.float32, device=self.device)
-            grad = torch.empty_like(p)
-            order = _order(p, self.sort_points)
-            launch(self.tri, _wp(p, dtype=wp.vec3), _wp(order), _wp(dist), _wp(grad, dtype=wp.vec3),
-                   stream=_stream(self.device))
-            return dist, grad
-
-        return _KernelGradient.apply(flat, run).reshape(x.shape[:-1]).to(points.dtype)
+    def _distance(self, points, kernel):
+        return _distance(points, self.device, self.check_finite, self.sort_points,
+                         lambda p, order, dist, grad, stream: kernel(self.tri, p, order, dist, grad, stream=stream))
 
     def __call__(self, points: torch.Tensor) -> torch.Tensor:
         """(..., 3) -> (...,) signed distance, differentiable w.r.t. points."""
@@ -140,6 +147,55 @@ class MeshSDF:
         mesh_sdf.ray_hit(self.tri, _wp(o, dtype=wp.vec3), _wp(d, dtype=wp.vec3),
                          _wp(hit, dtype=wp.vec3), _wp(t), stream=_stream(self.device))
         return hit.reshape(shape).to(origins.dtype), t.reshape(shape[:-1]).to(origins.dtype)
+
+
+class MeshSDFSet:
+    """Signed distance to one of several meshes per batch row: row b of the points is measured against
+    ``sdfs[object_index[b]]``, all rows in one launch (pairs on different objects in one batch).
+
+    ``sdfs``: the objects' :class:`MeshSDF` (one device; their meshes are shared, not rebuilt). A point's
+    distance is exactly (bit for bit) what its own object's :class:`MeshSDF` gives.
+    """
+
+    def __init__(self, sdfs: list[MeshSDF], check_finite: bool = True, sort_points: bool = True):
+        self.sdfs = list(sdfs)
+        if not self.sdfs:
+            raise ValueError("MeshSDFSet: needs at least one MeshSDF")
+        self.device, self.wp_device = self.sdfs[0].device, self.sdfs[0].wp_device
+        if any(s.device != self.device for s in self.sdfs):
+            raise ValueError("MeshSDFSet: all meshes must live on one device")
+        self.check_finite = check_finite
+        self.sort_points = sort_points
+        self.meshes = mesh_sdf.mesh_set([s.tri for s in self.sdfs])
+
+    def __len__(self) -> int:
+        return len(self.sdfs)
+
+    def _rows(self, points: torch.Tensor, object_index: torch.Tensor) -> torch.Tensor:
+        if not isinstance(object_index, torch.Tensor) or object_index.dtype.is_floating_point:
+            raise ValueError("object_index: expected an integer torch.Tensor")
+        if object_index.shape != points.shape[:1] or object_index.device != self.device:
+            raise ValueError(f"object_index: expected shape ({points.shape[0]},) on {self.device}, got "
+                             f"{tuple(object_index.shape)} on {object_index.device}")
+        if self.check_finite and len(object_index) and not bool(
+                ((object_index >= 0) & (object_index < len(self))).all()):
+            raise ValueError(f"object_index: values must lie in [0, {len(self)})")
+        return object_index.to(torch.int32).contiguous()
+
+    def _distance(self, points, object_index, kernel):
+        rows = self._rows(points, object_index)
+        per_row = int(np.prod(points.shape[1:-1], dtype=np.int64))
+        return _distance(points, self.device, self.check_finite, self.sort_points,
+                         lambda p, order, dist, grad, stream: kernel(self.meshes, p, order, dist, grad, stream=stream,
+                                                                     rows=_wp(rows), per_row=per_row))
+
+    def __call__(self, points: torch.Tensor, object_index: torch.Tensor) -> torch.Tensor:
+        """(B, ..., 3) points, (B,) object of each row -> (B, ...) signed distance, differentiable w.r.t. points."""
+        return self._distance(points, object_index, mesh_sdf.signed_distance)
+
+    def unsigned(self, points: torch.Tensor, object_index: torch.Tensor) -> torch.Tensor:
+        """(B, ..., 3), (B,) -> (B, ...) unsigned distance to each row's object, differentiable w.r.t. points."""
+        return self._distance(points, object_index, mesh_sdf.unsigned_distance)
 
 
 def e_pho(sdf: MeshSDF, points: torch.Tensor) -> torch.Tensor:

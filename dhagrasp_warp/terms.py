@@ -37,7 +37,7 @@ import torch
 
 from .collision import HandCollision, e_pen
 from .contact import NUM_PARTS
-from .energies import MeshSDF, e_phh, e_pho
+from .energies import MeshSDF, MeshSDFSet, e_phh, e_pho
 
 if TYPE_CHECKING:
     from .dual_hands import DualHands
@@ -61,18 +61,22 @@ def e_phh_both(hands: DualHands, Tr, Tl, pr, pl):
     return e, torch.maximum(d_lr.amax(-1), d_rl.amax(-1))
 
 
-def object_sdf(sdf: MeshSDF, points: torch.Tensor, scale: torch.Tensor) -> torch.Tensor:
+def object_sdf(sdf: MeshSDF | MeshSDFSet, points: torch.Tensor, scale: torch.Tensor,
+               object_index: torch.Tensor | None = None) -> torch.Tensor:
     """Signed distance (B, N) of points (B, N, 3) to the unit-scale object ``sdf`` scaled by scale (B,),
-    negative inside: sdf_s(p) = s sdf_1(p / s)."""
+    negative inside: sdf_s(p) = s sdf_1(p / s). With a :class:`MeshSDFSet`, ``object_index`` (B,) names
+    each row's object (pairs of several objects in one batch)."""
     s = scale[:, None]
-    return s * sdf(points / s[..., None])
+    q = points / s[..., None]
+    return s * (sdf(q) if object_index is None else sdf(q, object_index))
 
 
-def object_depth(sdf: MeshSDF, points: torch.Tensor, scale: torch.Tensor) -> torch.Tensor:
+def object_depth(sdf: MeshSDF | MeshSDFSet, points: torch.Tensor, scale: torch.Tensor,
+                 object_index: torch.Tensor | None = None) -> torch.Tensor:
     """Depth (B, N) of points (B, N, 3) in the unit-scale object ``sdf`` scaled by scale (B,):
-    max(0, -sdf_s(p)); summed over both hands' points it is E_pho (DHAGrasp Eq. 2) at per-pair scales."""
-    s = scale[:, None]
-    return (-(s * sdf(points / s[..., None]))).clamp_min(0)
+    max(0, -sdf_s(p)); summed over both hands' points it is E_pho (DHAGrasp Eq. 2) at per-pair scales
+    (``object_index``: each row's object of a :class:`MeshSDFSet`, see :func:`object_sdf`)."""
+    return (-object_sdf(sdf, points, scale, object_index)).clamp_min(0)
 
 
 def e_pho_phh(hands: DualHands, sdfs: list[MeshSDF], cloud: torch.Tensor, poses: torch.Tensor, points) -> torch.Tensor:
@@ -113,26 +117,27 @@ def e_d(hit: torch.Tensor, valid: torch.Tensor, both: torch.Tensor, part_of_poin
 
 # --- SymOpt's contact term: DexGraspNet's E_dis, capped, on fingertip points ----------------------------------------
 
-def e_dis(hands: DualHands, sdf: MeshSDF, pr: torch.Tensor, pl: torch.Tensor, scale: torch.Tensor,
-          cap: float) -> torch.Tensor:
+def e_dis(hands: DualHands, sdf: MeshSDF | MeshSDFSet, pr: torch.Tensor, pl: torch.Tensor, scale: torch.Tensor,
+          cap: float, object_index: torch.Tensor | None = None) -> torch.Tensor:
     """Capped contact term (DexGraspNet's E_dis, Wang et al. 2023, Sec. III-B, on each hand's fingertip
     points of ``pr``, ``pl`` (B, N, 3), object ``sdf`` at scales (B,)): sum over fingertip points of their
     distance outside the object, each point counted only while that distance is below ``cap`` (m); 0
-    inside (E_pho's side), so it pulls hands back to contact and never through -> (B,)."""
+    inside (E_pho's side), so it pulls hands back to contact and never through -> (B,).
+    ``object_index``: each row's object of a :class:`MeshSDFSet` (see :func:`object_sdf`)."""
     pts = torch.cat((pr[:, hands.right.fingertip_mask], pl[:, hands.left.fingertip_mask]), 1)
-    d = object_sdf(sdf, pts, scale).clamp_min(0)
+    d = object_sdf(sdf, pts, scale, object_index).clamp_min(0)
     return torch.where(d < cap, d, torch.zeros_like(d)).sum(-1)
 
 
-def fingertip_gap(hands: DualHands, sdf: MeshSDF, pr: torch.Tensor, pl: torch.Tensor,
-                  scale: torch.Tensor) -> torch.Tensor:
+def fingertip_gap(hands: DualHands, sdf: MeshSDF | MeshSDFSet, pr: torch.Tensor, pl: torch.Tensor,
+                  scale: torch.Tensor, object_index: torch.Tensor | None = None) -> torch.Tensor:
     """(B, 10) distance outside the object of each hand's fingertips (the closest sampled point of
     each distal link, 0 when touching or inside): right hand's five, then the left's. A measure, not an
-    energy: SymOpt stores its mean as ``tip_gap``."""
+    energy: SymOpt stores its mean as ``tip_gap``. ``object_index``: as in :func:`object_sdf`."""
     gaps = []
     for hand, pts in ((hands.right, pr), (hands.left, pl)):
         tips = hand.fingertip_mask
-        d = object_sdf(sdf, pts[:, tips], scale).clamp_min(0)
+        d = object_sdf(sdf, pts[:, tips], scale, object_index).clamp_min(0)
         link = hand.point_link[tips]
         gaps += [d[:, link == k].amin(-1) for k in torch.unique(link).tolist()]
     return torch.stack(gaps, -1)

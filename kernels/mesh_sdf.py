@@ -1,5 +1,6 @@
-"""Warp kernels on one triangle mesh: signed and unsigned distance with gradients, closest points,
-ray hits and the fused E_pho reduction (DHAGrasp Eq. 2). No torch here.
+"""Warp kernels on triangle meshes: signed and unsigned distance with gradients (on one mesh, or on a
+set of meshes with a mesh per batch row, so one launch serves pairs on different objects), closest
+points, ray hits and the fused E_pho reduction (DHAGrasp Eq. 2). No torch here.
 
 Signs come from the generalised winding number (``wp.Mesh(..., support_winding_number=True)``),
 so meshes with small holes and unions of overlapping closed parts (DexGraspNet's CoACD pieces,
@@ -22,6 +23,8 @@ class TriMesh:
     lower: wp.vec3
     upper: wp.vec3
     max_dist: float  # just over |upper - lower|: any point in the box is closer than this to the surface
+    ids: wp.array = None   # (1,) uint64: this mesh as a one-mesh set (the distance kernels' mesh argument)
+    rows: wp.array = None  # (1,) int32 zeros: the row index of the one-mesh set (unused with per_row = 0)
 
 
 def check_mesh(vertices, faces, name: str) -> tuple[np.ndarray, np.ndarray]:
@@ -60,7 +63,9 @@ def build_mesh(vertices, faces, device, name: str = "mesh") -> TriMesh:
         support_winding_number=True,
     )
     lo, hi = v.min(axis=0), v.max(axis=0)
-    return TriMesh(mesh, wp.vec3(*lo), wp.vec3(*hi), 1.01 * float(np.linalg.norm(hi - lo)) + 1.0e-6)
+    return TriMesh(mesh, wp.vec3(*lo), wp.vec3(*hi), 1.01 * float(np.linalg.norm(hi - lo)) + 1.0e-6,
+                   wp.array(np.array([mesh.id], dtype=np.uint64), dtype=wp.uint64, device=device),
+                   wp.zeros(1, dtype=wp.int32, device=device))
 
 
 @wp.func
@@ -85,15 +90,28 @@ def distance_and_gradient(mesh: wp.uint64, p: wp.vec3, face: int, u: float, v: f
     return dist, wp.mesh_eval_face_normal(mesh, face)
 
 
+@wp.func
+def mesh_of_point(meshes: wp.array(dtype=wp.uint64), rows: wp.array(dtype=wp.int32), per_row: int, i: int):
+    """The mesh of flat point i: ``meshes[rows[i // per_row]]`` (row b's object), or ``meshes[0]`` for every
+    point when ``per_row`` is 0 (one mesh)."""
+    m = int(0)
+    if per_row > 0:
+        m = rows[i // per_row]
+    return meshes[m]
+
+
 @wp.kernel
 def signed_distance_kernel(
-    mesh: wp.uint64,
+    meshes: wp.array(dtype=wp.uint64),
+    rows: wp.array(dtype=wp.int32),
+    per_row: int,
     order: wp.array(dtype=wp.int32),
     points: wp.array(dtype=wp.vec3),
     dist: wp.array(dtype=float),
     grad: wp.array(dtype=wp.vec3),
 ):
     i = order[wp.tid()]
+    mesh = mesh_of_point(meshes, rows, per_row, i)
     p = points[i]
     d = float(MAX_DIST)  # kept only beyond the search radius
     g = wp.vec3(0.0)
@@ -108,13 +126,16 @@ def signed_distance_kernel(
 
 @wp.kernel
 def unsigned_distance_kernel(
-    mesh: wp.uint64,
+    meshes: wp.array(dtype=wp.uint64),
+    rows: wp.array(dtype=wp.int32),
+    per_row: int,
     order: wp.array(dtype=wp.int32),
     points: wp.array(dtype=wp.vec3),
     dist: wp.array(dtype=float),
     grad: wp.array(dtype=wp.vec3),
 ):
     i = order[wp.tid()]
+    mesh = mesh_of_point(meshes, rows, per_row, i)
     p = points[i]
     d = float(MAX_DIST)
     g = wp.vec3(0.0)
@@ -201,17 +222,51 @@ def _launch(kernel, tri: TriMesh, dim, inputs, outputs, stream):
     wp.launch(kernel, dim=dim, inputs=inputs, outputs=outputs, device=tri.mesh.device, stream=stream)
 
 
-def signed_distance(tri: TriMesh, points, order, dist, grad, stream=None):
+@dataclass
+class MeshSet:
+    """Several Warp meshes addressed by index in one launch: ``ids`` (M,) uint64 mesh ids on their device.
+    The meshes stay owned by their :class:`TriMesh` (keep those alive)."""
+
+    ids: wp.array
+    device: object
+
+
+def mesh_set(tris: list[TriMesh]) -> MeshSet:
+    """The meshes ``tris`` (one device) as one indexable set; mesh k is ``tris[k]``."""
+    if not tris:
+        raise ValueError("mesh set: needs at least one mesh")
+    device = tris[0].mesh.device
+    if any(t.mesh.device != device for t in tris):
+        raise ValueError("mesh set: all meshes must live on one device")
+    return MeshSet(wp.array(np.array([t.mesh.id for t in tris], dtype=np.uint64), dtype=wp.uint64, device=device),
+                   device)
+
+
+def _distance(kernel, meshes, rows, per_row, points, order, dist, grad, stream):
+    if isinstance(meshes, TriMesh):   # one mesh: every point on mesh 0
+        ids, rows, per_row, device = meshes.ids, meshes.rows, 0, meshes.mesh.device
+    else:
+        if rows is None or per_row <= 0:
+            raise ValueError("mesh set: needs rows (the mesh of each row) and per_row > 0")
+        ids, device = meshes.ids, meshes.device
+    wp.launch(kernel, dim=points.shape[0], inputs=[ids, rows, per_row, order, points], outputs=[dist, grad],
+              device=device, stream=stream)
+
+
+def signed_distance(meshes, points, order, dist, grad, stream=None, rows=None, per_row: int = 0):
     """dist[i] = signed distance of points[i] (negative inside), grad[i] = its gradient.
 
+    ``meshes``: one :class:`TriMesh`, or a :class:`MeshSet` with ``rows`` (B,) int32, the mesh of each row of
+    ``per_row`` consecutive points (point i is on mesh ``rows[i // per_row]``: several objects in one launch).
     ``order`` (int32, a permutation of the point indices) only sets the processing order (see morton.py).
     """
-    _launch(signed_distance_kernel, tri, points.shape[0], [tri.mesh.id, order, points], [dist, grad], stream)
+    _distance(signed_distance_kernel, meshes, rows, per_row, points, order, dist, grad, stream)
 
 
-def unsigned_distance(tri: TriMesh, points, order, dist, grad, stream=None):
-    """dist[i] = distance of points[i] to the surface, grad[i] = its gradient (``order`` as above)."""
-    _launch(unsigned_distance_kernel, tri, points.shape[0], [tri.mesh.id, order, points], [dist, grad], stream)
+def unsigned_distance(meshes, points, order, dist, grad, stream=None, rows=None, per_row: int = 0):
+    """dist[i] = distance of points[i] to the surface, grad[i] = its gradient (``meshes``, ``rows``,
+    ``per_row`` and ``order`` as in :func:`signed_distance`)."""
+    _distance(unsigned_distance_kernel, meshes, rows, per_row, points, order, dist, grad, stream)
 
 
 def closest_point(tri: TriMesh, points: wp.array, closest: wp.array, normal: wp.array, stream=None):

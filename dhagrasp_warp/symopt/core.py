@@ -30,13 +30,14 @@ import torch
 
 from ..dual_hands import DualHands
 from ..dense_points import surface_grid
-from ..energies import FullGeometryCheck, MeshSDF
+from ..energies import FullGeometryCheck, MeshSDF, MeshSDFSet
 from ..hand import ShadowHand, mirror_pose
 from ..mirror import MirrorPlane, find_mirror_plane, surface_centroid
 from ..pose import JOINTS, LEFT, LEFT_JOINTS, POSE_DIM, RIGHT, RIGHT_JOINTS, ROT6D, TRANSLATION
 from ..rotation import matrix_to_rot6d, rot6d_to_matrix
 from ..squeeze import squeeze_pairs
 from ..terms import e_dis, e_pen_capsules, e_phh_both, fingertip_gap, object_depth
+from .adam import RowAdam
 
 
 @dataclass(frozen=True)
@@ -80,31 +81,36 @@ def _points(hand: ShadowHand, T: torch.Tensor) -> torch.Tensor:
 
 
 class PairEnergy:
-    """E_phh, E_pho and the maximum depths of dual-hand proposals against one object at per-pair scales,
+    """E_phh, E_pho and the maximum depths of dual-hand proposals against an object at per-pair scales,
     composed of :mod:`dhagrasp_warp.terms` (``e_phh_both``, ``object_depth``, ``e_dis``).
 
     ``sdf`` is the object's unit-scale (normalised) mesh; pair b's object is that mesh times scale[b].
+    With a :class:`~dhagrasp_warp.energies.MeshSDFSet` of several objects, each call names pair b's
+    object (``object_index[b]``), so one batch mixes objects.
     """
 
-    def __init__(self, hands: DualHands, sdf: MeshSDF, cfg: SymOptConfig):
+    def __init__(self, hands: DualHands, sdf: MeshSDF | MeshSDFSet, cfg: SymOptConfig):
         self.hands, self.sdf, self.cfg = hands, sdf, cfg
 
-    def __call__(self, right_pose: torch.Tensor, left_pose: torch.Tensor, scale: torch.Tensor):
+    def __call__(self, right_pose: torch.Tensor, left_pose: torch.Tensor, scale: torch.Tensor,
+                 object_index: torch.Tensor | None = None):
         """E (Eq. 1-3, plus lambda_dis E_dis with energy="contact"), E_phh, E_pho, depth_hh, depth_ho
-        (each (B,)) of pose pairs (B, 31) at object scales (B,)."""
+        (each (B,)) of pose pairs (B, 31) at object scales (B,) (on objects ``object_index`` (B,) of a
+        :class:`~dhagrasp_warp.energies.MeshSDFSet`)."""
         Tr = self.hands.right.link_transforms(right_pose)
         Tl = self.hands.left.link_transforms(left_pose)
         pr, pl = _points(self.hands.right, Tr), _points(self.hands.left, Tl)
         e_phh, depth_hh = e_phh_both(self.hands, Tr, Tl, pr, pl)
-        d_o = object_depth(self.sdf, torch.cat((pr, pl), 1), scale)
+        d_o = object_depth(self.sdf, torch.cat((pr, pl), 1), scale, object_index)
         e_pho, depth_ho = d_o.sum(-1), d_o.amax(-1)
         energy = self.cfg.lambda_phh * e_phh + self.cfg.lambda_pho * e_pho
         if self.cfg.energy == "contact" and self.cfg.lambda_dis:
-            energy = energy + self.cfg.lambda_dis * e_dis(self.hands, self.sdf, pr, pl, scale, self.cfg.contact_cap)
+            energy = energy + self.cfg.lambda_dis * e_dis(self.hands, self.sdf, pr, pl, scale, self.cfg.contact_cap,
+                                                          object_index)
         return energy, e_phh, e_pho, depth_hh, depth_ho
 
 
-def _normalise(pose: torch.Tensor) -> torch.Tensor:
+def normalise_pose(pose: torch.Tensor) -> torch.Tensor:
     """Re-orthonormalise the rot6d block of (B, 31) poses."""
     return torch.cat((pose[:, TRANSLATION], matrix_to_rot6d(rot6d_to_matrix(pose[:, ROT6D])), pose[:, JOINTS]), 1)
 
@@ -115,9 +121,10 @@ def optimise_pairs(energy: PairEnergy, right_pose: torch.Tensor, left_pose: torc
     Sec. III-B). Returns numpy arrays.
 
     Only the pairs still running are evaluated; a pair stops, frozen, at the first step where no
-    hand point is deeper than ``depth_threshold`` in the object or the other hand. Adam is
+    hand point is deeper than ``depth_threshold`` in the object or the other hand. Adam
+    (:class:`~dhagrasp_warp.symopt.adam.RowAdam`, equal to ``torch.optim.Adam`` on the CPU) is
     element-wise and a pair's E depends only on its own poses and scale, so its trajectory does not
-    depend on its batch-mates.
+    depend on its batch-mates (:func:`~dhagrasp_warp.symopt.stream.optimise_stream` gives the same pairs).
 
     ``record_every=k`` > 0 also returns ``trajectory_right``/``trajectory_left`` (T, K, 31): the poses
     of the first K = ``record_pairs`` pairs at steps 0, k, 2k, ... and at the last step (left poses
@@ -125,7 +132,8 @@ def optimise_pairs(energy: PairEnergy, right_pose: torch.Tensor, left_pose: torc
     """
     lo, hi = energy.hands.right.joint_lower, energy.hands.right.joint_upper
     x = torch.cat((right_pose, left_pose), 1).detach().clone().requires_grad_(True)
-    opt = torch.optim.Adam([x], lr=cfg.lr)
+    adam = RowAdam(cfg.lr, cfg.max_steps, x.device)
+    m, v = torch.zeros_like(x, requires_grad=False), torch.zeros_like(x, requires_grad=False)
     B = len(x)
     terms = torch.zeros(4, B, device=x.device)           # e_phh, e_pho, depth_hh, depth_ho at the last evaluation
     init = torch.zeros(2, B, device=x.device)
@@ -142,12 +150,12 @@ def optimise_pairs(energy: PairEnergy, right_pose: torch.Tensor, left_pose: torc
         running = ~((d_hh <= cfg.depth_threshold) & (d_ho <= cfg.depth_threshold))
         if step == cfg.max_steps or not bool(running.any()):
             break
-        opt.zero_grad(set_to_none=True)
         (e * running).sum().backward()
         active = active[running]
         frozen = x.detach().clone()
-        opt.step()
         with torch.no_grad():
+            adam.step(x, x.grad, m, v, step + 1)                 # every row has made step + 1 updates
+            x.grad = None
             x[:, RIGHT_JOINTS].clamp_(lo, hi)                    # joints of the rows that stepped onto their limits,
             x[:, LEFT_JOINTS].clamp_(lo, hi)                   # then frozen rows back exactly as they were measured
             keep = torch.ones(B, dtype=torch.bool, device=x.device)
@@ -159,14 +167,15 @@ def optimise_pairs(energy: PairEnergy, right_pose: torch.Tensor, left_pose: torc
         frames.append(x[:record_pairs].clone())
     kept = (terms[2] <= cfg.depth_threshold) & (terms[3] <= cfg.depth_threshold)
     out = {
-        "right_pose": _normalise(x[:, RIGHT]), "left_pose": _normalise(x[:, LEFT]), "kept": kept, "steps": steps,
+        "right_pose": normalise_pose(x[:, RIGHT]), "left_pose": normalise_pose(x[:, LEFT]), "kept": kept,
+        "steps": steps,
         "e_phh_init": init[0], "e_pho_init": init[1], "e_phh": terms[0], "e_pho": terms[1],
         "depth_hh": terms[2], "depth_ho": terms[3],
     }
     if record_every > 0:
         traj = torch.stack(frames)
-        out["trajectory_right"] = torch.stack([_normalise(f[:, RIGHT]) for f in traj])
-        out["trajectory_left"] = torch.stack([_normalise(f[:, LEFT]) for f in traj])
+        out["trajectory_right"] = torch.stack([normalise_pose(f[:, RIGHT]) for f in traj])
+        out["trajectory_left"] = torch.stack([normalise_pose(f[:, LEFT]) for f in traj])
     return {k: v.cpu().numpy() for k, v in out.items()}
 
 
@@ -194,18 +203,28 @@ def score_pairs(energy: PairEnergy, right_pose: torch.Tensor, left_pose: torch.T
     return depth.reshape(n, n).cpu().numpy()
 
 
-def symopt_object(obj, right_pose: np.ndarray, scale: np.ndarray, hands: DualHands, cfg: SymOptConfig,
-                  device: str = "cpu", progress=None, record: tuple[int, int] = (0, 0),
-                  trajectory_out: dict | None = None) -> tuple[dict, dict, MirrorPlane]:
-    """Run SymOpt on one object's right-hand grasps (N, 31) with their scales (N,).
+@dataclass
+class ObjectWork:
+    """One object prepared for the optimisation (:func:`prepare_object`): its energy (one unit-scale
+    mesh SDF), source poses ``rp`` and their mirrors ``lp`` (N, 31), scales (N,), the pairs (2, P) of
+    source rows (right, left) to optimise, the counts so far and the mirror plane."""
 
-    ``obj`` is a normalised :class:`~dhagrasp_warp.objects.ObjectMesh`; grasp k lives in the frame of
-    ``obj.vertices * scale[k]``. Sources are filtered and paired per scale; the surviving pairs of
-    all scales are then optimised in shared batches. Returns the kept pairs' arrays, counts, and
-    the mirror plane. ``progress(n)`` is told of every same-scale pair as it is dropped, discarded
-    or optimised (:func:`pair_total` of them in all).
-    """
-    tick = progress or (lambda n: None)
+    obj: object
+    energy: PairEnergy
+    rp: torch.Tensor
+    lp: torch.Tensor
+    scale: np.ndarray
+    pairs: np.ndarray
+    counts: dict
+    plane: MirrorPlane
+
+
+def prepare_object(obj, right_pose: np.ndarray, scale: np.ndarray, hands: DualHands, cfg: SymOptConfig,
+                   device: str = "cpu", tick=None) -> ObjectWork:
+    """SymOpt's per-object steps before the optimisation: project the sources onto the joint limits, find the
+    mirror plane, and per scale filter the sources, mirror them and score all (right, left) pairs, discarding
+    those deeper than ``discard_depth``. ``tick(n)`` is told of the pairs dropped or discarded."""
+    tick = tick or (lambda n: None)
     right_pose, scale = right_pose[:cfg.max_sources], scale[:cfg.max_sources]
     right_pose, projection = project_sources(hands.right, right_pose)
     surface, _, _ = obj.sample_surface(cfg.n_object_points, seed=cfg.seed)
@@ -234,10 +253,17 @@ def symopt_object(obj, right_pose: np.ndarray, scale: np.ndarray, hands: DualHan
         counts["discarded"] += depth.size - len(ii)
         tick(depth.size - len(ii))
         pairs.append(np.stack((idx[ii], idx[jj])))
-    arrays, trajectory = _optimise_batches(energy, rp, lp, scale, np.concatenate(pairs, 1), cfg, counts, tick, record)
+    return ObjectWork(obj, energy, rp, lp, scale, np.concatenate(pairs, 1), counts, plane)
+
+
+def finish_object(work: ObjectWork, arrays: dict, cfg: SymOptConfig) -> dict:
+    """SymOpt's per-object steps after the optimisation, on the pairs the sampled test kept (``arrays``):
+    the full-geometry acceptance (:func:`accept_full`), the terms measured on the stored poses
+    (:func:`measure_kept`) and the squeeze poses (:func:`add_squeeze`); fills ``work.counts``."""
+    energy, counts, scale = work.energy, work.counts, work.scale
     counts["kept_sampled"] = int(len(arrays["right_pose"]))
     if cfg.full_check and len(arrays["right_pose"]):
-        check = full_geometry_check(hands, obj, float(scale.max()), cfg.full_spacing,
+        check = full_geometry_check(energy.hands, work.obj, float(scale.max()), cfg.full_spacing,
                                     cfg.full_face_spacing)
         arrays = accept_full(energy, check, arrays, cfg, counts)
     elif cfg.full_check:
@@ -246,10 +272,38 @@ def symopt_object(obj, right_pose: np.ndarray, scale: np.ndarray, hands: DualHan
     if cfg.squeeze_depth > 0:
         arrays = add_squeeze(energy, arrays, cfg)
     counts["kept"] = int(len(arrays["right_pose"]))
+    counts["mean_steps"] = float(arrays["steps"].mean()) if counts["kept"] else 0.0
+    return arrays
+
+
+def symopt_object(obj, right_pose: np.ndarray, scale: np.ndarray, hands: DualHands, cfg: SymOptConfig,
+                  device: str = "cpu", progress=None, record: tuple[int, int] = (0, 0),
+                  trajectory_out: dict | None = None) -> tuple[dict, dict, MirrorPlane]:
+    """Run SymOpt on one object's right-hand grasps (N, 31) with their scales (N,).
+
+    ``obj`` is a normalised :class:`~dhagrasp_warp.objects.ObjectMesh`; grasp k lives in the frame of
+    ``obj.vertices * scale[k]``. Sources are filtered and paired per scale; the surviving pairs of
+    all scales are then optimised in shared batches. Returns the kept pairs' arrays, counts, and
+    the mirror plane. ``progress(n)`` is told of every same-scale pair as it is dropped, discarded
+    or optimised (:func:`pair_total` of them in all). Several objects in one stream of batches:
+    :func:`~dhagrasp_warp.symopt.stream.symopt_objects` (the same results).
+    """
+    tick = progress or (lambda n: None)
+    work = prepare_object(obj, right_pose, scale, hands, cfg, device, tick)
+    arrays, trajectory = _optimise_batches(work.energy, work.rp, work.lp, work.scale, work.pairs, cfg, work.counts,
+                                           tick, record)
+    arrays = finish_object(work, arrays, cfg)
     if trajectory_out is not None:   # the first optimisation phase of the first pairs (record = (every, K))
         trajectory_out.update(trajectory_rows(trajectory, arrays))
-    counts["mean_steps"] = float(arrays["steps"].mean()) if counts["kept"] else 0.0
-    return arrays, counts, plane
+    return arrays, work.counts, work.plane
+
+
+def kept_arrays(res: dict, pairs: np.ndarray, scale: np.ndarray) -> dict:
+    """The kept rows of an optimisation's result ``res`` (:func:`optimise_pairs`' dict) of pairs (2, B) of
+    source rows at the sources' scales (N,), with ``right_source``, ``left_source`` and ``scale`` added."""
+    keep = res.pop("kept")
+    res.update(right_source=pairs[0], left_source=pairs[1], scale=scale[pairs[0]].astype(np.float32))
+    return {key: v[keep] for key, v in res.items()}
 
 
 def _optimise_batches(energy: PairEnergy, rp: torch.Tensor, lp: torch.Tensor, scale: np.ndarray, pairs: np.ndarray,
@@ -271,11 +325,9 @@ def _optimise_batches(energy: PairEnergy, rp: torch.Tensor, lp: torch.Tensor, sc
             trajectory = {key: res.pop(key) for key in ("trajectory_right", "trajectory_left")}
             trajectory["sources"] = np.stack((bi, bj))[:, :record[1]]
         counts["optimised"] += int((res["steps"] > 0).sum())
-        keep = res.pop("kept")
-        res.update(right_source=bi, left_source=bj, scale=scale[bi].astype(np.float32))
-        parts.append({key: v[keep] for key, v in res.items()})
+        parts.append(kept_arrays(res, np.stack((bi, bj)), scale))
         tick(len(bi))
-    arrays = {key: np.concatenate([p[key] for p in parts]) for key in parts[0]} if parts else _empty_arrays()
+    arrays = {key: np.concatenate([p[key] for p in parts]) for key in parts[0]} if parts else empty_arrays()
     return arrays, trajectory
 
 
@@ -419,7 +471,7 @@ def pair_total(scale: np.ndarray, cfg: SymOptConfig) -> int:
     return int((n.astype(np.int64) ** 2).sum())
 
 
-def _empty_arrays() -> dict:
+def empty_arrays() -> dict:
     f = np.zeros(0, dtype=np.float32)
     return {"right_pose": np.zeros((0, POSE_DIM), np.float32), "left_pose": np.zeros((0, POSE_DIM), np.float32),
             "steps": np.zeros(0, np.int64), "e_phh_init": f, "e_pho_init": f, "e_phh": f, "e_pho": f,

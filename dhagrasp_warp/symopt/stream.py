@@ -1,0 +1,153 @@
+"""SymOpt as a stream of pairs over many objects (continuous batching).
+
+The per-object path optimises each object's pairs in batches of their own
+(:func:`~dhagrasp_warp.symopt.core.symopt_object`): a real object has a few hundred pairs, so its batches
+are small, and a batch runs until its slowest pair stops while the others sit frozen. Here the pairs of
+any number of objects are work items of one fixed-size batch: a pair that finishes (kept by the early
+stop, or at ``max_steps``) leaves, and the next waiting pair, of any object, takes its row at once. One
+:class:`~dhagrasp_warp.energies.MeshSDFSet` evaluates every row against its own object in one launch.
+
+Each row carries its pair's own Adam state (moments and step count, :class:`~dhagrasp_warp.symopt.adam.RowAdam`),
+and a pair's energy depends only on its own poses, scale and object, so a pair's trajectory does not depend
+on its row, its batch-mates or when it entered: on the CPU the results are bit-identical to the per-object
+path (tests/test_stream.py). The per-object steps before (source filter, mirror plane, scoring) and after
+(full-geometry acceptance, measurements, squeeze poses) stay per object.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import torch
+
+from ..dual_hands import DualHands
+from ..energies import MeshSDFSet
+from ..pose import LEFT, LEFT_JOINTS, POSE_DIM, RIGHT, RIGHT_JOINTS
+from .adam import RowAdam
+from .core import (ObjectWork, PairEnergy, SymOptConfig, empty_arrays, finish_object, kept_arrays, normalise_pose,
+                   prepare_object)
+
+
+def optimise_stream(energy: PairEnergy, right_pose: torch.Tensor, left_pose: torch.Tensor, scale: torch.Tensor,
+                    object_index: torch.Tensor | None, cfg: SymOptConfig, tick=None) -> dict:
+    """Adam on E of each pair (poses (P, 31), object scales (P,), objects (P,) of ``energy.sdf`` when it is a
+    :class:`~dhagrasp_warp.energies.MeshSDFSet`, else None) with the per-pair early stop, through one batch of
+    ``cfg.batch_size`` rows that finished pairs leave and waiting pairs (in order) enter. Returns numpy arrays
+    in the pairs' order, as :func:`~dhagrasp_warp.symopt.core.optimise_pairs` does (``kept``, poses, ``steps``,
+    initial and final terms). ``tick(n)`` is told of pairs as they finish.
+    """
+    tick = tick or (lambda n: None)
+    dev = right_pose.device
+    P, R = len(right_pose), min(cfg.batch_size, len(right_pose))
+    lo, hi = energy.hands.right.joint_lower, energy.hands.right.joint_upper
+    adam = RowAdam(cfg.lr, cfg.max_steps, dev)
+    start = torch.cat((right_pose, left_pose), 1).detach()
+    x = torch.zeros(R, 2 * POSE_DIM, device=dev)          # each row's current poses, moments and update count
+    m, v = torch.zeros_like(x), torch.zeros_like(x)
+    count = torch.zeros(R, dtype=torch.int64, device=dev)
+    item = np.full(R, -1, np.int64)                        # the pair in each row (-1: free), on the host
+    final = torch.zeros(P, 2 * POSE_DIM, device=dev)       # each pair's poses, terms and steps when it finished
+    terms = torch.zeros(4, P, device=dev)                  # e_phh, e_pho, depth_hh, depth_ho
+    init = torch.zeros(2, P, device=dev)
+    steps = torch.zeros(P, dtype=torch.int64, device=dev)
+    waiting = 0
+    while True:
+        free = np.flatnonzero(item < 0)[:P - waiting]
+        if len(free):                                      # waiting pairs take the free rows
+            rows = torch.as_tensor(free, device=dev)
+            new = torch.arange(waiting, waiting + len(free), device=dev)
+            x[rows], m[rows], v[rows], count[rows] = start[new], 0.0, 0.0, 0
+            item[free] = np.arange(waiting, waiting + len(free))
+            waiting += len(free)
+        occupied = np.flatnonzero(item >= 0)
+        if len(occupied) == 0:
+            break
+        rows = torch.as_tensor(occupied, device=dev)
+        pairs = torch.as_tensor(item[occupied], device=dev)
+        r = x[rows, RIGHT].requires_grad_(True)            # as optimise_pairs indexes its rows
+        l = x[rows, LEFT].requires_grad_(True)
+        obj = None if object_index is None else object_index[pairs]
+        e, e_phh, e_pho, d_hh, d_ho = energy(r, l, scale[pairs], obj)
+        now = torch.stack((e_phh, e_pho, d_hh, d_ho)).detach()
+        c = count[rows]
+        first = c == 0
+        init[:, pairs[first]] = now[:2, first]
+        running = ~((d_hh <= cfg.depth_threshold) & (d_ho <= cfg.depth_threshold)) & (c < cfg.max_steps)
+        done = ~running
+        terms[:, pairs[done]] = now[:, done]
+        final[pairs[done]] = x[rows[done]]
+        steps[pairs[done]] = c[done]
+        go = running.cpu().numpy()
+        if go.any():
+            (e * running).sum().backward()
+            grad = torch.cat((r.grad, l.grad), 1)[running]
+            step_rows = rows[running]
+            with torch.no_grad():
+                xs, ms, vs, cs = x[step_rows], m[step_rows], v[step_rows], count[step_rows] + 1
+                adam.step(xs, grad, ms, vs, cs)
+                xs[:, RIGHT_JOINTS].clamp_(lo, hi)         # joints projected onto their limits
+                xs[:, LEFT_JOINTS].clamp_(lo, hi)
+                x[step_rows], m[step_rows], v[step_rows], count[step_rows] = xs, ms, vs, cs
+        item[occupied[~go]] = -1
+        tick(int((~go).sum()))
+    kept = (terms[2] <= cfg.depth_threshold) & (terms[3] <= cfg.depth_threshold)
+    out = {
+        "right_pose": normalise_pose(final[:, RIGHT]), "left_pose": normalise_pose(final[:, LEFT]), "kept": kept,
+        "steps": steps, "e_phh_init": init[0], "e_pho_init": init[1], "e_phh": terms[0], "e_pho": terms[1],
+        "depth_hh": terms[2], "depth_ho": terms[3],
+    }
+    return {k: val.cpu().numpy() for k, val in out.items()}
+
+
+def optimise_works(works: list[ObjectWork], cfg: SymOptConfig, tick=None) -> list[dict]:
+    """The optimisation of several prepared objects' pairs as one stream (:func:`optimise_stream`), their
+    rows interleaved by object so that the batch mixes objects from the start; per object the kept pairs'
+    arrays, as the per-object path gives them (``counts["optimised"]`` filled in)."""
+    if not works:
+        return []
+    dev = works[0].rp.device
+    sizes = [w.pairs.shape[1] for w in works]
+    obj = np.concatenate([np.full(n, k, np.int64) for k, n in enumerate(sizes)])
+    local = np.concatenate([np.arange(n) for n in sizes])
+    order = np.lexsort((obj, local))                       # round robin over objects, each in its pairs' order
+    rp = torch.cat([w.rp[w.pairs[0]] for w in works])[order]
+    lp = torch.cat([w.lp[w.pairs[1]] for w in works])[order]
+    scale = torch.cat([torch.as_tensor(w.scale[w.pairs[0]], dtype=torch.float32, device=dev) for w in works])[order]
+    sdf = MeshSDFSet([w.energy.sdf for w in works], check_finite=False)
+    energy = PairEnergy(works[0].energy.hands, sdf, cfg)
+    res = optimise_stream(energy, rp, lp, scale, torch.as_tensor(obj[order], device=dev), cfg, tick)
+    back = np.empty_like(order)
+    back[order] = np.arange(len(order))                    # stream row of each (object, pair)
+    out, offset = [], 0
+    for w, n in zip(works, sizes):
+        mine = {key: val[back[offset:offset + n]] for key, val in res.items()}
+        offset += n
+        w.counts["optimised"] += int((mine["steps"] > 0).sum())
+        out.append(kept_arrays(mine, w.pairs, w.scale) if n else empty_arrays())
+    return out
+
+
+def symopt_objects(inputs: list[tuple], hands: DualHands, cfg: SymOptConfig, device: str = "cpu",
+                   tick=None) -> list[tuple[dict, dict, object, float]]:
+    """SymOpt on several objects at once: ``inputs`` [(obj, right_pose (N, 31), scale (N,))]. Each object is
+    prepared on its own, all their pairs are optimised in one stream, and each is finished on its own.
+    Returns per object (arrays, counts, mirror plane, seconds) with the same arrays and counts as
+    :func:`~dhagrasp_warp.symopt.core.symopt_object`; ``seconds`` is its own preparation and finish plus its
+    share (by pairs) of the stream's time."""
+    works, seconds = [], []
+    for obj, right_pose, scale in inputs:
+        t0 = time.perf_counter()
+        works.append(prepare_object(obj, right_pose, scale, hands, cfg, device))
+        seconds.append(time.perf_counter() - t0)
+    t0 = time.perf_counter()
+    arrays = optimise_works(works, cfg, tick)
+    stream_time = time.perf_counter() - t0
+    total = sum(w.pairs.shape[1] for w in works)
+    out = []
+    for w, a, s in zip(works, arrays, seconds):
+        t0 = time.perf_counter()
+        a = finish_object(w, a, cfg)
+        share = stream_time * w.pairs.shape[1] / total if total else stream_time / len(works)
+        out.append((a, w.counts, w.plane, s + share + time.perf_counter() - t0))
+    return out
