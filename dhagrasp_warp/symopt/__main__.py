@@ -48,6 +48,10 @@ def build_parser() -> argparse.ArgumentParser:
     io.add_argument("--trajectory-every", type=cli.positive_int, default=5, metavar="N",
                     help="steps between recorded trajectory frames (default: %(default)s)")
     io.add_argument("--no-progress", action="store_true", help="no progress bars")
+    io.add_argument("--stream-objects", type=cli.positive_int, default=1, metavar="K",
+                    help="prepare K objects at a time and optimise all their pairs in one stream of full batches "
+                         "(finished pairs leave, waiting pairs of any object take their rows; the same results); "
+                         "not with --ray or --save-trajectories (default: %(default)s, each object on its own)")
     io.add_argument("--ray", nargs="?", const="local", metavar="ADDRESS",
                     help="one Ray task per object (a GPU each with --device cuda, else a CPU core): on this machine, "
                          "or on the cluster at ADDRESS (e.g. auto, ray://head:10001); see docs/scale-out.md")
@@ -112,6 +116,8 @@ PROG = "python -m dhagrasp_warp.symopt"
 @cli.command(PROG)
 def main(argv=None) -> int:
     args = parse_args(argv)
+    if args.stream_objects > 1 and (args.ray or args.save_trajectories):
+        build_parser().error("--stream-objects above 1 goes with neither --ray nor --save-trajectories")
     cli.start(args, args.device)
     cli.check_out_dir(args.out)
     for option, path in (("--grasps", args.grasps), ("--meshes", args.meshes)):
@@ -147,7 +153,8 @@ def main(argv=None) -> int:
         report = run_symopt(sources, args.out, cfg, device=args.device, skip_bad=args.skip_bad, inputs=inputs,
                             progress=not args.no_progress, input_paths=paths, force=args.force,
                             retry_empty=args.retry_empty, ray=bool(args.ray),
-                            record=(args.trajectory_every if args.save_trajectories else 0, args.save_trajectories))
+                            record=(args.trajectory_every if args.save_trajectories else 0, args.save_trajectories),
+                            stream_objects=args.stream_objects)
     except TaskFailures as e:
         print(f"{PROG}: error: {e}", file=sys.stderr)
         return 1

@@ -21,7 +21,7 @@ from tqdm import tqdm
 from ..demo import demo_objects
 from ..dual_hands import DualHands
 from ..objects import load_object
-from ..runner import run_objects
+from ..runner import BAD_INPUT, RunResult, run_objects
 from ..seed import load_demo_seeds
 from ..store.dexgraspnet import read_dexgraspnet
 from ..store.errors import DatasetError
@@ -30,6 +30,7 @@ from ..store.meshes import MESH_SUFFIXES, find_mesh  # noqa: F401 (MESH_SUFFIXES
 from ..store.reader import Dataset, check_poses
 from ..store.writer import DatasetWriter
 from .core import SymOptConfig, pair_total, symopt_object
+from .stream import symopt_objects
 
 
 @dataclass
@@ -62,23 +63,74 @@ class SymOptJob:
     def setup(self, device: str) -> DualHands:
         return DualHands.build(self.cfg.hand_points, device, self.cfg.seed)
 
-    def __call__(self, src: Source, hands: DualHands, device: str, progress: bool = False):
-        """Load one source and run SymOpt on it -> (object, arrays, manifest entry); bad input raises."""
-        cfg = self.cfg
+    def load(self, src: Source) -> tuple:
+        """One source's (object, right_pose (N, 31), scale (N,)), checked; bad input raises."""
         obj, right_pose, scale = src.load()
         right_pose = check_poses(right_pose, f"object {src.code} ({src.origin})")
         scale = np.asarray(scale, dtype=np.float64)
         if len(right_pose) == 0:
             raise DatasetError(f"object {src.code} ({src.origin}): no grasps")
+        return obj, right_pose, scale
+
+    def __call__(self, src: Source, hands: DualHands, device: str, progress: bool = False):
+        """Load one source and run SymOpt on it -> (object, arrays, manifest entry); bad input raises."""
+        obj, right_pose, scale = self.load(src)
         t0 = time.perf_counter()
-        with tqdm(total=pair_total(scale, cfg), desc=src.code, unit="pair", leave=False, disable=not progress) as bar:
+        with tqdm(total=pair_total(scale, self.cfg), desc=src.code, unit="pair", leave=False,
+                  disable=not progress) as bar:
             trajectory = {}
-            arrays, counts, plane = symopt_object(obj, right_pose, scale, hands, cfg, device, progress=bar.update,
-                                                  record=self.record, trajectory_out=trajectory)
-        entry = {"code": src.code, "mesh": mesh_relpath(src.code), "source": src.origin,
-                 "category": getattr(obj, "category", None), **counts, "mirror_plane": plane.to_json(),
-                 "seconds": time.perf_counter() - t0}
-        return obj, arrays, entry, {"trajectories": trajectory}
+            arrays, counts, plane = symopt_object(obj, right_pose, scale, hands, self.cfg, device,
+                                                  progress=bar.update, record=self.record, trajectory_out=trajectory)
+        return obj, arrays, _entry(src, obj, counts, plane, time.perf_counter() - t0), {"trajectories": trajectory}
+
+    def run_many(self, srcs: list[Source], hands: DualHands, device: str) -> list:
+        """SymOpt on several sources at once, their pairs optimised in one stream
+        (:func:`~dhagrasp_warp.symopt.stream.symopt_objects`): per source (object, arrays, entry) as
+        ``__call__`` gives it, or the bad-input exception its loading or preparation raised."""
+        out, loaded = [None] * len(srcs), []
+        for k, src in enumerate(srcs):
+            try:
+                loaded.append((k, self.load(src)))
+            except BAD_INPUT as e:
+                out[k] = e
+        results = symopt_objects([x for _, x in loaded], hands, self.cfg, device, bad=BAD_INPUT)
+        for (k, (obj, _, _)), res in zip(loaded, results):
+            if isinstance(res, Exception):
+                out[k] = res
+            else:
+                arrays, counts, plane, seconds = res
+                out[k] = (obj, arrays, _entry(srcs[k], obj, counts, plane, seconds))
+        return out
+
+
+def _entry(src: Source, obj, counts: dict, plane, seconds: float) -> dict:
+    """An object's manifest entry."""
+    return {"code": src.code, "mesh": mesh_relpath(src.code), "source": src.origin,
+            "category": getattr(obj, "category", None), **counts, "mirror_plane": plane.to_json(), "seconds": seconds}
+
+
+def run_stream(sources: list[Source], job: SymOptJob, writer: DatasetWriter, device: str, stream_objects: int, *,
+               skip_bad: bool = False, progress: bool = True) -> RunResult:
+    """The local run with ``stream_objects`` unfinished objects at a time optimised in one stream
+    (:meth:`SymOptJob.run_many`); each object is written, atomically, as soon as its group is done, so a
+    killed run loses at most the group in progress and a rerun skips what was written."""
+    todo = writer.todo(sources, lambda s: s.code)
+    result = RunResult()
+    hands = job.setup(device)
+    with tqdm(total=len(todo), desc="objects", unit="obj", disable=not progress) as bar:
+        for k in range(0, len(todo), stream_objects):
+            group = todo[k:k + stream_objects]
+            for src, out in zip(group, job.run_many(group, hands, device)):
+                if isinstance(out, Exception):
+                    if not skip_bad:
+                        raise out
+                    result.skipped.append({"code": src.code, "reason": str(out)})
+                else:
+                    writer.write(src.code, *out)
+                    result.written.append(src.code)
+                    bar.set_postfix({"kept": out[2]["kept"]})
+                bar.update(1)
+    return result
 
 
 def symopt_writer(out: str | Path, cfg: SymOptConfig, inputs: dict | None = None, input_paths=(),
@@ -91,20 +143,31 @@ def symopt_writer(out: str | Path, cfg: SymOptConfig, inputs: dict | None = None
 def run_symopt(sources: Iterable[Source], out: str | Path, cfg: SymOptConfig, device: str = "cpu",
                skip_bad: bool = False, inputs: dict | None = None, progress: bool = True, *,
                input_paths=(), force: bool = False, retry_empty: bool = False, ray: bool = False,
-               max_retries: int = 3, max_in_flight: int = 256, record: tuple[int, int] = (0, 0)) -> RunReport:
+               max_retries: int = 3, max_in_flight: int = 256, record: tuple[int, int] = (0, 0),
+               stream_objects: int = 1) -> RunReport:
     """Run SymOpt on every source and write the dataset folder ``out`` (resuming a previous run).
     ``record = (every, K)``: also write ``trajectories/<code>.npz``, every ``every``-th step of the
     first K pairs of each object (what ``scenes export --trajectory`` and the viewer play back).
 
     ``ray``: one Ray task per unfinished object (call :func:`dhagrasp_warp.distributed.init_ray`
     first); raises :class:`~dhagrasp_warp.distributed.TaskFailures` after writing the manifest of
-    what finished if any task failed. ``force`` / ``retry_empty``: see :class:`DatasetWriter`."""
+    what finished if any task failed. ``force`` / ``retry_empty``: see :class:`DatasetWriter`.
+
+    ``stream_objects`` > 1: that many objects at a time are prepared and their pairs optimised together
+    in one stream of full batches (:mod:`dhagrasp_warp.symopt.stream`; the same results), in this process
+    (not with ``ray``, nor with ``record``)."""
+    if stream_objects > 1 and (ray or record[0]):
+        raise ValueError("stream_objects > 1 runs in this process without trajectories (not with ray or record)")
     sources = list(sources)
     paths = [*input_paths, *(s.origin for s in sources if s.origin and Path(s.origin).exists())]
     writer = symopt_writer(out, cfg, inputs, paths, force, retry_empty)
     start = time.perf_counter()
-    result = run_objects(sources, SymOptJob(cfg, record), writer, device, skip_bad=skip_bad, progress=progress, ray=ray,
-                         postfix="kept", max_retries=max_retries, max_in_flight=max_in_flight)
+    if stream_objects > 1:
+        result = run_stream(sources, SymOptJob(cfg), writer, device, stream_objects, skip_bad=skip_bad,
+                            progress=progress)
+    else:
+        result = run_objects(sources, SymOptJob(cfg, record), writer, device, skip_bad=skip_bad, progress=progress,
+                             ray=ray, postfix="kept", max_retries=max_retries, max_in_flight=max_in_flight)
     report = finish_run(writer, RunReport(skipped=result.skipped), device, time.perf_counter() - start,
                         "Ray tasks" if ray else None)
     result.raise_failures()

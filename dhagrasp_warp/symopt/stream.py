@@ -129,25 +129,28 @@ def optimise_works(works: list[ObjectWork], cfg: SymOptConfig, tick=None) -> lis
 
 
 def symopt_objects(inputs: list[tuple], hands: DualHands, cfg: SymOptConfig, device: str = "cpu",
-                   tick=None) -> list[tuple[dict, dict, object, float]]:
+                   tick=None, bad: tuple = ()) -> list:
     """SymOpt on several objects at once: ``inputs`` [(obj, right_pose (N, 31), scale (N,))]. Each object is
     prepared on its own, all their pairs are optimised in one stream, and each is finished on its own.
     Returns per object (arrays, counts, mirror plane, seconds) with the same arrays and counts as
     :func:`~dhagrasp_warp.symopt.core.symopt_object`; ``seconds`` is its own preparation and finish plus its
-    share (by pairs) of the stream's time."""
-    works, seconds = [], []
-    for obj, right_pose, scale in inputs:
+    share (by pairs) of the stream's time. An object whose preparation raises one of ``bad`` gets that
+    exception in its place and the others go on."""
+    out, works, seconds = [None] * len(inputs), [], []
+    for k, (obj, right_pose, scale) in enumerate(inputs):
         t0 = time.perf_counter()
-        works.append(prepare_object(obj, right_pose, scale, hands, cfg, device))
+        try:
+            works.append((k, prepare_object(obj, right_pose, scale, hands, cfg, device)))
+        except bad as e:
+            out[k] = e
         seconds.append(time.perf_counter() - t0)
     t0 = time.perf_counter()
-    arrays = optimise_works(works, cfg, tick)
+    arrays = optimise_works([w for _, w in works], cfg, tick)
     stream_time = time.perf_counter() - t0
-    total = sum(w.pairs.shape[1] for w in works)
-    out = []
-    for w, a, s in zip(works, arrays, seconds):
+    total = sum(w.pairs.shape[1] for _, w in works)
+    for (k, w), a in zip(works, arrays):
         t0 = time.perf_counter()
         a = finish_object(w, a, cfg)
         share = stream_time * w.pairs.shape[1] / total if total else stream_time / len(works)
-        out.append((a, w.counts, w.plane, s + share + time.perf_counter() - t0))
+        out[k] = (a, w.counts, w.plane, seconds[k] + share + time.perf_counter() - t0)
     return out

@@ -1,0 +1,131 @@
+"""SymOpt as a stream over many objects: the mesh-set distance against float64 references and finite
+differences, per-row Adam against torch's, and the stream's results bit for bit against the per-object path."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from test_kernels import TOL, box_union, points_near, random_ellipsoid, reference_sdf
+
+from dhagrasp_warp.demo import demo_object
+from dhagrasp_warp.energies import MeshSDF, MeshSDFSet
+from dhagrasp_warp.seed import load_demo_seeds
+from dhagrasp_warp.symopt import SymOptConfig, symopt_object
+from dhagrasp_warp.symopt.__main__ import main as symopt_main
+from dhagrasp_warp.symopt.adam import RowAdam
+from dhagrasp_warp.symopt.stream import symopt_objects
+
+CFG = SymOptConfig(hand_points=128, n_object_points=300, max_steps=20, batch_size=8, max_sources=4,
+                   full_check=False, squeeze_depth=0.0)
+CODES = ("demo-bottle-000", "demo-flashlight-000", "demo-hammer-000")
+
+
+@pytest.fixture(scope="module")
+def two_meshes():
+    rng = np.random.default_rng(30)
+    meshes = [random_ellipsoid(rng), box_union(rng)]
+    return rng, meshes, [MeshSDF(v, f) for v, f in meshes]
+
+
+def test_mesh_set_matches_reference_and_each_mesh_bit_for_bit(two_meshes):
+    rng, meshes, sdfs = two_meshes
+    both = MeshSDFSet(sdfs)
+    index = torch.tensor([1, 0, 0, 1, 1])
+    p = torch.stack([torch.tensor(points_near(rng, *meshes[k], 40)) for k in index.tolist()])   # (5, 40, 3)
+    d, u = both(p, index), both.unsigned(p, index)
+    assert d.shape == (5, 40) and d.dtype == torch.float64
+    for b, k in enumerate(index.tolist()):
+        ref = torch.tensor(reference_sdf(p[b].numpy(), *meshes[k])[0])
+        torch.testing.assert_close(d[b], ref, atol=TOL, rtol=0)
+        assert torch.equal(d[b], sdfs[k](p[b])) and torch.equal(u[b], sdfs[k].unsigned(p[b]))
+    q = p[:, :6].clone().requires_grad_()
+    assert torch.autograd.gradcheck(lambda x: both(x, index), (q,), eps=1e-5, atol=5e-3, rtol=1e-2)
+    with pytest.raises(ValueError, match=r"object_index: values must lie in \[0, 2\)"):
+        both(p, torch.tensor([0, 1, 2, 0, 0]))
+    with pytest.raises(ValueError, match="object_index: expected shape"):
+        both(p, torch.tensor([0, 1]))
+
+
+def test_row_adam_equals_torch_adam_with_rows_that_start_late():
+    g = torch.Generator().manual_seed(0)
+    x0 = torch.randn(6, 62, generator=g)
+    grads = [torch.randn(6, 62, generator=g) * 10.0 ** torch.randint(-6, 2, (6, 62), generator=g) for _ in range(40)]
+    start = [0, 0, 3, 7, 7, 20]                       # the step at which each row enters the stream
+    adam = RowAdam(1e-3, 40, "cpu")
+    x, m, v = x0.clone(), torch.zeros_like(x0), torch.zeros_like(x0)
+    count = torch.zeros(6, dtype=torch.int64)
+    for t in range(40):
+        rows = torch.tensor([b for b in range(6) if t >= start[b]])
+        xs, ms, vs, cs = x[rows], m[rows], v[rows], count[rows] + 1
+        adam.step(xs, torch.stack([grads[t - start[b]][b] for b in rows.tolist()]), ms, vs, cs)
+        x[rows], m[rows], v[rows], count[rows] = xs, ms, vs, cs
+    for b in range(6):                                # each row alone under torch.optim.Adam
+        y = x0[b:b + 1].clone().requires_grad_()
+        opt = torch.optim.Adam([y], lr=1e-3)
+        for t in range(40 - start[b]):
+            y.grad = grads[t][b:b + 1].clone()
+            opt.step()
+        assert torch.equal(y.detach()[0], x[b])
+
+
+def _inputs(codes):
+    seeds = load_demo_seeds()
+    return [(demo_object(c), seeds[c]["right_pose"], seeds[c]["scale"]) for c in codes]
+
+
+def _assert_same(a: dict, b: dict):
+    assert a.keys() == b.keys()
+    for k in a:
+        assert a[k].dtype == b[k].dtype and np.array_equal(a[k], b[k]), k
+
+
+@pytest.fixture(scope="module")
+def hands():
+    from dhagrasp_warp.dual_hands import DualHands
+
+    return DualHands.build(CFG.hand_points, "cpu", CFG.seed)
+
+
+def test_stream_equals_per_object_path_bit_for_bit(hands, one_thread):
+    inputs = _inputs(CODES[:2])
+    ticks = []
+    streamed = symopt_objects(inputs, hands, CFG, tick=ticks.append)
+    for (obj, pose, scale), (arrays, counts, plane, seconds) in zip(inputs, streamed):
+        ref, ref_counts, ref_plane = symopt_object(obj, pose, scale, hands, CFG)
+        _assert_same(ref, arrays)
+        assert counts == ref_counts and plane.to_json() == ref_plane.to_json() and seconds > 0
+        assert 0 < counts["kept"] < counts["proposals"]
+    assert sum(ticks) == sum(c["proposals"] - c["discarded"] for _, c, _, _ in streamed)
+
+
+def test_stream_with_full_check_and_squeeze_equals_per_object_path(hands, one_thread):
+    from dataclasses import replace
+
+    cfg = replace(CFG, full_check=True, squeeze_depth=1e-3, full_spacing=2e-3, full_face_spacing=4e-3)
+    inputs = _inputs(CODES[:1])
+    for (obj, pose, scale), (arrays, counts, _, _) in zip(inputs, symopt_objects(inputs, hands, cfg)):
+        ref, ref_counts, _ = symopt_object(obj, pose, scale, hands, cfg)
+        _assert_same(ref, arrays)
+        assert counts == ref_counts and counts["kept"] > 0 and "failed_full" in counts and "right_squeeze" in arrays
+
+
+def test_cli_stream_objects_gives_the_same_dataset_and_resumes(tmp_path, one_thread):
+    args = ["--objects", *CODES, "--max-sources", "4", "--hand-points", "128", "--object-points", "300",
+            "--max-steps", "20", "--batch-size", "8", "--no-full-check", "--squeeze-depth", "0", "--no-progress"]
+    one, three = tmp_path / "one", tmp_path / "three"
+    assert symopt_main([*args, "--out", str(one)]) == 0
+    assert symopt_main([*args, "--out", str(three), "--stream-objects", "3"]) == 0
+    for code in CODES:
+        assert (one / "grasps" / f"{code}.npz").read_bytes() == (three / "grasps" / f"{code}.npz").read_bytes()
+    done = three / "grasps" / f"{CODES[1]}.json"
+    kept = (three / "grasps" / f"{CODES[0]}.json").stat().st_mtime_ns
+    done.unlink()                                     # a run killed before this object's entry was written
+    assert symopt_main([*args, "--out", str(three), "--stream-objects", "3"]) == 0
+    assert done.is_file() and (three / "grasps" / f"{CODES[0]}.json").stat().st_mtime_ns == kept
+    assert (one / "grasps" / f"{CODES[1]}.npz").read_bytes() == (three / "grasps" / f"{CODES[1]}.npz").read_bytes()
+
+
+def test_cli_stream_objects_refuses_trajectories(tmp_path, capsys):
+    assert symopt_main(["--stream-objects", "2", "--save-trajectories", "3", "--out", str(tmp_path / "o")]) == 2
+    assert "--stream-objects above 1" in capsys.readouterr().err
