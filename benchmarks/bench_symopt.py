@@ -6,12 +6,27 @@ DexGraspNet folder (``--dexgraspnet GRASPS MESHES``), on every ``--device`` in o
 prints a table with the ratio of each device to the first. Not a test; run on the GPU machine:
 
     python benchmarks/bench_symopt.py --device cuda cpu --cpu-sources 24
+
+``--job``: the real job end to end, from files to dataset folder (``run_symopt``: loading the sources,
+the source filter, mirror plane and scoring, the optimisation, the full-geometry check, measurements,
+squeeze poses and the atomic writes): the DexGraspNet folder (``--dexgraspnet GRASPS MESHES``, pickled
+files, read as trusted) plus the first ``--objects`` demo objects together, with the per-object path
+(``stream_objects=1``) as the baseline and the stream of all objects (``--stream-objects``, default all)
+in the same process, after a warm-up run (kernel compilation) that is not timed. Prints proposals/s from
+the wall time, peak torch GPU memory (``torch.cuda.max_memory_allocated``, reset per run) and Warp's
+memory-pool high-water mark (process-wide), and whether the two datasets' grasp files are byte-identical:
+
+    python benchmarks/bench_symopt.py --job --device cuda --dexgraspnet DATASET MESHDATA --objects 27 --sources 100
+    python benchmarks/bench_symopt.py --job --device cpu                      # the CPU default, about a minute
 """
 
 from __future__ import annotations
 
 import argparse
+import tempfile
 import time
+from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -82,19 +97,99 @@ def run(inputs, cfg: SymOptConfig, device: str, grids: bool = True):
     return rows
 
 
+def job_sources(dexgraspnet, n_demo: int) -> list:
+    """The run's sources: every object of the DexGraspNet folder (if given), then the first ``n_demo`` demo objects."""
+    from dhagrasp_warp.hand import ShadowHand
+    from dhagrasp_warp.symopt import demo_sources, dexgraspnet_sources
+
+    sources = dexgraspnet_sources(*dexgraspnet, True, ShadowHand("right")) if dexgraspnet else []
+    return sources + demo_sources()[:n_demo]
+
+
+def _same_grasps(a: Path, b: Path) -> tuple[int, int]:
+    """(objects whose grasp files are byte-identical in datasets a and b, objects in a)."""
+    files = sorted((a / "grasps").glob("*.npz"))
+    return sum((b / "grasps" / f.name).is_file() and f.read_bytes() == (b / "grasps" / f.name).read_bytes()
+               for f in files), len(files)
+
+
+def run_job(sources, cfg: SymOptConfig, device: str, stream_objects: int, out: Path) -> list[dict]:
+    """The end-to-end job on every source, per object (baseline) and as one stream, in this process."""
+    import warp as wp
+
+    from dhagrasp_warp.symopt import run_symopt
+
+    cuda = device.startswith("cuda")
+    run_symopt(sources[:1], out / f"warm-{device}", replace(cfg, max_sources=2, max_steps=2), device,
+               progress=False)  # kernel compilation, not timed
+    rows = []
+    for k, label in ((1, "per object"), (stream_objects or len(sources), "stream")):
+        folder = out / f"{device.replace(':', '')}-{k}"
+        if cuda:
+            torch.cuda.synchronize()
+            torch.cuda.reset_peak_memory_stats()
+        t0 = time.perf_counter()
+        report = run_symopt(sources, folder, cfg, device, progress=False, stream_objects=k)
+        if cuda:
+            torch.cuda.synchronize()
+        dt = time.perf_counter() - t0
+        t = report.totals
+        rows.append(dict(device=device, mode=f"{label} (K={k})", objects=len(report.objects), proposals=t["proposals"],
+                         optimised=t["optimised"], kept=t["kept"], seconds=dt, rate=t["proposals"] / dt,
+                         mem=torch.cuda.max_memory_allocated() / 2**20 if cuda else float("nan"),
+                         warp_mem=wp.get_mempool_used_mem_high(device) / 2**20 if cuda else float("nan"),
+                         folder=folder))
+    same, n = _same_grasps(rows[0]["folder"], rows[1]["folder"])
+    rows[1]["same"] = f"{same}/{n}"
+    return rows
+
+
+def job_main(a, name: str):
+    sources = job_sources(a.dexgraspnet, a.objects)
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(a.out) if a.out else Path(tmp)
+        for device in a.device:
+            cfg = SymOptConfig(max_steps=a.max_steps, batch_size=a.batch_size, hand_points=a.hand_points,
+                               max_sources=a.cpu_sources if device == "cpu" else a.sources)
+            rows += run_job(sources, cfg, device, a.stream_objects, out)
+    print(f"\nSymOpt end to end, files to dataset ({name}; {len(sources)} objects: "
+          f"{'DexGraspNet folder + ' if a.dexgraspnet else ''}{min(a.objects, 27)} demo; hand points {a.hand_points}, "
+          f"max steps {a.max_steps}, batch {a.batch_size}, full check and squeeze on)")
+    head = f"{'device':8} {'mode':18} {'obj':>4} {'proposals':>9} {'optim':>7} {'kept':>7} {'s':>8} {'prop/s':>9} " \
+           f"{'torch MiB':>9} {'warp MiB':>9} {'same npz':>8}"
+    print(head + "\n" + "-" * len(head))
+    for r in rows:
+        print(f"{r['device']:8} {r['mode']:18} {r['objects']:4d} {r['proposals']:9d} {r['optimised']:7d} {r['kept']:7d} "
+              f"{r['seconds']:8.1f} {r['rate']:9.1f} {r['mem']:9.0f} {r['warp_mem']:9.0f} {r.get('same', ''):>8}")
+    for base, stream in zip(rows[::2], rows[1::2]):
+        print(f"{base['device']}: stream {stream['rate'] / base['rate']:.2f}x the per-object path")
+
+
 def main():
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--device", nargs="+", default=["cpu"])
-    p.add_argument("--objects", type=int, default=3)
-    p.add_argument("--sources", type=int, default=200, help="source grasps per object on GPUs")
-    p.add_argument("--cpu-sources", type=int, default=24, help="source grasps per object on the CPU")
+    p.add_argument("--objects", type=int, help="demo objects (default: 3; with --job 2)")
+    p.add_argument("--sources", type=int, help="source grasps per object on GPUs (default: 200; with --job 100)")
+    p.add_argument("--cpu-sources", type=int, help="source grasps per object on the CPU (default: 24; with --job 3)")
     p.add_argument("--max-steps", type=int, default=SymOptConfig.max_steps)
     p.add_argument("--batch-size", type=int, default=4096)
     p.add_argument("--hand-points", type=int, default=SymOptConfig.hand_points)
-    p.add_argument("--dexgraspnet", nargs=2, metavar=("GRASPS", "MESHES"), help="use a DexGraspNet folder instead")
+    p.add_argument("--dexgraspnet", nargs=2, metavar=("GRASPS", "MESHES"),
+                   help="use a DexGraspNet folder instead (with --job: as well as the demo objects)")
+    p.add_argument("--job", action="store_true",
+                   help="the real job end to end, files to dataset: per-object baseline and the stream (see above)")
+    p.add_argument("--stream-objects", type=int, default=0, help="with --job: objects per stream (default: all)")
+    p.add_argument("--out", help="with --job: keep the datasets in this folder (default: a temporary one)")
     p.add_argument("--no-grids-baseline", action="store_true",
                    help="also time each device with E_phh's distance grids off (the kernels' baseline)")
     a = p.parse_args()
+    name = torch.cuda.get_device_name() if torch.cuda.is_available() else "no GPU"
+    for key, default, job_default in (("objects", 3, 2), ("sources", 200, 100), ("cpu_sources", 24, 3)):
+        if getattr(a, key) is None:
+            setattr(a, key, job_default if a.job else default)
+    if a.job:
+        return job_main(a, name)
     cfg = SymOptConfig(max_steps=a.max_steps, batch_size=a.batch_size, hand_points=a.hand_points)
     rows = []
     for device in a.device:
@@ -104,7 +199,6 @@ def main():
         rows += run(inputs, cfg, device)
         if a.no_grids_baseline:
             rows += run(inputs, cfg, device, grids=False)
-    name = torch.cuda.get_device_name() if torch.cuda.is_available() else "no GPU"
     print(f"\nSymOpt benchmark ({name}; hand points {cfg.hand_points}, max steps {cfg.max_steps}, "
           f"batch {cfg.batch_size})")
     head = f"{'device':16} {'object':34} {'src':>5} {'proposals':>9} {'discard':>7} {'optim':>6} {'kept':>6} " \
