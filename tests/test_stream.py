@@ -102,7 +102,8 @@ def test_stream_equals_per_object_path_bit_for_bit(hands, one_thread):
 def test_stream_with_full_check_and_squeeze_equals_per_object_path(hands, one_thread):
     from dataclasses import replace
 
-    cfg = replace(CFG, full_check=True, squeeze_depth=1e-3, full_spacing=2e-3, full_face_spacing=4e-3)
+    cfg = replace(CFG, full_check=True, squeeze_depth=1e-3, full_spacing=2e-3, full_face_spacing=4e-3,
+                  refine_points=(1024,))
     inputs = _inputs(CODES[:1])
     for (obj, pose, scale), (arrays, counts, _, _) in zip(inputs, symopt_objects(inputs, hands, cfg)):
         ref, ref_counts, _ = symopt_object(obj, pose, scale, hands, cfg)

@@ -71,26 +71,27 @@ def optimise_stream(energy: PairEnergy, right_pose: torch.Tensor, left_pose: tor
         e, e_phh, e_pho, d_hh, d_ho = energy(r, l, scale[pairs], obj)
         now = torch.stack((e_phh, e_pho, d_hh, d_ho)).detach()
         c = count[rows]
-        first = c == 0
+        stop = ((d_hh <= cfg.depth_threshold) & (d_ho <= cfg.depth_threshold)) | (c >= cfg.max_steps)
+        flags = torch.stack((stop, c == 0)).cpu().numpy()  # the step's one host sync: who stops, who is new
+        done, first = (torch.as_tensor(np.flatnonzero(f), device=dev) for f in flags)
         init[:, pairs[first]] = now[:2, first]
-        running = ~((d_hh <= cfg.depth_threshold) & (d_ho <= cfg.depth_threshold)) & (c < cfg.max_steps)
-        done = ~running
-        terms[:, pairs[done]] = now[:, done]
+        terms[:, pairs[done]] = now[:, done]              # a pair that stops is kept as it was measured
         final[pairs[done]] = x[rows[done]]
         steps[pairs[done]] = c[done]
-        go = running.cpu().numpy()
-        if go.any():
-            (e * running).sum().backward()
-            grad = torch.cat((r.grad, l.grad), 1)[running]
-            step_rows = rows[running]
+        go = np.flatnonzero(~flags[0])
+        if len(go):
+            (e * ~stop).sum().backward()
+            run = torch.as_tensor(go, device=dev)
+            grad = torch.cat((r.grad, l.grad), 1)[run]
+            step_rows = rows[run]
             with torch.no_grad():
                 xs, ms, vs, cs = x[step_rows], m[step_rows], v[step_rows], count[step_rows] + 1
                 adam.step(xs, grad, ms, vs, cs)
                 xs[:, RIGHT_JOINTS].clamp_(lo, hi)         # joints projected onto their limits
                 xs[:, LEFT_JOINTS].clamp_(lo, hi)
                 x[step_rows], m[step_rows], v[step_rows], count[step_rows] = xs, ms, vs, cs
-        item[occupied[~go]] = -1
-        tick(int((~go).sum()))
+        item[occupied[flags[0]]] = -1
+        tick(int(flags[0].sum()))
     kept = (terms[2] <= cfg.depth_threshold) & (terms[3] <= cfg.depth_threshold)
     out = {
         "right_pose": normalise_pose(final[:, RIGHT]), "left_pose": normalise_pose(final[:, LEFT]), "kept": kept,
