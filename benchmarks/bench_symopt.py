@@ -160,7 +160,8 @@ def job_main(a, name: str):
            f"{'torch MiB':>9} {'warp MiB':>9} {'same npz':>8}"
     print(head + "\n" + "-" * len(head))
     for r in rows:
-        print(f"{r['device']:8} {r['mode']:18} {r['objects']:4d} {r['proposals']:9d} {r['optimised']:7d} {r['kept']:7d} "
+        print(f"{r['device']:8} {r['mode']:18} {r['objects']:4d} {r['proposals']:9d} {r['optimised']:7d} "
+              f"{r['kept']:7d} "
               f"{r['seconds']:8.1f} {r['rate']:9.1f} {r['mem']:9.0f} {r['warp_mem']:9.0f} {r.get('same', ''):>8}")
     for base, stream in zip(rows[::2], rows[1::2]):
         print(f"{base['device']}: stream {stream['rate'] / base['rate']:.2f}x the per-object path")

@@ -188,41 +188,60 @@ def filter_sources(hands: DualHands, object_points: torch.Tensor, right_pose: to
 
 def score_pairs(energy: PairEnergy, right_pose: torch.Tensor, left_pose: torch.Tensor, cfg: SymOptConfig):
     """Initial hand-hand depth of all N x N (right i, left j) pairs, in batches -> (N, N) numpy."""
-    hands = energy.hands
+    return score_groups(energy.hands, [(right_pose, left_pose)], cfg)[0]
+
+
+def score_groups(hands: DualHands, groups: list[tuple[torch.Tensor, torch.Tensor]], cfg: SymOptConfig) -> list:
+    """Initial hand-hand depth of all N_g x N_g (right i, left j) pairs of every group g of poses (N_g, 31),
+    e.g. every scale of several objects, in one pass of batches of ``batch_size`` pairs across the groups
+    -> [(N_g, N_g) numpy]. A pair's depth depends on its own poses alone, so the batching changes no value."""
+    if not groups:
+        return []
     with torch.no_grad():
-        Tr, Tl = hands.right.link_transforms(right_pose), hands.left.link_transforms(left_pose)
-        pr, pl = _points(hands.right, Tr), _points(hands.left, Tl)
-        n = len(right_pose)
-        i, j = torch.meshgrid(torch.arange(n), torch.arange(n), indexing="ij")
-        i, j = i.reshape(-1).to(Tr.device), j.reshape(-1).to(Tr.device)
+        Tr, Tl, pr, pl, i, j, offset = [], [], [], [], [], [], 0
+        for right_pose, left_pose in groups:
+            Tr.append(hands.right.link_transforms(right_pose))
+            Tl.append(hands.left.link_transforms(left_pose))
+            pr.append(_points(hands.right, Tr[-1]))
+            pl.append(_points(hands.left, Tl[-1]))
+            n = len(right_pose)
+            i.append(offset + np.repeat(np.arange(n), n))
+            j.append(offset + np.tile(np.arange(n), n))
+            offset += n
+        Tr, Tl, pr, pl = (torch.cat(x) for x in (Tr, Tl, pr, pl))
+        i, j = (torch.as_tensor(np.concatenate(x), device=Tr.device) for x in (i, j))
         depth = torch.cat([
             e_phh_both(hands, Tr[i[k:k + cfg.batch_size]], Tl[j[k:k + cfg.batch_size]],
                        pr[i[k:k + cfg.batch_size]], pl[j[k:k + cfg.batch_size]])[1]
-            for k in range(0, n * n, cfg.batch_size)
-        ])
-    return depth.reshape(n, n).cpu().numpy()
+            for k in range(0, len(i), cfg.batch_size)
+        ]).cpu().numpy()
+    sizes = [len(g[0]) ** 2 for g in groups]
+    return [d.reshape(len(g[0]), len(g[0])) for d, g in zip(np.split(depth, np.cumsum(sizes)[:-1]), groups)]
 
 
 @dataclass
 class ObjectWork:
     """One object prepared for the optimisation (:func:`prepare_object`): its energy (one unit-scale
-    mesh SDF), source poses ``rp`` and their mirrors ``lp`` (N, 31), scales (N,), the pairs (2, P) of
-    source rows (right, left) to optimise, the counts so far and the mirror plane."""
+    mesh SDF), source poses ``rp`` and their mirrors ``lp`` (N, 31), scales (N,), the counts so far, the
+    mirror plane, the source rows of each scale that passed the filter (``groups``) and, once scored
+    (:func:`score_works`), the pairs (2, P) of source rows (right, left) to optimise."""
 
     obj: object
     energy: PairEnergy
     rp: torch.Tensor
     lp: torch.Tensor
     scale: np.ndarray
-    pairs: np.ndarray
     counts: dict
     plane: MirrorPlane
+    groups: list
+    pairs: np.ndarray | None = None
 
 
 def prepare_object(obj, right_pose: np.ndarray, scale: np.ndarray, hands: DualHands, cfg: SymOptConfig,
-                   device: str = "cpu", tick=None) -> ObjectWork:
+                   device: str = "cpu", tick=None, score: bool = True) -> ObjectWork:
     """SymOpt's per-object steps before the optimisation: project the sources onto the joint limits, find the
-    mirror plane, and per scale filter the sources, mirror them and score all (right, left) pairs, discarding
+    mirror plane, and per scale filter the sources and mirror them; then (``score``, else left to
+    :func:`score_works` for several objects at once) score all same-scale (right, left) pairs, discarding
     those deeper than ``discard_depth``. ``tick(n)`` is told of the pairs dropped or discarded."""
     tick = tick or (lambda n: None)
     right_pose, scale = right_pose[:cfg.max_sources], scale[:cfg.max_sources]
@@ -236,7 +255,7 @@ def prepare_object(obj, right_pose: np.ndarray, scale: np.ndarray, hands: DualHa
     energy = PairEnergy(hands, MeshSDF(obj.vertices, obj.faces, device=device, check_finite=False), cfg)
     rp = torch.as_tensor(right_pose, dtype=torch.float32, device=device)
     lp = torch.zeros_like(rp)                            # mirrors of the sources that pass the filter
-    pairs = [np.zeros((2, 0), np.int64)]                 # (2, P_s) source rows (right, left) of each scale
+    groups = []                                          # source rows of each scale that passed the filter
     for s in np.unique(scale):
         idx = np.flatnonzero(scale == s)
         pts = torch.as_tensor(surface * s, dtype=torch.float32, device=device)[None]
@@ -247,13 +266,29 @@ def prepare_object(obj, right_pose: np.ndarray, scale: np.ndarray, hands: DualHa
         if len(idx) == 0:
             continue
         lp[idx] = mirror_pose(rp[idx], normal, torch.as_tensor(plane.center * s, dtype=torch.float32, device=device))
-        depth = score_pairs(energy, rp[idx], lp[idx], cfg)
+        groups.append(idx)
+    work = ObjectWork(obj, energy, rp, lp, scale, counts, plane, groups)
+    if score:
+        score_works([work], cfg, tick)
+    return work
+
+
+def score_works(works: list[ObjectWork], cfg: SymOptConfig, tick=None) -> None:
+    """Score the same-scale pairs of every prepared object in one batched pass (:func:`score_groups`) and
+    keep, as each work's ``pairs``, those whose initial hand-hand depth is at most ``discard_depth``;
+    ``tick(n)`` is told of the pairs discarded."""
+    tick = tick or (lambda n: None)
+    groups = [(w, idx) for w in works for idx in w.groups]
+    depths = score_groups(works[0].energy.hands, [(w.rp[idx], w.lp[idx]) for w, idx in groups], cfg) if groups else []
+    pairs = {id(w): [np.zeros((2, 0), np.int64)] for w in works}   # (2, P_s) source rows (right, left) per scale
+    for (w, idx), depth in zip(groups, depths):
         ii, jj = np.nonzero(depth <= cfg.discard_depth)
-        counts["proposals"] += depth.size
-        counts["discarded"] += depth.size - len(ii)
+        w.counts["proposals"] += depth.size
+        w.counts["discarded"] += depth.size - len(ii)
         tick(depth.size - len(ii))
-        pairs.append(np.stack((idx[ii], idx[jj])))
-    return ObjectWork(obj, energy, rp, lp, scale, np.concatenate(pairs, 1), counts, plane)
+        pairs[id(w)].append(np.stack((idx[ii], idx[jj])))
+    for w in works:
+        w.pairs = np.concatenate(pairs[id(w)], 1)
 
 
 def finish_object(work: ObjectWork, arrays: dict, cfg: SymOptConfig) -> dict:

@@ -26,7 +26,7 @@ from ..energies import MeshSDFSet
 from ..pose import LEFT, LEFT_JOINTS, POSE_DIM, RIGHT, RIGHT_JOINTS
 from .adam import RowAdam
 from .core import (ObjectWork, PairEnergy, SymOptConfig, empty_arrays, finish_object, kept_arrays, normalise_pose,
-                   prepare_object)
+                   prepare_object, score_works)
 
 
 def optimise_stream(energy: PairEnergy, right_pose: torch.Tensor, left_pose: torch.Tensor, scale: torch.Tensor,
@@ -132,7 +132,8 @@ def optimise_works(works: list[ObjectWork], cfg: SymOptConfig, tick=None) -> lis
 def symopt_objects(inputs: list[tuple], hands: DualHands, cfg: SymOptConfig, device: str = "cpu",
                    tick=None, bad: tuple = ()) -> list:
     """SymOpt on several objects at once: ``inputs`` [(obj, right_pose (N, 31), scale (N,))]. Each object is
-    prepared on its own, all their pairs are optimised in one stream, and each is finished on its own.
+    prepared on its own, all their pairs are scored in one batched pass and optimised in one stream, and each
+    object is finished on its own.
     Returns per object (arrays, counts, mirror plane, seconds) with the same arrays and counts as
     :func:`~dhagrasp_warp.symopt.core.symopt_object`; ``seconds`` is its own preparation and finish plus its
     share (by pairs) of the stream's time. An object whose preparation raises one of ``bad`` gets that
@@ -141,11 +142,12 @@ def symopt_objects(inputs: list[tuple], hands: DualHands, cfg: SymOptConfig, dev
     for k, (obj, right_pose, scale) in enumerate(inputs):
         t0 = time.perf_counter()
         try:
-            works.append((k, prepare_object(obj, right_pose, scale, hands, cfg, device)))
+            works.append((k, prepare_object(obj, right_pose, scale, hands, cfg, device, score=False)))
         except bad as e:
             out[k] = e
         seconds.append(time.perf_counter() - t0)
     t0 = time.perf_counter()
+    score_works([w for _, w in works], cfg)              # all objects' pairs scored in one batched pass
     arrays = optimise_works([w for _, w in works], cfg, tick)
     stream_time = time.perf_counter() - t0
     total = sum(w.pairs.shape[1] for _, w in works)
