@@ -91,12 +91,12 @@ def test_stream_equals_per_object_path_bit_for_bit(hands, one_thread):
     inputs = _inputs(CODES[:2])
     ticks = []
     streamed = symopt_objects(inputs, hands, CFG, tick=ticks.append)
-    for (obj, pose, scale), (arrays, counts, plane, seconds) in zip(inputs, streamed):
+    for (obj, pose, scale), (arrays, counts, plane, seconds, _) in zip(inputs, streamed):
         ref, ref_counts, ref_plane = symopt_object(obj, pose, scale, hands, CFG)
         _assert_same(ref, arrays)
         assert counts == ref_counts and plane.to_json() == ref_plane.to_json() and seconds > 0
         assert 0 < counts["kept"] < counts["proposals"]
-    assert sum(ticks) == sum(c["proposals"] - c["discarded"] for _, c, _, _ in streamed)
+    assert sum(ticks) == sum(c["proposals"] - c["discarded"] for _, c, _, _, _ in streamed)
 
 
 def test_stream_with_full_check_and_squeeze_equals_per_object_path(hands, one_thread):
@@ -105,20 +105,27 @@ def test_stream_with_full_check_and_squeeze_equals_per_object_path(hands, one_th
     cfg = replace(CFG, full_check=True, squeeze_depth=1e-3, full_spacing=2e-3, full_face_spacing=4e-3,
                   refine_points=(1024,))
     inputs = _inputs(CODES[:1])
-    for (obj, pose, scale), (arrays, counts, _, _) in zip(inputs, symopt_objects(inputs, hands, cfg)):
+    for (obj, pose, scale), (arrays, counts, _, _, _) in zip(inputs, symopt_objects(inputs, hands, cfg)):
         ref, ref_counts, _ = symopt_object(obj, pose, scale, hands, cfg)
         _assert_same(ref, arrays)
-        assert counts == ref_counts and counts["kept"] > 0 and "failed_full" in counts and "right_squeeze" in arrays
+        assert counts == ref_counts and counts["kept"] > 0 and "failed_full" in counts
+        assert "right_squeeze" in arrays
 
 
 def test_cli_stream_objects_gives_the_same_dataset_and_resumes(tmp_path, one_thread):
     args = ["--objects", *CODES, "--max-sources", "4", "--hand-points", "128", "--object-points", "300",
-            "--max-steps", "20", "--batch-size", "8", "--no-full-check", "--squeeze-depth", "0", "--no-progress"]
+            "--max-steps", "20", "--batch-size", "8", "--no-full-check", "--squeeze-depth", "0", "--no-progress",
+            "--save-trajectories", "3", "--trajectory-every", "3"]
     one, three = tmp_path / "one", tmp_path / "three"
     assert symopt_main([*args, "--out", str(one)]) == 0
     assert symopt_main([*args, "--out", str(three), "--stream-objects", "3"]) == 0
+    assert sorted(p.name for p in (one / "trajectories").iterdir()) == \
+        sorted(p.name for p in (three / "trajectories").iterdir()) != []
     for code in CODES:
         assert (one / "grasps" / f"{code}.npz").read_bytes() == (three / "grasps" / f"{code}.npz").read_bytes()
+        if (one / "trajectories" / f"{code}.npz").is_file():
+            a, b = (np.load(d / "trajectories" / f"{code}.npz") for d in (one, three))
+            assert a.files == b.files and all(np.array_equal(a[k], b[k]) for k in a.files)
     done = three / "grasps" / f"{CODES[1]}.json"
     kept = (three / "grasps" / f"{CODES[0]}.json").stat().st_mtime_ns
     done.unlink()                                     # a run killed before this object's entry was written
@@ -127,6 +134,6 @@ def test_cli_stream_objects_gives_the_same_dataset_and_resumes(tmp_path, one_thr
     assert (one / "grasps" / f"{CODES[1]}.npz").read_bytes() == (three / "grasps" / f"{CODES[1]}.npz").read_bytes()
 
 
-def test_cli_stream_objects_refuses_trajectories(tmp_path, capsys):
-    assert symopt_main(["--stream-objects", "2", "--save-trajectories", "3", "--out", str(tmp_path / "o")]) == 2
-    assert "--stream-objects above 1" in capsys.readouterr().err
+def test_cli_stream_objects_refuses_ray(tmp_path, capsys):
+    assert symopt_main(["--stream-objects", "2", "--ray", "--out", str(tmp_path / "o")]) == 2
+    assert "--stream-objects above 1 runs in this process" in capsys.readouterr().err

@@ -51,7 +51,7 @@ def build_parser() -> argparse.ArgumentParser:
     io.add_argument("--stream-objects", type=cli.positive_int, default=1, metavar="K",
                     help="prepare K objects at a time and optimise all their pairs in one stream of full batches "
                          "(finished pairs leave, waiting pairs of any object take their rows; the same results); "
-                         "not with --ray or --save-trajectories (default: %(default)s, each object on its own)")
+                         "not with --ray (default: %(default)s, each object on its own)")
     io.add_argument("--ray", nargs="?", const="local", metavar="ADDRESS",
                     help="one Ray task per object (a GPU each with --device cuda, else a CPU core): on this machine, "
                          "or on the cluster at ADDRESS (e.g. auto, ray://head:10001); see docs/scale-out.md")
@@ -116,8 +116,8 @@ PROG = "python -m dhagrasp_warp.symopt"
 @cli.command(PROG)
 def main(argv=None) -> int:
     args = parse_args(argv)
-    if args.stream_objects > 1 and (args.ray or args.save_trajectories):
-        build_parser().error("--stream-objects above 1 goes with neither --ray nor --save-trajectories")
+    if args.stream_objects > 1 and args.ray:
+        build_parser().error("--stream-objects above 1 runs in this process, not with --ray")
     cli.start(args, args.device)
     cli.check_out_dir(args.out)
     for option, path in (("--grasps", args.grasps), ("--meshes", args.meshes)):

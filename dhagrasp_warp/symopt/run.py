@@ -93,13 +93,13 @@ class SymOptJob:
                 loaded.append((k, self.load(src)))
             except BAD_INPUT as e:
                 out[k] = e
-        results = symopt_objects([x for _, x in loaded], hands, self.cfg, device, bad=BAD_INPUT)
+        results = symopt_objects([x for _, x in loaded], hands, self.cfg, device, bad=BAD_INPUT, record=self.record)
         for (k, (obj, _, _)), res in zip(loaded, results):
             if isinstance(res, Exception):
                 out[k] = res
             else:
-                arrays, counts, plane, seconds = res
-                out[k] = (obj, arrays, _entry(srcs[k], obj, counts, plane, seconds))
+                arrays, counts, plane, seconds, trajectory = res
+                out[k] = (obj, arrays, _entry(srcs[k], obj, counts, plane, seconds), {"trajectories": trajectory})
         return out
 
 
@@ -155,15 +155,15 @@ def run_symopt(sources: Iterable[Source], out: str | Path, cfg: SymOptConfig, de
 
     ``stream_objects`` > 1: that many objects at a time are prepared and their pairs optimised together
     in one stream of full batches (:mod:`dhagrasp_warp.symopt.stream`; the same results), in this process
-    (not with ``ray``, nor with ``record``)."""
-    if stream_objects > 1 and (ray or record[0]):
-        raise ValueError("stream_objects > 1 runs in this process without trajectories (not with ray or record)")
+    (not with ``ray``)."""
+    if stream_objects > 1 and ray:
+        raise ValueError("stream_objects > 1 runs in this process (not with ray)")
     sources = list(sources)
     paths = [*input_paths, *(s.origin for s in sources if s.origin and Path(s.origin).exists())]
     writer = symopt_writer(out, cfg, inputs, paths, force, retry_empty)
     start = time.perf_counter()
     if stream_objects > 1:
-        result = run_stream(sources, SymOptJob(cfg), writer, device, stream_objects, skip_bad=skip_bad,
+        result = run_stream(sources, SymOptJob(cfg, record), writer, device, stream_objects, skip_bad=skip_bad,
                             progress=progress)
     else:
         result = run_objects(sources, SymOptJob(cfg, record), writer, device, skip_bad=skip_bad, progress=progress,

@@ -26,16 +26,19 @@ from ..energies import MeshSDFSet
 from ..pose import LEFT, LEFT_JOINTS, POSE_DIM, RIGHT, RIGHT_JOINTS
 from .adam import RowAdam
 from .core import (ObjectWork, PairEnergy, SymOptConfig, empty_arrays, finish_object, kept_arrays, normalise_pose,
-                   prepare_object, score_works)
+                   prepare_object, score_works, trajectory_rows)
 
 
 def optimise_stream(energy: PairEnergy, right_pose: torch.Tensor, left_pose: torch.Tensor, scale: torch.Tensor,
-                    object_index: torch.Tensor | None, cfg: SymOptConfig, tick=None) -> dict:
+                    object_index: torch.Tensor | None, cfg: SymOptConfig, tick=None, record_every: int = 0,
+                    record: np.ndarray | None = None) -> dict:
     """Adam on E of each pair (poses (P, 31), object scales (P,), objects (P,) of ``energy.sdf`` when it is a
     :class:`~dhagrasp_warp.energies.MeshSDFSet`, else None) with the per-pair early stop, through one batch of
     ``cfg.batch_size`` rows that finished pairs leave and waiting pairs (in order) enter. Returns numpy arrays
     in the pairs' order, as :func:`~dhagrasp_warp.symopt.core.optimise_pairs` does (``kept``, poses, ``steps``,
-    initial and final terms). ``tick(n)`` is told of pairs as they finish.
+    initial and final terms). ``tick(n)`` is told of pairs as they finish. ``record_every=k`` > 0 with
+    ``record`` (P,) bool: also ``frames``, {pair: (F, 62) numpy}, each recorded pair's poses after 0, k, 2k, ...
+    updates (as long as it ran), then its final poses.
     """
     tick = tick or (lambda n: None)
     dev = right_pose.device
@@ -51,6 +54,7 @@ def optimise_stream(energy: PairEnergy, right_pose: torch.Tensor, left_pose: tor
     terms = torch.zeros(4, P, device=dev)                  # e_phh, e_pho, depth_hh, depth_ho
     init = torch.zeros(2, P, device=dev)
     steps = torch.zeros(P, dtype=torch.int64, device=dev)
+    frames = {int(b): [] for b in np.flatnonzero(record)} if record_every > 0 and record is not None else {}
     waiting = 0
     while True:
         free = np.flatnonzero(item < 0)[:P - waiting]
@@ -71,12 +75,19 @@ def optimise_stream(energy: PairEnergy, right_pose: torch.Tensor, left_pose: tor
         e, e_phh, e_pho, d_hh, d_ho = energy(r, l, scale[pairs], obj)
         now = torch.stack((e_phh, e_pho, d_hh, d_ho)).detach()
         c = count[rows]
+        if frames:
+            for k in np.flatnonzero(np.isin(item[occupied], list(frames))):
+                if int(count[occupied[k]]) % record_every == 0:
+                    frames[int(item[occupied[k]])].append(x[occupied[k]].detach().clone())
         stop = ((d_hh <= cfg.depth_threshold) & (d_ho <= cfg.depth_threshold)) | (c >= cfg.max_steps)
         flags = torch.stack((stop, c == 0)).cpu().numpy()  # the step's one host sync: who stops, who is new
         done, first = (torch.as_tensor(np.flatnonzero(f), device=dev) for f in flags)
         init[:, pairs[first]] = now[:2, first]
         terms[:, pairs[done]] = now[:, done]              # a pair that stops is kept as it was measured
         final[pairs[done]] = x[rows[done]]
+        for k in np.flatnonzero(flags[0]) if frames else ():
+            if int(item[occupied[k]]) in frames:
+                frames[int(item[occupied[k]])].append(x[occupied[k]].detach().clone())
         steps[pairs[done]] = c[done]
         go = np.flatnonzero(~flags[0])
         if len(go):
@@ -98,13 +109,30 @@ def optimise_stream(energy: PairEnergy, right_pose: torch.Tensor, left_pose: tor
         "steps": steps, "e_phh_init": init[0], "e_pho_init": init[1], "e_phh": terms[0], "e_pho": terms[1],
         "depth_hh": terms[2], "depth_ho": terms[3],
     }
-    return {k: val.cpu().numpy() for k, val in out.items()}
+    out = {k: val.cpu().numpy() for k, val in out.items()}
+    if frames:
+        out["frames"] = {b: torch.stack(f).cpu().numpy() for b, f in frames.items()}
+    return out
 
 
-def optimise_works(works: list[ObjectWork], cfg: SymOptConfig, tick=None) -> list[dict]:
+def _trajectory(frames: list, steps: np.ndarray, sources: np.ndarray, every: int, last: int) -> dict:
+    """The per-object path's recorded trajectory (``trajectory_right``, ``trajectory_left`` (T, K, 31),
+    ``sources`` (2, K)) of K pairs from their frames (:func:`optimise_stream`: poses after 0, every, ...
+    updates, then the final pose) and steps (K,): frames at steps 0, every, ... up to ``last`` (the step the
+    per-object path's first batch stops at) and at ``last`` itself, each pair frozen once it stopped."""
+    times = list(range(0, last + 1, every)) + ([last] if last % every else [])
+    traj = torch.stack([torch.as_tensor(np.stack([
+        f[t // every] if t <= n and t % every == 0 else f[-1] for f, n in zip(frames, steps)])) for t in times])
+    return {"trajectory_right": torch.stack([normalise_pose(f[:, RIGHT]) for f in traj]).numpy(),
+            "trajectory_left": torch.stack([normalise_pose(f[:, LEFT]) for f in traj]).numpy(), "sources": sources}
+
+
+def optimise_works(works: list[ObjectWork], cfg: SymOptConfig, tick=None,
+                   record: tuple[int, int] = (0, 0)) -> list[tuple[dict, dict]]:
     """The optimisation of several prepared objects' pairs as one stream (:func:`optimise_stream`), their
     rows interleaved by object so that the batch mixes objects from the start; per object the kept pairs'
-    arrays, as the per-object path gives them (``counts["optimised"]`` filled in)."""
+    arrays, as the per-object path gives them (``counts["optimised"]`` filled in), and with ``record =
+    (every, K)`` the per-object path's trajectory of its first K pairs (else {})."""
     if not works:
         return []
     dev = works[0].rp.device
@@ -117,26 +145,36 @@ def optimise_works(works: list[ObjectWork], cfg: SymOptConfig, tick=None) -> lis
     scale = torch.cat([torch.as_tensor(w.scale[w.pairs[0]], dtype=torch.float32, device=dev) for w in works])[order]
     sdf = MeshSDFSet([w.energy.sdf for w in works], check_finite=False)
     energy = PairEnergy(works[0].energy.hands, sdf, cfg)
-    res = optimise_stream(energy, rp, lp, scale, torch.as_tensor(obj[order], device=dev), cfg, tick)
+    every, n_record = record
+    first = min(n_record, cfg.batch_size)                  # the per-object path records within its first batch
+    res = optimise_stream(energy, rp, lp, scale, torch.as_tensor(obj[order], device=dev), cfg, tick,
+                          record_every=every, record=(local < first)[order])
+    frames = res.pop("frames", {})
     back = np.empty_like(order)
     back[order] = np.arange(len(order))                    # stream row of each (object, pair)
     out, offset = [], 0
     for w, n in zip(works, sizes):
-        mine = {key: val[back[offset:offset + n]] for key, val in res.items()}
+        rows = back[offset:offset + n]
+        mine = {key: val[rows] for key, val in res.items()}
         offset += n
+        trajectory = {}
+        if every and n:
+            k = min(first, n)
+            trajectory = _trajectory([frames[r] for r in rows[:k]], mine["steps"][:k], w.pairs[:, :k], every,
+                                     int(mine["steps"][:min(cfg.batch_size, n)].max()))
         w.counts["optimised"] += int((mine["steps"] > 0).sum())
-        out.append(kept_arrays(mine, w.pairs, w.scale) if n else empty_arrays())
+        out.append((kept_arrays(mine, w.pairs, w.scale) if n else empty_arrays(), trajectory))
     return out
 
 
 def symopt_objects(inputs: list[tuple], hands: DualHands, cfg: SymOptConfig, device: str = "cpu",
-                   tick=None, bad: tuple = ()) -> list:
+                   tick=None, bad: tuple = (), record: tuple[int, int] = (0, 0)) -> list:
     """SymOpt on several objects at once: ``inputs`` [(obj, right_pose (N, 31), scale (N,))]. Each object is
     prepared on its own, all their pairs are scored in one batched pass and optimised in one stream, and each
     object is finished on its own.
-    Returns per object (arrays, counts, mirror plane, seconds) with the same arrays and counts as
-    :func:`~dhagrasp_warp.symopt.core.symopt_object`; ``seconds`` is its own preparation and finish plus its
-    share (by pairs) of the stream's time. An object whose preparation raises one of ``bad`` gets that
+    Returns per object (arrays, counts, mirror plane, seconds, trajectory) with the same arrays, counts and
+    (``record = (every, K)``) trajectory as :func:`~dhagrasp_warp.symopt.core.symopt_object`; ``seconds`` is
+    its own preparation and finish plus its share (by pairs) of the stream's time. An object whose preparation raises one of ``bad`` gets that
     exception in its place and the others go on."""
     out, works, seconds = [None] * len(inputs), [], []
     for k, (obj, right_pose, scale) in enumerate(inputs):
@@ -148,12 +186,12 @@ def symopt_objects(inputs: list[tuple], hands: DualHands, cfg: SymOptConfig, dev
         seconds.append(time.perf_counter() - t0)
     t0 = time.perf_counter()
     score_works([w for _, w in works], cfg)              # all objects' pairs scored in one batched pass
-    arrays = optimise_works([w for _, w in works], cfg, tick)
+    arrays = optimise_works([w for _, w in works], cfg, tick, record)
     stream_time = time.perf_counter() - t0
     total = sum(w.pairs.shape[1] for _, w in works)
-    for (k, w), a in zip(works, arrays):
+    for (k, w), (a, trajectory) in zip(works, arrays):
         t0 = time.perf_counter()
         a = finish_object(w, a, cfg)
         share = stream_time * w.pairs.shape[1] / total if total else stream_time / len(works)
-        out[k] = (a, w.counts, w.plane, seconds[k] + share + time.perf_counter() - t0)
+        out[k] = (a, w.counts, w.plane, seconds[k] + share + time.perf_counter() - t0, trajectory_rows(trajectory, a))
     return out
