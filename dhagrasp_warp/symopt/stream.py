@@ -75,19 +75,16 @@ def optimise_stream(energy: PairEnergy, right_pose: torch.Tensor, left_pose: tor
         e, e_phh, e_pho, d_hh, d_ho = energy(r, l, scale[pairs], obj)
         now = torch.stack((e_phh, e_pho, d_hh, d_ho)).detach()
         c = count[rows]
-        if frames:
-            for k in np.flatnonzero(np.isin(item[occupied], list(frames))):
-                if int(count[occupied[k]]) % record_every == 0:
-                    frames[int(item[occupied[k]])].append(x[occupied[k]].detach().clone())
+        if frames:                                         # recorded pairs: poses after 0, k, 2k, ... updates
+            _keep_frames(frames, x, occupied, item, np.flatnonzero(c.cpu().numpy() % record_every == 0))
         stop = ((d_hh <= cfg.depth_threshold) & (d_ho <= cfg.depth_threshold)) | (c >= cfg.max_steps)
         flags = torch.stack((stop, c == 0)).cpu().numpy()  # the step's one host sync: who stops, who is new
         done, first = (torch.as_tensor(np.flatnonzero(f), device=dev) for f in flags)
         init[:, pairs[first]] = now[:2, first]
         terms[:, pairs[done]] = now[:, done]              # a pair that stops is kept as it was measured
         final[pairs[done]] = x[rows[done]]
-        for k in np.flatnonzero(flags[0]) if frames else ():
-            if int(item[occupied[k]]) in frames:
-                frames[int(item[occupied[k]])].append(x[occupied[k]].detach().clone())
+        if frames:                                         # ... and the final poses
+            _keep_frames(frames, x, occupied, item, np.flatnonzero(flags[0]))
         steps[pairs[done]] = c[done]
         go = np.flatnonzero(~flags[0])
         if len(go):
@@ -113,6 +110,13 @@ def optimise_stream(energy: PairEnergy, right_pose: torch.Tensor, left_pose: tor
     if frames:
         out["frames"] = {b: torch.stack(f).cpu().numpy() for b, f in frames.items()}
     return out
+
+
+def _keep_frames(frames: dict, x: torch.Tensor, occupied: np.ndarray, item: np.ndarray, ks: np.ndarray) -> None:
+    """Append the poses of rows ``occupied[ks]`` to the frames of the recorded pairs among them."""
+    for k in ks:
+        if int(item[occupied[k]]) in frames:
+            frames[int(item[occupied[k]])].append(x[occupied[k]].detach().clone())
 
 
 def _trajectory(frames: list, steps: np.ndarray, sources: np.ndarray, every: int, last: int) -> dict:
