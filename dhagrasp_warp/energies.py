@@ -79,16 +79,18 @@ class _KernelGradient(torch.autograd.Function):
         return grad_value.reshape(grad_value.shape + (1,) * (grad.dim() - grad_value.dim())) * grad, None
 
 
-def _distance(points, device, check_finite: bool, sort: bool, launch, ndim: int | None = None):
+def _distance(points, device, check_finite: bool, sort: bool, launch, ndim: int | None = None,
+              group_size: int | None = None):
     """Distances (...,) of points (..., 3) from ``launch(points, order, dist, grad, stream)`` (Warp arrays),
-    differentiable w.r.t. the points through the gradient the kernel writes."""
+    differentiable w.r.t. the points through the gradient the kernel writes; ``sort``: in Morton order (within
+    groups of ``group_size`` consecutive points, see :func:`_order`)."""
     x = _query(points, "points", device, check_finite, ndim)
     flat = x.reshape(-1, 3)
 
     def run(p):
         dist = torch.empty(p.shape[0], dtype=torch.float32, device=device)
         grad = torch.empty_like(p)
-        order = _order(p, sort)
+        order = _order(p, sort, group_size)
         launch(_wp(p, dtype=wp.vec3), _wp(order), _wp(dist), _wp(grad, dtype=wp.vec3), _stream(device))
         return dist, grad
 
@@ -154,7 +156,9 @@ class MeshSDFSet:
     ``sdfs[object_index[b]]``, all rows in one launch (pairs on different objects in one batch).
 
     ``sdfs``: the objects' :class:`MeshSDF` (one device; their meshes are shared, not rebuilt). A point's
-    distance is exactly (bit for bit) what its own object's :class:`MeshSDF` gives.
+    distance is exactly (bit for bit) what its own object's :class:`MeshSDF` gives. ``sort_points`` processes
+    each row's points along a Morton curve (rows of different objects are not mixed; pass rows grouped by
+    object for the most coherent BVH traversal).
     """
 
     def __init__(self, sdfs: list[MeshSDF], check_finite: bool = True, sort_points: bool = True):
@@ -187,7 +191,8 @@ class MeshSDFSet:
         per_row = int(np.prod(points.shape[1:-1], dtype=np.int64))
         return _distance(points, self.device, self.check_finite, self.sort_points,
                          lambda p, order, dist, grad, stream: kernel(self.meshes, p, order, dist, grad, stream=stream,
-                                                                     rows=_wp(rows), per_row=per_row))
+                                                                     rows=_wp(rows), per_row=per_row),
+                         group_size=max(per_row, 1))
 
     def __call__(self, points: torch.Tensor, object_index: torch.Tensor) -> torch.Tensor:
         """(B, ..., 3) points, (B,) object of each row -> (B, ...) signed distance, differentiable w.r.t. points."""

@@ -55,6 +55,7 @@ def optimise_stream(energy: PairEnergy, right_pose: torch.Tensor, left_pose: tor
     init = torch.zeros(2, P, device=dev)
     steps = torch.zeros(P, dtype=torch.int64, device=dev)
     frames = {int(b): [] for b in np.flatnonzero(record)} if record_every > 0 and record is not None else {}
+    objects = None if object_index is None else object_index.cpu().numpy()
     waiting = 0
     while True:
         free = np.flatnonzero(item < 0)[:P - waiting]
@@ -67,6 +68,8 @@ def optimise_stream(energy: PairEnergy, right_pose: torch.Tensor, left_pose: tor
         occupied = np.flatnonzero(item >= 0)
         if len(occupied) == 0:
             break
+        if objects is not None:                            # rows grouped by object: coherent mesh queries
+            occupied = occupied[np.argsort(objects[item[occupied]], kind="stable")]
         rows = torch.as_tensor(occupied, device=dev)
         pairs = torch.as_tensor(item[occupied], device=dev)
         r = x[rows, RIGHT].requires_grad_(True)            # as optimise_pairs indexes its rows
