@@ -113,6 +113,14 @@ def _same_grasps(a: Path, b: Path) -> tuple[int, int]:
                for f in files), len(files)
 
 
+def _warp_pool_high(wp, device: str) -> float:
+    """Warp's memory-pool high-water mark on ``device`` (MiB, process-wide), or nan where there is no pool."""
+    try:
+        return wp.get_mempool_used_mem_high(device) / 2**20 if wp.is_mempool_enabled(device) else float("nan")
+    except (RuntimeError, ValueError, AttributeError):
+        return float("nan")
+
+
 def run_job(sources, cfg: SymOptConfig, device: str, stream_objects: int, out: Path) -> list[dict]:
     """The end-to-end job on every source, per object (baseline) and as one stream, in this process."""
     import warp as wp
@@ -137,7 +145,7 @@ def run_job(sources, cfg: SymOptConfig, device: str, stream_objects: int, out: P
         rows.append(dict(device=device, mode=f"{label} (K={k})", objects=len(report.objects), proposals=t["proposals"],
                          optimised=t["optimised"], kept=t["kept"], seconds=dt, rate=t["proposals"] / dt,
                          mem=torch.cuda.max_memory_allocated() / 2**20 if cuda else float("nan"),
-                         warp_mem=wp.get_mempool_used_mem_high(device) / 2**20 if cuda else float("nan"),
+                         warp_mem=_warp_pool_high(wp, device) if cuda else float("nan"),
                          folder=folder))
     same, n = _same_grasps(rows[0]["folder"], rows[1]["folder"])
     rows[1]["same"] = f"{same}/{n}"
