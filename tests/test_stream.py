@@ -3,6 +3,8 @@ differences, per-row Adam against torch's, and the stream's results bit for bit 
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 import torch
@@ -100,8 +102,6 @@ def test_stream_equals_per_object_path_bit_for_bit(hands, one_thread):
 
 
 def test_stream_with_full_check_and_squeeze_equals_per_object_path(hands, one_thread):
-    from dataclasses import replace
-
     cfg = replace(CFG, full_check=True, squeeze_depth=1e-3, full_spacing=2e-3, full_face_spacing=4e-3,
                   refine_points=(1024,))
     inputs = _inputs(CODES[:1])
@@ -137,3 +137,20 @@ def test_cli_stream_objects_gives_the_same_dataset_and_resumes(tmp_path, one_thr
 def test_cli_stream_objects_refuses_ray(tmp_path, capsys):
     assert symopt_main(["--stream-objects", "2", "--ray", "--out", str(tmp_path / "o")]) == 2
     assert "--stream-objects above 1 runs in this process" in capsys.readouterr().err
+
+
+def test_stream_skips_bad_objects_of_a_group_and_writes_the_rest(tmp_path, one_thread):
+    from dhagrasp_warp.store.errors import DatasetError
+    from dhagrasp_warp.symopt import demo_sources, run_symopt
+
+    def broken():
+        raise DatasetError("object broken (here): no grasps")
+
+    good = demo_sources([CODES[0]])[0]
+    sources = [replace(good, code="broken", load=broken), good]
+    cfg = replace(CFG, max_sources=2)
+    with pytest.raises(DatasetError, match="broken"):
+        run_symopt(sources, tmp_path / "strict", cfg, progress=False, stream_objects=2)
+    report = run_symopt(sources, tmp_path / "out", cfg, progress=False, stream_objects=2, skip_bad=True)
+    assert [s["code"] for s in report.skipped] == ["broken"] and [o["code"] for o in report.objects] == [CODES[0]]
+    assert (tmp_path / "out" / "grasps" / f"{CODES[0]}.json").is_file()
