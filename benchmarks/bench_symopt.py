@@ -172,7 +172,9 @@ def job_main(a, name: str):
               f"{r['kept']:7d} "
               f"{r['seconds']:8.1f} {r['rate']:9.1f} {r['mem']:9.0f} {r['warp_mem']:9.0f} {r.get('same', ''):>8}")
     for base, stream in zip(rows[::2], rows[1::2]):
-        print(f"{base['device']}: stream {stream['rate'] / base['rate']:.2f}x the per-object path")
+        diff = abs(stream["kept"] - base["kept"]) / max(base["kept"], 1)
+        print(f"{base['device']}: stream {stream['rate'] / base['rate']:.2f}x the per-object path; kept pairs differ by "
+              f"{100 * diff:.2f} % (GPU atomics may change last bits; on the CPU the files are byte-identical)")
 
 
 def main():
