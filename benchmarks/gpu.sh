@@ -153,6 +153,11 @@ fidelity() {  # Table II of the fidelity work: the contact rule, agreement, base
   for d in dgn demo abl_paper abl_full abl_dis abl_rule; do cp "$RUNS/$d/manifest.json" "$RES/manifest_$d.json" 2>/dev/null; done
 }
 
+throughput() {  # the throughput issue's benchmarks on the real job, each with its per-object baseline in-process
+  stage bench_validate_sweep "$(pick 420 300)" python benchmarks/bench_validate.py --sweep "$RUNS/dgn" --device $DEV \
+    --limit $(pick ${SWEEP_GRASPS:-25} 1) --packs object,objects
+}
+
 begin() {  # begin MODULES: the packages the stages need (the learned stages need no Newton)
   rm -f "$RES/DONE"
   # a machine taken back between the staging calls comes back bare: stop at once, not per stage
@@ -183,7 +188,9 @@ case "$1" in
     begin warp,newton
     if [ -d "$DGN" ]; then rm -rf /tmp/dgn && cp -r "$DGN" /tmp/dgn && DGN=/tmp/dgn; fi
     fidelity
-    log "fidelity done"; touch "$RES/DONE" ;;
+    log "fidelity done"
+    throughput
+    log "throughput done"; touch "$RES/DONE" ;;
   learned_only)
     begin warp,trimesh
     [ -d .runs/symopt ] || { log ".runs/symopt missing: make it first (this file's header)"; touch "$RES/DONE"; exit 1; }
