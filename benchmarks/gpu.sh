@@ -114,7 +114,7 @@ table2() {  # Table II: the friction sweep on the SymOpt datasets (untimed)
 }
 
 fidelity() {  # Table II of the fidelity work: the contact rule, agreement, baselines, ablation rows, actuators
-  local n=$(pick ${DGN_SOURCES:-120} 3) g=$(pick ${DEMO_GRASPS:-15} 1) v=$(pick ${DGN_GRASPS:-100} 1)
+  local n=$(pick ${DGN_SOURCES:-120} 6) g=$(pick ${DEMO_GRASPS:-15} 1) v=$(pick ${DGN_GRASPS:-100} 1)
   local an=$(pick ${ABL_SOURCES:-40} 3) a=$(pick ${ABL_GRASPS:-25} 1) m=$(pick ${MJC_GRASPS:-50} 1)
   local dur=$(pick "" "--duration 0.05") demo=$(pick "" "--objects demo-bottle-000 --max-sources 4")
   local dgn=$RUNS/dgn_import V="python -m dhagrasp_warp.validate" S="python -m dhagrasp_warp.symopt"
@@ -123,15 +123,16 @@ fidelity() {  # Table II of the fidelity work: the contact rule, agreement, base
     --format dexgraspnet --trust-pickle --out "$dgn"
   stage warm_newton 900 $V "$dgn" --device $DEV --max-grasps 1 --friction 1.0 --out "$RUNS/warm" $dur &
   local warm=$!
-  stage symopt_dgn 900 $S --grasps "$dgn" --device $DEV --batch-size 4096 --max-sources $n --out "$RUNS/dgn" --no-progress
-  stage symopt_demo 900 $S --device $DEV --batch-size 4096 --out "$RUNS/demo" --no-progress $demo
+  stage symopt_dgn 900 $S --grasps "$dgn" --device $DEV --batch-size 4096 --max-sources $n --out "$RUNS/dgn" \
+    --no-progress --stream-objects 4
+  stage symopt_demo 900 $S --device $DEV --batch-size 4096 --out "$RUNS/demo" --no-progress --stream-objects 27 $demo
   # CPU (MuJoCo C on every core) beside the GPU: the agreement trials and the single-hand baselines
   ( stage v_dgn_mjc 1500 $V "$RUNS/dgn" --backend mujoco-c --max-grasps $m --out "$RES/v_dgn_mjc" $dur
     stage v_dgn_src_mjc 900 $V "$RUNS/dgn" --backend mujoco-c --max-grasps $a --sources --out "$RES/v_dgn_src_mjc" $dur
     stage v_demo_src_mjc 900 $V "$RUNS/demo" --backend mujoco-c --max-grasps $(pick 4 1) --sources --out "$RES/v_demo_src_mjc" $dur ) &
   local cpu=$!
   if [ "$ABLATION" = 1 ]; then   # the ablation on fewer sources: paper E; + full check; + contact term; + contact rule
-    local base="--grasps $dgn --device $DEV --batch-size 4096 --max-sources $an --no-progress"
+    local base="--grasps $dgn --device $DEV --batch-size 4096 --max-sources $an --no-progress --stream-objects 4"
     stage symopt_abl_paper 600 $S $base --out "$RUNS/abl_paper" --energy paper --no-full-check --no-contact-rule
     stage symopt_abl_full 600 $S $base --out "$RUNS/abl_full" --energy paper --no-contact-rule
     stage symopt_abl_dis 600 $S $base --out "$RUNS/abl_dis" --no-contact-rule
@@ -156,6 +157,9 @@ fidelity() {  # Table II of the fidelity work: the contact rule, agreement, base
 throughput() {  # the throughput issue's benchmarks on the real job, each with its per-object baseline in-process
   stage bench_validate_sweep "$(pick 420 300)" python benchmarks/bench_validate.py --sweep "$RUNS/dgn" --device $DEV \
     --limit $(pick ${SWEEP_GRASPS:-25} 1) --packs object,objects
+  stage bench_symopt_job "$(pick 420 400)" python benchmarks/bench_symopt.py --job --device $DEV \
+    --dexgraspnet "$DGN/dataset" "$DGN/meshdata" --objects $(pick ${JOB_DEMO:-9} 1) --sources $(pick ${JOB_SOURCES:-40} 3) \
+    --batch-size 4096
 }
 
 begin() {  # begin MODULES: the packages the stages need (the learned stages need no Newton)
