@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .backends import get_backend
-from .scene import TrialBatch
+from .scene import TrialBatch, object_geometry
 
 PACKS = ("objects", "object")  # one model per batch of any objects and scales / per object and scale
 
@@ -37,8 +37,12 @@ def plan_batches(sets: list, per_grasp: int, max_worlds: int,
     cut into consecutive batches of ``max_worlds // per_grasp`` grasps across objects and scales
     (one model per batch); ``"object"``: every (object, scale) group is split on its own into about
     equal chunks of at most ``max_worlds`` trials (one model per chunk). Single-hand and dual-hand
-    sets never share a batch. ``sets``: :class:`~.validate.GraspSet` objects (their ``scale`` and
-    ``left_pose`` are read)."""
+    sets never share a batch, nor do objects with different numbers of convex hulls:
+    SolverMuJoCo (Newton 1.8) cannot compile the collision masks of a model whose worlds pad
+    different hull counts with many filler slots ("exceeds the MuJoCo mask compiler's capacity",
+    seen with 4 and 15 hulls), so such objects get models of their own; the scales of one object,
+    and objects with as many hulls, still share one. ``sets``: :class:`~.validate.GraspSet` objects
+    (their ``scale`` and ``left_pose`` are read)."""
     if pack not in PACKS:
         raise ValueError(f"unknown pack {pack!r}; expected one of {PACKS}")
     groups = [(i, float(scale), np.flatnonzero(gs.scale == scale))
@@ -46,10 +50,13 @@ def plan_batches(sets: list, per_grasp: int, max_worlds: int,
     if pack == "object":
         return [[BatchSegment(i, scale, chunk)] for i, scale, rows in groups
                 for chunk in np.array_split(rows, int(np.ceil(len(rows) * per_grasp / max_worlds)))]
+    hull_counts = [hull_count(gs) for gs in sets]
     cap = max_worlds // per_grasp
     batches, current, room = [], [], cap
     for i, scale, rows in groups:
-        if current and (sets[i].left_pose is None) != (sets[current[0].set_index].left_pose is None):
+        first = None if not current else current[0].set_index
+        if current and ((sets[i].left_pose is None) != (sets[first].left_pose is None)
+                        or hull_counts[i] != hull_counts[first]):
             batches.append(current)  # one- and two-hand worlds differ in structure: never in one model
             current, room = [], cap
         while len(rows):
@@ -62,6 +69,11 @@ def plan_batches(sets: list, per_grasp: int, max_worlds: int,
     if current:
         batches.append(current)
     return batches
+
+
+def hull_count(gs) -> int:
+    """How many convex hulls the simulator makes of a grasp set's object (the same at every scale)."""
+    return len(object_geometry(gs.vertices, gs.faces, 1000.0, name=gs.code).hulls)
 
 
 def effective_pack(pack: str, backend: str) -> str:

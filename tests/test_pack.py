@@ -123,8 +123,13 @@ def packed_after_kill(two_objects, tmp_path_factory):
 def test_batches_span_objects_in_dataset_order(two_objects):
     sets = read_dataset(two_objects)
     packed = plan_batches(sets, 6, 18, "objects")
+    # the two objects have different hull counts, so they never share a model (sim/pack.py says why);
+    # the second object's two scales do
     assert [[(s.set_index, s.scale, list(s.positions), s.first_world) for s in b] for b in packed] == [
-        [(0, 1.0, [0, 1], 0), (1, 1.0, [0], 12)], [(1, 4.0 / 3.0, [1], 0)]]
+        [(0, 1.0, [0, 1], 0)], [(1, 1.0, [0], 0), (1, 4.0 / 3.0, [1], 6)]]
+    same = plan_batches([sets[1], sets[1]], 6, 18, "objects")   # equal hull counts: one model spans both
+    assert [[(s.set_index, list(s.positions), s.first_world) for s in b] for b in same] == [
+        [(0, [0], 0), (0, [1], 6), (1, [0], 12)], [(1, [1], 0)]]
     per_object = plan_batches(sets, 6, 18, "object")
     assert [[(s.set_index, list(s.positions)) for s in b] for b in per_object] == [
         [(0, [0, 1])], [(1, [0])], [(1, [1])]]
@@ -133,10 +138,10 @@ def test_batches_span_objects_in_dataset_order(two_objects):
 @pytest.mark.slow
 def test_packed_validation_equals_the_per_object_path_and_resumes_after_kill_9(two_objects, packed_after_kill):
     packed, stamps, done, out = packed_after_kill
-    assert list(stamps) == ["batch-00000000-3.npz"]  # the killed process finished the first batch only
+    assert list(stamps) == ["batch-00000000-2.npz"]  # the killed process finished the first batch only
     assert {p.name: p.stat().st_mtime_ns for p in (out / "parts").glob("batch-00000000-*.npz")} == stamps
-    assert done == [3, 1] and sorted(p.name for p in (out / "parts").glob("*.npz")) == [
-        "batch-00000000-3.npz", "batch-00000003-1.npz"]
+    assert done == [2, 2] and sorted(p.name for p in (out / "parts").glob("*.npz")) == [
+        "batch-00000000-2.npz", "batch-00000002-2.npz"]
     single = validate_dataset(two_objects, [1.0], QUICK, "cpu", max_worlds=18, pack="object")
     assert packed.codes == single.codes == ["box", "box", "cross", "cross"]
     np.testing.assert_array_equal(packed.grasp_index, single.grasp_index)
