@@ -17,6 +17,7 @@ import numpy as np
 from .backends import get_backend
 from .scene import TrialBatch, object_geometry
 
+MAX_PACKED_HULLS = 12  # hull slots whose meshes may differ between the worlds of one model (see plan_batches)
 PACKS = ("objects", "object")  # one model per batch of any objects and scales / per object and scale
 
 
@@ -37,12 +38,12 @@ def plan_batches(sets: list, per_grasp: int, max_worlds: int,
     cut into consecutive batches of ``max_worlds // per_grasp`` grasps across objects and scales
     (one model per batch); ``"object"``: every (object, scale) group is split on its own into about
     equal chunks of at most ``max_worlds`` trials (one model per chunk). Single-hand and dual-hand
-    sets never share a batch, nor do objects with different numbers of convex hulls:
-    SolverMuJoCo (Newton 1.8) cannot compile the collision masks of a model whose worlds pad
-    different hull counts with many filler slots ("exceeds the MuJoCo mask compiler's capacity",
-    seen with 4 and 15 hulls), so such objects get models of their own; the scales of one object,
-    and objects with as many hulls, still share one. ``sets``: :class:`~.validate.GraspSet` objects
-    (their ``scale`` and ``left_pose`` are read)."""
+    sets never share a batch, nor do objects with different numbers of convex hulls, and an object
+    of more than :data:`MAX_PACKED_HULLS` hulls is validated per scale, as with ``"object"``:
+    SolverMuJoCo (Newton 1.8) cannot compile the collision masks of a model whose worlds hold
+    different meshes in more than 12 hull slots ("exceeds the MuJoCo mask compiler's capacity":
+    12 boxes at two scales compile, 14 do not; nor do worlds padding 4 vs 15 hulls). ``sets``:
+    :class:`~.validate.GraspSet` objects (their ``scale`` and ``left_pose`` are read)."""
     if pack not in PACKS:
         raise ValueError(f"unknown pack {pack!r}; expected one of {PACKS}")
     groups = [(i, float(scale), np.flatnonzero(gs.scale == scale))
@@ -54,6 +55,13 @@ def plan_batches(sets: list, per_grasp: int, max_worlds: int,
     cap = max_worlds // per_grasp
     batches, current, room = [], [], cap
     for i, scale, rows in groups:
+        if hull_counts[i] > MAX_PACKED_HULLS:  # its own models, one per scale, as pack="object" makes them
+            if current:
+                batches.append(current)
+                current, room = [], cap
+            batches += [[BatchSegment(i, scale, chunk)]
+                        for chunk in np.array_split(rows, int(np.ceil(len(rows) * per_grasp / max_worlds)))]
+            continue
         first = None if not current else current[0].set_index
         if current and ((sets[i].left_pose is None) != (sets[first].left_pose is None)
                         or hull_counts[i] != hull_counts[first]):

@@ -187,3 +187,22 @@ def test_the_command_takes_pack():
     with pytest.raises(SystemExit) as e:
         build_parser().parse_args(["DATA", "--pack", "worlds"])
     assert e.value.code == 2
+
+
+def test_objects_of_many_hulls_get_a_model_per_scale():
+    """SolverMuJoCo cannot compile worlds whose meshes differ in more than MAX_PACKED_HULLS hull slots:
+    such an object is planned per scale, objects of few hulls still share a model across scales."""
+    import trimesh
+
+    from dhagrasp_warp.sim.pack import MAX_PACKED_HULLS
+    from dhagrasp_warp.sim.validate import GraspSet
+
+    def boxes(k):
+        m = trimesh.util.concatenate([trimesh.creation.box([0.1, 0.1, 0.1]).apply_translation([0.3 * i, 0, 0])
+                                      for i in range(k)])
+        pose = np.zeros((2, 31))
+        return GraspSet(f"boxes{k}", m.vertices, m.faces, pose, pose.copy(), np.array([1.0, 1.2]))
+
+    many, few = boxes(MAX_PACKED_HULLS + 2), boxes(3)
+    plan = plan_batches([many, few], 6, 60, "objects")
+    assert [[(s.set_index, s.scale) for s in b] for b in plan] == [[(0, 1.0)], [(0, 1.2)], [(1, 1.0), (1, 1.2)]]
