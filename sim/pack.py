@@ -50,7 +50,7 @@ def plan_batches(sets: list, per_grasp: int, max_worlds: int,
               for i, gs in enumerate(sets) for scale in np.unique(gs.scale)]
     if pack == "object":
         return [[BatchSegment(i, scale, chunk)] for i, scale, rows in groups
-                for chunk in np.array_split(rows, int(np.ceil(len(rows) * per_grasp / max_worlds)))]
+                for chunk in _chunks(rows, per_grasp, max_worlds)]
     hull_counts = [hull_count(gs) for gs in sets]
     cap = max_worlds // per_grasp
     batches, current, room = [], [], cap
@@ -59,8 +59,7 @@ def plan_batches(sets: list, per_grasp: int, max_worlds: int,
             if current:
                 batches.append(current)
                 current, room = [], cap
-            batches += [[BatchSegment(i, scale, chunk)]
-                        for chunk in np.array_split(rows, int(np.ceil(len(rows) * per_grasp / max_worlds)))]
+            batches += [[BatchSegment(i, scale, chunk)] for chunk in _chunks(rows, per_grasp, max_worlds)]
             continue
         first = None if not current else current[0].set_index
         if current and ((sets[i].left_pose is None) != (sets[first].left_pose is None)
@@ -77,6 +76,11 @@ def plan_batches(sets: list, per_grasp: int, max_worlds: int,
     if current:
         batches.append(current)
     return batches
+
+
+def _chunks(rows: np.ndarray, per_grasp: int, max_worlds: int) -> list[np.ndarray]:
+    """One (object, scale) group's grasp rows in about equal chunks of at most ``max_worlds`` trials."""
+    return np.array_split(rows, int(np.ceil(len(rows) * per_grasp / max_worlds)))
 
 
 def hull_count(gs) -> int:
