@@ -106,7 +106,8 @@ def test_kept_pairs_obey_the_rule(hands):
     cfg = core.SymOptConfig(max_sources=5, hand_points=256, full_check=False, squeeze_depth=0.0)
     arrays, counts, _ = core.symopt_object(obj, right_pose, scale, DualHands.build(256), cfg)
     assert counts["kept"] > 0 and counts["failed_contact_first"] > 0
-    assert counts["kept"] + counts["failed_contact_first"] + counts["failed_contact"] == counts["kept_sampled"]
+    assert counts["kept"] + counts["failed_contact_first"] == counts["kept_sampled"]
+    assert "failed_contact" not in counts          # no full check: no pose moved after the first rule
     energy = core.PairEnergy(DualHands.build(256), MeshSDF(obj.vertices, obj.faces), cfg)
     ok, links = core.contact_links(energy, arrays, cfg)
     assert ok.all()

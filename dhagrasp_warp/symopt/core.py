@@ -312,7 +312,8 @@ def finish_object(work: ObjectWork, arrays: dict, cfg: SymOptConfig) -> dict:
         arrays = accept_full(energy, check, arrays, cfg, counts)
     elif cfg.full_check:
         arrays = dict(arrays, **{k: np.zeros(0, np.float32) for k in FULL_KEYS})
-    arrays = accept_contact(energy, arrays, cfg, counts, "failed_contact")  # the refined poses, again
+    if cfg.full_check:   # the full check's refinement moved some poses: the rule again, on the final ones
+        arrays = accept_contact(energy, arrays, cfg, counts, "failed_contact")
     arrays = measure_kept(energy, arrays, cfg)
     if cfg.squeeze_depth > 0:
         arrays = add_squeeze(energy, arrays, cfg)
