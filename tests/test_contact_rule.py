@@ -104,7 +104,9 @@ def test_kept_pairs_obey_the_rule(hands):
 
     obj, right_pose, scale = demo_sources([CODE])[0].load()
     cfg = core.SymOptConfig(max_sources=5, hand_points=256, full_check=False, squeeze_depth=0.0)
-    arrays, counts, _ = core.symopt_object(obj, right_pose, scale, DualHands.build(256), cfg)
+    stages = []
+    arrays, counts, _ = core.symopt_object(obj, right_pose, scale, DualHands.build(256), cfg, stage=stages.append)
+    assert stages == ["contact rule"]               # what the progress bar shows after the last pair
     assert counts["kept"] > 0 and counts["failed_contact_first"] > 0
     assert counts["kept"] + counts["failed_contact_first"] == counts["kept_sampled"]
     assert "failed_contact" not in counts          # no full check: no pose moved after the first rule

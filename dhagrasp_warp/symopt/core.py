@@ -298,15 +298,18 @@ def score_works(works: list[ObjectWork], cfg: SymOptConfig, tick=None) -> None:
         w.pairs = np.concatenate(pairs[id(w)], 1)
 
 
-def finish_object(work: ObjectWork, arrays: dict, cfg: SymOptConfig) -> dict:
+def finish_object(work: ObjectWork, arrays: dict, cfg: SymOptConfig, stage=None) -> dict:
     """SymOpt's per-object steps after the optimisation, on the pairs the sampled test kept (``arrays``):
     the contact rule (:func:`accept_contact`, before and after the full check), the full-geometry
-    acceptance (:func:`accept_full`), the terms measured on the stored poses
+    acceptance (:func:`accept_full`; ``stage(name)`` is told as each step starts), the terms measured on the stored poses
     (:func:`measure_kept`) and the squeeze poses (:func:`add_squeeze`); fills ``work.counts``."""
     energy, counts, scale = work.energy, work.counts, work.scale
+    stage = stage or (lambda name: None)
     counts["kept_sampled"] = int(len(arrays["right_pose"]))
+    stage("contact rule")
     arrays = accept_contact(energy, arrays, cfg, counts, "failed_contact_first")
     if cfg.full_check and len(arrays["right_pose"]):
+        stage("full check")
         check = full_geometry_check(energy.hands, work.obj, float(scale.max()), cfg.full_spacing,
                                     cfg.full_face_spacing)
         arrays = accept_full(energy, check, arrays, cfg, counts)
@@ -316,6 +319,7 @@ def finish_object(work: ObjectWork, arrays: dict, cfg: SymOptConfig) -> dict:
         arrays = accept_contact(energy, arrays, cfg, counts, "failed_contact")
     arrays = measure_kept(energy, arrays, cfg)
     if cfg.squeeze_depth > 0:
+        stage("squeeze poses")
         arrays = add_squeeze(energy, arrays, cfg)
     counts["kept"] = int(len(arrays["right_pose"]))
     counts["mean_steps"] = float(arrays["steps"].mean()) if counts["kept"] else 0.0
@@ -324,7 +328,7 @@ def finish_object(work: ObjectWork, arrays: dict, cfg: SymOptConfig) -> dict:
 
 def symopt_object(obj, right_pose: np.ndarray, scale: np.ndarray, hands: DualHands, cfg: SymOptConfig,
                   device: str = "cpu", progress=None, record: tuple[int, int] = (0, 0),
-                  trajectory_out: dict | None = None) -> tuple[dict, dict, MirrorPlane]:
+                  trajectory_out: dict | None = None, stage=None) -> tuple[dict, dict, MirrorPlane]:
     """Run SymOpt on one object's right-hand grasps (N, 31) with their scales (N,).
 
     ``obj`` is a normalised :class:`~dhagrasp_warp.objects.ObjectMesh`; grasp k lives in the frame of
@@ -338,7 +342,7 @@ def symopt_object(obj, right_pose: np.ndarray, scale: np.ndarray, hands: DualHan
     work = prepare_object(obj, right_pose, scale, hands, cfg, device, tick)
     arrays, trajectory = _optimise_batches(work.energy, work.rp, work.lp, work.scale, work.pairs, cfg, work.counts,
                                            tick, record)
-    arrays = finish_object(work, arrays, cfg)
+    arrays = finish_object(work, arrays, cfg, stage)
     if trajectory_out is not None:   # the first optimisation phase of the first pairs (record = (every, K))
         trajectory_out.update(trajectory_rows(trajectory, arrays))
     return arrays, work.counts, work.plane

@@ -80,7 +80,8 @@ class SymOptJob:
                   disable=not progress) as bar:
             trajectory = {}
             arrays, counts, plane = symopt_object(obj, right_pose, scale, hands, self.cfg, device,
-                                                  progress=bar.update, record=self.record, trajectory_out=trajectory)
+                                                  progress=bar.update, record=self.record, trajectory_out=trajectory,
+                                                  stage=bar.set_postfix_str)  # the steps after the last pair
         return obj, arrays, _entry(src, obj, counts, plane, time.perf_counter() - t0), {"trajectories": trajectory}
 
     def run_many(self, srcs: list[Source], hands: DualHands, device: str) -> list:
