@@ -15,8 +15,8 @@
 # D2G_MIN / T2D_MIN: training minutes of each Dir2Grasp variant / of Text2Dir (default 8 / 4);
 # EVAL=0 leaves out `learned`'s evaluate runs (collect brings the predicted datasets back in preds.tgz).
 # DGN_SOURCES / DGN_GRASPS / DEMO_GRASPS / ABL_SOURCES / ABL_GRASPS / MJC_GRASPS: sizes of the `fidelity`
-# chain (see fidelity()); ABLATION=0
-# leaves its ablation SymOpt runs and rows out.
+# chain (see fidelity()); ABLATION=0 leaves its ablation SymOpt runs and rows out, ACT=0 the rows with
+# actuator-limited drives.
 #
 # `all` and `fidelity` run in the background so that they outlive a shell session; `collect`
 # brings back what is finished so far. Timed stages run one at a time; untimed ones overlap.
@@ -148,7 +148,7 @@ fidelity() {  # Table II of the fidelity work: the contact rule, agreement, base
     stage v_abl_rule_sq 600 $V "$RUNS/abl_rule" --device $DEV --max-grasps $a --out "$RES/v_abl_rule_sq" $dur
     stage v_abl_dis_sq 600 $V "$RUNS/abl_dis" --device $DEV --max-grasps $a --out "$RES/v_abl_dis_sq" $dur
   fi
-  stage v_dgn_act 900 $V "$RUNS/dgn" --device $DEV --max-grasps $v --drive-limit actuator --out "$RES/v_dgn_act" $dur
+  [ "${ACT:-1}" = 1 ] && stage v_dgn_act 900 $V "$RUNS/dgn" --device $DEV --max-grasps $v --drive-limit actuator --out "$RES/v_dgn_act" $dur
   wait $cpu
   python benchmarks/agreement.py "$RES/v_dgn" "$RES/v_dgn_mjc" >"$RES/agreement_dgn.txt" 2>&1
   for d in dgn demo abl_paper abl_full abl_dis abl_rule; do cp "$RUNS/$d/manifest.json" "$RES/manifest_$d.json" 2>/dev/null; done
