@@ -129,6 +129,15 @@ def e_dis(hands: DualHands, sdf: MeshSDF | MeshSDFSet, pr: torch.Tensor, pl: tor
     return torch.where(d < cap, d, torch.zeros_like(d)).sum(-1)
 
 
+def e_dis_links(link_distance: torch.Tensor, gap: float, cap: float) -> torch.Tensor:
+    """DexGraspNet's capped E_dis (as :func:`e_dis`) on the hand's collision primitives: over the links
+    (``link_distance`` (B, L), :func:`~dhagrasp_warp.collision.link_contact_distance`), the distance beyond
+    ``gap`` of each link closer than ``cap`` to the object, so links that touch stay touching where the
+    simulator holds the object; 0 inside ``gap`` (E_pho's side) -> (B,)."""
+    d = link_distance - gap
+    return torch.where((d > 0) & (link_distance < cap), d, torch.zeros_like(d)).sum(-1)
+
+
 def fingertip_gap(hands: DualHands, sdf: MeshSDF | MeshSDFSet, pr: torch.Tensor, pl: torch.Tensor,
                   scale: torch.Tensor, object_index: torch.Tensor | None = None) -> torch.Tensor:
     """(B, 10) distance outside the object of each hand's fingertips (the closest sampled point of

@@ -119,3 +119,40 @@ def test_kept_pairs_obey_the_rule(hands):
     loose, n, _ = core.symopt_object(obj, right_pose, scale, DualHands.build(256), off)
     assert n["kept"] == n["kept_sampled"] == counts["kept_sampled"] and "failed_contact" not in n
     assert n["kept"] >= counts["kept"]
+
+
+def test_e_dis_links_pulls_near_links_to_the_gap_and_leaves_the_rest():
+    from dhagrasp_warp.terms import e_dis_links
+
+    d = torch.tensor([[-1e-3, 2e-4, 1e-3, 4e-3, 6e-3, float("inf")]], requires_grad=True)
+    e = e_dis_links(d, 5e-4, 5e-3)
+    torch.testing.assert_close(e, torch.tensor([(1e-3 - 5e-4) + (4e-3 - 5e-4)]))
+    e.sum().backward()   # only the links between the gap and the cap are pulled, none through the surface
+    assert d.grad.tolist() == [[0.0, 0.0, 1.0, 1.0, 0.0, 0.0]]
+
+
+def test_hold_contact_stops_a_pair_only_once_it_meets_the_rule():
+    from dataclasses import replace
+
+    from dhagrasp_warp.symopt import core
+    from dhagrasp_warp.symopt.run import demo_sources
+
+    obj, right_pose, scale = demo_sources([CODE])[0].load()
+    hands = DualHands.build(256)
+    cfg = core.SymOptConfig(max_sources=4, hand_points=256, full_check=False, squeeze_depth=0.0, max_steps=40,
+                            hold_contact=True, contact_rule=False)
+    work = core.prepare_object(obj, right_pose, scale, hands, cfg)
+    bi, bj = work.pairs
+    sc = torch.as_tensor(work.scale[bi], dtype=torch.float32)
+    res = core.optimise_pairs(work.energy, work.rp[bi], work.lp[bj], sc, cfg)
+    stopped = res["steps"] < cfg.max_steps
+    assert stopped.any() and (~stopped).any()
+    with torch.no_grad():   # a pair that stopped early meets the depth threshold and the (sampled) rule as stored
+        done = work.energy.terms(torch.as_tensor(res["right_pose"]), torch.as_tensor(res["left_pose"]), sc)[-1]
+    assert done.numpy()[stopped].all()
+    plain = core.PairEnergy(hands, work.energy.sdf, replace(cfg, hold_contact=False))
+    away = tuple(torch.as_tensor(res[k][stopped]) for k in ("right_pose", "left_pose"))
+    for pose in away:       # the stopped pairs moved 20 cm away from the object: no depth, and no contact either
+        pose[:, :3] += 0.2
+    with torch.no_grad():
+        assert plain.terms(*away, sc[stopped])[-1].all() and not work.energy.terms(*away, sc[stopped])[-1].any()

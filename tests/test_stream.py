@@ -154,3 +154,12 @@ def test_stream_skips_bad_objects_of_a_group_and_writes_the_rest(tmp_path, one_t
     report = run_symopt(sources, tmp_path / "out", cfg, progress=False, stream_objects=2, skip_bad=True)
     assert [s["code"] for s in report.skipped] == ["broken"] and [o["code"] for o in report.objects] == [CODES[0]]
     assert (tmp_path / "out" / "grasps" / f"{CODES[0]}.json").is_file()
+
+
+def test_stream_with_hold_contact_equals_per_object_path(hands, one_thread):
+    cfg = replace(CFG, hold_contact=True, contact_rule=True)
+    inputs = _inputs(CODES[:2])
+    for (obj, pose, scale), (arrays, counts, _, _, _) in zip(inputs, symopt_objects(inputs, hands, cfg)):
+        ref, ref_counts, _ = symopt_object(obj, pose, scale, hands, cfg)
+        _assert_same(ref, arrays)
+        assert counts == ref_counts

@@ -100,6 +100,12 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--min-contact-links", type=cli.positive_int, default=D.min_contact_links,
                      help="links of each hand that must touch the object, the thumb and one other finger among them "
                           "(default: %(default)s)")
+    run.add_argument("--hold-contact", action="store_true",
+                     help="the optimisation keeps the contact rule: E also pulls each link whose collision primitives are "
+                          "within --contact-cap of the object to touching (E_dis on the primitives, weight "
+                          "--lambda-hold), and a pair stops only once it meets the depth threshold and the rule")
+    run.add_argument("--lambda-hold", type=cli.positive_float, default=D.lambda_hold,
+                     help="weight of E_dis on the collision primitives with --hold-contact (default: %(default)s)")
     return p
 
 
@@ -141,7 +147,8 @@ def main(argv=None) -> int:
                        lambda_dis=args.lambda_dis, contact_cap=args.contact_cap, full_check=not args.no_full_check,
                        full_spacing=args.full_spacing, full_face_spacing=args.full_face_spacing,
                        squeeze_depth=args.squeeze_depth, contact_rule=not args.no_contact_rule,
-                       contact_tolerance=args.contact_tolerance, min_contact_links=args.min_contact_links)
+                       contact_tolerance=args.contact_tolerance, min_contact_links=args.min_contact_links,
+                       hold_contact=args.hold_contact, lambda_hold=args.lambda_hold)
     if args.grasps is None:
         sources, inputs = demo_sources(args.objects), {"source": "built-in demo set"}
     elif (Path(args.grasps) / "manifest.json").is_file():

@@ -40,7 +40,7 @@ from ..mirror import MirrorPlane, find_mirror_plane, surface_centroid
 from ..pose import JOINTS, LEFT, LEFT_JOINTS, POSE_DIM, RIGHT, RIGHT_JOINTS, ROT6D, TRANSLATION
 from ..rotation import matrix_to_rot6d, rot6d_to_matrix
 from ..squeeze import squeeze_pairs
-from ..terms import e_dis, e_pen_capsules, e_phh_both, fingertip_gap, object_depth, object_sdf
+from ..terms import e_dis, e_dis_links, e_pen_capsules, e_phh_both, fingertip_gap, object_depth, object_sdf
 from .adam import RowAdam
 
 
@@ -72,6 +72,11 @@ class SymOptConfig:
     contact_rule: bool = True            # keep a pair only if each hand holds with thumb and finger (accept_contact)
     contact_tolerance: float = 2.0e-3    # a link touches when its collision primitives are this close (m)
     min_contact_links: int = 3           # links touching per hand, thumb and one other finger among them
+    hold_contact: bool = False           # the optimisation keeps the contact rule (PairEnergy.terms): E_dis on the
+                                         # collision primitives, and a pair stops only once it also meets the rule
+    lambda_hold: float = 1.0             # weight of E_dis on the primitives (hold_contact)
+    hold_gap: float = 5.0e-4             # ... which pulls each link within contact_cap to this gap (m)
+    hold_spacing: tuple = (2.0e-3, 4.0e-3)  # primitive samples of the loop: capsule axis step, box face step (m)
 
     def __post_init__(self):
         if self.energy not in ("paper", "contact"):
@@ -89,7 +94,7 @@ def _points(hand: ShadowHand, T: torch.Tensor) -> torch.Tensor:
 
 class PairEnergy:
     """E_phh, E_pho and the maximum depths of dual-hand proposals against an object at per-pair scales,
-    composed of :mod:`dhagrasp_warp.terms` (``e_phh_both``, ``object_depth``, ``e_dis``).
+    composed of :mod:`dhagrasp_warp.terms` (``e_phh_both``, ``object_depth``, ``e_dis``, ``e_dis_links``).
 
     ``sdf`` is the object's unit-scale (normalised) mesh; pair b's object is that mesh times scale[b].
     With a :class:`~dhagrasp_warp.energies.MeshSDFSet` of several objects, each call names pair b's
@@ -98,23 +103,39 @@ class PairEnergy:
 
     def __init__(self, hands: DualHands, sdf: MeshSDF | MeshSDFSet, cfg: SymOptConfig):
         self.hands, self.sdf, self.cfg = hands, sdf, cfg
+        self.cols = (hands.collision, hands.left_collision)
+        self.samples = [c.contact_samples(*cfg.hold_spacing) for c in self.cols] if cfg.hold_contact else None
 
     def __call__(self, right_pose: torch.Tensor, left_pose: torch.Tensor, scale: torch.Tensor,
                  object_index: torch.Tensor | None = None):
         """E (Eq. 1-3, plus lambda_dis E_dis with energy="contact"), E_phh, E_pho, depth_hh, depth_ho
         (each (B,)) of pose pairs (B, 31) at object scales (B,) (on objects ``object_index`` (B,) of a
         :class:`~dhagrasp_warp.energies.MeshSDFSet`)."""
+        return self.terms(right_pose, left_pose, scale, object_index)[:5]
+
+    def terms(self, right_pose: torch.Tensor, left_pose: torch.Tensor, scale: torch.Tensor,
+              object_index: torch.Tensor | None = None):
+        """As :meth:`__call__`, plus ``done`` (B,) bool, the optimisation's per-pair stop test: no sampled hand
+        point deeper than ``depth_threshold`` and, with ``hold_contact``, each hand meeting the contact rule
+        (:func:`~dhagrasp_warp.collision.opposed_contact` on the primitives' ``hold_spacing`` samples; E then also
+        has lambda_hold E_dis on the primitives, :func:`~dhagrasp_warp.terms.e_dis_links`)."""
+        cfg = self.cfg
         Tr = self.hands.right.link_transforms(right_pose)
         Tl = self.hands.left.link_transforms(left_pose)
         pr, pl = _points(self.hands.right, Tr), _points(self.hands.left, Tl)
         e_phh, depth_hh = e_phh_both(self.hands, Tr, Tl, pr, pl)
         d_o = object_depth(self.sdf, torch.cat((pr, pl), 1), scale, object_index)
         e_pho, depth_ho = d_o.sum(-1), d_o.amax(-1)
-        energy = self.cfg.lambda_phh * e_phh + self.cfg.lambda_pho * e_pho
-        if self.cfg.energy == "contact" and self.cfg.lambda_dis:
-            energy = energy + self.cfg.lambda_dis * e_dis(self.hands, self.sdf, pr, pl, scale, self.cfg.contact_cap,
-                                                          object_index)
-        return energy, e_phh, e_pho, depth_hh, depth_ho
+        energy = cfg.lambda_phh * e_phh + cfg.lambda_pho * e_pho
+        if cfg.energy == "contact" and cfg.lambda_dis:
+            energy = energy + cfg.lambda_dis * e_dis(self.hands, self.sdf, pr, pl, scale, cfg.contact_cap, object_index)
+        done = (depth_hh <= cfg.depth_threshold) & (depth_ho <= cfg.depth_threshold)
+        if self.samples is not None:
+            for col, smp, T in zip(self.cols, self.samples, (Tr, Tl)):
+                d = link_contact_distance(col, smp, lambda p: object_sdf(self.sdf, p, scale, object_index), T)
+                energy = energy + cfg.lambda_hold * e_dis_links(d, cfg.hold_gap, cfg.contact_cap)
+                done = done & opposed_contact(d.detach(), col.link_parts, cfg.contact_tolerance, cfg.min_contact_links)
+        return energy, e_phh, e_pho, depth_hh, depth_ho, done
 
 
 def normalise_pose(pose: torch.Tensor) -> torch.Tensor:
@@ -150,11 +171,11 @@ def optimise_pairs(energy: PairEnergy, right_pose: torch.Tensor, left_pose: torc
     for step in range(cfg.max_steps + 1):
         if record_every > 0 and step % record_every == 0:
             frames.append(x[:record_pairs].detach().clone())
-        e, e_phh, e_pho, d_hh, d_ho = energy(x[active, RIGHT], x[active, LEFT], scale[active])
+        e, e_phh, e_pho, d_hh, d_ho, done = energy.terms(x[active, RIGHT], x[active, LEFT], scale[active])
         terms[:, active] = torch.stack((e_phh, e_pho, d_hh, d_ho)).detach()
         if step == 0:
             init[:] = terms[:2]
-        running = ~((d_hh <= cfg.depth_threshold) & (d_ho <= cfg.depth_threshold))
+        running = ~done
         if step == cfg.max_steps or not bool(running.any()):
             break
         (e * running).sum().backward()

@@ -75,12 +75,12 @@ def optimise_stream(energy: PairEnergy, right_pose: torch.Tensor, left_pose: tor
         r = x[rows, RIGHT].requires_grad_(True)            # as optimise_pairs indexes its rows
         l = x[rows, LEFT].requires_grad_(True)
         obj = None if object_index is None else object_index[pairs]
-        e, e_phh, e_pho, d_hh, d_ho = energy(r, l, scale[pairs], obj)
+        e, e_phh, e_pho, d_hh, d_ho, done = energy.terms(r, l, scale[pairs], obj)
         now = torch.stack((e_phh, e_pho, d_hh, d_ho)).detach()
         c = count[rows]
         if frames:                                         # recorded pairs: poses after 0, k, 2k, ... updates
             _keep_frames(frames, x, occupied, item, np.flatnonzero(c.cpu().numpy() % record_every == 0))
-        stop = ((d_hh <= cfg.depth_threshold) & (d_ho <= cfg.depth_threshold)) | (c >= cfg.max_steps)
+        stop = done | (c >= cfg.max_steps)
         flags = torch.stack((stop, c == 0)).cpu().numpy()  # the step's one host sync: who stops, who is new
         done, first = (torch.as_tensor(np.flatnonzero(f), device=dev) for f in flags)
         init[:, pairs[first]] = now[:2, first]
