@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from dhagrasp_warp.dataset import Dataset, DatasetError, check_poses, read_npz
+from dhagrasp_warp.store.layout import grasps_path, trajectory_path
 
 from .export import export_grasps, write_trajectory, write_validation
 
@@ -86,13 +87,13 @@ def export_dataset(folder, out, code: str, grasps=0, trajectory: bool = False, m
     ds = Dataset(folder)
     obj = ds.load_object(code)
     data = ds.grasps(code)
-    grasp_file = ds.folder / "grasps" / f"{code}.npz"
+    grasp_file = grasps_path(ds.folder, code)
     n = len(data["right_pose"])
     idx = select(grasps, n, str(grasp_file))
     if trajectory and motion is not None:
         raise ValueError("choose a trajectory or a motion file, not both")
     if trajectory:
-        path = ds.folder / "trajectories" / f"{code}.npz"
+        path = trajectory_path(ds.folder, code)
         t = load_trajectory(path)
         column = {int(g): k for k, g in enumerate(t["pair_index"])}
         missing = [int(g) for g in idx if int(g) not in column]

@@ -133,6 +133,15 @@ def test_rerun_with_other_settings_needs_force(tmp_path, seeds):
     _write(tmp_path / "ds", seeds, config={"lr": 2.0}, kept=2, force=True)
     ds = Dataset(tmp_path / "ds")
     assert ds.manifest["config"] == {"lr": 2.0} and len(ds.grasps(CODE)["right_pose"]) == 2
+    stale = [tmp_path / "ds" / p for p in ("grasps/gone.npz", "grasps/gone.json", "objects/gone.obj",
+                                           "trajectories/gone.npz")]   # an object the forced rerun does not redo
+    for p in stale:
+        p.parent.mkdir(exist_ok=True)
+        p.write_bytes(b"old")
+    (tmp_path / "ds" / "validation").mkdir()
+    (tmp_path / "ds" / "validation" / "keep.txt").write_text("not the writer's")
+    _writer(tmp_path / "ds", config={"lr": 3.0}, force=True).begin()
+    assert not any(p.exists() for p in stale) and (tmp_path / "ds" / "validation" / "keep.txt").is_file()
 
 
 def test_checkpoint_rule(tmp_path):

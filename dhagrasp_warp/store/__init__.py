@@ -19,7 +19,7 @@ _NAMES = {
     "atomic_write": "atomic", "atomic_write_bytes": "atomic", "atomic_write_text": "atomic",
     "atomic_write_npz": "atomic", "atomic_save_npz": "atomic",
     "FORMAT": "layout", "VERSION": "layout", "POSE_DIM": "layout", "entry_path": "layout",
-    "grasps_path": "layout", "mesh_path": "layout", "versions": "layout", "RUN_PACKAGES": "layout",
+    "grasps_path": "layout", "mesh_path": "layout", "trajectory_path": "layout", "TRAJECTORIES": "layout", "versions": "layout", "RUN_PACKAGES": "layout",
     "Dataset": "reader", "check_poses": "reader", "load_grasps": "reader", "read_npz": "reader",
     "read_json": "reader", "read_manifest": "reader",
     "DatasetWriter": "writer", "write_manifest": "writer", "refuse_own_input": "writer",

@@ -40,6 +40,14 @@ def grasps_path(folder: str | Path, code: str) -> Path:
     return Path(folder) / "grasps" / f"{code}.npz"
 
 
+TRAJECTORIES = "trajectories"   # SymOpt's recorded optimisation trajectories, <folder>/trajectories/<code>.npz
+EXTRA_FOLDERS = (TRAJECTORIES,)  # per-object folders besides grasps/ and objects/ (DatasetWriter.write's extra)
+
+
+def trajectory_path(folder: str | Path, code: str) -> Path:
+    return Path(folder) / TRAJECTORIES / f"{code}.npz"
+
+
 def entry_path(folder: str | Path, code: str) -> Path:
     """The per-object entry json: its presence marks the object finished (the one definition)."""
     return Path(folder) / "grasps" / f"{code}.json"

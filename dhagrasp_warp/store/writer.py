@@ -24,7 +24,7 @@ from typing import Callable, Iterable
 from ..objects import write_object
 from .atomic import atomic_write_npz, atomic_write_text
 from .errors import DatasetError
-from .layout import FORMAT, VERSION, entry_path, grasps_path, json_default, manifest_path, mesh_path, to_json
+from .layout import EXTRA_FOLDERS, FORMAT, VERSION, entry_path, grasps_path, json_default, manifest_path, mesh_path, to_json
 from .reader import read_json
 
 
@@ -118,15 +118,17 @@ class DatasetWriter:
             self._discard = True
 
     def begin(self) -> None:
-        """Create the folder (once); with ``force`` over other settings, drop the old entries so every
-        object is redone; record the run's kind, generator and settings in a first manifest."""
+        """Create the folder (once); with ``force`` over other settings, drop the old run's entries and
+        per-object files (grasps, meshes, ``EXTRA_FOLDERS``: none is left behind for an object the new run
+        does not redo) so every object is redone; record the run's kind, generator and settings in a first manifest."""
         if self._begun:
             return
         self._begun = True
         (self.folder / "grasps").mkdir(parents=True, exist_ok=True)
-        if self._discard:
-            for p in (self.folder / "grasps").glob("*.json"):
-                p.unlink()
+        if self._discard:   # entries first (they mark objects finished), then the files they named
+            for pattern in ("grasps/*.json", "grasps/*.npz", "objects/*.obj", *(f"{d}/*.npz" for d in EXTRA_FOLDERS)):
+                for p in self.folder.glob(pattern):
+                    p.unlink()
         if self._discard or not manifest_path(self.folder).is_file():
             self.write_manifest(objects=[])
 

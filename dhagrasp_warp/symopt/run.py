@@ -21,6 +21,7 @@ from tqdm import tqdm
 from ..demo import demo_objects
 from ..dual_hands import DualHands
 from ..objects import load_object
+from ..store.layout import TRAJECTORIES
 from ..runner import BAD_INPUT, RunResult, run_objects
 from ..seed import load_demo_seeds
 from ..store.dexgraspnet import read_dexgraspnet
@@ -82,7 +83,7 @@ class SymOptJob:
             arrays, counts, plane = symopt_object(obj, right_pose, scale, hands, self.cfg, device,
                                                   progress=bar.update, record=self.record, trajectory_out=trajectory,
                                                   stage=bar.set_postfix_str)  # the steps after the last pair
-        return obj, arrays, _entry(src, obj, counts, plane, time.perf_counter() - t0), {"trajectories": trajectory}
+        return obj, arrays, _entry(src, obj, counts, plane, time.perf_counter() - t0), {TRAJECTORIES: trajectory}
 
     def run_many(self, srcs: list[Source], hands: DualHands, device: str) -> list:
         """SymOpt on several sources at once, their pairs optimised in one stream
@@ -100,7 +101,7 @@ class SymOptJob:
                 out[k] = res
             else:
                 arrays, counts, plane, seconds, trajectory = res
-                out[k] = (obj, arrays, _entry(srcs[k], obj, counts, plane, seconds), {"trajectories": trajectory})
+                out[k] = (obj, arrays, _entry(srcs[k], obj, counts, plane, seconds), {TRAJECTORIES: trajectory})
         return out
 
 

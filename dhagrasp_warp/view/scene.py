@@ -29,6 +29,7 @@ import numpy as np
 
 from ..dataset import Dataset, DatasetError, read_npz
 from ..pose import POSE_DIM
+from ..store.layout import trajectory_path
 
 #: Hand colours (RGB 0-255), the same as :mod:`dhagrasp_warp.render`'s.
 HAND_RGB = {"right": (224, 138, 60), "left": (208, 80, 143)}
@@ -213,7 +214,7 @@ class ViewData:
 
     def trajectory(self, code: str, index: int) -> dict[str, np.ndarray] | None:
         """{side: (T, 31)} of grasp ``index``'s SymOpt run, or None when none was recorded."""
-        path = self.dataset.folder / "trajectories" / f"{code}.npz"
+        path = trajectory_path(self.dataset.folder, code)
         if not path.is_file():
             return None
         z = read_npz(path, ("right_pose", "left_pose", "pair_index"))
