@@ -16,7 +16,7 @@
 # EVAL=0 leaves out `learned`'s evaluate runs (collect brings the predicted datasets back in preds.tgz).
 # DGN_SOURCES / DGN_GRASPS / DEMO_GRASPS / ABL_SOURCES / ABL_GRASPS / MJC_GRASPS: sizes of the `fidelity`
 # chain (see fidelity()); ABLATION=0 leaves its ablation SymOpt runs and rows out, ACT=0 the rows with
-# actuator-limited drives.
+# actuator-limited drives, DEMO=0 the 27 demo objects.
 #
 # `all` and `fidelity` run in the background so that they outlive a shell session; `collect`
 # brings back what is finished so far. Timed stages run one at a time; untimed ones overlap.
@@ -125,11 +125,11 @@ fidelity() {  # Table II of the fidelity work: the contact rule, agreement, base
   local warm=$!
   stage symopt_dgn 900 $S --grasps "$dgn" --device $DEV --batch-size 4096 --max-sources $n --out "$RUNS/dgn" \
     --no-progress --stream-objects 4
-  stage symopt_demo 900 $S --device $DEV --batch-size 4096 --out "$RUNS/demo" --no-progress --stream-objects 27 $demo
+  [ "${DEMO:-1}" = 1 ] && stage symopt_demo 900 $S --device $DEV --batch-size 4096 --out "$RUNS/demo" --no-progress --stream-objects 27 $demo
   # CPU (MuJoCo C on every core) beside the GPU: the agreement trials and the single-hand baselines
   ( stage v_dgn_mjc 1500 $V "$RUNS/dgn" --backend mujoco-c --max-grasps $m --out "$RES/v_dgn_mjc" $dur
     stage v_dgn_src_mjc 900 $V "$RUNS/dgn" --backend mujoco-c --max-grasps $a --sources --out "$RES/v_dgn_src_mjc" $dur
-    stage v_demo_src_mjc 900 $V "$RUNS/demo" --backend mujoco-c --max-grasps $(pick 4 1) --sources --out "$RES/v_demo_src_mjc" $dur ) &
+    [ "${DEMO:-1}" = 1 ] && stage v_demo_src_mjc 900 $V "$RUNS/demo" --backend mujoco-c --max-grasps $(pick 4 1) --sources --out "$RES/v_demo_src_mjc" $dur ) &
   local cpu=$!
   if [ "$ABLATION" = 1 ]; then   # the ablation on fewer sources: paper E; + full check; + contact term; + contact rule;
     # + the rule kept during the optimisation (--hold-contact)
@@ -142,7 +142,7 @@ fidelity() {  # Table II of the fidelity work: the contact rule, agreement, base
   fi
   wait $warm
   stage v_dgn 900 $V "$RUNS/dgn" --device $DEV --max-grasps $v --out "$RES/v_dgn" $dur
-  stage v_demo 900 $V "$RUNS/demo" --device $DEV --max-grasps $g --out "$RES/v_demo" $dur
+  [ "${DEMO:-1}" = 1 ] && stage v_demo 900 $V "$RUNS/demo" --device $DEV --max-grasps $g --out "$RES/v_demo" $dur
   if [ "$ABLATION" = 1 ]; then   # without squeeze (grasp targets) for the first three; the last with and without
     for r in paper full dis rule; do
       stage v_abl_$r 600 $V "$RUNS/abl_$r" --device $DEV --max-grasps $a --grasp-targets --out "$RES/v_abl_$r" $dur
