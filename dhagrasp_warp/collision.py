@@ -45,17 +45,19 @@ class HandCollision:
         self.num_links = len(hand.collision_geoms)
         self.link_parts = torch.as_tensor(hand.link_parts, device=dev)  # HandPart of each link
 
-    def contact_samples(self, axis_spacing: float = 5.0e-4, face_spacing: float = 2.0e-3):
+    def contact_samples(self, axis_spacing: float = 5.0e-4, face_spacing: float = 2.0e-3,
+                        edge_spacing: float | None = None):
         """Points that measure each geom's distance to an object: (P, 3) link-frame points, (P,) their
         link, (P,) an offset to subtract from a point's distance. A capsule is its axis sampled
         ``axis_spacing`` apart, offset by its radius (exact on the samples: a capsule is the set of
         points within r of its axis); a box is its surface, faces on a ``face_spacing`` grid and edges
-        ``axis_spacing`` apart, offset 0."""
+        ``edge_spacing`` (default ``axis_spacing``) apart, offset 0."""
+        edge_spacing = axis_spacing if edge_spacing is None else edge_spacing
         pts, link, off = [], [], []
         for g in range(len(self.link)):
             size = self.size[g].double().cpu().numpy()
             if bool(self.is_box[g]):
-                local = _box_surface(size, face_spacing, axis_spacing)
+                local = _box_surface(size, face_spacing, edge_spacing)
                 offset = 0.0
             else:
                 n = int(np.ceil(2 * size[1] / axis_spacing)) + 1

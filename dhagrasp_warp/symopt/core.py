@@ -76,7 +76,8 @@ class SymOptConfig:
                                          # collision primitives, and a pair stops only once it also meets the rule
     lambda_hold: float = 1.0             # weight of E_dis on the primitives (hold_contact)
     hold_gap: float = 5.0e-4             # ... which pulls each link within contact_cap to this gap (m)
-    hold_spacing: tuple = (2.0e-3, 4.0e-3)  # primitive samples of the loop: capsule axis step, box face step (m)
+    hold_spacing: tuple = (5.0e-4, 8.0e-3, 4.0e-3)  # primitive samples of the loop (m): capsule axes as the rule's,
+                                         # box faces and edges coarser (contact_samples' axis, face, edge steps)
 
     def __post_init__(self):
         if self.energy not in ("paper", "contact"):
