@@ -124,6 +124,28 @@ def link_contact_distance(collision: HandCollision, samples, object_sdf, link_T:
     return out.scatter_reduce(1, link.expand(len(link_T), -1), d, reduce="amin", include_self=True)
 
 
+def link_contacts(collision: HandCollision, samples, sdf, scale: torch.Tensor, link_T: torch.Tensor):
+    """Each link's contact with the object ``sdf`` (a unit-scale :class:`~dhagrasp_warp.energies.MeshSDF`) at
+    scales (B,), measured on its collision primitives: its distance (B, L) as :func:`link_contact_distance`
+    (``inf`` without primitives), and the object's surface point (B, L, 3) nearest the link's closest sample
+    with the inward unit normal there (B, L, 3). No gradient."""
+    local, link, offset = samples
+    with torch.no_grad():
+        T = link_T[:, link]
+        world = (T[..., :3, :3] @ local[:, :, None])[..., 0] + T[..., :3, 3]
+        s = scale[:, None]
+        d = s * sdf(world / s[..., None]) - offset
+        B, L = len(link_T), collision.num_links
+        dist = torch.full((B, L), float("inf"), dtype=d.dtype, device=d.device)
+        best = torch.zeros(B, L, dtype=torch.long, device=d.device)
+        for k in torch.unique(link).tolist():
+            dist[:, k], arg = torch.where(link == k, d, torch.full_like(d, float("inf"))).min(-1)
+            best[:, k] = arg
+        nearest = torch.gather(world, 1, best[..., None].expand(-1, -1, 3))
+        closest, normal = sdf.closest(nearest / s[..., None])
+    return dist, closest * s[..., None], -normal
+
+
 def opposed_contact(link_distance: torch.Tensor, link_parts: torch.Tensor, tolerance: float,
                     min_links: int) -> torch.Tensor:
     """SymOpt's contact rule per hand (B,) bool: the thumb and at least one other finger touch the

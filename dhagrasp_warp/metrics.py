@@ -7,6 +7,8 @@
   wrench added, Q1 = min(1, min over convex-hull facets a.x + b = 0 of |b| / |a|), 0 when Qhull
   fails (fewer than 7 affinely independent wrenches: no force closure) or when the hand penetrates
   the object deeper than ``max_penetration`` (5 mm). Q1r, Q1l per hand; Q1t on both hands' contacts.
+- balance friction (SymOpt's acceptance, :func:`balance_friction`): the least friction coefficient at which a
+  grasp's contacts can hold each other in equilibrium, every normal force at least a share of their mean.
 - pen_ro / pen_lo: largest depth of a hand's surface points inside the object.
 - pen_rl vol: volume of the right-left hand intersection, by counting the points of a regular grid
   (``grid_spacing``) inside both hands (winding-number :class:`~dhagrasp_warp.energies.HandSDF`).
@@ -101,6 +103,60 @@ def q1_from_contacts(points, normals, mu: float = 1.0, n_edges: int = 8, torque_
     if len(np.asarray(points).reshape(-1, 3)) == 0:
         return 0.0
     return q1_from_wrenches(friction_cone_wrenches(points, normals, mu, n_edges, torque_weight))
+
+
+BALANCE_MAX_MU = 3.0   # balance_friction searches [0, BALANCE_MAX_MU]: the validation sweep's highest friction
+
+
+def _balanced(points: np.ndarray, normals: np.ndarray, u: np.ndarray, v: np.ndarray, mu: float,
+              min_share: float) -> bool:
+    """Whether contact forces f_k = w_k n_k + a_k u_k + b_k v_k exist with sum f_k = 0, sum p_k x f_k = 0,
+    w_k >= min_share, sum w_k = K, and (a_k, b_k) in the 8-sided polygon inscribed in the circle of radius
+    mu w_k (friction pyramid, as :func:`friction_cone_wrenches`' edges)."""
+    from scipy.optimize import linprog
+
+    K = len(points)
+    basis = np.stack((normals, u, v), 1)                       # (K, 3 [w, a, b], 3)
+    eq = np.zeros((7, 3 * K))
+    eq[:3] = basis.reshape(-1, 3).T                            # net force
+    eq[3:6] = np.cross(np.repeat(points, 3, 0), basis.reshape(-1, 3)).T   # net torque (any reference: no net force)
+    eq[6, 0::3] = 1.0                                          # sum w = K fixes the scale
+    t = 2.0 * np.pi * np.arange(8) / 8
+    ub = np.zeros((8 * K, 3 * K))                              # a cos t + b sin t <= mu cos(pi / 8) w
+    for k in range(K):
+        ub[8 * k:8 * k + 8, 3 * k] = -mu * np.cos(np.pi / 8)
+        ub[8 * k:8 * k + 8, 3 * k + 1] = np.cos(t)
+        ub[8 * k:8 * k + 8, 3 * k + 2] = np.sin(t)
+    bounds = [(min_share, None) if j % 3 == 0 else (None, None) for j in range(3 * K)]
+    res = linprog(np.zeros(3 * K), A_ub=ub, b_ub=np.zeros(8 * K), A_eq=eq, b_eq=np.r_[np.zeros(6), K],
+                  bounds=bounds, method="highs")
+    return res.status == 0
+
+
+def balance_friction(points, normals, min_share: float = 0.2, tolerance: float = 1e-3) -> float:
+    """The least friction coefficient mu at which contacts at ``points`` (K, 3) with unit inward ``normals``
+    (K, 3) can push on the object in equilibrium with no external load: every contact pushes (normal force
+    at least ``min_share`` of their mean) and each force stays in its friction pyramid of coefficient mu.
+    A squeeze presses every contact link into the object, so a grasp whose contacts cannot balance each
+    other at the friction it meets squeezes the object out. Bisection to ``tolerance`` over
+    [0, ``BALANCE_MAX_MU``]; ``inf`` when fewer than two contacts or no balance even there."""
+    p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    n = np.asarray(normals, dtype=np.float64).reshape(-1, 3)
+    if len(p) < 2:
+        return float("inf")
+    n = n / np.linalg.norm(n, axis=1, keepdims=True)
+    p = p - p.mean(0)
+    p = p / max(float(np.abs(p).max()), 1e-12)                 # torque rows of the force rows' size
+    u, v = tangent_basis(n)
+    if not _balanced(p, n, u, v, BALANCE_MAX_MU, min_share):
+        return float("inf")
+    lo, hi = 0.0, BALANCE_MAX_MU
+    if _balanced(p, n, u, v, 0.0, min_share):
+        return 0.0
+    while hi - lo > tolerance:
+        mid = 0.5 * (lo + hi)
+        lo, hi = (lo, mid) if _balanced(p, n, u, v, mid, min_share) else (mid, hi)
+    return hi
 
 
 @dataclass

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from dhagrasp_warp.collision import HandCollision, link_contact_distance, opposed_contact
+from dhagrasp_warp.collision import HandCollision, link_contact_distance, link_contacts, opposed_contact
 from dhagrasp_warp.demo import demo_object
 from dhagrasp_warp.dual_hands import DualHands
 from dhagrasp_warp.energies import MeshSDF
@@ -103,10 +103,10 @@ def test_kept_pairs_obey_the_rule(hands):
     from dhagrasp_warp.symopt.run import demo_sources
 
     obj, right_pose, scale = demo_sources([CODE])[0].load()
-    cfg = core.SymOptConfig(max_sources=5, hand_points=256, full_check=False, squeeze_depth=0.0)
+    cfg = core.SymOptConfig(max_sources=5, hand_points=256, full_check=False, squeeze_depth=0.0, balance_friction=0.0)
     stages = []
     arrays, counts, _ = core.symopt_object(obj, right_pose, scale, DualHands.build(256), cfg, stage=stages.append)
-    assert stages == ["contact rule"]               # what the progress bar shows after the last pair
+    assert stages == ["contact rule", "balance"]    # what the progress bar shows after the last pair
     assert counts["kept"] > 0 and counts["failed_contact_first"] > 0
     assert counts["kept"] + counts["failed_contact_first"] == counts["kept_sampled"]
     assert "failed_contact" not in counts          # no full check: no pose moved after the first rule
@@ -156,3 +156,31 @@ def test_hold_contact_stops_a_pair_only_once_it_meets_the_rule():
         pose[:, :3] += 0.2
     with torch.no_grad():
         assert plain.terms(*away, sc[stopped])[-1].all() and not work.energy.terms(*away, sc[stopped])[-1].any()
+
+
+def test_balance_keeps_the_pairs_whose_contacts_balance_at_the_friction():
+    from dhagrasp_warp.metrics import balance_friction
+    from dhagrasp_warp.symopt import core
+    from dhagrasp_warp.symopt.run import demo_sources
+
+    obj, right_pose, scale = demo_sources([CODE])[0].load()
+    hands = DualHands.build(256)
+    off = core.SymOptConfig(max_sources=5, hand_points=256, full_check=False, squeeze_depth=0.0, balance_friction=0.0)
+    every, n_off, _ = core.symopt_object(obj, right_pose, scale, hands, off)
+    assert "failed_balance" not in n_off and np.isfinite(every["mu_balance"]).all()   # the rule leaves >= 6 contacts
+    tight = core.SymOptConfig(**{**off.to_json(), "balance_friction": float(np.median(every["mu_balance"]))})
+    kept, n, _ = core.symopt_object(obj, right_pose, scale, hands, tight)
+    assert 0 < n["kept"] < n_off["kept"] and n["kept"] + n["failed_balance"] == n_off["kept"]
+    assert (kept["mu_balance"] <= tight.balance_friction).all()
+    # the stored number is the contacts' own: recomputed from the stored poses, one pair by hand
+    energy = core.PairEnergy(hands, MeshSDF(obj.vertices, obj.faces), off)
+    pose = {k: torch.as_tensor(kept[k][:1]) for k in ("right_pose", "left_pose", "scale")}
+    pts, nrm = [], []
+    for hand, col, p in ((hands.right, hands.collision, pose["right_pose"]),
+                         (hands.left, hands.left_collision, pose["left_pose"])):
+        d, c, nn = link_contacts(col, col.contact_samples(), energy.sdf, pose["scale"], hand.link_transforms(p))
+        ref = link_contact_distance(col, col.contact_samples(), lambda q: object_sdf(energy.sdf, q, pose["scale"]),
+                                    hand.link_transforms(p))   # the rule's distances (checked against MuJoCo above)
+        assert torch.equal(d, ref)
+        pts.append(c[0][d[0] <= off.contact_tolerance]); nrm.append(nn[0][d[0] <= off.contact_tolerance])
+    assert balance_friction(torch.cat(pts).numpy(), torch.cat(nrm).numpy()) == pytest.approx(kept["mu_balance"][0], abs=1e-6)

@@ -280,3 +280,42 @@ def test_directions_hitting_last_crossing():
     body_hits = directions_hitting(sdf, D, mask, centre, P, part, torch.tensor([0]))
     assert lid_hits.tolist() == [[True, False, False, False, False, False]]
     assert body_hits.tolist() == [[False, True, True, False, False, False]]
+
+
+def _two_contact_mu(p, n):
+    """Two contacts balance only by equal and opposite forces along the line through them: the
+    friction needed is the tangent of the larger angle between a normal and that line."""
+    d = (p[1] - p[0]) / np.linalg.norm(p[1] - p[0])
+    return max(np.tan(np.arccos(np.clip(n[0] @ d, -1, 1))), np.tan(np.arccos(np.clip(n[1] @ -d, -1, 1))))
+
+
+def test_balance_friction_matches_the_two_contact_closed_form():
+    from dhagrasp_warp.metrics import balance_friction
+
+    rng = np.random.default_rng(5)
+    for _ in range(6):
+        p = rng.normal(size=(2, 3)) * 0.03
+        d = (p[1] - p[0]) / np.linalg.norm(p[1] - p[0])
+        n = []
+        for sign in (1.0, -1.0):      # inward normals tilted 5-20 deg off the line, about a random axis
+            axis = np.cross(d, rng.normal(size=3))
+            axis /= np.linalg.norm(axis)
+            a = np.radians(rng.uniform(5, 20))
+            n.append(sign * (d * np.cos(a) + np.cross(axis, d) * np.sin(a)))
+        n = np.array(n)
+        ref = _two_contact_mu(p, n)
+        mu = balance_friction(p, n)
+        # the pyramid is inscribed in the cone: exact where an edge points the right way, else up to 1/cos(pi/8)
+        assert ref - 1e-3 <= mu <= ref / np.cos(np.pi / 8) + 2e-3
+
+
+def test_balance_friction_of_simple_grips():
+    from dhagrasp_warp.metrics import balance_friction
+
+    ring = np.array([[np.cos(t), np.sin(t), 0.0] for t in 2 * np.pi * np.arange(3) / 3]) * 0.04
+    assert balance_friction(ring, -ring / 0.04) == 0.0            # three normals 120 deg apart: no friction needed
+    assert balance_friction(ring[:1], -ring[:1] / 0.04) == float("inf")   # one contact pushes the object away
+    same = np.array([[0.0, 0.0, 0.0], [0.01, 0.0, 0.0]])
+    assert balance_friction(same, np.array([[0, 0, 1.0], [0, 0, 1.0]])) == float("inf")   # both push one way
+    pinch = np.array([[0.0, 0.0, 0.0], [0.0, 0.0, 0.03]])
+    assert balance_friction(pinch, np.array([[0, 0, 1.0], [0, 0, -1.0]])) == 0.0

@@ -100,6 +100,12 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--min-contact-links", type=cli.positive_int, default=D.min_contact_links,
                      help="links of each hand that must touch the object, the thumb and one other finger among them "
                           "(default: %(default)s)")
+    run.add_argument("--balance-friction", type=cli.non_negative_float, default=D.balance_friction, metavar="MU",
+                     help="keep a pair only if its contacts (both hands' links touching the object, on their collision "
+                          "primitives) can push on it in equilibrium with friction MU, every normal force at least "
+                          "1/5 of their mean (a squeeze they cannot balance pushes the object out); every pair "
+                          "stores the least such MU as mu_balance; 0: keep all (default: %(default)s, the "
+                          "validation sweep's lowest friction)")
     run.add_argument("--hold-contact", action="store_true",
                      help="the optimisation keeps the contact rule: E also pulls each link whose collision primitives are "
                           "within --contact-cap of the object to touching (E_dis on the primitives, weight "
@@ -148,7 +154,8 @@ def main(argv=None) -> int:
                        full_spacing=args.full_spacing, full_face_spacing=args.full_face_spacing,
                        squeeze_depth=args.squeeze_depth, contact_rule=not args.no_contact_rule,
                        contact_tolerance=args.contact_tolerance, min_contact_links=args.min_contact_links,
-                       hold_contact=args.hold_contact, lambda_hold=args.lambda_hold)
+                       hold_contact=args.hold_contact, lambda_hold=args.lambda_hold,
+                       balance_friction=args.balance_friction)
     if args.grasps is None:
         sources, inputs = demo_sources(args.objects), {"source": "built-in demo set"}
     elif (Path(args.grasps) / "manifest.json").is_file():

@@ -31,11 +31,12 @@ from dataclasses import asdict, dataclass, replace
 import numpy as np
 import torch
 
-from ..collision import link_contact_distance, opposed_contact
+from ..collision import link_contact_distance, link_contacts, opposed_contact
 from ..dual_hands import DualHands
 from ..dense_points import surface_grid
 from ..energies import FullGeometryCheck, MeshSDF, MeshSDFSet
 from ..hand import ShadowHand, mirror_pose
+from ..metrics import balance_friction
 from ..mirror import MirrorPlane, find_mirror_plane, surface_centroid
 from ..pose import JOINTS, LEFT, LEFT_JOINTS, POSE_DIM, RIGHT, RIGHT_JOINTS, ROT6D, TRANSLATION
 from ..rotation import matrix_to_rot6d, rot6d_to_matrix
@@ -72,6 +73,8 @@ class SymOptConfig:
     contact_rule: bool = True            # keep a pair only if each hand holds with thumb and finger (accept_contact)
     contact_tolerance: float = 2.0e-3    # a link touches when its collision primitives are this close (m)
     min_contact_links: int = 3           # links touching per hand, thumb and one other finger among them
+    balance_friction: float = 0.5        # keep a pair only if its contacts balance a squeeze at this friction (0: off)
+    balance_share: float = 0.2           # ... every normal force at least this share of their mean (accept_balance)
     hold_contact: bool = False           # the optimisation keeps the contact rule (PairEnergy.terms): E_dis on the
                                          # collision primitives, and a pair stops only once it also meets the rule
     lambda_hold: float = 1.0             # weight of E_dis on the primitives (hold_contact)
@@ -339,6 +342,8 @@ def finish_object(work: ObjectWork, arrays: dict, cfg: SymOptConfig, stage=None)
         arrays = dict(arrays, **{k: np.zeros(0, np.float32) for k in FULL_KEYS})
     if cfg.full_check:   # the full check's refinement moved some poses: the rule again, on the final ones
         arrays = accept_contact(energy, arrays, cfg, counts, "failed_contact")
+    stage("balance")
+    arrays = accept_balance(energy, arrays, cfg, counts)
     arrays = measure_kept(energy, arrays, cfg)
     if cfg.squeeze_depth > 0:
         stage("squeeze poses")
@@ -532,6 +537,32 @@ def accept_contact(energy: PairEnergy, arrays: dict, cfg: SymOptConfig, counts: 
         return arrays
     keep = ok.all(1)
     counts[key] = int((~keep).sum())
+    return {k: v[keep] for k, v in arrays.items()}
+
+
+def accept_balance(energy: PairEnergy, arrays: dict, cfg: SymOptConfig, counts: dict) -> dict:
+    """Store each pair's ``mu_balance``, the least friction at which the contacts of both hands (the links
+    within ``contact_tolerance`` of the object, on their collision primitives, at the stored poses) can push
+    on the object in equilibrium, each normal force at least ``balance_share`` of their mean
+    (:func:`~dhagrasp_warp.metrics.balance_friction`); with ``balance_friction`` > 0 keep only the pairs
+    whose ``mu_balance`` is at most it (``counts["failed_balance"]`` the others). A squeeze presses every
+    contact link into the object: contacts that cannot balance each other at the friction they meet
+    push the object out. Measures, never moves, a pose."""
+    hands, mu = energy.hands, []
+    cols = (hands.collision, hands.left_collision)
+    samples = [c.contact_samples() for c in cols]
+    for rp, lp, sc in _stored_batches(energy, arrays, cfg):
+        found = [link_contacts(col, smp, energy.sdf, sc, hand.link_transforms(pose))
+                 for hand, col, smp, pose in zip((hands.right, hands.left), cols, samples, (rp, lp))]
+        dist, points, normals = (torch.cat(z, 1).cpu().numpy() for z in zip(*found))
+        for d, p, n in zip(dist, points, normals):
+            touch = d <= cfg.contact_tolerance
+            mu.append(balance_friction(p[touch], n[touch], cfg.balance_share))
+    arrays = dict(arrays, mu_balance=np.asarray(mu, np.float32).reshape(-1))
+    if cfg.balance_friction <= 0:
+        return arrays
+    keep = arrays["mu_balance"] <= cfg.balance_friction
+    counts["failed_balance"] = int((~keep).sum())
     return {k: v[keep] for k, v in arrays.items()}
 
 
