@@ -19,7 +19,8 @@ from dhagrasp_warp.symopt.adam import RowAdam
 from dhagrasp_warp.symopt.stream import symopt_objects
 
 CFG = SymOptConfig(hand_points=128, n_object_points=300, max_steps=20, batch_size=8, max_sources=4,
-                   full_check=False, squeeze_depth=0.0, contact_rule=False)  # the rule: the full-check case below
+                   full_check=False, squeeze_depth=0.0, contact_rule=False,
+                   balance_friction=0.0)  # the rule and the balance: the full-check case below
 CODES = ("demo-bottle-000", "demo-flashlight-000", "demo-hammer-000")
 
 
@@ -103,7 +104,7 @@ def test_stream_equals_per_object_path_bit_for_bit(hands, one_thread):
 
 def test_stream_with_full_check_and_squeeze_equals_per_object_path(hands, one_thread):
     cfg = replace(CFG, full_check=True, squeeze_depth=1e-3, full_spacing=2e-3, full_face_spacing=4e-3,
-                  refine_points=(1024,), contact_rule=True)
+                  refine_points=(1024,), contact_rule=True, balance_friction=0.5)
     inputs = _inputs(CODES[:1])
     for (obj, pose, scale), (arrays, counts, _, _, _) in zip(inputs, symopt_objects(inputs, hands, cfg)):
         ref, ref_counts, _ = symopt_object(obj, pose, scale, hands, cfg)
@@ -157,7 +158,7 @@ def test_stream_skips_bad_objects_of_a_group_and_writes_the_rest(tmp_path, one_t
 
 
 def test_stream_with_hold_contact_equals_per_object_path(hands, one_thread):
-    cfg = replace(CFG, hold_contact=True, contact_rule=True)
+    cfg = replace(CFG, hold_contact=True, contact_rule=True, balance_friction=0.5)
     inputs = _inputs(CODES[:2])
     for (obj, pose, scale), (arrays, counts, _, _, _) in zip(inputs, symopt_objects(inputs, hands, cfg)):
         ref, ref_counts, _ = symopt_object(obj, pose, scale, hands, cfg)

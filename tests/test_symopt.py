@@ -21,7 +21,8 @@ from dhagrasp_warp.symopt.core import pair_total
 from dhagrasp_warp.symopt.__main__ import main as symopt_main
 
 # the optimiser's mechanics on tiny inputs; the contact rule, which drops most of them, is tested in test_contact_rule.py
-CFG = SymOptConfig(hand_points=256, n_object_points=500, max_steps=60, lr=1e-3, batch_size=64, contact_rule=False)
+CFG = SymOptConfig(hand_points=256, n_object_points=500, max_steps=60, lr=1e-3, batch_size=64, contact_rule=False,
+                   balance_friction=0.0)  # the rule and the balance: test_contact_rule.py
 CODES = ("demo-bottle-000", "demo-flashlight-000")
 
 
@@ -234,7 +235,7 @@ def test_optimiser_pulls_a_penetrating_pair_apart():
 
 
 SMALL = SymOptConfig(hand_points=128, n_object_points=300, max_steps=20, batch_size=5,
-                     full_check=False, contact_rule=False)  # batching; the full check: test_fidelity.py
+                     full_check=False, contact_rule=False, balance_friction=0.0)  # batching; the full check: test_fidelity.py
 SCALES = (1.0, 1.1)                                     # x the bottle's own scale
 
 

@@ -21,7 +21,9 @@ and edge samples; :func:`accept_full`); pairs that pass on the samples but fail 
 further with denser points. With ``contact_rule`` (the default) a pair is kept only if each hand also
 holds the object the way a grasp does in the simulator: its thumb and at least one other finger touch
 the object, on at least ``min_contact_links`` links, measured on the hand's collision primitives
-(:func:`accept_contact`; docs/symopt.md says why). The dataset driver is :mod:`dhagrasp_warp.symopt.run`.
+(:func:`accept_contact`; docs/symopt.md says why), and with ``balance_friction`` (the default, 0.5) only if
+both hands' contacts can push on the object in equilibrium at that friction (:func:`accept_balance`). The
+dataset driver is :mod:`dhagrasp_warp.symopt.run`.
 """
 
 from __future__ import annotations
