@@ -133,13 +133,15 @@ def _balanced(points: np.ndarray, normals: np.ndarray, u: np.ndarray, v: np.ndar
     return res.status == 0
 
 
-def balance_friction(points, normals, min_share: float = 0.2, tolerance: float = 1e-3) -> float:
+def balance_friction(points, normals, min_share: float = 0.2, tolerance: float = 1e-2,
+                     upper: float = BALANCE_MAX_MU) -> float:
     """The least friction coefficient mu at which contacts at ``points`` (K, 3) with unit inward ``normals``
     (K, 3) can push on the object in equilibrium with no external load: every contact pushes (normal force
     at least ``min_share`` of their mean) and each force stays in its friction pyramid of coefficient mu.
     A squeeze presses every contact link into the object, so a grasp whose contacts cannot balance each
-    other at the friction it meets squeezes the object out. Bisection to ``tolerance`` over
-    [0, ``BALANCE_MAX_MU``]; ``inf`` when fewer than two contacts or no balance even there."""
+    other at the friction it meets squeezes the object out. Bisection to ``tolerance`` over [0, ``upper``]
+    (one linear program a step); ``inf`` when fewer than two contacts or no balance even at ``upper``, so
+    a test against a threshold costs one program when it fails (``upper`` = the threshold)."""
     p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     n = np.asarray(normals, dtype=np.float64).reshape(-1, 3)
     if len(p) < 2:
@@ -148,9 +150,9 @@ def balance_friction(points, normals, min_share: float = 0.2, tolerance: float =
     p = p - p.mean(0)
     p = p / max(float(np.abs(p).max()), 1e-12)                 # torque rows of the force rows' size
     u, v = tangent_basis(n)
-    if not _balanced(p, n, u, v, BALANCE_MAX_MU, min_share):
+    if not _balanced(p, n, u, v, upper, min_share):
         return float("inf")
-    lo, hi = 0.0, BALANCE_MAX_MU
+    lo, hi = 0.0, upper
     if _balanced(p, n, u, v, 0.0, min_share):
         return 0.0
     while hi - lo > tolerance:

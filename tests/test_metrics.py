@@ -306,7 +306,7 @@ def test_balance_friction_matches_the_two_contact_closed_form():
         ref = _two_contact_mu(p, n)
         mu = balance_friction(p, n)
         # the pyramid is inscribed in the cone: exact where an edge points the right way, else up to 1/cos(pi/8)
-        assert ref - 1e-3 <= mu <= ref / np.cos(np.pi / 8) + 2e-3
+        assert ref - 1e-3 <= mu <= ref / np.cos(np.pi / 8) + 0.011   # bisection to 0.01
 
 
 def test_balance_friction_of_simple_grips():

@@ -38,7 +38,7 @@ from ..dual_hands import DualHands
 from ..dense_points import surface_grid
 from ..energies import FullGeometryCheck, MeshSDF, MeshSDFSet
 from ..hand import ShadowHand, mirror_pose
-from ..metrics import balance_friction
+from ..metrics import BALANCE_MAX_MU, balance_friction
 from ..mirror import MirrorPlane, find_mirror_plane, surface_centroid
 from ..pose import JOINTS, LEFT, LEFT_JOINTS, POSE_DIM, RIGHT, RIGHT_JOINTS, ROT6D, TRANSLATION
 from ..rotation import matrix_to_rot6d, rot6d_to_matrix
@@ -543,7 +543,7 @@ def accept_contact(energy: PairEnergy, arrays: dict, cfg: SymOptConfig, counts: 
 
 
 def accept_balance(energy: PairEnergy, arrays: dict, cfg: SymOptConfig, counts: dict) -> dict:
-    """Store each pair's ``mu_balance``, the least friction at which the contacts of both hands (the links
+    """Store each pair's ``mu_balance`` (to 0.01), the least friction at which the contacts of both hands (the links
     within ``contact_tolerance`` of the object, on their collision primitives, at the stored poses) can push
     on the object in equilibrium, each normal force at least ``balance_share`` of their mean
     (:func:`~dhagrasp_warp.metrics.balance_friction`); with ``balance_friction`` > 0 keep only the pairs
@@ -553,13 +553,14 @@ def accept_balance(energy: PairEnergy, arrays: dict, cfg: SymOptConfig, counts: 
     hands, mu = energy.hands, []
     cols = (hands.collision, hands.left_collision)
     samples = [c.contact_samples() for c in cols]
+    upper = cfg.balance_friction if cfg.balance_friction > 0 else BALANCE_MAX_MU   # a failing pair: one LP
     for rp, lp, sc in _stored_batches(energy, arrays, cfg):
         found = [link_contacts(col, smp, energy.sdf, sc, hand.link_transforms(pose))
                  for hand, col, smp, pose in zip((hands.right, hands.left), cols, samples, (rp, lp))]
         dist, points, normals = (torch.cat(z, 1).cpu().numpy() for z in zip(*found))
         for d, p, n in zip(dist, points, normals):
             touch = d <= cfg.contact_tolerance
-            mu.append(balance_friction(p[touch], n[touch], cfg.balance_share))
+            mu.append(balance_friction(p[touch], n[touch], cfg.balance_share, upper=upper))
     arrays = dict(arrays, mu_balance=np.asarray(mu, np.float32).reshape(-1))
     if cfg.balance_friction <= 0:
         return arrays
