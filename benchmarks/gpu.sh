@@ -132,29 +132,32 @@ fidelity() {  # Table II of the fidelity work: the contact rule, agreement, base
     [ "${DEMO:-1}" = 1 ] && stage v_demo_src_mjc 900 $V "$RUNS/demo" --backend mujoco-c --max-grasps $(pick 4 1) --sources --out "$RES/v_demo_src_mjc" $dur ) &
   local cpu=$!
   if [ "$ABLATION" = 1 ]; then   # the ablation on fewer sources: paper E; + full check; + contact term; + contact rule;
-    # + the rule kept during the optimisation (--hold-contact)
+    # + the balance (the default); + the rule kept during the optimisation (--hold-contact)
     local base="--grasps $dgn --device $DEV --batch-size 4096 --max-sources $an --no-progress --stream-objects 4"
-    stage symopt_abl_paper 600 $S $base --out "$RUNS/abl_paper" --energy paper --no-full-check --no-contact-rule
-    stage symopt_abl_full 600 $S $base --out "$RUNS/abl_full" --energy paper --no-contact-rule
-    stage symopt_abl_dis 600 $S $base --out "$RUNS/abl_dis" --no-contact-rule
-    stage symopt_abl_rule 600 $S $base --out "$RUNS/abl_rule"
+    local nb="--balance-friction 0"
+    stage symopt_abl_paper 600 $S $base --out "$RUNS/abl_paper" --energy paper --no-full-check --no-contact-rule $nb
+    stage symopt_abl_full 600 $S $base --out "$RUNS/abl_full" --energy paper --no-contact-rule $nb
+    stage symopt_abl_dis 600 $S $base --out "$RUNS/abl_dis" --no-contact-rule $nb
+    stage symopt_abl_rule 600 $S $base --out "$RUNS/abl_rule" $nb
+    stage symopt_abl_bal 600 $S $base --out "$RUNS/abl_bal"
     stage symopt_abl_hold 600 $S $base --out "$RUNS/abl_hold" --hold-contact
   fi
   wait $warm
   stage v_dgn 900 $V "$RUNS/dgn" --device $DEV --max-grasps $v --out "$RES/v_dgn" $dur
   [ "${DEMO:-1}" = 1 ] && stage v_demo 900 $V "$RUNS/demo" --device $DEV --max-grasps $g --out "$RES/v_demo" $dur
   if [ "$ABLATION" = 1 ]; then   # without squeeze (grasp targets) for the first three; the last with and without
-    for r in paper full dis rule; do
+    for r in paper full dis rule bal; do
       stage v_abl_$r 600 $V "$RUNS/abl_$r" --device $DEV --max-grasps $a --grasp-targets --out "$RES/v_abl_$r" $dur
     done
     stage v_abl_rule_sq 600 $V "$RUNS/abl_rule" --device $DEV --max-grasps $a --out "$RES/v_abl_rule_sq" $dur
+    stage v_abl_bal_sq 600 $V "$RUNS/abl_bal" --device $DEV --max-grasps $a --out "$RES/v_abl_bal_sq" $dur
     stage v_abl_dis_sq 600 $V "$RUNS/abl_dis" --device $DEV --max-grasps $a --out "$RES/v_abl_dis_sq" $dur
     stage v_abl_hold_sq 600 $V "$RUNS/abl_hold" --device $DEV --max-grasps $a --out "$RES/v_abl_hold_sq" $dur
   fi
   [ "${ACT:-1}" = 1 ] && stage v_dgn_act 900 $V "$RUNS/dgn" --device $DEV --max-grasps $v --drive-limit actuator --out "$RES/v_dgn_act" $dur
   wait $cpu
   python benchmarks/agreement.py "$RES/v_dgn" "$RES/v_dgn_mjc" >"$RES/agreement_dgn.txt" 2>&1
-  for d in dgn demo abl_paper abl_full abl_dis abl_rule abl_hold; do cp "$RUNS/$d/manifest.json" "$RES/manifest_$d.json" 2>/dev/null; done
+  for d in dgn demo abl_paper abl_full abl_dis abl_rule abl_bal abl_hold; do cp "$RUNS/$d/manifest.json" "$RES/manifest_$d.json" 2>/dev/null; done
 }
 
 throughput() {  # the throughput issue's benchmarks on the real job, each with its per-object baseline in-process
