@@ -303,7 +303,7 @@ def test_validate_resumes_after_a_kill_and_refuses_other_settings(pinch_dataset,
 
 
 def test_recorded_motion_is_exported_by_scenes(pinch_dataset, tmp_path):
-    from scenes.__main__ import main as scenes_main
+    from dhagrasp_warp.scenes.__main__ import main as scenes_main
 
     result = validate_dataset(pinch_dataset, [1.0], QUICK, backend="mujoco-c", record=7, motion_dir=tmp_path / "motion")
     files = sorted(p.name for p in (tmp_path / "motion").iterdir())
