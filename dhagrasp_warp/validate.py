@@ -103,6 +103,8 @@ def _main(argv=None) -> int:
     out = args.out or f"{args.dataset.rstrip('/')}/validation"
     cli.check_out_dir(out)
     read_dataset(args.dataset)  # bad files: one line now, not after a progress bar
+    if args.sources:
+        source_sets(args.dataset)  # sources that cannot be found: the same, before the dual-hand run
 
     from tqdm import tqdm
 

@@ -358,6 +358,20 @@ def run_key(frictions, settings: SimSettings, backend: str, max_worlds: int, lim
             "max_worlds": int(max_worlds), "limit": limit, "grasps": what, "pack": effective_pack(pack, backend)}
 
 
+def _source_folder(origin: str, folder: Path) -> Path | None:
+    """The source dataset a manifest names: the path as recorded (absolute, or relative to where this runs),
+    else, for a relative path, the same path beside the dataset folder (recorded relative to the folder
+    SymOpt ran in, which held both); None when neither is a dataset folder."""
+    if not origin:
+        return None
+    for path in (Path(origin), Path(folder).resolve().parent / origin):
+        if (path / "manifest.json").is_file():
+            return path
+        if Path(origin).is_absolute():
+            break
+    return None
+
+
 def source_sets(folder) -> list[GraspSet]:
     """The single-hand baseline of a dataset: for a dual-hand (SymOpt) dataset the right-hand source
     grasps its pairs came from (the distinct ``right_source`` rows of the sources its manifest names:
@@ -377,11 +391,12 @@ def source_sets(folder) -> list[GraspSet]:
             from ..seed import load_demo_seeds
 
             src = load_demo_seeds()[gs.code]
-        elif (Path(origin) / "manifest.json").is_file():
-            src = Dataset(origin).grasps(gs.code)
+        elif (found := _source_folder(origin, ds.folder)) is not None:
+            src = Dataset(found).grasps(gs.code)
         else:
             raise DatasetError(f"{ds.folder}/manifest.json: the sources of {gs.code} ({origin!r}) are neither the "
-                               f"demo set nor a dataset folder; convert them (dataset import) and validate those")
+                               f"demo set nor a dataset folder (as given, or beside {ds.folder}); convert them "
+                               "(dataset import) and validate those")
         rows = np.unique(np.asarray(g["right_source"], np.int64))
         if len(rows) and (rows.min() < 0 or rows.max() >= len(src["right_pose"])):
             raise DatasetError(f"{ds.folder}/grasps/{gs.code}.npz: right_source outside the {len(src['right_pose'])} "

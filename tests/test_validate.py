@@ -392,6 +392,16 @@ def test_sources_baseline_rows(pinch_dataset, tmp_path, capsys):
     assert "| dual-hand, anchors (contact remains) | 100.00 |" in table
     assert "| single-hand sources, ours" in table and "single-hand sources: 2 grasps" in table
     assert (out / "sources-trials.npz").is_file() and (out / "parts-sources").is_dir()
+    # recorded relative to the folder SymOpt ran in (beside the dataset), validated from elsewhere
+    manifest["objects"][0]["source"] = "sources"
+    (pairs / "manifest.json").write_text(json.dumps(manifest))
+    assert source_sets(pairs)[0].file_rows().tolist() == [0, 1]
+    manifest["objects"][0]["source"] = "gone"      # nowhere: one line and exit 2 before any trial runs
+    (pairs / "manifest.json").write_text(json.dumps(manifest))
+    capsys.readouterr()
+    assert main([str(pairs), "--backend", "mujoco-c", "--sources", "--out", str(tmp_path / "r2")]) == 2
+    err = capsys.readouterr()
+    assert "the sources of box ('gone')" in err.err and "validating" not in err.err + err.out
 
 
 @pytest.mark.slow
