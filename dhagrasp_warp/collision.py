@@ -44,6 +44,7 @@ class HandCollision:
         self.is_box = torch.as_tensor(kind, device=dev).bool()
         self.num_links = len(hand.collision_geoms)
         self.link_parts = torch.as_tensor(hand.link_parts, device=dev)  # HandPart of each link
+        self._samples = {}                                                # contact_samples per spacing
 
     def contact_samples(self, axis_spacing: float = 5.0e-4, face_spacing: float = 2.0e-3,
                         edge_spacing: float | None = None):
@@ -51,8 +52,15 @@ class HandCollision:
         link, (P,) an offset to subtract from a point's distance. A capsule is its axis sampled
         ``axis_spacing`` apart, offset by its radius (exact on the samples: a capsule is the set of
         points within r of its axis); a box is its surface, faces on a ``face_spacing`` grid and edges
-        ``edge_spacing`` (default ``axis_spacing``) apart, offset 0."""
+        ``edge_spacing`` (default ``axis_spacing``) apart, offset 0. Built once per spacing (cached;
+        the tensors are shared, read-only)."""
         edge_spacing = axis_spacing if edge_spacing is None else edge_spacing
+        key = (axis_spacing, face_spacing, edge_spacing)
+        if key not in self._samples:
+            self._samples[key] = self._build_samples(axis_spacing, face_spacing, edge_spacing)
+        return self._samples[key]
+
+    def _build_samples(self, axis_spacing: float, face_spacing: float, edge_spacing: float):
         pts, link, off = [], [], []
         for g in range(len(self.link)):
             size = self.size[g].double().cpu().numpy()
@@ -111,15 +119,20 @@ def _box_surface(half: np.ndarray, face_spacing: float, edge_spacing: float) -> 
     return np.concatenate(out)
 
 
+def _sample_points(samples, link_T: torch.Tensor) -> torch.Tensor:
+    """World positions (B, P, 3) of :meth:`HandCollision.contact_samples` under link transforms (B, L, 4, 4)."""
+    local, link, _ = samples
+    T = link_T[:, link]
+    return (T[..., :3, :3] @ local[:, :, None])[..., 0] + T[..., :3, 3]
+
+
 def link_contact_distance(collision: HandCollision, samples, object_sdf, link_T: torch.Tensor) -> torch.Tensor:
     """Each link's signed distance to the object (B, L), measured on its collision primitives: the
     minimum over the link's ``samples`` (:meth:`HandCollision.contact_samples`) of the object's signed
     distance minus the sample's offset; ``inf`` for a link without primitives. ``object_sdf`` maps
     world points (B, P, 3) to signed distances (B, P) (negative inside); ``link_T`` (B, L, 4, 4)."""
-    local, link, offset = samples
-    T = link_T[:, link]
-    world = (T[..., :3, :3] @ local[:, :, None])[..., 0] + T[..., :3, 3]
-    d = object_sdf(world) - offset
+    _, link, offset = samples
+    d = object_sdf(_sample_points(samples, link_T)) - offset
     out = torch.full((len(link_T), collision.num_links), float("inf"), dtype=d.dtype, device=d.device)
     return out.scatter_reduce(1, link.expand(len(link_T), -1), d, reduce="amin", include_self=True)
 
@@ -129,10 +142,9 @@ def link_contacts(collision: HandCollision, samples, sdf, scale: torch.Tensor, l
     scales (B,), measured on its collision primitives: its distance (B, L) as :func:`link_contact_distance`
     (``inf`` without primitives), and the object's surface point (B, L, 3) nearest the link's closest sample
     with the inward unit normal there (B, L, 3). No gradient."""
-    local, link, offset = samples
+    _, link, offset = samples
     with torch.no_grad():
-        T = link_T[:, link]
-        world = (T[..., :3, :3] @ local[:, :, None])[..., 0] + T[..., :3, 3]
+        world = _sample_points(samples, link_T)
         s = scale[:, None]
         d = s * sdf(world / s[..., None]) - offset
         B, L = len(link_T), collision.num_links
