@@ -71,6 +71,14 @@ positive_float = _number(float, 0.0, False, "a positive number")
 non_negative_float = _number(float, 0.0, True, "a number >= 0")
 
 
+def fraction(text: str) -> float:
+    """A number in [0, 1] (argparse type)."""
+    value = non_negative_float(text)
+    if value > 1:
+        raise argparse.ArgumentTypeError(f"must be a number in [0, 1], got {text}")
+    return value
+
+
 def check_device(device: str | None, backend: str = "torch") -> None:
     """Refuse ``device`` (``cpu``, ``cuda``, ``cuda:N``; None = the library's default) unless this
     machine has it. ``backend`` is ``torch`` or ``warp``: whose CUDA support is asked."""

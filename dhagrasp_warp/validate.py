@@ -21,8 +21,8 @@ from .sim.pack import PACKS
 from .sim.report import write_report
 from .sim.scene import DIRECTIONS, DRIVE_LIMITS, SimSettings
 from .sim.validate import (  # noqa: F401  (the library names this command used to export)
-    PAPER_FRICTIONS, PartStore, ValidationResult, outcomes, read_dataset, run_key, source_sets, validate_dataset,
-    validate_sets,
+    PAPER_FRICTIONS, PartStore, ValidationResult, outcomes, read_dataset, run_key, source_sets, stored_values,
+    validate_dataset, validate_sets,
 )
 
 
@@ -136,11 +136,15 @@ def _main(argv=None) -> int:
                     args.backend, bar.update, store, 0 if src else args.record, Path(out) / "motion", src,
                     args.pack))
         result, baseline = results[0], (results[1] if args.sources else None)
-    table = write_report(result, out, baseline)
+    mu = stored_values(args.dataset, result, "mu_balance")
+    table = write_report(result, out, baseline, mu)
     print(table)
     print(explain(result))
     print(f"wrote {out}/")
     print(f"plot: {out}/success.png (success % per friction, both rules)")
+    if mu is not None:
+        print(f"by SymOpt's balance test: {out}/balance.md and balance.png (success of the grasps whose mu_balance "
+              "is at most each cut-off)")
     return 0
 
 

@@ -60,6 +60,61 @@ def save_plot(result: ValidationResult, path) -> None:
     plt.close(fig)
 
 
+BALANCE_THRESHOLDS = (0.1, 0.15, 0.2, 0.25, 0.3, 0.4, 0.5)   # mu_balance cut-offs of the balance table
+
+
+def balance_rows(result: ValidationResult, mu_balance: np.ndarray, thresholds=BALANCE_THRESHOLDS) -> list[dict]:
+    """Success % per friction (both rules) of the grasps whose ``mu_balance`` (SymOpt's balance test,
+    one per grasp of ``result``) is at most each threshold, and of all: what a stricter ``--balance-friction``
+    would have kept, and how those grasps held (the same trials; no grasp is simulated again)."""
+    mu = np.asarray(mu_balance, np.float64)
+    if mu.shape != (len(result.codes),):
+        raise ValueError(f"mu_balance must hold one value per grasp ({len(result.codes)}), got shape {mu.shape}")
+    rows = []
+    for t in (*thresholds, float("inf")):
+        keep = mu <= t
+        rates = {rule: (100.0 * result.success(rule)[keep].mean(axis=0)).tolist() if keep.any() else None
+                 for rule in ("ours", "anchors")}
+        rows.append({"max_mu_balance": t, "grasps": int(keep.sum()), **rates})
+    return rows
+
+
+def balance_table(rows: list[dict], frictions) -> str:
+    """Markdown of :func:`balance_rows`: per cut-off, the grasps it keeps and 'ours / anchors' % per friction."""
+    head = "| mu_balance at most | grasps | " + " | ".join(f"mu={f:g} ours / anchors" for f in frictions) + " |"
+    lines = [head, "|---|---:|" + "---|" * len(frictions)]
+    for r in rows:
+        cut = "any" if r["max_mu_balance"] == float("inf") else f"{r['max_mu_balance']:g}"
+        cells = (["-"] * len(frictions) if r["ours"] is None else
+                 [f"{o:.1f} / {a:.1f}" for o, a in zip(r["ours"], r["anchors"])])
+        lines.append(f"| {cut} | {r['grasps']} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def save_balance_plot(rows: list[dict], frictions, path) -> None:
+    """Success at the lowest friction (both rules) and the share of grasps kept, against the mu_balance cut-off."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    cut = [r for r in rows if r["max_mu_balance"] != float("inf") and r["ours"] is not None]
+    total = rows[-1]["grasps"]
+    x = [r["max_mu_balance"] for r in cut]
+    fig, ax = plt.subplots(figsize=(5, 3.5))
+    ax.plot(x, [r["ours"][0] for r in cut], "o-", label=f"ours at mu={frictions[0]:g}")
+    ax.plot(x, [r["anchors"][0] for r in cut], "s--", label=f"anchors at mu={frictions[0]:g}")
+    ax.plot(x, [100.0 * r["grasps"] / total for r in cut], "^:", color="gray", label="grasps kept (% of all)")
+    ax.set_xlabel("balance cut-off: mu_balance at most")
+    ax.set_ylabel("%")
+    ax.set_ylim(0, 102)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
 def save_trials(result: ValidationResult, path) -> None:
     atomic_save_npz(
         path, codes=np.array(result.codes), grasp_index=result.grasp_index,
@@ -68,9 +123,11 @@ def save_trials(result: ValidationResult, path) -> None:
     )
 
 
-def write_report(result: ValidationResult, folder, baseline: ValidationResult | None = None) -> str:
+def write_report(result: ValidationResult, folder, baseline: ValidationResult | None = None,
+                 mu_balance: np.ndarray | None = None) -> str:
     """Write trials.npz, summary.md, success.png and validation.json into ``folder`` (with
-    ``baseline``: also sources-trials.npz and its rows); return the table."""
+    ``baseline``: also sources-trials.npz and its rows; with ``mu_balance``, one per grasp: balance.md and
+    balance.png, :func:`balance_rows`); return the table."""
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     save_trials(result, folder / "trials.npz")
@@ -79,6 +136,11 @@ def write_report(result: ValidationResult, folder, baseline: ValidationResult | 
     table = summary_table(result, baseline)
     atomic_write_text(folder / "summary.md", table + "\n")
     save_plot(result, folder / "success.png")
+    by_balance = None
+    if mu_balance is not None:
+        by_balance = balance_rows(result, mu_balance)
+        atomic_write_text(folder / "balance.md", balance_table(by_balance, result.frictions) + "\n")
+        save_balance_plot(by_balance, result.frictions, folder / "balance.png")
     record = {
         "settings": asdict(result.settings) | {"dt": result.settings.dt, "steps": result.settings.steps},
         "frictions": result.frictions.tolist(),
@@ -92,6 +154,8 @@ def write_report(result: ValidationResult, folder, baseline: ValidationResult | 
         "peak_device_mib": result.peak_device_bytes / 2**20,
         "sources_success_percent": None if baseline is None else success_rates(baseline),
         "sources_grasps": None if baseline is None else len(baseline.codes),
+        "by_mu_balance": None if by_balance is None else [r | {"max_mu_balance": None if r["max_mu_balance"] == float("inf")
+                                                               else r["max_mu_balance"]} for r in by_balance],
         "versions": versions(("dhagrasp-warp", "newton", "warp-lang", "mujoco", "mujoco-warp", "numpy")),
     }
     atomic_write_text(folder / "validation.json", json.dumps(record, indent=2))

@@ -406,6 +406,19 @@ def source_sets(folder) -> list[GraspSet]:
     return out
 
 
+def stored_values(folder, result: ValidationResult, key: str) -> np.ndarray | None:
+    """(N,) the dataset's per-grasp field ``key`` (e.g. SymOpt's ``mu_balance``) for each grasp of ``result``
+    (dataset order: its codes and grasp rows), or None where some object's grasp file lacks it."""
+    ds, files, out = Dataset(folder), {}, []
+    for code, row in zip(result.codes, result.grasp_index):
+        if code not in files:
+            files[code] = ds.grasps(code).get(key)
+        if files[code] is None:
+            return None
+        out.append(float(np.asarray(files[code]).reshape(-1)[int(row)]))
+    return np.asarray(out, np.float64)
+
+
 def validate_dataset(folder, frictions=PAPER_FRICTIONS, settings: SimSettings | None = None, device=None,
                      max_worlds: int = 4096, limit: int | None = None, backend: str = "newton",
                      progress=None, parts: PartStore | None = None, record: int = 0, motion_dir=None,

@@ -197,6 +197,41 @@ def test_trial_order_verdicts_and_report(tmp_path):
     assert (tmp_path / "out" / "success.png").stat().st_size > 1000
 
 
+def test_report_by_mu_balance(tmp_path):
+    """The balance table: each cut-off keeps the grasps whose stored mu_balance is at most it, with the
+    verdicts of the same trials; the values are read from the dataset in the result's (code, row) order."""
+    from dhagrasp_warp.sim.report import balance_rows, write_report
+    from dhagrasp_warp.sim.validate import stored_values
+
+    box = trimesh.creation.box(extents=[0.1] * 3)
+    poses = np.zeros((3, 31))
+    folder = write_dataset(tmp_path / "ds", {"a": (box, poses, poses, np.ones(3)), "b": (box, poses[:1], poses[:1], np.ones(1))})
+    with np.load(folder / "grasps" / "a.npz") as z:
+        np.savez(folder / "grasps" / "a.npz", **z, mu_balance=np.array([0.05, np.inf, 0.3], np.float32))
+    moved = np.zeros((4, 1, 6))
+    moved[2, 0, 0] = 0.05                       # grasp a/2 slides
+    result = ValidationResult(["a", "a", "a", "b"], np.array([0, 1, 2, 0]), np.array([0.5]), moved, np.zeros_like(moved),
+                              np.ones(moved.shape, bool), SimSettings())
+    assert stored_values(folder, result, "mu_balance") is None          # b's file has none
+    with np.load(folder / "grasps" / "b.npz") as z:
+        np.savez(folder / "grasps" / "b.npz", **z, mu_balance=np.array([0.2], np.float32))
+    sub = ValidationResult(["a", "b", "a"], np.array([2, 0, 0]), np.array([0.5]), moved[[2, 3, 0]],
+                           np.zeros((3, 1, 6)), np.ones((3, 1, 6), bool), SimSettings())
+    np.testing.assert_allclose(stored_values(folder, sub, "mu_balance"), [0.3, 0.2, 0.05], rtol=1e-6)
+    mu = stored_values(folder, result, "mu_balance")
+    rows = {r["max_mu_balance"]: r for r in balance_rows(result, mu, thresholds=(0.1, 0.25, 0.5))}
+    assert [rows[t]["grasps"] for t in (0.1, 0.25, 0.5, float("inf"))] == [1, 2, 3, 4]
+    assert rows[0.25]["ours"] == [100.0] and rows[0.5]["ours"] == [pytest.approx(200 / 3)]
+    assert rows[float("inf")]["ours"] == [75.0] and rows[0.5]["anchors"] == [100.0]
+    with pytest.raises(ValueError, match="one value per grasp"):
+        balance_rows(result, mu[:2])
+    write_report(result, tmp_path / "out", mu_balance=mu)
+    assert "| 0.25 | 2 | 100.0 / 100.0 |" in (tmp_path / "out" / "balance.md").read_text()
+    assert (tmp_path / "out" / "balance.png").stat().st_size > 1000
+    record = json.loads((tmp_path / "out" / "validation.json").read_text())
+    assert record["by_mu_balance"][-1] == {"max_mu_balance": None, "grasps": 4, "ours": [75.0], "anchors": [100.0]}
+
+
 def test_cli_writes_the_report(pinch_dataset, tmp_path, capsys):
     from dhagrasp_warp.validate import main
 

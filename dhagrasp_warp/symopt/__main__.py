@@ -103,9 +103,12 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--balance-friction", type=cli.non_negative_float, default=D.balance_friction, metavar="MU",
                      help="keep a pair only if its contacts (both hands' links touching the object, on their collision "
                           "primitives) can push on it in equilibrium with friction MU, every normal force at least "
-                          "1/5 of their mean (a squeeze they cannot balance pushes the object out); every pair "
-                          "stores the least such MU as mu_balance; 0: keep all (default: %(default)s, the "
+                          "--balance-share of their mean (a squeeze they cannot balance pushes the object out); every "
+                          "pair stores the least such MU as mu_balance; 0: keep all (default: %(default)s, half the "
                           "validation sweep's lowest friction)")
+    run.add_argument("--balance-share", type=cli.fraction, default=D.balance_share, metavar="SHARE",
+                     help="the balance test's least normal force of a contact, as a share of their mean "
+                          "(default: %(default)s)")
     run.add_argument("--hold-contact", action="store_true",
                      help="the optimisation keeps the contact rule: E also pulls each link whose collision primitives are "
                           "within --contact-cap of the object to touching (E_dis on the primitives, weight "
@@ -155,7 +158,7 @@ def main(argv=None) -> int:
                        squeeze_depth=args.squeeze_depth, contact_rule=not args.no_contact_rule,
                        contact_tolerance=args.contact_tolerance, min_contact_links=args.min_contact_links,
                        hold_contact=args.hold_contact, lambda_hold=args.lambda_hold,
-                       balance_friction=args.balance_friction)
+                       balance_friction=args.balance_friction, balance_share=args.balance_share)
     if args.grasps is None:
         sources, inputs = demo_sources(args.objects), {"source": "built-in demo set"}
     elif (Path(args.grasps) / "manifest.json").is_file():
