@@ -183,5 +183,5 @@ def test_balance_keeps_the_pairs_whose_contacts_balance_at_the_friction():
                                     hand.link_transforms(p))   # the rule's distances (checked against MuJoCo above)
         assert torch.equal(d, ref)
         pts.append(c[0][d[0] <= off.contact_tolerance]); nrm.append(nn[0][d[0] <= off.contact_tolerance])
-    mu = balance_friction(torch.cat(pts).numpy(), torch.cat(nrm).numpy(), upper=tight.balance_friction)
+    mu = balance_friction(torch.cat(pts).numpy(), torch.cat(nrm).numpy(), tight.balance_share, upper=tight.balance_friction)
     assert mu == pytest.approx(kept["mu_balance"][0], abs=1e-6)

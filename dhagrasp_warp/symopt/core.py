@@ -21,8 +21,10 @@ and edge samples; :func:`accept_full`); pairs that pass on the samples but fail 
 further with denser points. With ``contact_rule`` (the default) a pair is kept only if each hand also
 holds the object the way a grasp does in the simulator: its thumb and at least one other finger touch
 the object, on at least ``min_contact_links`` links, measured on the hand's collision primitives
-(:func:`accept_contact`; docs/symopt.md says why), and with ``balance_friction`` (the default, 0.5) only if
-both hands' contacts can push on the object in equilibrium at that friction (:func:`accept_balance`). The
+(:func:`accept_contact`; docs/symopt.md says why), and with ``balance_friction`` (the default, 0.25: half
+the validation sweep's lowest friction) only if both hands' contacts can push on the object in equilibrium
+at that friction, every contact pushing with at least ``balance_share`` (0.35) of their mean normal force
+(:func:`accept_balance`). The
 dataset driver is :mod:`dhagrasp_warp.symopt.run`.
 """
 
@@ -75,8 +77,8 @@ class SymOptConfig:
     contact_rule: bool = True            # keep a pair only if each hand holds with thumb and finger (accept_contact)
     contact_tolerance: float = 2.0e-3    # a link touches when its collision primitives are this close (m)
     min_contact_links: int = 3           # links touching per hand, thumb and one other finger among them
-    balance_friction: float = 0.5        # keep a pair only if its contacts balance a squeeze at this friction (0: off)
-    balance_share: float = 0.2           # ... every normal force at least this share of their mean (accept_balance)
+    balance_friction: float = 0.25       # keep a pair only if its contacts balance a squeeze at this friction (0: off)
+    balance_share: float = 0.35          # ... every normal force at least this share of their mean (accept_balance)
     hold_contact: bool = False           # the optimisation keeps the contact rule (PairEnergy.terms): E_dis on the
                                          # collision primitives, and a pair stops only once it also meets the rule
     lambda_hold: float = 1.0             # weight of E_dis on the primitives (hold_contact)
