@@ -40,24 +40,31 @@ def summary_table(result: ValidationResult, baseline: ValidationResult | None = 
     return "\n".join([head, rule, *rows]) + foot
 
 
-def save_plot(result: ValidationResult, path) -> None:
+def _line_plot(path, x, curves, xlabel: str, ylabel: str, ymax: float) -> None:
+    """One figure of ``curves`` [(y, matplotlib format, label, extra keywords)] over ``x``, saved to ``path``."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    rates = success_rates(result)
     fig, ax = plt.subplots(figsize=(5, 3.5))
-    ax.plot(result.frictions, rates["ours"], "o-", label="ours: moved < 2 cm, turned < 15 deg")
-    ax.plot(result.frictions, rates["anchors"], "s--", label="anchors: contact remains")
-    ax.set_xlabel("friction coefficient")
-    ax.set_ylabel("success rate (%)")
-    ax.set_ylim(0, 100)
+    for y, fmt, label, kw in curves:
+        ax.plot(x, y, fmt, label=label, **kw)
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.set_ylim(0, ymax)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
+
+
+def save_plot(result: ValidationResult, path) -> None:
+    rates = success_rates(result)
+    _line_plot(path, result.frictions, [(rates["ours"], "o-", "ours: moved < 2 cm, turned < 15 deg", {}),
+                                        (rates["anchors"], "s--", "anchors: contact remains", {})],
+               "friction coefficient", "success rate (%)", 100)
 
 
 BALANCE_THRESHOLDS = (0.1, 0.15, 0.2, 0.25, 0.3, 0.4, 0.5)   # mu_balance cut-offs of the balance table
@@ -93,26 +100,13 @@ def balance_table(rows: list[dict], frictions) -> str:
 
 def save_balance_plot(rows: list[dict], frictions, path) -> None:
     """Success at the lowest friction (both rules) and the share of grasps kept, against the mu_balance cut-off."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     cut = [r for r in rows if r["max_mu_balance"] != float("inf") and r["ours"] is not None]
     total = rows[-1]["grasps"]
-    x = [r["max_mu_balance"] for r in cut]
-    fig, ax = plt.subplots(figsize=(5, 3.5))
-    ax.plot(x, [r["ours"][0] for r in cut], "o-", label=f"ours at mu={frictions[0]:g}")
-    ax.plot(x, [r["anchors"][0] for r in cut], "s--", label=f"anchors at mu={frictions[0]:g}")
-    ax.plot(x, [100.0 * r["grasps"] / total for r in cut], "^:", color="gray", label="grasps kept (% of all)")
-    ax.set_xlabel("balance cut-off: mu_balance at most")
-    ax.set_ylabel("%")
-    ax.set_ylim(0, 102)
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    _line_plot(path, [r["max_mu_balance"] for r in cut],
+               [([r["ours"][0] for r in cut], "o-", f"ours at mu={frictions[0]:g}", {}),
+                ([r["anchors"][0] for r in cut], "s--", f"anchors at mu={frictions[0]:g}", {}),
+                ([100.0 * r["grasps"] / total for r in cut], "^:", "grasps kept (% of all)", {"color": "gray"})],
+               "balance cut-off: mu_balance at most", "%", 102)
 
 
 def save_trials(result: ValidationResult, path) -> None:
