@@ -336,7 +336,7 @@ def finish_object(work: ObjectWork, arrays: dict, cfg: SymOptConfig, stage=None)
     stage = stage or (lambda name: None)
     counts["kept_sampled"] = int(len(arrays["right_pose"]))
     stage("contact rule")
-    arrays = accept_contact(energy, arrays, cfg, counts, "failed_contact_first")
+    arrays, contacts = accept_contact(energy, arrays, cfg, counts, "failed_contact_first")
     if cfg.full_check and len(arrays["right_pose"]):
         stage("full check")
         check = full_geometry_check(energy.hands, work.obj, float(scale.max()), cfg.full_spacing,
@@ -345,9 +345,9 @@ def finish_object(work: ObjectWork, arrays: dict, cfg: SymOptConfig, stage=None)
     elif cfg.full_check:
         arrays = dict(arrays, **{k: np.zeros(0, np.float32) for k in FULL_KEYS})
     if cfg.full_check:   # the full check's refinement moved some poses: the rule again, on the final ones
-        arrays = accept_contact(energy, arrays, cfg, counts, "failed_contact")
+        arrays, contacts = accept_contact(energy, arrays, cfg, counts, "failed_contact")
     stage("balance")
-    arrays = accept_balance(energy, arrays, cfg, counts)
+    arrays = accept_balance(energy, arrays, cfg, counts, contacts)   # the last rule's contacts: of the final poses
     arrays = measure_kept(energy, arrays, cfg)
     if cfg.squeeze_depth > 0:
         stage("squeeze poses")
@@ -509,60 +509,81 @@ def accept_full(energy: PairEnergy, check: FullGeometryCheck, arrays: dict, cfg:
 CONTACT_KEYS = ("contact_links_right", "contact_links_left")
 
 
-def contact_links(energy: PairEnergy, arrays: dict, cfg: SymOptConfig) -> tuple[np.ndarray, np.ndarray]:
-    """Per pair and hand: whether the hand passes the contact rule (:func:`~dhagrasp_warp.collision.opposed_contact`)
-    and how many of its links touch the object, measured on the collision primitives (the simulator's
-    hand) at the stored poses: ((N, 2) bool, (N, 2) int)."""
-    hands, ok, links = energy.hands, [], []
+@dataclass(frozen=True)
+class PrimitiveContacts:
+    """Per pair, each link of the right hand then of the left (N, 2L), measured on the collision primitives
+    (the simulator's hand) at the stored poses: signed distance to the object, the object's surface point
+    nearest the link and the inward unit normal there (:func:`~dhagrasp_warp.collision.link_contacts`)."""
+
+    distance: np.ndarray  # (N, 2L)
+    point: np.ndarray     # (N, 2L, 3)
+    normal: np.ndarray    # (N, 2L, 3)
+
+    def take(self, keep: np.ndarray) -> "PrimitiveContacts":
+        return PrimitiveContacts(self.distance[keep], self.point[keep], self.normal[keep])
+
+
+def primitive_contacts(energy: PairEnergy, arrays: dict, cfg: SymOptConfig) -> PrimitiveContacts:
+    """:class:`PrimitiveContacts` of the pairs of ``arrays``: one pass of the primitives' distances, shared by
+    the contact rule and the balance."""
+    hands, parts = energy.hands, []
     cols = (hands.collision, hands.left_collision)
     samples = [c.contact_samples() for c in cols]
-    with torch.no_grad():
-        for rp, lp, sc in _stored_batches(energy, arrays, cfg):
-            side_ok, side_n = [], []
-            for hand, col, smp, pose in zip((hands.right, hands.left), cols, samples, (rp, lp)):
-                d = link_contact_distance(col, smp, lambda p: object_sdf(energy.sdf, p, sc), hand.link_transforms(pose))
-                side_ok.append(opposed_contact(d, col.link_parts, cfg.contact_tolerance, cfg.min_contact_links))
-                side_n.append((d <= cfg.contact_tolerance).sum(-1))
-            ok.append(torch.stack(side_ok, 1).cpu().numpy())
-            links.append(torch.stack(side_n, 1).cpu().numpy())
-    if not ok:
-        return np.zeros((0, 2), bool), np.zeros((0, 2), np.int64)
-    return np.concatenate(ok), np.concatenate(links)
-
-
-def accept_contact(energy: PairEnergy, arrays: dict, cfg: SymOptConfig, counts: dict, key: str) -> dict:
-    """With ``cfg.contact_rule``, keep only the pairs whose two hands each touch the object with the
-    thumb and another finger on at least ``min_contact_links`` links (within ``contact_tolerance``, on
-    the collision primitives; ``counts[key]`` the pairs dropped); always store each hand's number of
-    touching links (``contact_links_right`` / ``contact_links_left``). Measures, never moves, a pose."""
-    ok, links = contact_links(energy, arrays, cfg)
-    arrays = dict(arrays, contact_links_right=links[:, 0], contact_links_left=links[:, 1])
-    if not cfg.contact_rule:
-        return arrays
-    keep = ok.all(1)
-    counts[key] = int((~keep).sum())
-    return {k: v[keep] for k, v in arrays.items()}
-
-
-def accept_balance(energy: PairEnergy, arrays: dict, cfg: SymOptConfig, counts: dict) -> dict:
-    """Store each pair's ``mu_balance`` (to 0.01), the least friction at which the contacts of both hands (the links
-    within ``contact_tolerance`` of the object, on their collision primitives, at the stored poses) can push
-    on the object in equilibrium, each normal force at least ``balance_share`` of their mean
-    (:func:`~dhagrasp_warp.metrics.balance_friction`); with ``balance_friction`` > 0 keep only the pairs
-    whose ``mu_balance`` is at most it (``counts["failed_balance"]`` the others). A squeeze presses every
-    contact link into the object: contacts that cannot balance each other at the friction they meet
-    push the object out. Measures, never moves, a pose."""
-    hands, mu = energy.hands, []
-    cols = (hands.collision, hands.left_collision)
-    samples = [c.contact_samples() for c in cols]
-    upper = cfg.balance_friction if cfg.balance_friction > 0 else BALANCE_MAX_MU   # a failing pair: one LP
     for rp, lp, sc in _stored_batches(energy, arrays, cfg):
         found = [link_contacts(col, smp, energy.sdf, sc, hand.link_transforms(pose))
                  for hand, col, smp, pose in zip((hands.right, hands.left), cols, samples, (rp, lp))]
-        dist, points, normals = (torch.cat(z, 1).cpu().numpy() for z in zip(*found))
-        for d, p, n in zip(dist, points, normals):
-            touch = d <= cfg.contact_tolerance
-            mu.append(balance_friction(p[touch], n[touch], cfg.balance_share, upper=upper))
+        parts.append([torch.cat(z, 1).cpu().numpy() for z in zip(*found)])
+    if not parts:
+        L = sum(c.num_links for c in cols)
+        return PrimitiveContacts(np.zeros((0, L), np.float32), np.zeros((0, L, 3), np.float32),
+                                 np.zeros((0, L, 3), np.float32))
+    return PrimitiveContacts(*(np.concatenate(z) for z in zip(*parts)))
+
+
+def contact_links(energy: PairEnergy, arrays: dict, cfg: SymOptConfig,
+                  contacts: PrimitiveContacts | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Per pair and hand: whether the hand passes the contact rule (:func:`~dhagrasp_warp.collision.opposed_contact`)
+    and how many of its links touch the object, measured on the collision primitives (the simulator's
+    hand) at the stored poses (``contacts``, else measured here): ((N, 2) bool, (N, 2) int)."""
+    contacts = primitive_contacts(energy, arrays, cfg) if contacts is None else contacts
+    cols = (energy.hands.collision, energy.hands.left_collision)
+    d = torch.as_tensor(contacts.distance)
+    split = torch.split(d, [c.num_links for c in cols], dim=1)
+    ok = [opposed_contact(ds, col.link_parts.cpu(), cfg.contact_tolerance, cfg.min_contact_links) for ds, col in zip(split, cols)]
+    links = [(ds <= cfg.contact_tolerance).sum(-1) for ds in split]
+    return torch.stack(ok, 1).numpy(), torch.stack(links, 1).numpy()
+
+
+def accept_contact(energy: PairEnergy, arrays: dict, cfg: SymOptConfig, counts: dict,
+                   key: str) -> tuple[dict, PrimitiveContacts]:
+    """With ``cfg.contact_rule``, keep only the pairs whose two hands each touch the object with the
+    thumb and another finger on at least ``min_contact_links`` links (within ``contact_tolerance``, on
+    the collision primitives; ``counts[key]`` the pairs dropped); always store each hand's number of
+    touching links (``contact_links_right`` / ``contact_links_left``). Returns the pairs and their
+    :class:`PrimitiveContacts` (for :func:`accept_balance`). Measures, never moves, a pose."""
+    contacts = primitive_contacts(energy, arrays, cfg)
+    ok, links = contact_links(energy, arrays, cfg, contacts)
+    arrays = dict(arrays, contact_links_right=links[:, 0], contact_links_left=links[:, 1])
+    if not cfg.contact_rule:
+        return arrays, contacts
+    keep = ok.all(1)
+    counts[key] = int((~keep).sum())
+    return {k: v[keep] for k, v in arrays.items()}, contacts.take(keep)
+
+
+def accept_balance(energy: PairEnergy, arrays: dict, cfg: SymOptConfig, counts: dict,
+                   contacts: PrimitiveContacts | None = None) -> dict:
+    """Store each pair's ``mu_balance`` (to 0.01), the least friction at which the contacts of both hands (the links
+    within ``contact_tolerance`` of the object, on their collision primitives, at the stored poses: ``contacts``,
+    else measured here) can push on the object in equilibrium, each normal force at least ``balance_share`` of
+    their mean (:func:`~dhagrasp_warp.metrics.balance_friction`); with ``balance_friction`` > 0 keep only the pairs
+    whose ``mu_balance`` is at most it (``counts["failed_balance"]`` the others). A squeeze presses every
+    contact link into the object: contacts that cannot balance each other at the friction they meet
+    push the object out. Measures, never moves, a pose."""
+    c = primitive_contacts(energy, arrays, cfg) if contacts is None else contacts
+    upper = cfg.balance_friction if cfg.balance_friction > 0 else BALANCE_MAX_MU   # a failing pair: one LP
+    mu = [balance_friction(p[d <= cfg.contact_tolerance], n[d <= cfg.contact_tolerance], cfg.balance_share, upper=upper)
+          for d, p, n in zip(c.distance, c.point, c.normal)]
     arrays = dict(arrays, mu_balance=np.asarray(mu, np.float32).reshape(-1))
     if cfg.balance_friction <= 0:
         return arrays
