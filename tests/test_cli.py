@@ -88,6 +88,8 @@ COUNTS = [  # issue 20: meaningless numbers, each refused before any work
     ("symopt", ["--lr", "0"], "--lr"),
     ("symopt", ["--max-steps", "0"], "--max-steps"),
     ("symopt", ["--batch-size", "0"], "--batch-size"),
+    ("symopt", ["--balance-share", "2"], "--balance-share"),
+    ("symopt", ["--balance-share", "-0.1"], "--balance-share"),
     ("seed", ["--demo", "--out", "x", "--scale", "0"], "--scale"),
     ("seed", ["--demo", "--out", "x", "--scale", "-1"], "--scale"),
     ("seed", ["--demo", "--out", "x", "--steps", "0"], "--steps"),
