@@ -20,7 +20,8 @@ from dhagrasp_warp.sim.distributed import validate_ray
 from dhagrasp_warp.symopt import Source, SymOptConfig, run_symopt
 
 CFG = SymOptConfig(hand_points=256, n_object_points=500, max_steps=30, batch_size=64,
-                  full_check=False, squeeze_depth=0.0)   # Ray mechanics; the full check and squeeze: test_fidelity, test_squeeze
+                  full_check=False, squeeze_depth=0.0, balance_friction=0.0)   # Ray mechanics; the full check,
+# squeeze and balance: test_fidelity, test_squeeze, test_contact_rule
 CODES = ("demo-bottle-000", "demo-flashlight-000")
 SEEDS = 6  # right-hand seeds per object: 36 pairs each
 
