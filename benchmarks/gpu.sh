@@ -114,7 +114,8 @@ table2() {  # Table II: the friction sweep on the SymOpt datasets (untimed)
 }
 
 fidelity() {  # Table II of the fidelity work: the contact rule, agreement, baselines, ablation rows, actuators
-  local n=$(pick ${DGN_SOURCES:-120} 6) g=$(pick ${DEMO_GRASPS:-15} 1) v=$(pick ${DGN_GRASPS:-100} 1)
+  # (160 sources an object: at the balance's ~9 % yield, 400+ kept DexGraspNet pairs; 200 of each validated)
+  local n=$(pick ${DGN_SOURCES:-160} 6) g=$(pick ${DEMO_GRASPS:-15} 1) v=$(pick ${DGN_GRASPS:-200} 1)
   local an=$(pick ${ABL_SOURCES:-40} 3) a=$(pick ${ABL_GRASPS:-25} 1) m=$(pick ${MJC_GRASPS:-50} 1)
   local dur=$(pick "" "--duration 0.05") demo=$(pick "" "--objects demo-bottle-000 --max-sources 4")
   local dgn=$RUNS/dgn_import V="python -m dhagrasp_warp.validate" S="python -m dhagrasp_warp.symopt"
