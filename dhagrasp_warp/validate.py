@@ -22,7 +22,7 @@ from .sim.report import write_report
 from .sim.scene import DIRECTIONS, DRIVE_LIMITS, SimSettings
 from .sim.validate import (  # noqa: F401  (the library names this command used to export)
     PAPER_FRICTIONS, PartStore, ValidationResult, outcomes, read_dataset, run_key, source_sets, stored_values,
-    validate_dataset, validate_sets,
+    validate_dataset, validate_sets, values_of,
 )
 
 
@@ -103,6 +103,7 @@ def _main(argv=None) -> int:
     out = args.out or f"{args.dataset.rstrip('/')}/validation"
     cli.check_out_dir(out)
     read_dataset(args.dataset)  # bad files: one line now, not after a progress bar
+    balance = stored_values(args.dataset, "mu_balance")   # SymOpt's balance numbers, for balance.md
     if args.sources:
         source_sets(args.dataset)  # sources that cannot be found: the same, before the dual-hand run
 
@@ -136,7 +137,7 @@ def _main(argv=None) -> int:
                     args.backend, bar.update, store, 0 if src else args.record, Path(out) / "motion", src,
                     args.pack))
         result, baseline = results[0], (results[1] if args.sources else None)
-    mu = stored_values(args.dataset, result, "mu_balance")
+    mu = None if balance is None else values_of(result, balance)
     table = write_report(result, out, baseline, mu)
     print(table)
     print(explain(result))

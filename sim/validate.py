@@ -406,17 +406,26 @@ def source_sets(folder) -> list[GraspSet]:
     return out
 
 
-def stored_values(folder, result: ValidationResult, key: str) -> np.ndarray | None:
-    """(N,) the dataset's per-grasp field ``key`` (e.g. SymOpt's ``mu_balance``) for each grasp of ``result``
-    (dataset order: its codes and grasp rows), or None where some object's grasp file lacks it."""
-    ds, files, out = Dataset(folder), {}, []
-    for code, row in zip(result.codes, result.grasp_index):
-        if code not in files:
-            files[code] = ds.grasps(code).get(key)
-        if files[code] is None:
+def stored_values(folder, key: str) -> dict[str, np.ndarray] | None:
+    """Each object's per-grasp field ``key`` of a dataset (e.g. SymOpt's ``mu_balance``) as {code: (N,)},
+    or None where some object's grasp file lacks it; a field whose length is not the file's number of
+    grasps is a :class:`DatasetError` (call it before a long run: the check is cheap)."""
+    ds, out = Dataset(folder), {}
+    for code in ds.codes:
+        g = ds.grasps(code)
+        if key not in g:
             return None
-        out.append(float(np.asarray(files[code]).reshape(-1)[int(row)]))
-    return np.asarray(out, np.float64)
+        values = np.asarray(g[key], np.float64).reshape(-1)
+        if len(values) != len(g["right_pose"]):
+            raise DatasetError(f"{ds.folder}/grasps/{code}.npz: {key} holds {len(values)} values for "
+                               f"{len(g['right_pose'])} grasps")
+        out[code] = values
+    return out
+
+
+def values_of(result: ValidationResult, stored: dict[str, np.ndarray]) -> np.ndarray:
+    """(N,) the :func:`stored_values` of each grasp of ``result`` (its codes and grasp rows, dataset order)."""
+    return np.array([stored[code][int(row)] for code, row in zip(result.codes, result.grasp_index)], np.float64)
 
 
 def validate_dataset(folder, frictions=PAPER_FRICTIONS, settings: SimSettings | None = None, device=None,

@@ -201,7 +201,8 @@ def test_report_by_mu_balance(tmp_path):
     """The balance table: each cut-off keeps the grasps whose stored mu_balance is at most it, with the
     verdicts of the same trials; the values are read from the dataset in the result's (code, row) order."""
     from dhagrasp_warp.sim.report import balance_rows, write_report
-    from dhagrasp_warp.sim.validate import stored_values
+    from dhagrasp_warp.sim.validate import stored_values, values_of
+    from dhagrasp_warp.store.errors import DatasetError
 
     box = trimesh.creation.box(extents=[0.1] * 3)
     poses = np.zeros((3, 31))
@@ -212,13 +213,18 @@ def test_report_by_mu_balance(tmp_path):
     moved[2, 0, 0] = 0.05                       # grasp a/2 slides
     result = ValidationResult(["a", "a", "a", "b"], np.array([0, 1, 2, 0]), np.array([0.5]), moved, np.zeros_like(moved),
                               np.ones(moved.shape, bool), SimSettings())
-    assert stored_values(folder, result, "mu_balance") is None          # b's file has none
+    assert stored_values(folder, "mu_balance") is None                  # b's file has none
     with np.load(folder / "grasps" / "b.npz") as z:
-        np.savez(folder / "grasps" / "b.npz", **z, mu_balance=np.array([0.2], np.float32))
+        np.savez(folder / "grasps" / "b.npz", **z, mu_balance=np.array([0.2, 0.3], np.float32))
+    with pytest.raises(DatasetError, match="b.npz: mu_balance holds 2 values for 1 grasps"):
+        stored_values(folder, "mu_balance")
+    with np.load(folder / "grasps" / "b.npz") as z:
+        np.savez(folder / "grasps" / "b.npz", **{**z, "mu_balance": np.array([0.2], np.float32)})
+    stored = stored_values(folder, "mu_balance")
     sub = ValidationResult(["a", "b", "a"], np.array([2, 0, 0]), np.array([0.5]), moved[[2, 3, 0]],
                            np.zeros((3, 1, 6)), np.ones((3, 1, 6), bool), SimSettings())
-    np.testing.assert_allclose(stored_values(folder, sub, "mu_balance"), [0.3, 0.2, 0.05], rtol=1e-6)
-    mu = stored_values(folder, result, "mu_balance")
+    np.testing.assert_allclose(values_of(sub, stored), [0.3, 0.2, 0.05], rtol=1e-6)
+    mu = values_of(result, stored)
     rows = {r["max_mu_balance"]: r for r in balance_rows(result, mu, thresholds=(0.1, 0.25, 0.5))}
     assert [rows[t]["grasps"] for t in (0.1, 0.25, 0.5, float("inf"))] == [1, 2, 3, 4]
     assert rows[0.25]["ours"] == [100.0] and rows[0.5]["ours"] == [pytest.approx(200 / 3)]
