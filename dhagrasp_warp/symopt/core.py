@@ -582,8 +582,8 @@ def accept_balance(energy: PairEnergy, arrays: dict, cfg: SymOptConfig, counts: 
     push the object out. Measures, never moves, a pose."""
     c = primitive_contacts(energy, arrays, cfg) if contacts is None else contacts
     upper = cfg.balance_friction if cfg.balance_friction > 0 else BALANCE_MAX_MU   # a failing pair: one LP
-    mu = [balance_friction(p[d <= cfg.contact_tolerance], n[d <= cfg.contact_tolerance], cfg.balance_share, upper=upper)
-          for d, p, n in zip(c.distance, c.point, c.normal)]
+    touch = c.distance <= cfg.contact_tolerance
+    mu = [balance_friction(p[t], n[t], cfg.balance_share, upper=upper) for t, p, n in zip(touch, c.point, c.normal)]
     arrays = dict(arrays, mu_balance=np.asarray(mu, np.float32).reshape(-1))
     if cfg.balance_friction <= 0:
         return arrays
