@@ -72,14 +72,14 @@ BALANCE_THRESHOLDS = (0.1, 0.15, 0.2, 0.25, 0.3, 0.4, 0.5)   # mu_balance cut-of
 
 def balance_rows(result: ValidationResult, mu_balance: np.ndarray, thresholds=BALANCE_THRESHOLDS) -> list[dict]:
     """Success % per friction (both rules) of the grasps whose ``mu_balance`` (SymOpt's balance test,
-    one per grasp of ``result``) is at most each threshold, and of all: what a stricter ``--balance-friction``
+    one per grasp of ``result``) is at most each threshold, and of all (``max_mu_balance`` None): what a stricter ``--balance-friction``
     would have kept, and how those grasps held (the same trials; no grasp is simulated again)."""
     mu = np.asarray(mu_balance, np.float64)
     if mu.shape != (len(result.codes),):
         raise ValueError(f"mu_balance must hold one value per grasp ({len(result.codes)}), got shape {mu.shape}")
     rows = []
-    for t in (*thresholds, float("inf")):
-        keep = mu <= t
+    for t in (*thresholds, None):
+        keep = np.ones(len(mu), bool) if t is None else mu <= t
         rates = {rule: (100.0 * result.success(rule)[keep].mean(axis=0)).tolist() if keep.any() else None
                  for rule in ("ours", "anchors")}
         rows.append({"max_mu_balance": t, "grasps": int(keep.sum()), **rates})
@@ -91,7 +91,7 @@ def balance_table(rows: list[dict], frictions) -> str:
     head = "| mu_balance at most | grasps | " + " | ".join(f"mu={f:g} ours / anchors" for f in frictions) + " |"
     lines = [head, "|---|---:|" + "---|" * len(frictions)]
     for r in rows:
-        cut = "any" if r["max_mu_balance"] == float("inf") else f"{r['max_mu_balance']:g}"
+        cut = "any" if r["max_mu_balance"] is None else f"{r['max_mu_balance']:g}"
         cells = (["-"] * len(frictions) if r["ours"] is None else
                  [f"{o:.1f} / {a:.1f}" for o, a in zip(r["ours"], r["anchors"])])
         lines.append(f"| {cut} | {r['grasps']} | " + " | ".join(cells) + " |")
@@ -100,7 +100,7 @@ def balance_table(rows: list[dict], frictions) -> str:
 
 def save_balance_plot(rows: list[dict], frictions, path) -> None:
     """Success at the lowest friction (both rules) and the share of grasps kept, against the mu_balance cut-off."""
-    cut = [r for r in rows if r["max_mu_balance"] != float("inf") and r["ours"] is not None]
+    cut = [r for r in rows if r["max_mu_balance"] is not None and r["ours"] is not None]
     total = rows[-1]["grasps"]
     _line_plot(path, [r["max_mu_balance"] for r in cut],
                [([r["ours"][0] for r in cut], "o-", f"ours at mu={frictions[0]:g}", {}),
@@ -148,8 +148,7 @@ def write_report(result: ValidationResult, folder, baseline: ValidationResult | 
         "peak_device_mib": result.peak_device_bytes / 2**20,
         "sources_success_percent": None if baseline is None else success_rates(baseline),
         "sources_grasps": None if baseline is None else len(baseline.codes),
-        "by_mu_balance": None if by_balance is None else [r | {"max_mu_balance": None if r["max_mu_balance"] == float("inf")
-                                                               else r["max_mu_balance"]} for r in by_balance],
+        "by_mu_balance": by_balance,
         "versions": versions(("dhagrasp-warp", "newton", "warp-lang", "mujoco", "mujoco-warp", "numpy")),
     }
     atomic_write_text(folder / "validation.json", json.dumps(record, indent=2))

@@ -364,12 +364,8 @@ def _source_folder(origin: str, folder: Path) -> Path | None:
     SymOpt ran in, which held both); None when neither is a dataset folder."""
     if not origin:
         return None
-    for path in (Path(origin), Path(folder).resolve().parent / origin):
-        if (path / "manifest.json").is_file():
-            return path
-        if Path(origin).is_absolute():
-            break
-    return None
+    places = [Path(origin)] if Path(origin).is_absolute() else [Path(origin), Path(folder).resolve().parent / origin]
+    return next((path for path in places if (path / "manifest.json").is_file()), None)
 
 
 def source_sets(folder) -> list[GraspSet]:

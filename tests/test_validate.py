@@ -226,9 +226,9 @@ def test_report_by_mu_balance(tmp_path):
     np.testing.assert_allclose(values_of(sub, stored), [0.3, 0.2, 0.05], rtol=1e-6)
     mu = values_of(result, stored)
     rows = {r["max_mu_balance"]: r for r in balance_rows(result, mu, thresholds=(0.1, 0.25, 0.5))}
-    assert [rows[t]["grasps"] for t in (0.1, 0.25, 0.5, float("inf"))] == [1, 2, 3, 4]
+    assert [rows[t]["grasps"] for t in (0.1, 0.25, 0.5, None)] == [1, 2, 3, 4]
     assert rows[0.25]["ours"] == [100.0] and rows[0.5]["ours"] == [pytest.approx(200 / 3)]
-    assert rows[float("inf")]["ours"] == [75.0] and rows[0.5]["anchors"] == [100.0]
+    assert rows[None]["ours"] == [75.0] and rows[0.5]["anchors"] == [100.0]
     with pytest.raises(ValueError, match="one value per grasp"):
         balance_rows(result, mu[:2])
     write_report(result, tmp_path / "out", mu_balance=mu)
