@@ -121,8 +121,9 @@ def _warp_pool_high(wp, device: str) -> float:
         return float("nan")
 
 
-def run_job(sources, cfg: SymOptConfig, device: str, stream_objects: int, out: Path) -> list[dict]:
-    """The end-to-end job on every source, per object (baseline) and as one stream, in this process."""
+def run_job(sources, cfg: SymOptConfig, device: str, stream_objects: int, out: Path, sync_every: int = 8) -> list[dict]:
+    """The end-to-end job on every source, per object (baseline) and as one stream (a host sync every step,
+    then every ``sync_every`` steps), in this process."""
     import warp as wp
 
     from dhagrasp_warp.symopt import run_symopt
@@ -131,13 +132,16 @@ def run_job(sources, cfg: SymOptConfig, device: str, stream_objects: int, out: P
     run_symopt(sources[:1], out / f"warm-{device}", replace(cfg, max_sources=2, max_steps=2), device,
                progress=False)  # kernel compilation, not timed
     rows = []
-    for k, label in ((1, "per object"), (stream_objects or len(sources), "stream")):
-        folder = out / f"{device.replace(':', '')}-{k}"
+    k_all = stream_objects or len(sources)
+    runs = [(1, 1, "per object"), (k_all, 1, "stream")] + ([(k_all, sync_every, f"stream sync/{sync_every}")]
+                                                           if sync_every > 1 else [])
+    for k, sync, label in runs:
+        folder = out / f"{device.replace(':', '')}-{k}-{sync}"
         if cuda:
             torch.cuda.synchronize()
             torch.cuda.reset_peak_memory_stats()
         t0 = time.perf_counter()
-        report = run_symopt(sources, folder, cfg, device, progress=False, stream_objects=k)
+        report = run_symopt(sources, folder, cfg, device, progress=False, stream_objects=k, sync_every=sync)
         if cuda:
             torch.cuda.synchronize()
         dt = time.perf_counter() - t0
@@ -147,8 +151,10 @@ def run_job(sources, cfg: SymOptConfig, device: str, stream_objects: int, out: P
                          mem=torch.cuda.max_memory_allocated() / 2**20 if cuda else float("nan"),
                          warp_mem=_warp_pool_high(wp, device) if cuda else float("nan"),
                          folder=folder))
-    same, n = _same_grasps(rows[0]["folder"], rows[1]["folder"])
-    rows[1]["same"] = f"{same}/{n}"
+    for r in rows[1:]:
+        same, n = _same_grasps(rows[0]["folder"], r["folder"])
+        r["same"] = f"{same}/{n}"
+        r["base"] = rows[0]
     return rows
 
 
@@ -160,20 +166,21 @@ def job_main(a, name: str):
         for device in a.device:
             cfg = SymOptConfig(max_steps=a.max_steps, batch_size=a.batch_size, hand_points=a.hand_points,
                                max_sources=a.cpu_sources if device == "cpu" else a.sources)
-            rows += run_job(sources, cfg, device, a.stream_objects, out)
+            rows += run_job(sources, cfg, device, a.stream_objects, out, a.sync_every)
     print(f"\nSymOpt end to end, files to dataset ({name}; {len(sources)} objects: "
           f"{'DexGraspNet folder + ' if a.dexgraspnet else ''}{min(a.objects, 27)} demo; hand points {a.hand_points}, "
           f"max steps {a.max_steps}, batch {a.batch_size}, full check and squeeze on)")
-    head = f"{'device':8} {'mode':18} {'obj':>4} {'proposals':>9} {'optim':>7} {'kept':>7} {'s':>8} {'prop/s':>9} " \
+    head = f"{'device':8} {'mode':22} {'obj':>4} {'proposals':>9} {'optim':>7} {'kept':>7} {'s':>8} {'prop/s':>9} " \
            f"{'torch MiB':>9} {'warp MiB':>9} {'same npz':>8}"
     print(head + "\n" + "-" * len(head))
     for r in rows:
-        print(f"{r['device']:8} {r['mode']:18} {r['objects']:4d} {r['proposals']:9d} {r['optimised']:7d} "
+        print(f"{r['device']:8} {r['mode']:22} {r['objects']:4d} {r['proposals']:9d} {r['optimised']:7d} "
               f"{r['kept']:7d} "
               f"{r['seconds']:8.1f} {r['rate']:9.1f} {r['mem']:9.0f} {r['warp_mem']:9.0f} {r.get('same', ''):>8}")
-    for base, stream in zip(rows[::2], rows[1::2]):
+    for stream in (r for r in rows if "base" in r):
+        base = stream["base"]
         diff = abs(stream["kept"] - base["kept"]) / max(base["kept"], 1)
-        print(f"{base['device']}: stream {stream['rate'] / base['rate']:.2f}x the per-object path; kept pairs differ by "
+        print(f"{base['device']}: {stream['mode']} {stream['rate'] / base['rate']:.2f}x the per-object path; kept pairs differ by "
               f"{100 * diff:.2f} % (GPU atomics may change last bits; on the CPU the files are byte-identical)")
 
 
@@ -191,6 +198,8 @@ def main():
     p.add_argument("--job", action="store_true",
                    help="the real job end to end, files to dataset: per-object baseline and the stream (see above)")
     p.add_argument("--stream-objects", type=int, default=0, help="with --job: objects per stream (default: all)")
+    p.add_argument("--sync-every", type=int, default=8,
+                   help="with --job: also the stream with a host sync every N steps (default: %(default)s; 1: not)")
     p.add_argument("--out", help="with --job: keep the datasets in this folder (default: a temporary one)")
     p.add_argument("--no-grids-baseline", action="store_true",
                    help="also time each device with E_phh's distance grids off (the kernels' baseline)")

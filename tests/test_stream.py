@@ -119,7 +119,7 @@ def test_cli_stream_objects_gives_the_same_dataset_and_resumes(tmp_path, one_thr
             "--save-trajectories", "3", "--trajectory-every", "3"]
     one, three = tmp_path / "one", tmp_path / "three"
     assert symopt_main([*args, "--out", str(one)]) == 0
-    assert symopt_main([*args, "--out", str(three), "--stream-objects", "3"]) == 0
+    assert symopt_main([*args, "--out", str(three), "--stream-objects", "3", "--sync-every", "4"]) == 0
     assert sorted(p.name for p in (one / "trajectories").iterdir()) == \
         sorted(p.name for p in (three / "trajectories").iterdir()) != []
     for code in CODES:
@@ -164,3 +164,21 @@ def test_stream_with_hold_contact_equals_per_object_path(hands, one_thread):
         ref, ref_counts, _ = symopt_object(obj, pose, scale, hands, cfg)
         _assert_same(ref, arrays)
         assert counts == ref_counts
+
+
+def test_stream_syncing_every_few_steps_gives_the_same_pairs(hands, one_thread):
+    """Stopped rows stay masked between host syncs: the same arrays as a sync every step."""
+    from dhagrasp_warp.symopt.stream import optimise_works
+    from dhagrasp_warp.symopt.core import prepare_object, score_works
+
+    def run(k):
+        works = [prepare_object(o, p, s, hands, CFG, "cpu", score=False) for o, p, s in _inputs(CODES[:2])]
+        score_works(works, CFG)
+        return optimise_works(works, CFG, sync_every=k)
+
+    every, third = run(1), run(3)
+    for (a, _), (b, _) in zip(every, third):
+        _assert_same(a, b)
+    assert sum(len(a["steps"]) for a, _ in every) > 0
+    with pytest.raises(ValueError, match="sync_every must be at least 1"):
+        run(0)

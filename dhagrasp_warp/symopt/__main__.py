@@ -13,6 +13,7 @@ from ..store.errors import DatasetError
 from .core import SymOptConfig
 
 D = SymOptConfig()
+SYNC_EVERY_CUDA = 8   # --sync-every on CUDA: steps between the stream's host syncs
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -52,6 +53,10 @@ def build_parser() -> argparse.ArgumentParser:
                     help="prepare K objects at a time and optimise all their pairs in one stream of full batches "
                          "(finished pairs leave, waiting pairs of any object take their rows; the same results); "
                          "not with --ray (default: %(default)s, each object on its own)")
+    io.add_argument("--sync-every", type=cli.positive_int, default=None, metavar="N",
+                    help="with --stream-objects: the host learns which pairs stopped (and refills their rows) "
+                         "once every N steps, stopped rows staying masked in between; the same results for any "
+                         "N, fewer host round trips on a GPU (default: %d on CUDA, 1 on the CPU)" % SYNC_EVERY_CUDA)
     io.add_argument("--ray", nargs="?", const="local", metavar="ADDRESS",
                     help="one Ray task per object (a GPU each with --device cuda, else a CPU core): on this machine, "
                          "or on the cluster at ADDRESS (e.g. auto, ray://head:10001); see docs/scale-out.md")
@@ -181,7 +186,8 @@ def main(argv=None) -> int:
                             progress=not args.no_progress, input_paths=paths, force=args.force,
                             retry_empty=args.retry_empty, ray=bool(args.ray),
                             record=(args.trajectory_every if args.save_trajectories else 0, args.save_trajectories),
-                            stream_objects=args.stream_objects)
+                            stream_objects=args.stream_objects,
+                            sync_every=args.sync_every or (SYNC_EVERY_CUDA if args.device.startswith("cuda") else 1))
     except TaskFailures as e:
         print(f"{PROG}: error: {e}", file=sys.stderr)
         return 1

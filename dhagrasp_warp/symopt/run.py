@@ -60,6 +60,7 @@ class SymOptJob:
 
     cfg: SymOptConfig
     record: tuple[int, int] = (0, 0)   # (every, K): write trajectories/<code>.npz of the first K pairs
+    sync_every: int = 1                # the stream's host syncs (run_many; the same results for any value)
 
     def setup(self, device: str) -> DualHands:
         return DualHands.build(self.cfg.hand_points, device, self.cfg.seed)
@@ -95,7 +96,8 @@ class SymOptJob:
                 loaded.append((k, self.load(src)))
             except BAD_INPUT as e:
                 out[k] = e
-        results = symopt_objects([x for _, x in loaded], hands, self.cfg, device, bad=BAD_INPUT, record=self.record)
+        results = symopt_objects([x for _, x in loaded], hands, self.cfg, device, bad=BAD_INPUT, record=self.record,
+                                 sync_every=self.sync_every)
         for (k, (obj, _, _)), res in zip(loaded, results):
             if isinstance(res, Exception):
                 out[k] = res
@@ -146,7 +148,7 @@ def run_symopt(sources: Iterable[Source], out: str | Path, cfg: SymOptConfig, de
                skip_bad: bool = False, inputs: dict | None = None, progress: bool = True, *,
                input_paths=(), force: bool = False, retry_empty: bool = False, ray: bool = False,
                max_retries: int = 3, max_in_flight: int = 256, record: tuple[int, int] = (0, 0),
-               stream_objects: int = 1) -> RunReport:
+               stream_objects: int = 1, sync_every: int = 1) -> RunReport:
     """Run SymOpt on every source and write the dataset folder ``out`` (resuming a previous run).
     ``record = (every, K)``: also write ``trajectories/<code>.npz``, every ``every``-th step of the
     first K pairs of each object (what ``scenes export --trajectory`` and the viewer play back).
@@ -157,7 +159,8 @@ def run_symopt(sources: Iterable[Source], out: str | Path, cfg: SymOptConfig, de
 
     ``stream_objects`` > 1: that many objects at a time are prepared and their pairs optimised together
     in one stream of full batches (:mod:`dhagrasp_warp.symopt.stream`; the same results), in this process
-    (not with ``ray``)."""
+    (not with ``ray``), the host learning which pairs stopped once every ``sync_every`` steps
+    (:func:`~dhagrasp_warp.symopt.stream.optimise_stream`; the same results for any value)."""
     if stream_objects > 1 and ray:
         raise ValueError("stream_objects > 1 runs in this process (not with ray)")
     sources = list(sources)
@@ -165,7 +168,7 @@ def run_symopt(sources: Iterable[Source], out: str | Path, cfg: SymOptConfig, de
     writer = symopt_writer(out, cfg, inputs, paths, force, retry_empty)
     start = time.perf_counter()
     if stream_objects > 1:
-        result = run_stream(sources, SymOptJob(cfg, record), writer, device, stream_objects, skip_bad=skip_bad,
+        result = run_stream(sources, SymOptJob(cfg, record, sync_every), writer, device, stream_objects, skip_bad=skip_bad,
                             progress=progress)
     else:
         result = run_objects(sources, SymOptJob(cfg, record), writer, device, skip_bad=skip_bad, progress=progress,

@@ -17,6 +17,7 @@ path (tests/test_stream.py). The per-object steps before (source filter, mirror 
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass
 
 import numpy as np
 import torch
@@ -31,7 +32,7 @@ from .core import (ObjectWork, PairEnergy, SymOptConfig, empty_arrays, finish_ob
 
 def optimise_stream(energy: PairEnergy, right_pose: torch.Tensor, left_pose: torch.Tensor, scale: torch.Tensor,
                     object_index: torch.Tensor | None, cfg: SymOptConfig, tick=None, record_every: int = 0,
-                    record: np.ndarray | None = None) -> dict:
+                    record: np.ndarray | None = None, sync_every: int = 1) -> dict:
     """Adam on E of each pair (poses (P, 31), object scales (P,), objects (P,) of ``energy.sdf`` when it is a
     :class:`~dhagrasp_warp.energies.MeshSDFSet`, else None) with the per-pair early stop, through one batch of
     ``cfg.batch_size`` rows that finished pairs leave and waiting pairs (in order) enter. Returns numpy arrays
@@ -39,22 +40,28 @@ def optimise_stream(energy: PairEnergy, right_pose: torch.Tensor, left_pose: tor
     initial and final terms). ``tick(n)`` is told of pairs as they finish. ``record_every=k`` > 0 with
     ``record`` (P,) bool: also ``frames``, {pair: (F, 62) numpy}, each recorded pair's poses after 0, k, 2k, ...
     updates (as long as it ran), then its final poses.
+
+    ``sync_every=K``: the host learns which rows stopped (and refills them) once every K steps; in between,
+    a stopped row stays in the batch, masked (measured, never moved), so those K steps make no host round
+    trip. The results do not depend on K (a pair's trajectory is its own); K > 1 trades idle rows for
+    fewer syncs, which pays on a GPU, not on the CPU (where recording frames also syncs every step).
     """
+    if sync_every < 1:
+        raise ValueError(f"sync_every must be at least 1, got {sync_every}")
     tick = tick or (lambda n: None)
     dev = right_pose.device
     P, R = len(right_pose), min(cfg.batch_size, len(right_pose))
-    lo, hi = energy.hands.right.joint_lower, energy.hands.right.joint_upper
-    adam = RowAdam(cfg.lr, cfg.max_steps, dev)
     start = torch.cat((right_pose, left_pose), 1).detach()
-    x = torch.zeros(R, 2 * POSE_DIM, device=dev)          # each row's current poses, moments and update count
-    m, v = torch.zeros_like(x), torch.zeros_like(x)
-    count = torch.zeros(R, dtype=torch.int64, device=dev)
-    item = np.full(R, -1, np.int64)                        # the pair in each row (-1: free), on the host
-    final = torch.zeros(P, 2 * POSE_DIM, device=dev)       # each pair's poses, terms and steps when it finished
-    terms = torch.zeros(4, P, device=dev)                  # e_phh, e_pho, depth_hh, depth_ho
-    init = torch.zeros(2, P, device=dev)
-    steps = torch.zeros(P, dtype=torch.int64, device=dev)
+    state = _StreamState(
+        x=torch.zeros(R, 2 * POSE_DIM, device=dev),          # each row's current poses, moments and update count
+        m=torch.zeros(R, 2 * POSE_DIM, device=dev), v=torch.zeros(R, 2 * POSE_DIM, device=dev),
+        count=torch.zeros(R, dtype=torch.int64, device=dev),
+        final=torch.zeros(P, 2 * POSE_DIM, device=dev),       # each pair's poses, terms and steps when it finished
+        terms=torch.zeros(4, P, device=dev),                  # e_phh, e_pho, depth_hh, depth_ho
+        init=torch.zeros(2, P, device=dev), steps=torch.zeros(P, dtype=torch.int64, device=dev))
     frames = {int(b): [] for b in np.flatnonzero(record)} if record_every > 0 and record is not None else {}
+    stepper = _Stepper(energy, cfg, scale, object_index, frames, record_every)
+    item = np.full(R, -1, np.int64)                        # the pair in each row (-1: free), on the host
     objects = None if object_index is None else object_index.cpu().numpy()
     waiting = 0
     while True:
@@ -62,7 +69,7 @@ def optimise_stream(energy: PairEnergy, right_pose: torch.Tensor, left_pose: tor
         if len(free):                                      # waiting pairs take the free rows
             rows = torch.as_tensor(free, device=dev)
             new = torch.arange(waiting, waiting + len(free), device=dev)
-            x[rows], m[rows], v[rows], count[rows] = start[new], 0.0, 0.0, 0
+            state.x[rows], state.m[rows], state.v[rows], state.count[rows] = start[new], 0.0, 0.0, 0
             item[free] = np.arange(waiting, waiting + len(free))
             waiting += len(free)
         occupied = np.flatnonzero(item >= 0)
@@ -72,47 +79,89 @@ def optimise_stream(energy: PairEnergy, right_pose: torch.Tensor, left_pose: tor
             occupied = occupied[np.argsort(objects[item[occupied]], kind="stable")]
         rows = torch.as_tensor(occupied, device=dev)
         pairs = torch.as_tensor(item[occupied], device=dev)
-        r = x[rows, RIGHT].requires_grad_(True)            # as optimise_pairs indexes its rows
-        l = x[rows, LEFT].requires_grad_(True)
-        obj = None if object_index is None else object_index[pairs]
-        e, e_phh, e_pho, d_hh, d_ho, done = energy.terms(r, l, scale[pairs], obj)
-        now = torch.stack((e_phh, e_pho, d_hh, d_ho)).detach()
-        c = count[rows]
-        if frames:                                         # recorded pairs: poses after 0, k, 2k, ... updates
-            _keep_frames(frames, x, occupied, item, np.flatnonzero(c.cpu().numpy() % record_every == 0))
-        stop = done | (c >= cfg.max_steps)
-        flags = torch.stack((stop, c == 0)).cpu().numpy()  # the step's one host sync: who stops, who is new
-        done, first = (torch.as_tensor(np.flatnonzero(f), device=dev) for f in flags)
-        init[:, pairs[first]] = now[:2, first]
-        terms[:, pairs[done]] = now[:, done]              # a pair that stops is kept as it was measured
-        final[pairs[done]] = x[rows[done]]
-        if frames:                                         # ... and the final poses
-            _keep_frames(frames, x, occupied, item, np.flatnonzero(flags[0]))
-        steps[pairs[done]] = c[done]
-        go = np.flatnonzero(~flags[0])
-        if len(go):
-            (e * ~stop).sum().backward()
-            run = torch.as_tensor(go, device=dev)
-            grad = torch.cat((r.grad, l.grad), 1)[run]
-            step_rows = rows[run]
-            with torch.no_grad():
-                xs, ms, vs, cs = x[step_rows], m[step_rows], v[step_rows], count[step_rows] + 1
-                adam.step(xs, grad, ms, vs, cs)
-                xs[:, RIGHT_JOINTS].clamp_(lo, hi)         # joints projected onto their limits
-                xs[:, LEFT_JOINTS].clamp_(lo, hi)
-                x[step_rows], m[step_rows], v[step_rows], count[step_rows] = xs, ms, vs, cs
-        item[occupied[flags[0]]] = -1
-        tick(int(flags[0].sum()))
-    kept = (terms[2] <= cfg.depth_threshold) & (terms[3] <= cfg.depth_threshold)
+        live = torch.ones(len(occupied), dtype=torch.bool, device=dev)
+        for _ in range(sync_every):
+            live = stepper.step(state, rows, pairs, live, occupied, item)
+        stopped = ~live.cpu().numpy()                      # the host sync: who stopped in these K steps
+        item[occupied[stopped]] = -1
+        tick(int(stopped.sum()))
+    kept = (state.terms[2] <= cfg.depth_threshold) & (state.terms[3] <= cfg.depth_threshold)
+    terms, init = state.terms, state.init
     out = {
-        "right_pose": normalise_pose(final[:, RIGHT]), "left_pose": normalise_pose(final[:, LEFT]), "kept": kept,
-        "steps": steps, "e_phh_init": init[0], "e_pho_init": init[1], "e_phh": terms[0], "e_pho": terms[1],
-        "depth_hh": terms[2], "depth_ho": terms[3],
+        "right_pose": normalise_pose(state.final[:, RIGHT]), "left_pose": normalise_pose(state.final[:, LEFT]),
+        "kept": kept, "steps": state.steps, "e_phh_init": init[0], "e_pho_init": init[1], "e_phh": terms[0],
+        "e_pho": terms[1], "depth_hh": terms[2], "depth_ho": terms[3],
     }
     out = {k: val.cpu().numpy() for k, val in out.items()}
     if frames:
         out["frames"] = {b: torch.stack(f).cpu().numpy() for b, f in frames.items()}
     return out
+
+
+@dataclass
+class _StreamState:
+    """What changes during a stream: per row (R) the poses ``x`` (right, left), Adam moments and update
+    count; per pair (P) its final poses, terms (``terms``: e_phh, e_pho, depth_hh, depth_ho; ``init``:
+    e_phh, e_pho at its first evaluation) and steps."""
+
+    x: torch.Tensor
+    m: torch.Tensor
+    v: torch.Tensor
+    count: torch.Tensor
+    final: torch.Tensor
+    terms: torch.Tensor
+    init: torch.Tensor
+    steps: torch.Tensor
+
+
+class _Stepper:
+    """One masked step of the stream's batch: measure every occupied row, record the pairs that stop, update
+    the rows still live (Adam, then the joints projected onto their limits); no host sync unless frames are
+    recorded."""
+
+    def __init__(self, energy: PairEnergy, cfg: SymOptConfig, scale: torch.Tensor, object_index, frames: dict,
+                 record_every: int):
+        self.energy, self.cfg, self.scale, self.object_index = energy, cfg, scale, object_index
+        self.frames, self.record_every = frames, record_every
+        self.adam = RowAdam(cfg.lr, cfg.max_steps, scale.device)
+        self.lo, self.hi = energy.hands.right.joint_lower, energy.hands.right.joint_upper
+
+    def step(self, s: _StreamState, rows: torch.Tensor, pairs: torch.Tensor, live: torch.Tensor,
+             occupied: np.ndarray, item: np.ndarray) -> torch.Tensor:
+        """Rows ``rows`` (pairs ``pairs``), of which ``live`` still run -> the rows live after this step."""
+        cfg = self.cfg
+        r = s.x[rows, RIGHT].requires_grad_(True)          # as optimise_pairs indexes its rows
+        l = s.x[rows, LEFT].requires_grad_(True)
+        obj = None if self.object_index is None else self.object_index[pairs]
+        e, e_phh, e_pho, d_hh, d_ho, done = self.energy.terms(r, l, self.scale[pairs], obj)
+        now = torch.stack((e_phh, e_pho, d_hh, d_ho)).detach()
+        c = s.count[rows]
+        stop = done | (c >= cfg.max_steps)
+        newly = live & stop                                # a pair that stops is kept as it was measured
+        if self.frames:                                    # recorded pairs: poses after 0, k, 2k, ... updates
+            lv, cc = live.cpu().numpy(), c.cpu().numpy()
+            _keep_frames(self.frames, s.x, occupied, item, np.flatnonzero(lv & (cc % self.record_every == 0)))
+        s.init[:, pairs] = torch.where(live & (c == 0), now[:2], s.init[:, pairs])
+        s.terms[:, pairs] = torch.where(newly, now, s.terms[:, pairs])
+        s.final[pairs] = torch.where(newly[:, None], s.x[rows], s.final[pairs])
+        s.steps[pairs] = torch.where(newly, c, s.steps[pairs])
+        if self.frames:                                    # ... and the final poses
+            _keep_frames(self.frames, s.x, occupied, item, np.flatnonzero(newly.cpu().numpy()))
+        live = live & ~stop
+        (e * live).sum().backward()
+        with torch.no_grad():
+            grad = torch.cat((r.grad, l.grad), 1)
+            xs, ms, vs = s.x[rows], s.m[rows], s.v[rows]
+            cs = c + 1
+            self.adam.step(xs, grad, ms, vs, cs.clamp_max(cfg.max_steps))   # rows not live: computed, not kept
+            xs[:, RIGHT_JOINTS].clamp_(self.lo, self.hi)   # joints projected onto their limits
+            xs[:, LEFT_JOINTS].clamp_(self.lo, self.hi)
+            keep = live[:, None]
+            s.x[rows] = torch.where(keep, xs, s.x[rows])
+            s.m[rows] = torch.where(keep, ms, s.m[rows])
+            s.v[rows] = torch.where(keep, vs, s.v[rows])
+            s.count[rows] = torch.where(live, cs, c)
+        return live
 
 
 def _keep_frames(frames: dict, x: torch.Tensor, occupied: np.ndarray, item: np.ndarray, ks: np.ndarray) -> None:
@@ -135,11 +184,12 @@ def _trajectory(frames: list, steps: np.ndarray, sources: np.ndarray, every: int
 
 
 def optimise_works(works: list[ObjectWork], cfg: SymOptConfig, tick=None,
-                   record: tuple[int, int] = (0, 0)) -> list[tuple[dict, dict]]:
+                   record: tuple[int, int] = (0, 0), sync_every: int = 1) -> list[tuple[dict, dict]]:
     """The optimisation of several prepared objects' pairs as one stream (:func:`optimise_stream`), their
     rows interleaved by object so that the batch mixes objects from the start; per object the kept pairs'
     arrays, as the per-object path gives them (``counts["optimised"]`` filled in), and with ``record =
-    (every, K)`` the per-object path's trajectory of its first K pairs (else {})."""
+    (every, K)`` the per-object path's trajectory of its first K pairs (else {}). ``sync_every``: as
+    :func:`optimise_stream`'s."""
     if not works:
         return []
     dev = works[0].rp.device
@@ -155,7 +205,7 @@ def optimise_works(works: list[ObjectWork], cfg: SymOptConfig, tick=None,
     every, n_record = record
     first = min(n_record, cfg.batch_size)                  # the per-object path records within its first batch
     res = optimise_stream(energy, rp, lp, scale, torch.as_tensor(obj[order], device=dev), cfg, tick,
-                          record_every=every, record=(local < first)[order])
+                          record_every=every, record=(local < first)[order], sync_every=sync_every)
     frames = res.pop("frames", {})
     back = np.empty_like(order)
     back[order] = np.arange(len(order))                    # stream row of each (object, pair)
@@ -175,14 +225,15 @@ def optimise_works(works: list[ObjectWork], cfg: SymOptConfig, tick=None,
 
 
 def symopt_objects(inputs: list[tuple], hands: DualHands, cfg: SymOptConfig, device: str = "cpu",
-                   tick=None, bad: tuple = (), record: tuple[int, int] = (0, 0)) -> list:
+                   tick=None, bad: tuple = (), record: tuple[int, int] = (0, 0), sync_every: int = 1) -> list:
     """SymOpt on several objects at once: ``inputs`` [(obj, right_pose (N, 31), scale (N,))]. Each object is
     prepared on its own, all their pairs are scored in one batched pass and optimised in one stream, and each
     object is finished on its own.
     Returns per object (arrays, counts, mirror plane, seconds, trajectory) with the same arrays, counts and
     (``record = (every, K)``) trajectory as :func:`~dhagrasp_warp.symopt.core.symopt_object`; ``seconds`` is
     its own preparation and finish plus its share (by pairs) of the stream's time. An object whose preparation raises one of ``bad`` gets that
-    exception in its place and the others go on."""
+    exception in its place and the others go on. ``sync_every``: host syncs of the stream
+    (:func:`optimise_stream`; the same results for any value)."""
     out, works, seconds = [None] * len(inputs), [], []
     for k, (obj, right_pose, scale) in enumerate(inputs):
         t0 = time.perf_counter()
@@ -193,7 +244,7 @@ def symopt_objects(inputs: list[tuple], hands: DualHands, cfg: SymOptConfig, dev
         seconds.append(time.perf_counter() - t0)
     t0 = time.perf_counter()
     score_works([w for _, w in works], cfg)              # all objects' pairs scored in one batched pass
-    arrays = optimise_works([w for _, w in works], cfg, tick, record)
+    arrays = optimise_works([w for _, w in works], cfg, tick, record, sync_every)
     stream_time = time.perf_counter() - t0
     total = sum(w.pairs.shape[1] for _, w in works)
     for (k, w), (a, trajectory) in zip(works, arrays):
