@@ -145,6 +145,7 @@ fidelity() {  # Table II of the fidelity work: the contact rule, agreement, base
   fi
   wait $warm
   stage v_dgn 900 $V "$RUNS/dgn" --device $DEV --max-grasps $v --out "$RES/v_dgn" $dur
+  python benchmarks/projection.py "$RUNS/dgn" "$RES/v_dgn" >"$RES/projection.txt" 2>&1
   [ "${DEMO:-1}" = 1 ] && stage v_demo 900 $V "$RUNS/demo" --device $DEV --max-grasps $g --out "$RES/v_demo" $dur
   if [ "$ABLATION" = 1 ]; then   # without squeeze (grasp targets) for the first three; the last with and without
     for r in paper full dis rule bal; do
