@@ -77,6 +77,11 @@ def _inputs(codes):
     return [(demo_object(c), seeds[c]["right_pose"], seeds[c]["scale"]) for c in codes]
 
 
+def _counts(counts: dict) -> dict:
+    """Counts without the step times (which differ run to run)."""
+    return {k: v for k, v in counts.items() if k != "stage_seconds"}
+
+
 def _assert_same(a: dict, b: dict):
     assert a.keys() == b.keys()
     for k in a:
@@ -97,7 +102,8 @@ def test_stream_equals_per_object_path_bit_for_bit(hands, one_thread):
     for (obj, pose, scale), (arrays, counts, plane, seconds, _) in zip(inputs, streamed):
         ref, ref_counts, ref_plane = symopt_object(obj, pose, scale, hands, CFG)
         _assert_same(ref, arrays)
-        assert counts == ref_counts and plane.to_json() == ref_plane.to_json() and seconds > 0
+        assert _counts(counts) == _counts(ref_counts) and plane.to_json() == ref_plane.to_json() and seconds > 0
+        assert set(counts["stage_seconds"]) == set(ref_counts["stage_seconds"]) >= {"prepare", "score", "optimise"}
         assert 0 < counts["kept"] < counts["proposals"]
     assert sum(ticks) == sum(c["proposals"] - c["discarded"] for _, c, _, _, _ in streamed)
 
@@ -109,7 +115,7 @@ def test_stream_with_full_check_and_squeeze_equals_per_object_path(hands, one_th
     for (obj, pose, scale), (arrays, counts, _, _, _) in zip(inputs, symopt_objects(inputs, hands, cfg)):
         ref, ref_counts, _ = symopt_object(obj, pose, scale, hands, cfg)
         _assert_same(ref, arrays)
-        assert counts == ref_counts and counts["kept"] > 0 and "failed_full" in counts and "failed_contact" in counts
+        assert _counts(counts) == _counts(ref_counts) and counts["kept"] > 0 and "failed_full" in counts and "failed_contact" in counts
         assert "right_squeeze" in arrays
 
 
@@ -163,7 +169,7 @@ def test_stream_with_hold_contact_equals_per_object_path(hands, one_thread):
     for (obj, pose, scale), (arrays, counts, _, _, _) in zip(inputs, symopt_objects(inputs, hands, cfg)):
         ref, ref_counts, _ = symopt_object(obj, pose, scale, hands, cfg)
         _assert_same(ref, arrays)
-        assert counts == ref_counts
+        assert _counts(counts) == _counts(ref_counts)
 
 
 def test_stream_syncing_every_few_steps_gives_the_same_pairs(hands, one_thread):

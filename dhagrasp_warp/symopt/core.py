@@ -30,7 +30,8 @@ dataset driver is :mod:`dhagrasp_warp.symopt.run`.
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, replace
+import time
+from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 import torch
@@ -271,6 +272,31 @@ class ObjectWork:
     plane: MirrorPlane
     groups: list
     pairs: np.ndarray | None = None
+    seconds: dict = field(default_factory=dict)   # per step of the pipeline (StageClock), into counts["stage_seconds"]
+
+
+class StageClock:
+    """Seconds per named step: ``clock(name)`` ends the running step and starts ``name`` (telling
+    ``inner(name)``, e.g. a progress bar), ``clock.stop()`` ends the last; the times add up into ``seconds``."""
+
+    def __init__(self, seconds: dict, inner=None):
+        self.seconds, self.inner, self.name, self.t0 = seconds, inner, None, 0.0
+
+    def __call__(self, name: str | None) -> None:
+        now = time.perf_counter()
+        if self.name is not None:
+            self.seconds[self.name] = self.seconds.get(self.name, 0.0) + now - self.t0
+        self.name, self.t0 = name, now
+        if name is not None and self.inner is not None:
+            self.inner(name)
+
+    def stop(self) -> None:
+        self(None)
+
+
+def stage_seconds(work: ObjectWork) -> dict:
+    """The work's step times, rounded to milliseconds, for its manifest entry."""
+    return {k: round(v, 3) for k, v in work.seconds.items()}
 
 
 def prepare_object(obj, right_pose: np.ndarray, scale: np.ndarray, hands: DualHands, cfg: SymOptConfig,
@@ -280,6 +306,7 @@ def prepare_object(obj, right_pose: np.ndarray, scale: np.ndarray, hands: DualHa
     :func:`score_works` for several objects at once) score all same-scale (right, left) pairs, discarding
     those deeper than ``discard_depth``. ``tick(n)`` is told of the pairs dropped or discarded."""
     tick = tick or (lambda n: None)
+    t0 = time.perf_counter()
     right_pose, scale = right_pose[:cfg.max_sources], scale[:cfg.max_sources]
     right_pose, projection = project_sources(hands.right, right_pose)
     surface, _, _ = obj.sample_surface(cfg.n_object_points, seed=cfg.seed)
@@ -304,6 +331,7 @@ def prepare_object(obj, right_pose: np.ndarray, scale: np.ndarray, hands: DualHa
         lp[idx] = mirror_pose(rp[idx], normal, torch.as_tensor(plane.center * s, dtype=torch.float32, device=device))
         groups.append(idx)
     work = ObjectWork(obj, energy, rp, lp, scale, counts, plane, groups)
+    work.seconds["prepare"] = time.perf_counter() - t0
     if score:
         score_works([work], cfg, tick)
     return work
@@ -314,6 +342,7 @@ def score_works(works: list[ObjectWork], cfg: SymOptConfig, tick=None) -> None:
     keep, as each work's ``pairs``, those whose initial hand-hand depth is at most ``discard_depth``;
     ``tick(n)`` is told of the pairs discarded."""
     tick = tick or (lambda n: None)
+    t0 = time.perf_counter()
     groups = [(w, idx) for w in works for idx in w.groups]
     depths = score_groups(works[0].energy.hands, [(w.rp[idx], w.lp[idx]) for w, idx in groups], cfg) if groups else []
     pairs = {id(w): [np.zeros((2, 0), np.int64)] for w in works}   # (2, P_s) source rows (right, left) per scale
@@ -325,6 +354,14 @@ def score_works(works: list[ObjectWork], cfg: SymOptConfig, tick=None) -> None:
         pairs[id(w)].append(np.stack((idx[ii], idx[jj])))
     for w in works:
         w.pairs = np.concatenate(pairs[id(w)], 1)
+    share_seconds(works, "score", time.perf_counter() - t0, [w.counts["proposals"] for w in works])
+
+
+def share_seconds(works: list[ObjectWork], name: str, seconds: float, weights: list) -> None:
+    """Add ``seconds`` of a step the works ran together to each work's ``name``, shared by ``weights``."""
+    total = float(sum(weights))
+    for w, n in zip(works, weights):
+        w.seconds[name] = w.seconds.get(name, 0.0) + seconds * (n / total if total else 1.0 / len(works))
 
 
 def finish_object(work: ObjectWork, arrays: dict, cfg: SymOptConfig, stage=None) -> dict:
@@ -333,7 +370,7 @@ def finish_object(work: ObjectWork, arrays: dict, cfg: SymOptConfig, stage=None)
     acceptance (:func:`accept_full`; ``stage(name)`` is told as each step starts), the terms measured on the stored poses
     (:func:`measure_kept`) and the squeeze poses (:func:`add_squeeze`); fills ``work.counts``."""
     energy, counts, scale = work.energy, work.counts, work.scale
-    stage = stage or (lambda name: None)
+    stage = StageClock(work.seconds, stage)
     counts["kept_sampled"] = int(len(arrays["right_pose"]))
     stage("contact rule")
     arrays, contacts = accept_contact(energy, arrays, cfg, counts, "failed_contact_first")
@@ -348,10 +385,13 @@ def finish_object(work: ObjectWork, arrays: dict, cfg: SymOptConfig, stage=None)
         arrays, contacts = accept_contact(energy, arrays, cfg, counts, "failed_contact")
     stage("balance")
     arrays = accept_balance(energy, arrays, cfg, counts, contacts)   # the last rule's contacts: of the final poses
+    stage("measure")
     arrays = measure_kept(energy, arrays, cfg)
     if cfg.squeeze_depth > 0:
         stage("squeeze poses")
         arrays = add_squeeze(energy, arrays, cfg)
+    stage.stop()
+    counts["stage_seconds"] = stage_seconds(work)
     counts["kept"] = int(len(arrays["right_pose"]))
     counts["mean_steps"] = float(arrays["steps"].mean()) if counts["kept"] else 0.0
     return arrays
@@ -371,8 +411,10 @@ def symopt_object(obj, right_pose: np.ndarray, scale: np.ndarray, hands: DualHan
     """
     tick = progress or (lambda n: None)
     work = prepare_object(obj, right_pose, scale, hands, cfg, device, tick)
+    t0 = time.perf_counter()
     arrays, trajectory = _optimise_batches(work.energy, work.rp, work.lp, work.scale, work.pairs, cfg, work.counts,
                                            tick, record)
+    work.seconds["optimise"] = time.perf_counter() - t0
     arrays = finish_object(work, arrays, cfg, stage)
     if trajectory_out is not None:   # the first optimisation phase of the first pairs (record = (every, K))
         trajectory_out.update(trajectory_rows(trajectory, arrays))

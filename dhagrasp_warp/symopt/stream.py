@@ -27,7 +27,7 @@ from ..energies import MeshSDFSet
 from ..pose import LEFT, LEFT_JOINTS, POSE_DIM, RIGHT, RIGHT_JOINTS
 from .adam import RowAdam
 from .core import (ObjectWork, PairEnergy, SymOptConfig, empty_arrays, finish_object, kept_arrays, normalise_pose,
-                   prepare_object, score_works, trajectory_rows)
+                   prepare_object, score_works, share_seconds, trajectory_rows)
 
 
 def optimise_stream(energy: PairEnergy, right_pose: torch.Tensor, left_pose: torch.Tensor, scale: torch.Tensor,
@@ -192,6 +192,7 @@ def optimise_works(works: list[ObjectWork], cfg: SymOptConfig, tick=None,
     :func:`optimise_stream`'s."""
     if not works:
         return []
+    t0 = time.perf_counter()
     dev = works[0].rp.device
     sizes = [w.pairs.shape[1] for w in works]
     obj = np.concatenate([np.full(n, k, np.int64) for k, n in enumerate(sizes)])
@@ -207,6 +208,7 @@ def optimise_works(works: list[ObjectWork], cfg: SymOptConfig, tick=None,
     res = optimise_stream(energy, rp, lp, scale, torch.as_tensor(obj[order], device=dev), cfg, tick,
                           record_every=every, record=(local < first)[order], sync_every=sync_every)
     frames = res.pop("frames", {})
+    share_seconds(works, "optimise", time.perf_counter() - t0, sizes)
     back = np.empty_like(order)
     back[order] = np.arange(len(order))                    # stream row of each (object, pair)
     out, offset = [], 0
