@@ -164,7 +164,7 @@ fidelity() {  # Table II of the fidelity work: the contact rule, agreement, base
 
 throughput() {  # the throughput issue's benchmarks on the real job, each with its per-object baseline in-process
   stage bench_validate_sweep "$(pick 420 300)" python benchmarks/bench_validate.py --sweep "$RUNS/dgn" --device $DEV \
-    --limit $(pick ${SWEEP_GRASPS:-25} 1) --packs object,objects
+    --limit $(pick ${SWEEP_GRASPS:-100} 1) --packs object,objects
   stage bench_symopt_job "$(pick 420 400)" python benchmarks/bench_symopt.py --job --device $DEV \
     --dexgraspnet "$DGN/dataset" "$DGN/meshdata" --objects $(pick ${JOB_DEMO:-9} 1) --sources $(pick ${JOB_SOURCES:-40} 3) \
     --batch-size 4096
