@@ -6,6 +6,7 @@
 #
 #   setsid nohup bash benchmarks/gpu.sh fidelity >/dev/null 2>&1 </dev/null &   # Table II after the fidelity work
 #   setsid nohup bash benchmarks/gpu.sh all >/dev/null 2>&1 </dev/null &        # the earlier benchmark chain
+#   setsid nohup bash benchmarks/gpu.sh throughput_only >/dev/null 2>&1 </dev/null &   # SymOpt on the sample, then throughput()
 #   bash benchmarks/gpu.sh collect 540      # wait up to 540 s, then pack $RES into $OUT/res.tgz
 #   bash benchmarks/gpu.sh STAGE            # one stage (see the functions below)
 #   ... gpu.sh learned_only                 # Text2Dir / Dir2Grasp alone, on SymOpt data in .runs/symopt
@@ -165,6 +166,8 @@ fidelity() {  # Table II of the fidelity work: the contact rule, agreement, base
 throughput() {  # the throughput issue's benchmarks on the real job, each with its per-object baseline in-process
   stage bench_validate_sweep "$(pick 420 300)" python benchmarks/bench_validate.py --sweep "$RUNS/dgn" --device $DEV \
     --limit $(pick ${SWEEP_GRASPS:-100} 1) --packs object,objects
+  stage bench_validate_worlds "$(pick 420 300)" python benchmarks/bench_validate.py --sweep "$RUNS/dgn" --device $DEV \
+    --limit $(pick ${SWEEP_GRASPS:-100} 1) --packs objects --max-worlds $(pick 16384 72)   # 4x the default's worlds a model
   stage bench_symopt_job "$(pick 420 400)" python benchmarks/bench_symopt.py --job --device $DEV \
     --dexgraspnet "$DGN/dataset" "$DGN/meshdata" --objects $(pick ${JOB_DEMO:-9} 1) --sources $(pick ${JOB_SOURCES:-40} 3) \
     --batch-size 4096
@@ -201,6 +204,15 @@ case "$1" in
     if [ -d "$DGN" ]; then rm -rf /tmp/dgn && cp -r "$DGN" /tmp/dgn && DGN=/tmp/dgn; fi
     fidelity
     log "fidelity done"
+    throughput
+    log "throughput done"; touch "$RES/DONE" ;;
+  throughput_only)   # the throughput benchmarks alone: SymOpt on the sample first (their input), then throughput()
+    begin warp,newton
+    if [ -d "$DGN" ]; then rm -rf /tmp/dgn && cp -r "$DGN" /tmp/dgn && DGN=/tmp/dgn; fi
+    stage import_dgn 300 python -m dhagrasp_warp.dataset import "$DGN/dataset" --meshes "$DGN/meshdata" \
+      --format dexgraspnet --trust-pickle --out "$RUNS/dgn_import"
+    stage symopt_dgn 900 python -m dhagrasp_warp.symopt --grasps "$RUNS/dgn_import" --device $DEV --batch-size 4096 \
+      --max-sources $(pick ${DGN_SOURCES:-130} 6) --out "$RUNS/dgn" --no-progress --stream-objects 4
     throughput
     log "throughput done"; touch "$RES/DONE" ;;
   learned_only)

@@ -106,7 +106,9 @@ def test_kept_pairs_obey_the_rule(hands):
     cfg = core.SymOptConfig(max_sources=5, hand_points=256, full_check=False, squeeze_depth=0.0, balance_friction=0.0)
     stages = []
     arrays, counts, _ = core.symopt_object(obj, right_pose, scale, DualHands.build(256), cfg, stage=stages.append)
-    assert stages == ["contact rule", "balance"]    # what the progress bar shows after the last pair
+    assert stages == ["contact rule", "balance", "measure"]    # what the progress bar shows after the last pair
+    times = counts["stage_seconds"]                # ... and the entry's seconds per step
+    assert set(times) == {"prepare", "score", "optimise", *stages} and all(t >= 0 for t in times.values())
     assert counts["kept"] > 0 and counts["failed_contact_first"] > 0
     assert counts["kept"] + counts["failed_contact_first"] == counts["kept_sampled"]
     assert "failed_contact" not in counts          # no full check: no pose moved after the first rule
