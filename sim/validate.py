@@ -213,6 +213,18 @@ class PartStore:
         atomic_save_npz(self.part_path(name), **part)
 
 
+def filled_worlds(worlds: int, per_grasp: int, full: int) -> int:
+    """The world count a batch of ``worlds`` trials (``per_grasp`` a grasp) is filled up to in a run
+    whose full batches hold ``full`` (0: no filling): its grasps rounded up to a power of two, at most
+    ``full``. Filling every short batch to ``full`` kept one world count, but a run of many small
+    per-scale batches (objects of more than 12 hulls) then simulated up to 8x the trials it needed
+    (the DexGraspNet sample on an H200, 2026-12-17), for a compile of about 0.5 s per new count."""
+    if full <= worlds:
+        return worlds
+    grasps = -(-worlds // per_grasp)
+    return max(worlds, min(full, per_grasp * (1 << (grasps - 1).bit_length())))
+
+
 def validate_sets(sets: list[GraspSet], frictions=PAPER_FRICTIONS, settings: SimSettings | None = None,
                   device=None, max_worlds: int = 4096, backend: str = "newton", progress=None,
                   parts: PartStore | None = None, record: int = 0, motion_dir=None,
@@ -223,9 +235,10 @@ def validate_sets(sets: list[GraspSet], frictions=PAPER_FRICTIONS, settings: Sim
     objects and scales (:func:`plan_batches`); "object" builds one model per object and scale (the
     only way for a backend that simulates one object at a time, e.g. MuJoCo C, which always takes
     it). ``fill``: in a packed run of several batches, a batch with fewer worlds than the others is
-    filled up with copies of its last world (their results dropped), so every model of the run has
-    one world count: mujoco_warp specialises kernels on the per-world arrays' sizes, and each new
-    world count compiles anew (default: on CUDA, where that compile costs more than the extra worlds). ``parts``: finished
+    filled up with copies of its last world (their results dropped) to a power-of-two number of
+    grasps (:func:`filled_worlds`), so the models of a run have a few world counts:
+    mujoco_warp specialises kernels on the per-world arrays' sizes, and each new world count
+    compiles anew (default: on CUDA). ``parts``: finished
     batches are saved there and found again on a rerun (resume). ``record``: the object's motion
     of the first ``record`` trials (dataset order) is written to ``motion_dir``."""
     settings = settings or SimSettings()
@@ -264,8 +277,9 @@ def validate_sets(sets: list[GraspSet], frictions=PAPER_FRICTIONS, settings: Sim
             t0 = time.perf_counter()
             objects, trials = _batch_trials(batch, sets, poses, geometries, frictions, settings)
             worlds = trials.world_count
-            if worlds < full:
-                trials = trials.take(np.minimum(np.arange(full), worlds - 1))
+            target = filled_worlds(worlds, per_grasp, full)
+            if worlds < target:
+                trials = trials.take(np.minimum(np.arange(target), worlds - 1))
             out = engine.simulate(objects[0] if len(objects) == 1 else objects, trials, settings, device, record=want)
             out.poses, out.contact = out.poses[:worlds], out.contact[:worlds]
             d, a = outcomes(out.poses, np.stack([g.com for g in objects])[trials.object_index[:worlds]])

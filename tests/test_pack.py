@@ -168,13 +168,21 @@ def test_one_and_two_hand_sets_never_share_a_batch(two_objects):
     assert [[(s.set_index, len(s.positions)) for s in b] for b in batches] == [[(0, 2)], [(1, 1), (1, 1)]]
 
 
+def test_short_batches_fill_up_to_a_power_of_two_grasps():
+    from dhagrasp_warp.sim.validate import filled_worlds
+
+    assert [filled_worlds(6 * g, 6, 6 * 113) for g in (1, 2, 3, 5, 64, 65, 113)] == \
+        [6, 12, 24, 48, 384, 678, 678]
+    assert filled_worlds(30, 6, 0) == 30 and filled_worlds(36, 36, 36) == 36
+
+
 @pytest.mark.slow
 def test_filling_a_short_batch_with_copies_changes_no_result(two_objects):
     box, cross_set = read_dataset(two_objects)
-    sets = [box, cross_set.rows(slice(0, 1))]  # batches of 2 grasps: the box's two, then the cross's one
+    sets = [box.rows(np.array([0, 1, 0])), cross_set.rows(slice(0, 1))]  # batches: the box's three, the cross's one
     short = SimSettings(duration=0.05)
-    plain = validate_sets(sets, [1.0], short, "cpu", max_worlds=12, fill=False)
-    filled = validate_sets(sets, [1.0], short, "cpu", max_worlds=12, fill=True)  # the cross's 6 worlds + 6 copies
+    plain = validate_sets(sets, [1.0], short, "cpu", max_worlds=24, fill=False)
+    filled = validate_sets(sets, [1.0], short, "cpu", max_worlds=24, fill=True)  # the box's 18 worlds + 6 copies
     np.testing.assert_array_equal(filled.displacement, plain.displacement)
     np.testing.assert_array_equal(filled.contact, plain.contact)
 
