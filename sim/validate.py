@@ -217,8 +217,8 @@ def filled_worlds(worlds: int, per_grasp: int, full: int) -> int:
     """The world count a batch of ``worlds`` trials (``per_grasp`` a grasp) is filled up to in a run
     whose full batches hold ``full`` (0: no filling): its grasps rounded up to a power of two, at most
     ``full``. Filling every short batch to ``full`` kept one world count, but a run of many small
-    per-scale batches (objects of more than 12 hulls) then simulated up to 8x the trials it needed
-    (the DexGraspNet sample on an H200, 2026-12-17), for a compile of about 0.5 s per new count."""
+    per-scale batches (objects of more than 12 hulls) then simulated 2.6x the trials it needed
+    (the DexGraspNet sample's Table II on an H200, 2026-12-17), to save compiles of about 0.5 s."""
     if full <= worlds:
         return worlds
     grasps = -(-worlds // per_grasp)
