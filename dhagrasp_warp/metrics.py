@@ -161,6 +161,28 @@ def balance_friction(points, normals, min_share: float = 0.2, tolerance: float =
     return hi
 
 
+PARALLEL_BALANCE = 64   # balance_frictions: at least this many contact sets a worker before a pool is used
+
+
+def _balance_share(contacts: list, min_share: float, upper: float) -> list[float]:
+    return [balance_friction(p, n, min_share, upper=upper) for p, n in contacts]
+
+
+def balance_frictions(contacts: list, min_share: float = 0.2, upper: float = BALANCE_MAX_MU,
+                      workers: int | None = None) -> list[float]:
+    """:func:`balance_friction` of every (points, normals) of ``contacts``, over ``workers`` processes
+    (default: every core; :mod:`dhagrasp_warp.pool`) once there are at least :data:`PARALLEL_BALANCE` sets a
+    worker, else here. Each set is its own linear programs, so the values do not depend on ``workers``."""
+    from .pool import contiguous_shares, process_pool, usable_cores
+
+    k = min(workers or usable_cores(), len(contacts) // PARALLEL_BALANCE)
+    if k <= 1:
+        return _balance_share(contacts, min_share, upper)
+    pool = process_pool(k)
+    jobs = [pool.submit(_balance_share, contacts[a:b], min_share, upper) for a, b in contiguous_shares(len(contacts), k)]
+    return [mu for j in jobs for mu in j.result()]
+
+
 @dataclass
 class HandObject:
     """One hand against the object for B grasps (metres, object frame)."""

@@ -17,6 +17,7 @@ from typing import Protocol
 
 import numpy as np
 
+from ..pool import contiguous_shares, process_pool, usable_cores
 from .scene import ObjectGeometry, SimSettings, TrialBatch
 
 
@@ -101,25 +102,17 @@ class MujocoCBackend:
 
     def __init__(self, workers: int | None = None):
         self.workers = workers   # None: every core this process may use
-        self._pool = None
 
     def _worker_count(self) -> int:
-        import os
-
-        return self.workers or len(os.sched_getaffinity(0))
+        return self.workers or usable_cores()
 
     def simulate(self, geometry, trials, settings, device=None, record=()) -> SimOutput:
         n, k = trials.world_count, self._worker_count()
         if k <= 1 or n < 2 * k:
             return SimOutput(*_mujoco_slice(geometry, trials, settings, 0, n, record))
-        if self._pool is None:   # spawned once and reused: no fork of a process that holds torch/Warp threads
-            import multiprocessing
-            from concurrent.futures import ProcessPoolExecutor
-
-            self._pool = ProcessPoolExecutor(k, mp_context=multiprocessing.get_context("spawn"))
-        bounds = np.linspace(0, n, k + 1).astype(int)
-        jobs = [self._pool.submit(_mujoco_slice, geometry, trials, settings, a, b, tuple(record))
-                for a, b in zip(bounds[:-1], bounds[1:]) if b > a]
+        pool = process_pool(k)
+        jobs = [pool.submit(_mujoco_slice, geometry, trials, settings, a, b, tuple(record))
+                for a, b in contiguous_shares(n, k)]
         parts = [j.result() for j in jobs]
         motion = {w: m for p in parts for w, m in p[2].items()}
         return SimOutput(np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts]), motion)

@@ -19,7 +19,7 @@ PACKAGE = "dhagrasp_warp"
 
 # docs/architecture.md, lowest layer first; a module belongs to the longest prefix that names it.
 LAYERS = {
-    "kernels": ["dhagrasp_warp.kernels", "dhagrasp_warp.pose"],
+    "kernels": ["dhagrasp_warp.kernels", "dhagrasp_warp.pose", "dhagrasp_warp.pool"],
     "torch wrappers": ["dhagrasp_warp.rotation", "dhagrasp_warp.mjcf", "dhagrasp_warp._hand_assets",
                        "dhagrasp_warp.hand", "dhagrasp_warp.collision", "dhagrasp_warp.energies",
                        "dhagrasp_warp.dual_hands", "dhagrasp_warp.contact", "dhagrasp_warp.mirror",

@@ -319,3 +319,17 @@ def test_balance_friction_of_simple_grips():
     assert balance_friction(same, np.array([[0, 0, 1.0], [0, 0, 1.0]])) == float("inf")   # both push one way
     pinch = np.array([[0.0, 0.0, 0.0], [0.0, 0.0, 0.03]])
     assert balance_friction(pinch, np.array([[0, 0, 1.0], [0, 0, -1.0]])) == 0.0
+
+
+def test_balance_frictions_over_processes_equal_the_serial_values():
+    from dhagrasp_warp import metrics
+
+    rng = np.random.default_rng(4)
+    sets = []
+    for k in range(2 * metrics.PARALLEL_BALANCE):   # enough for two workers
+        p = rng.normal(size=(4 + k % 3, 3))
+        sets.append((p, -p / np.linalg.norm(p, axis=1, keepdims=True)))   # inward normals toward the centre
+    serial = metrics.balance_frictions(sets, 0.35, 0.5, workers=1)
+    assert metrics.balance_frictions(sets, 0.35, 0.5, workers=2) == serial
+    assert serial == [metrics.balance_friction(p, n, 0.35, upper=0.5) for p, n in sets]
+    assert metrics.balance_frictions([], 0.35, 0.5, workers=2) == []

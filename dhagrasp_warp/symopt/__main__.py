@@ -9,6 +9,7 @@ from pathlib import Path
 
 from .. import cli
 from ..distributed import TaskFailures, init_ray
+from ..pool import usable_cores
 from ..store.errors import DatasetError
 from .core import SymOptConfig
 
@@ -53,6 +54,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help="prepare K objects at a time and optimise all their pairs in one stream of full batches "
                          "(finished pairs leave, waiting pairs of any object take their rows; the same results); "
                          "not with --ray (default: %(default)s, each object on its own)")
+    io.add_argument("--workers", type=cli.positive_int, default=None, metavar="N",
+                    help="processes for the balance test's linear programs (the same results for any N; default: "
+                         "every core of this machine, 1 a task with --ray)")
     io.add_argument("--sync-every", type=cli.positive_int, default=None, metavar="N",
                     help="with --stream-objects: the host learns which pairs stopped (and refills their rows) "
                          "once every N steps, stopped rows staying masked in between; the same results for any "
@@ -187,7 +191,8 @@ def main(argv=None) -> int:
                             retry_empty=args.retry_empty, ray=bool(args.ray),
                             record=(args.trajectory_every if args.save_trajectories else 0, args.save_trajectories),
                             stream_objects=args.stream_objects,
-                            sync_every=args.sync_every or (SYNC_EVERY_CUDA if args.device.startswith("cuda") else 1))
+                            sync_every=args.sync_every or (SYNC_EVERY_CUDA if args.device.startswith("cuda") else 1),
+                            workers=args.workers or usable_cores())
     except TaskFailures as e:
         print(f"{PROG}: error: {e}", file=sys.stderr)
         return 1

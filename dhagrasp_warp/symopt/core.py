@@ -41,7 +41,7 @@ from ..dual_hands import DualHands
 from ..dense_points import surface_grid
 from ..energies import FullGeometryCheck, MeshSDF, MeshSDFSet
 from ..hand import ShadowHand, mirror_pose
-from ..metrics import BALANCE_MAX_MU, balance_friction
+from ..metrics import BALANCE_MAX_MU, balance_frictions
 from ..mirror import MirrorPlane, find_mirror_plane, surface_centroid
 from ..pose import JOINTS, LEFT, LEFT_JOINTS, POSE_DIM, RIGHT, RIGHT_JOINTS, ROT6D, TRANSLATION
 from ..rotation import matrix_to_rot6d, rot6d_to_matrix
@@ -364,11 +364,12 @@ def share_seconds(works: list[ObjectWork], name: str, seconds: float, weights: l
         w.seconds[name] = w.seconds.get(name, 0.0) + seconds * (n / total if total else 1.0 / len(works))
 
 
-def finish_object(work: ObjectWork, arrays: dict, cfg: SymOptConfig, stage=None) -> dict:
+def finish_object(work: ObjectWork, arrays: dict, cfg: SymOptConfig, stage=None, workers: int = 1) -> dict:
     """SymOpt's per-object steps after the optimisation, on the pairs the sampled test kept (``arrays``):
     the contact rule (:func:`accept_contact`, before and after the full check), the full-geometry
     acceptance (:func:`accept_full`; ``stage(name)`` is told as each step starts), the terms measured on the stored poses
-    (:func:`measure_kept`) and the squeeze poses (:func:`add_squeeze`); fills ``work.counts``."""
+    (:func:`measure_kept`) and the squeeze poses (:func:`add_squeeze`); fills ``work.counts``. ``workers``:
+    processes for the balance's linear programs (:func:`accept_balance`; the same results for any number)."""
     energy, counts, scale = work.energy, work.counts, work.scale
     stage = StageClock(work.seconds, stage)
     counts["kept_sampled"] = int(len(arrays["right_pose"]))
@@ -384,7 +385,7 @@ def finish_object(work: ObjectWork, arrays: dict, cfg: SymOptConfig, stage=None)
     if cfg.full_check:   # the full check's refinement moved some poses: the rule again, on the final ones
         arrays, contacts = accept_contact(energy, arrays, cfg, counts, "failed_contact")
     stage("balance")
-    arrays = accept_balance(energy, arrays, cfg, counts, contacts)   # the last rule's contacts: of the final poses
+    arrays = accept_balance(energy, arrays, cfg, counts, contacts, workers)   # the last rule's contacts: of the final poses
     stage("measure")
     arrays = measure_kept(energy, arrays, cfg)
     if cfg.squeeze_depth > 0:
@@ -399,7 +400,7 @@ def finish_object(work: ObjectWork, arrays: dict, cfg: SymOptConfig, stage=None)
 
 def symopt_object(obj, right_pose: np.ndarray, scale: np.ndarray, hands: DualHands, cfg: SymOptConfig,
                   device: str = "cpu", progress=None, record: tuple[int, int] = (0, 0),
-                  trajectory_out: dict | None = None, stage=None) -> tuple[dict, dict, MirrorPlane]:
+                  trajectory_out: dict | None = None, stage=None, workers: int = 1) -> tuple[dict, dict, MirrorPlane]:
     """Run SymOpt on one object's right-hand grasps (N, 31) with their scales (N,).
 
     ``obj`` is a normalised :class:`~dhagrasp_warp.objects.ObjectMesh`; grasp k lives in the frame of
@@ -415,7 +416,7 @@ def symopt_object(obj, right_pose: np.ndarray, scale: np.ndarray, hands: DualHan
     arrays, trajectory = _optimise_batches(work.energy, work.rp, work.lp, work.scale, work.pairs, cfg, work.counts,
                                            tick, record)
     work.seconds["optimise"] = time.perf_counter() - t0
-    arrays = finish_object(work, arrays, cfg, stage)
+    arrays = finish_object(work, arrays, cfg, stage, workers)
     if trajectory_out is not None:   # the first optimisation phase of the first pairs (record = (every, K))
         trajectory_out.update(trajectory_rows(trajectory, arrays))
     return arrays, work.counts, work.plane
@@ -614,18 +615,20 @@ def accept_contact(energy: PairEnergy, arrays: dict, cfg: SymOptConfig, counts: 
 
 
 def accept_balance(energy: PairEnergy, arrays: dict, cfg: SymOptConfig, counts: dict,
-                   contacts: PrimitiveContacts | None = None) -> dict:
+                   contacts: PrimitiveContacts | None = None, workers: int = 1) -> dict:
     """Store each pair's ``mu_balance`` (to 0.01), the least friction at which the contacts of both hands (the links
     within ``contact_tolerance`` of the object, on their collision primitives, at the stored poses: ``contacts``,
     else measured here) can push on the object in equilibrium, each normal force at least ``balance_share`` of
     their mean (:func:`~dhagrasp_warp.metrics.balance_friction`); with ``balance_friction`` > 0 keep only the pairs
     whose ``mu_balance`` is at most it (``counts["failed_balance"]`` the others). A squeeze presses every
     contact link into the object: contacts that cannot balance each other at the friction they meet
-    push the object out. Measures, never moves, a pose."""
+    push the object out. Measures, never moves, a pose. ``workers`` > 1: the pairs' linear programs over
+    that many processes (:func:`~dhagrasp_warp.metrics.balance_frictions`)."""
     c = primitive_contacts(energy, arrays, cfg) if contacts is None else contacts
     upper = cfg.balance_friction if cfg.balance_friction > 0 else BALANCE_MAX_MU   # a failing pair: one LP
     touch = c.distance <= cfg.contact_tolerance
-    mu = [balance_friction(p[t], n[t], cfg.balance_share, upper=upper) for t, p, n in zip(touch, c.point, c.normal)]
+    mu = balance_frictions([(p[t], n[t]) for t, p, n in zip(touch, c.point, c.normal)], cfg.balance_share, upper,
+                           workers)
     arrays = dict(arrays, mu_balance=np.asarray(mu, np.float32).reshape(-1))
     if cfg.balance_friction <= 0:
         return arrays

@@ -61,6 +61,7 @@ class SymOptJob:
     cfg: SymOptConfig
     record: tuple[int, int] = (0, 0)   # (every, K): write trajectories/<code>.npz of the first K pairs
     sync_every: int = 1                # the stream's host syncs (run_many; the same results for any value)
+    workers: int = 1                   # processes for the balance's linear programs (the same results)
 
     def setup(self, device: str) -> DualHands:
         return DualHands.build(self.cfg.hand_points, device, self.cfg.seed)
@@ -83,7 +84,7 @@ class SymOptJob:
             trajectory = {}
             arrays, counts, plane = symopt_object(obj, right_pose, scale, hands, self.cfg, device,
                                                   progress=bar.update, record=self.record, trajectory_out=trajectory,
-                                                  stage=bar.set_postfix_str)  # the steps after the last pair
+                                                  stage=bar.set_postfix_str, workers=self.workers)  # the steps after the last pair
         return obj, arrays, _entry(src, obj, counts, plane, time.perf_counter() - t0), {TRAJECTORIES: trajectory}
 
     def run_many(self, srcs: list[Source], hands: DualHands, device: str) -> list:
@@ -97,7 +98,7 @@ class SymOptJob:
             except BAD_INPUT as e:
                 out[k] = e
         results = symopt_objects([x for _, x in loaded], hands, self.cfg, device, bad=BAD_INPUT, record=self.record,
-                                 sync_every=self.sync_every)
+                                 sync_every=self.sync_every, workers=self.workers)
         for (k, (obj, _, _)), res in zip(loaded, results):
             if isinstance(res, Exception):
                 out[k] = res
@@ -148,7 +149,7 @@ def run_symopt(sources: Iterable[Source], out: str | Path, cfg: SymOptConfig, de
                skip_bad: bool = False, inputs: dict | None = None, progress: bool = True, *,
                input_paths=(), force: bool = False, retry_empty: bool = False, ray: bool = False,
                max_retries: int = 3, max_in_flight: int = 256, record: tuple[int, int] = (0, 0),
-               stream_objects: int = 1, sync_every: int = 1) -> RunReport:
+               stream_objects: int = 1, sync_every: int = 1, workers: int = 1) -> RunReport:
     """Run SymOpt on every source and write the dataset folder ``out`` (resuming a previous run).
     ``record = (every, K)``: also write ``trajectories/<code>.npz``, every ``every``-th step of the
     first K pairs of each object (what ``scenes export --trajectory`` and the viewer play back).
@@ -160,7 +161,9 @@ def run_symopt(sources: Iterable[Source], out: str | Path, cfg: SymOptConfig, de
     ``stream_objects`` > 1: that many objects at a time are prepared and their pairs optimised together
     in one stream of full batches (:mod:`dhagrasp_warp.symopt.stream`; the same results), in this process
     (not with ``ray``), the host learning which pairs stopped once every ``sync_every`` steps
-    (:func:`~dhagrasp_warp.symopt.stream.optimise_stream`; the same results for any value)."""
+    (:func:`~dhagrasp_warp.symopt.stream.optimise_stream`; the same results for any value). ``workers``:
+    processes for the balance's linear programs of each object (spawned: a script that calls this with
+    ``workers`` > 1 needs the ``if __name__ == "__main__":`` guard; the same results for any number)."""
     if stream_objects > 1 and ray:
         raise ValueError("stream_objects > 1 runs in this process (not with ray)")
     sources = list(sources)
@@ -168,11 +171,12 @@ def run_symopt(sources: Iterable[Source], out: str | Path, cfg: SymOptConfig, de
     writer = symopt_writer(out, cfg, inputs, paths, force, retry_empty)
     start = time.perf_counter()
     if stream_objects > 1:
-        result = run_stream(sources, SymOptJob(cfg, record, sync_every), writer, device, stream_objects, skip_bad=skip_bad,
-                            progress=progress)
+        result = run_stream(sources, SymOptJob(cfg, record, sync_every, workers), writer, device, stream_objects,
+                            skip_bad=skip_bad, progress=progress)
     else:
-        result = run_objects(sources, SymOptJob(cfg, record), writer, device, skip_bad=skip_bad, progress=progress,
-                             ray=ray, postfix="kept", max_retries=max_retries, max_in_flight=max_in_flight)
+        job = SymOptJob(cfg, record, workers=1 if ray else workers)   # a Ray task has one core
+        result = run_objects(sources, job, writer, device, skip_bad=skip_bad, progress=progress, ray=ray,
+                             postfix="kept", max_retries=max_retries, max_in_flight=max_in_flight)
     report = finish_run(writer, RunReport(skipped=result.skipped), device, time.perf_counter() - start,
                         "Ray tasks" if ray else None)
     result.raise_failures()

@@ -227,7 +227,8 @@ def optimise_works(works: list[ObjectWork], cfg: SymOptConfig, tick=None,
 
 
 def symopt_objects(inputs: list[tuple], hands: DualHands, cfg: SymOptConfig, device: str = "cpu",
-                   tick=None, bad: tuple = (), record: tuple[int, int] = (0, 0), sync_every: int = 1) -> list:
+                   tick=None, bad: tuple = (), record: tuple[int, int] = (0, 0), sync_every: int = 1,
+                   workers: int = 1) -> list:
     """SymOpt on several objects at once: ``inputs`` [(obj, right_pose (N, 31), scale (N,))]. Each object is
     prepared on its own, all their pairs are scored in one batched pass and optimised in one stream, and each
     object is finished on its own.
@@ -235,7 +236,8 @@ def symopt_objects(inputs: list[tuple], hands: DualHands, cfg: SymOptConfig, dev
     (``record = (every, K)``) trajectory as :func:`~dhagrasp_warp.symopt.core.symopt_object`; ``seconds`` is
     its own preparation and finish plus its share (by pairs) of the stream's time. An object whose preparation raises one of ``bad`` gets that
     exception in its place and the others go on. ``sync_every``: host syncs of the stream
-    (:func:`optimise_stream`; the same results for any value)."""
+    (:func:`optimise_stream`; the same results for any value); ``workers``: processes for the balance
+    (:func:`~dhagrasp_warp.symopt.core.finish_object`)."""
     out, works, seconds = [None] * len(inputs), [], []
     for k, (obj, right_pose, scale) in enumerate(inputs):
         t0 = time.perf_counter()
@@ -251,7 +253,7 @@ def symopt_objects(inputs: list[tuple], hands: DualHands, cfg: SymOptConfig, dev
     total = sum(w.pairs.shape[1] for _, w in works)
     for (k, w), (a, trajectory) in zip(works, arrays):
         t0 = time.perf_counter()
-        a = finish_object(w, a, cfg)
+        a = finish_object(w, a, cfg, workers=workers)
         share = stream_time * w.pairs.shape[1] / total if total else stream_time / len(works)
         out[k] = (a, w.counts, w.plane, seconds[k] + share + time.perf_counter() - t0, trajectory_rows(trajectory, a))
     return out
