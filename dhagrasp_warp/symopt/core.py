@@ -272,7 +272,7 @@ class ObjectWork:
     plane: MirrorPlane
     groups: list
     pairs: np.ndarray | None = None
-    seconds: dict = field(default_factory=dict)   # per step of the pipeline (StageClock), into counts["stage_seconds"]
+    seconds: dict = field(default_factory=dict)   # per pipeline step (StageClock) -> counts["stage_seconds"]
 
 
 class StageClock:

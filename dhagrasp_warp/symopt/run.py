@@ -84,7 +84,8 @@ class SymOptJob:
             trajectory = {}
             arrays, counts, plane = symopt_object(obj, right_pose, scale, hands, self.cfg, device,
                                                   progress=bar.update, record=self.record, trajectory_out=trajectory,
-                                                  stage=bar.set_postfix_str, workers=self.workers)  # the steps after the last pair
+                                                  stage=bar.set_postfix_str,  # the steps after the last pair
+                                                  workers=self.workers)
         return obj, arrays, _entry(src, obj, counts, plane, time.perf_counter() - t0), {TRAJECTORIES: trajectory}
 
     def run_many(self, srcs: list[Source], hands: DualHands, device: str) -> list:
