@@ -12,10 +12,12 @@ one batched model per world count (build and run timed apart; the first, compili
 warm-up) and of MuJoCo C on one CPU core for the same trials. Table 2 (``--agreement N``): verdicts
 of each Newton solver against MuJoCo C on N trials.
 
-``--sweep DIR``: the Table II job itself on a dataset folder, all its objects and scales, through
+``--sweep DIR [DIR ...]``: the Table II job itself on dataset folders (e.g. the DexGraspNet sample's and the
+demo set's SymOpt output together), all their objects and scales, through
 ``validate_sets`` (the command's path), once per packing in the same process: ``objects`` (models of
 up to ``--max-worlds`` trials across objects and scales) and ``object`` (one model per object and
-scale, the per-object baseline). Per packing: models built, trials, end-to-end seconds (files read
+scale, the per-object baseline). Per packing: models built, trials, worlds simulated (with the copies
+that fill short packed batches on CUDA), end-to-end seconds (files read
 before), the part of it spent building models and solvers and capturing CUDA graphs ("build") and
 the rest (simulation, hulls, outcomes), trials/s of the whole and without the build, the most
 device memory one batch held (Warp's pool, CUDA), and the verdicts' agreement with the baseline.
@@ -32,9 +34,11 @@ import time
 import numpy as np
 
 from dhagrasp_warp.sim.hand_model import MIRROR
+from dhagrasp_warp.store.errors import DatasetError
 from dhagrasp_warp.sim.scene import BatchedScene, SimSettings, TrialBatch, object_geometry
 from dhagrasp_warp.sim.pack import PACKS, plan_batches
-from dhagrasp_warp.sim.validate import PAPER_FRICTIONS, outcomes, read_dataset, trial_batch, validate_sets
+from dhagrasp_warp.sim.validate import (PAPER_FRICTIONS, filled_worlds, outcomes, read_dataset, trial_batch,
+                                        validate_sets)
 
 FRICTIONS = (0.5, 1.0, 1.5, 2.0, 2.5, 3.0)
 
@@ -95,6 +99,15 @@ def subset(trials: TrialBatch, n: int) -> TrialBatch:
                       None if trials.left_target is None else trials.left_target[k])
 
 
+def simulated_worlds(plan: list, per_grasp: int, max_worlds: int, pack: str, device: str) -> int:
+    """Worlds the run simulates: its trials, plus the copies that fill short packed batches on CUDA
+    (``validate_sets``' default ``fill``; :func:`~dhagrasp_warp.sim.validate.filled_worlds`)."""
+    counts = [sum(len(seg.positions) for seg in batch) * per_grasp for batch in plan]
+    fill = pack == "objects" and device.startswith("cuda") and len(plan) > 1
+    full = max_worlds // per_grasp * per_grasp if fill else 0
+    return sum(filled_worlds(c, per_grasp, full) for c in counts)
+
+
 def sweep(args) -> None:
     """Table 3: the Table II sweep of ``args.sweep`` per packing (see the module docstring)."""
     cpu = args.device == "cpu"
@@ -104,7 +117,14 @@ def sweep(args) -> None:
     duration = args.duration if args.duration is not None else (0.1 if cpu else 2.0)
     max_worlds = args.max_worlds or (4096 if not cpu else 6 * len(frictions) * 2)
     settings = SimSettings(duration=duration, cuda_graph=not args.no_graph)
-    sets = read_dataset(args.sweep)
+    sets = []
+    for folder in args.sweep:
+        try:
+            sets += read_dataset(folder)
+        except DatasetError as e:   # e.g. a small run that kept no pair
+            print(f"skipped {folder}: {e}")
+    if not sets:
+        raise SystemExit("bench_validate: no grasps in " + " ".join(args.sweep))
     if limit is not None:
         sets = [s.rows(slice(None, limit)) for s in sets]
     grasps = sum(len(s.right_pose) for s in sets)
@@ -115,10 +135,10 @@ def sweep(args) -> None:
     few = [s.rows(slice(None, 1)) for s in sets[:2]]
     for pack in args.packs.split(","):  # compile every kernel both paths use, untimed
         validate_sets(few, frictions[:1], warm, args.device, 6 * len(few), pack=pack)
-    print("\n| packing | models | trials | end-to-end s | build s | rest s | trials/s end to end "
+    print("\n| packing | models | trials | worlds simulated | end-to-end s | build s | rest s | trials/s end to end "
           "| trials/s without build | peak device MiB | verdicts equal to per-object % "
           "| max abs. displacement diff. m |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     results = {}
     for pack in [p for _ in range(args.repeat) for p in args.packs.split(",")]:
         t0 = time.perf_counter()
@@ -131,9 +151,10 @@ def sweep(args) -> None:
             same = np.r_[(r.ours == base.ours).ravel(), (r.anchors == base.anchors).ravel()]
             agree = f"{100 * same.mean():.2f}"
             diff = f"{np.abs(r.displacement - base.displacement).max():.2g}"
-        models = len(plan_batches(sets, 6 * len(frictions), max_worlds, pack))
+        plan = plan_batches(sets, 6 * len(frictions), max_worlds, pack)
+        worlds = simulated_worlds(plan, 6 * len(frictions), max_worlds, pack, args.device)
         run = total - r.build_time
-        print(f"| {pack} | {models} | {r.trial_count} | {total:.1f} | {r.build_time:.1f} | {run:.1f} | "
+        print(f"| {pack} | {len(plan)} | {r.trial_count} | {worlds} | {total:.1f} | {r.build_time:.1f} | {run:.1f} | "
               f"{r.trial_count / total:.1f} | {r.trial_count / run:.1f} | {r.peak_device_bytes / 2**20:.0f} | "
               f"{agree} | {diff} |", flush=True)
 
@@ -149,8 +170,8 @@ def main(argv=None) -> None:
     p.add_argument("--agreement", type=int, default=0, help="trials for the solver-agreement table (0: skip)")
     p.add_argument("--solvers", default="mujoco,xpbd")
     p.add_argument("--no-graph", action="store_true", help="step eagerly on CUDA (no CUDA graph)")
-    p.add_argument("--sweep", default=None, metavar="DIR",
-                   help="the Table II sweep of this dataset folder (all objects and scales), per packing")
+    p.add_argument("--sweep", default=None, nargs="+", metavar="DIR",
+                   help="the Table II sweep of these dataset folders together (all objects and scales), per packing")
     p.add_argument("--packs", default="object,objects",
                    help=f"packings for --sweep, in this order (of {','.join(PACKS)}; 'object' is the baseline)")
     p.add_argument("--repeat", type=int, default=1,

@@ -164,9 +164,10 @@ fidelity() {  # Table II of the fidelity work: the contact rule, agreement, base
 }
 
 throughput() {  # the throughput issue's benchmarks on the real job, each with its per-object baseline in-process
-  stage bench_validate_sweep "$(pick 420 300)" python benchmarks/bench_validate.py --sweep "$RUNS/dgn" --device $DEV \
+  local sets="$RUNS/dgn"; [ -d "$RUNS/demo" ] && sets="$sets $RUNS/demo"   # the DexGraspNet sample and the demo set
+  stage bench_validate_sweep "$(pick 420 300)" python benchmarks/bench_validate.py --sweep $sets --device $DEV \
     --limit $(pick ${SWEEP_GRASPS:-100} 1) --packs object,objects
-  stage bench_validate_worlds "$(pick 420 300)" python benchmarks/bench_validate.py --sweep "$RUNS/dgn" --device $DEV \
+  stage bench_validate_worlds "$(pick 420 300)" python benchmarks/bench_validate.py --sweep $sets --device $DEV \
     --limit $(pick ${SWEEP_GRASPS:-100} 1) --packs objects --max-worlds $(pick 16384 72)   # 4x the default's worlds a model
   stage bench_symopt_job "$(pick 420 400)" python benchmarks/bench_symopt.py --job --device $DEV \
     --dexgraspnet "$DGN/dataset" "$DGN/meshdata" --objects $(pick ${JOB_DEMO:-9} 1) --sources $(pick ${JOB_SOURCES:-40} 3) \
@@ -213,6 +214,8 @@ case "$1" in
       --format dexgraspnet --trust-pickle --out "$RUNS/dgn_import"
     stage symopt_dgn 900 python -m dhagrasp_warp.symopt --grasps "$RUNS/dgn_import" --device $DEV --batch-size 4096 \
       --max-sources $(pick ${DGN_SOURCES:-130} 6) --out "$RUNS/dgn" --no-progress --stream-objects 4
+    stage symopt_demo 600 python -m dhagrasp_warp.symopt --device $DEV --batch-size 4096 --out "$RUNS/demo" \
+      --no-progress --stream-objects 27 --max-sources $(pick 10 5) $(pick "" "--objects demo-bottle-000")
     throughput
     log "throughput done"; touch "$RES/DONE" ;;
   learned_only)
