@@ -85,8 +85,15 @@ def stream(submit: Callable, items: Iterable, max_in_flight: int = 256) -> Itera
 
 
 def cancel_pending(refs) -> None:
-    """Cancel the unfinished Ray tasks ``refs``."""
+    """Cancel those of the Ray tasks ``refs`` whose results are not ready. A task whose result is ready
+    may still be completing in Ray's bookkeeping, and force-cancelling it then aborts the driver (Ray
+    2.61: "Check failed: it != submissible_tasks_.end() Tried to complete task that was not pending",
+    seen in tests/test_distributed.py's bad-input run), so finished tasks are left alone."""
     import ray
 
-    for ref in refs:
+    refs = list(refs)
+    if not refs:
+        return
+    _, pending = ray.wait(refs, num_returns=len(refs), timeout=0, fetch_local=False)
+    for ref in pending:
         ray.cancel(ref, force=True)
