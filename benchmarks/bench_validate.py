@@ -37,8 +37,8 @@ from dhagrasp_warp.sim.hand_model import MIRROR
 from dhagrasp_warp.store.errors import DatasetError
 from dhagrasp_warp.sim.scene import BatchedScene, SimSettings, TrialBatch, object_geometry
 from dhagrasp_warp.sim.pack import PACKS, plan_batches
-from dhagrasp_warp.sim.validate import (PAPER_FRICTIONS, filled_worlds, outcomes, read_dataset, trial_batch,
-                                        validate_sets)
+from dhagrasp_warp.sim.validate import (PAPER_FRICTIONS, batch_worlds, default_fill, outcomes, read_dataset,
+                                        trial_batch, validate_sets)
 
 FRICTIONS = (0.5, 1.0, 1.5, 2.0, 2.5, 3.0)
 
@@ -99,15 +99,6 @@ def subset(trials: TrialBatch, n: int) -> TrialBatch:
                       None if trials.left_target is None else trials.left_target[k])
 
 
-def simulated_worlds(plan: list, per_grasp: int, max_worlds: int, pack: str, device: str) -> int:
-    """Worlds the run simulates: its trials, plus the copies that fill short packed batches on CUDA
-    (``validate_sets``' default ``fill``; :func:`~dhagrasp_warp.sim.validate.filled_worlds`)."""
-    counts = [sum(len(seg.positions) for seg in batch) * per_grasp for batch in plan]
-    fill = pack == "objects" and device.startswith("cuda") and len(plan) > 1
-    full = max_worlds // per_grasp * per_grasp if fill else 0
-    return sum(filled_worlds(c, per_grasp, full) for c in counts)
-
-
 def sweep(args) -> None:
     """Table 3: the Table II sweep of ``args.sweep`` per packing (see the module docstring)."""
     cpu = args.device == "cpu"
@@ -152,7 +143,7 @@ def sweep(args) -> None:
             agree = f"{100 * same.mean():.2f}"
             diff = f"{np.abs(r.displacement - base.displacement).max():.2g}"
         plan = plan_batches(sets, 6 * len(frictions), max_worlds, pack)
-        worlds = simulated_worlds(plan, 6 * len(frictions), max_worlds, pack, args.device)
+        worlds = sum(batch_worlds(plan, 6 * len(frictions), max_worlds, pack, default_fill(pack, args.device)))
         run = total - r.build_time
         print(f"| {pack} | {len(plan)} | {r.trial_count} | {worlds} | {total:.1f} | {r.build_time:.1f} | {run:.1f} | "
               f"{r.trial_count / total:.1f} | {r.trial_count / run:.1f} | {r.peak_device_bytes / 2**20:.0f} | "

@@ -225,6 +225,18 @@ def filled_worlds(worlds: int, per_grasp: int, full: int) -> int:
     return max(worlds, min(full, per_grasp * (1 << (grasps - 1).bit_length())))
 
 
+def batch_worlds(batches: list, per_grasp: int, max_worlds: int, pack: str, fill: bool) -> list[int]:
+    """The world count each batch of a plan (:func:`~.pack.plan_batches`) simulates: its trials, filled up
+    (``fill``, in a packed run of several batches) with copies of its last world to :func:`filled_worlds`."""
+    full = max_worlds // per_grasp * per_grasp if fill and pack == "objects" and len(batches) > 1 else 0
+    return [filled_worlds(sum(len(seg.positions) for seg in b) * per_grasp, per_grasp, full) for b in batches]
+
+
+def default_fill(pack: str, device) -> bool:
+    """``validate_sets``' default ``fill``: a packed run on CUDA."""
+    return pack == "objects" and _is_cuda(device)
+
+
 def validate_sets(sets: list[GraspSet], frictions=PAPER_FRICTIONS, settings: SimSettings | None = None,
                   device=None, max_worlds: int = 4096, backend: str = "newton", progress=None,
                   parts: PartStore | None = None, record: int = 0, motion_dir=None,
@@ -245,7 +257,7 @@ def validate_sets(sets: list[GraspSet], frictions=PAPER_FRICTIONS, settings: Sim
     engine = get_backend(backend)
     pack = effective_pack(pack, backend)
     if fill is None:
-        fill = pack == "objects" and _is_cuda(device)
+        fill = default_fill(pack, device)
     frictions = np.asarray(frictions, np.float64)
     if frictions.ndim != 1 or len(frictions) == 0 or (frictions < 0).any() or not np.isfinite(frictions).all():
         raise ValueError(f"frictions must be a non-empty list of finite values >= 0, got {frictions}")
@@ -264,8 +276,8 @@ def validate_sets(sets: list[GraspSet], frictions=PAPER_FRICTIONS, settings: Sim
     codes, index, moved, turned, contact, seconds, build, peak = [], [], [], [], [], 0.0, 0.0, 0
     grasp0 = 0  # dataset-order position of the batch's first grasp
     batches = plan_batches(sets, per_grasp, max_worlds, pack)
-    full = max_worlds // per_grasp * per_grasp if fill and pack == "objects" and len(batches) > 1 else 0
-    for batch in batches:
+    targets = batch_worlds(batches, per_grasp, max_worlds, pack, fill)
+    for batch, target in zip(batches, targets):
         count = sum(len(seg.positions) for seg in batch)
         batch_codes = np.array([sets[seg.set_index].code for seg in batch for _ in seg.positions])
         rows = np.concatenate([sets[seg.set_index].file_rows()[seg.positions] for seg in batch])
@@ -277,7 +289,6 @@ def validate_sets(sets: list[GraspSet], frictions=PAPER_FRICTIONS, settings: Sim
             t0 = time.perf_counter()
             objects, trials = _batch_trials(batch, sets, poses, geometries, frictions, settings)
             worlds = trials.world_count
-            target = filled_worlds(worlds, per_grasp, full)
             if worlds < target:
                 trials = trials.take(np.minimum(np.arange(target), worlds - 1))
             out = engine.simulate(objects[0] if len(objects) == 1 else objects, trials, settings, device, record=want)

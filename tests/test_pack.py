@@ -174,6 +174,13 @@ def test_short_batches_fill_up_to_a_power_of_two_grasps():
     assert [filled_worlds(6 * g, 6, 6 * 113) for g in (1, 2, 3, 5, 64, 65, 113)] == \
         [6, 12, 24, 48, 384, 678, 678]
     assert filled_worlds(30, 6, 0) == 30 and filled_worlds(36, 36, 36) == 36
+    from dhagrasp_warp.sim.pack import BatchSegment
+    from dhagrasp_warp.sim.validate import batch_worlds
+
+    plan = [[BatchSegment(0, 1.0, np.arange(4))], [BatchSegment(1, 1.0, np.arange(3))]]   # 4 grasps, then 3
+    assert batch_worlds(plan, 6, 24, "objects", True) == [24, 24]
+    assert batch_worlds(plan, 6, 24, "objects", False) == batch_worlds(plan, 6, 24, "object", True) == [24, 18]
+    assert batch_worlds(plan[:1], 6, 24, "objects", True) == [24]
 
 
 @pytest.mark.slow
