@@ -7,6 +7,7 @@
 #   setsid nohup bash benchmarks/gpu.sh fidelity >/dev/null 2>&1 </dev/null &   # Table II after the fidelity work
 #   setsid nohup bash benchmarks/gpu.sh all >/dev/null 2>&1 </dev/null &        # the earlier benchmark chain
 #   setsid nohup bash benchmarks/gpu.sh throughput_only >/dev/null 2>&1 </dev/null &   # SymOpt on the sample, then throughput()
+#   ... gpu.sh symopt_only              # SymOpt alone: the sample, the demo set, bench_symopt --job
 #   bash benchmarks/gpu.sh collect 540      # wait up to 540 s, then pack $RES into $OUT/res.tgz
 #   bash benchmarks/gpu.sh STAGE            # one stage (see the functions below)
 #   ... gpu.sh learned_only                 # Text2Dir / Dir2Grasp alone, on SymOpt data in .runs/symopt
@@ -163,15 +164,28 @@ fidelity() {  # Table II of the fidelity work: the contact rule, agreement, base
   for d in dgn demo abl_paper abl_full abl_dis abl_rule abl_bal abl_hold; do cp "$RUNS/$d/manifest.json" "$RES/manifest_$d.json" 2>/dev/null; done
 }
 
+symopt_real() {  # SymOpt on the real sample (4 objects streamed) and on the 27 demo objects: the throughput issue's job
+  stage import_dgn 300 python -m dhagrasp_warp.dataset import "$DGN/dataset" --meshes "$DGN/meshdata" \
+    --format dexgraspnet --trust-pickle --out "$RUNS/dgn_import"
+  stage symopt_dgn 900 python -m dhagrasp_warp.symopt --grasps "$RUNS/dgn_import" --device $DEV --batch-size 4096 \
+    --max-sources $(pick ${DGN_SOURCES:-130} 6) --out "$RUNS/dgn" --no-progress --stream-objects 4
+  stage symopt_demo 600 python -m dhagrasp_warp.symopt --device $DEV --batch-size 4096 --out "$RUNS/demo" \
+    --no-progress --stream-objects 27 --max-sources $(pick 10 5) $(pick "" "--objects demo-bottle-000")
+}
+
+symopt_job() {  # bench_symopt --job: per object, the stream, and the stream with a host sync every 8 steps
+  stage bench_symopt_job "$(pick 420 400)" python benchmarks/bench_symopt.py --job --device $DEV \
+    --dexgraspnet "$DGN/dataset" "$DGN/meshdata" --objects $(pick ${JOB_DEMO:-9} 1) --sources $(pick ${JOB_SOURCES:-40} 3) \
+    --batch-size 4096
+}
+
 throughput() {  # the throughput issue's benchmarks on the real job, each with its per-object baseline in-process
   local sets="$RUNS/dgn"; [ -d "$RUNS/demo" ] && sets="$sets $RUNS/demo"   # the DexGraspNet sample and the demo set
   stage bench_validate_sweep "$(pick 420 300)" python benchmarks/bench_validate.py --sweep $sets --device $DEV \
     --limit $(pick ${SWEEP_GRASPS:-100} 1) --packs object,objects
   stage bench_validate_worlds "$(pick 420 300)" python benchmarks/bench_validate.py --sweep $sets --device $DEV \
     --limit $(pick ${SWEEP_GRASPS:-100} 1) --packs objects --max-worlds $(pick 16384 72)   # 4x the default's worlds a model
-  stage bench_symopt_job "$(pick 420 400)" python benchmarks/bench_symopt.py --job --device $DEV \
-    --dexgraspnet "$DGN/dataset" "$DGN/meshdata" --objects $(pick ${JOB_DEMO:-9} 1) --sources $(pick ${JOB_SOURCES:-40} 3) \
-    --batch-size 4096
+  symopt_job
 }
 
 begin() {  # begin MODULES: the packages the stages need (the learned stages need no Newton)
@@ -210,14 +224,15 @@ case "$1" in
   throughput_only)   # the throughput benchmarks alone: SymOpt on the sample first (their input), then throughput()
     begin warp,newton
     if [ -d "$DGN" ]; then rm -rf /tmp/dgn && cp -r "$DGN" /tmp/dgn && DGN=/tmp/dgn; fi
-    stage import_dgn 300 python -m dhagrasp_warp.dataset import "$DGN/dataset" --meshes "$DGN/meshdata" \
-      --format dexgraspnet --trust-pickle --out "$RUNS/dgn_import"
-    stage symopt_dgn 900 python -m dhagrasp_warp.symopt --grasps "$RUNS/dgn_import" --device $DEV --batch-size 4096 \
-      --max-sources $(pick ${DGN_SOURCES:-130} 6) --out "$RUNS/dgn" --no-progress --stream-objects 4
-    stage symopt_demo 600 python -m dhagrasp_warp.symopt --device $DEV --batch-size 4096 --out "$RUNS/demo" \
-      --no-progress --stream-objects 27 --max-sources $(pick 10 5) $(pick "" "--objects demo-bottle-000")
+    symopt_real
     throughput
     log "throughput done"; touch "$RES/DONE" ;;
+  symopt_only)   # SymOpt's throughput alone (no Newton compile): the sample and the demo set, then bench_symopt --job
+    begin warp
+    if [ -d "$DGN" ]; then rm -rf /tmp/dgn && cp -r "$DGN" /tmp/dgn && DGN=/tmp/dgn; fi
+    symopt_real
+    symopt_job
+    log "symopt done"; touch "$RES/DONE" ;;
   learned_only)
     begin warp,trimesh
     [ -d .runs/symopt ] || { log ".runs/symopt missing: make it first (this file's header)"; touch "$RES/DONE"; exit 1; }
