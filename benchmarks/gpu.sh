@@ -8,6 +8,7 @@
 #   setsid nohup bash benchmarks/gpu.sh all >/dev/null 2>&1 </dev/null &        # the earlier benchmark chain
 #   setsid nohup bash benchmarks/gpu.sh throughput_only >/dev/null 2>&1 </dev/null &   # SymOpt on the sample, then throughput()
 #   ... gpu.sh symopt_only              # SymOpt alone: the sample, the demo set, bench_symopt --job
+#   ... gpu.sh scale                    # symopt_only's stages and seed_scale (many objects seeded in one batch)
 #   bash benchmarks/gpu.sh collect 540      # wait up to 540 s, then pack $RES into $OUT/res.tgz
 #   bash benchmarks/gpu.sh STAGE            # one stage (see the functions below)
 #   ... gpu.sh learned_only                 # Text2Dir / Dir2Grasp alone, on SymOpt data in .runs/symopt
@@ -173,6 +174,19 @@ symopt_real() {  # SymOpt on the real sample (4 objects streamed) and on the 27 
     --no-progress --stream-objects 27 --max-sources $(pick 10 5) $(pick "" "--objects demo-bottle-000")
 }
 
+seed_scale() {  # seeds of many demo variants: the first 9 objects alone (the per-object path) and in one batch, then all
+  local n=$(pick ${SEED_VARIANTS:-30} 1) few=$(pick 1 1) small=$(pick "" "--batch 4 --steps 60")
+  stage seed_alone 600 python -m dhagrasp_warp.seed --demo-variants $few --out "$RUNS/seed_alone" --device $DEV $small
+  stage seed_batched 600 python -m dhagrasp_warp.seed --demo-variants $few --batch-objects 9 --out "$RUNS/seed_batched" \
+    --device $DEV $small
+  stage seed_all 900 python -m dhagrasp_warp.seed --demo-variants $n --batch-objects $((9 * n)) --out "$RUNS/seed_all" \
+    --device $DEV $small
+  # SymOpt on them (groups of 30 objects, each group written when done), the DualHands-Sem-like data
+  stage symopt_seeds 420 python -m dhagrasp_warp.symopt --grasps "$RUNS/seed_all" --device $DEV --batch-size 4096 \
+    --max-sources $(pick ${SEED_SOURCES:-8} 3) --out "$RUNS/sem_symopt" --no-progress --stream-objects $(pick 30 9) --skip-bad
+  for d in seed_alone seed_batched seed_all sem_symopt; do cp "$RUNS/$d/manifest.json" "$RES/manifest_$d.json" 2>/dev/null; done
+}
+
 symopt_job() {  # bench_symopt --job: per object, the stream, and the stream with a host sync every 8 steps
   stage bench_symopt_job "$(pick 420 400)" python benchmarks/bench_symopt.py --job --device $DEV \
     --dexgraspnet "$DGN/dataset" "$DGN/meshdata" --objects $(pick ${JOB_DEMO:-9} 1) --sources $(pick ${JOB_SOURCES:-40} 3) \
@@ -233,6 +247,13 @@ case "$1" in
     symopt_real
     symopt_job
     log "symopt done"; touch "$RES/DONE" ;;
+  scale)   # SymOpt on the real job (stage_seconds), seeding many objects in one batch, SymOpt on those seeds, bench_symopt --job
+    begin warp
+    if [ -d "$DGN" ]; then rm -rf /tmp/dgn && cp -r "$DGN" /tmp/dgn && DGN=/tmp/dgn; fi
+    symopt_real
+    seed_scale
+    symopt_job
+    log "scale done"; touch "$RES/DONE" ;;
   learned_only)
     begin warp,trimesh
     [ -d .runs/symopt ] || { log ".runs/symopt missing: make it first (this file's header)"; touch "$RES/DONE"; exit 1; }
@@ -249,7 +270,7 @@ case "$1" in
     cp -r "$RUNS/symopt/manifest.json" "$RES/symopt_manifest.json" 2>/dev/null
     tar czf "${OUT:-/tmp/out}/res.tgz" --exclude='*.pt' -C "$RES" .   # checkpoints (~18 MB) apart:
     (cd "$RUNS" && ls -d t2d_pred d2g_* full 2>/dev/null | tar czf "${OUT:-/tmp/out}/preds.tgz" -T -)
-    for d in dgn demo; do   # the fidelity chain's datasets, for the full-mesh check elsewhere
+    for d in dgn demo seed_all sem_symopt; do   # the datasets, for the full-mesh check and training elsewhere
       [ -d "$RUNS/$d" ] && tar czf "${OUT:-/tmp/out}/runs_$d.tgz" -C "$RUNS" "$d"
     done
     # without the resume states (15 MB each), in parts: 16 MiB a file comes back; cat models.part.* | tar x

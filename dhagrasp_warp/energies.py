@@ -202,6 +202,46 @@ class MeshSDFSet:
         """(B, ..., 3), (B,) -> (B, ...) unsigned distance to each row's object, differentiable w.r.t. points."""
         return self._distance(points, object_index, mesh_sdf.unsigned_distance)
 
+    def closest(self, points: torch.Tensor, object_index: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(B, ..., 3), (B,) -> closest points on each row's object and their faces' unit normals; no grad."""
+        rows = self._rows(points, object_index)
+        per_row = max(int(np.prod(points.shape[1:-1], dtype=np.int64)), 1)
+        x = _query(points, "points", self.device, self.check_finite).reshape(-1, 3)
+        closest, normal = torch.empty_like(x), torch.empty_like(x)
+        mesh_sdf.closest_point(self.meshes, _wp(x, dtype=wp.vec3), _wp(closest, dtype=wp.vec3),
+                               _wp(normal, dtype=wp.vec3), stream=_stream(self.device), rows=_wp(rows),
+                               per_row=per_row)
+        return closest.reshape(points.shape).to(points.dtype), normal.reshape(points.shape).to(points.dtype)
+
+    def bound(self, object_index: torch.Tensor) -> "RowSDF":
+        """This set with each batch row's object fixed: a :class:`RowSDF` for rows ``object_index`` (B,)."""
+        return RowSDF(self, object_index)
+
+
+class RowSDF:
+    """A :class:`MeshSDFSet` bound to the objects of a batch's rows (``object_index`` (B,)): called like a
+    :class:`MeshSDF` on (B, ..., 3) points (row b measured against object ``object_index[b]``);
+    ``rows[a:b]`` is the view of rows a..b-1 (a chunk of the batch)."""
+
+    def __init__(self, sdfs: MeshSDFSet, object_index: torch.Tensor):
+        self.sdfs, self.object_index = sdfs, object_index
+        self.device = sdfs.device
+
+    def __len__(self) -> int:
+        return len(self.object_index)
+
+    def __getitem__(self, rows: slice) -> "RowSDF":
+        return RowSDF(self.sdfs, self.object_index[rows])
+
+    def __call__(self, points: torch.Tensor) -> torch.Tensor:
+        return self.sdfs(points, self.object_index)
+
+    def unsigned(self, points: torch.Tensor) -> torch.Tensor:
+        return self.sdfs.unsigned(points, self.object_index)
+
+    def closest(self, points: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        return self.sdfs.closest(points, self.object_index)
+
 
 def e_pho(sdf: MeshSDF, points: torch.Tensor) -> torch.Tensor:
     """E_pho (DHAGrasp Eq. 2): (B, N, 3) -> (B,) sum over points inside the object of their depth.

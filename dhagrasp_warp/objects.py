@@ -259,6 +259,8 @@ def check_object_size(obj: ObjectMesh, scales=None, any_size: bool = False) -> N
     if any_size:
         return
     s = np.atleast_1d(np.asarray(obj.scale if scales is None else scales, dtype=np.float64))
+    if s.size == 0:   # no grasps, so no scale to check (the caller says "no grasps")
+        return
     diagonal = float(np.linalg.norm(obj.vertices.max(axis=0) - obj.vertices.min(axis=0)))
     low, high = diagonal * s.min(), diagonal * s.max()
     if low < SIZE_RANGE[0] or high > SIZE_RANGE[1]:

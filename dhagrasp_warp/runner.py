@@ -9,7 +9,9 @@ A job is a picklable object (a frozen dataclass of its settings) with two method
 - ``__call__(item, state, device, progress)`` -> ``(obj, arrays, entry)``: one object, or raises
   one of :data:`BAD_INPUT` for bad input.
 
-So a new pipeline is Ray-able without new code. Resume is the writer's: finished objects are not
+So a new pipeline is Ray-able without new code. A job that can also do several objects at once (one
+batch over many objects) adds ``run_many(items, state, device, progress)`` -> one ``(obj, arrays,
+entry)`` or bad-input exception per item, and :func:`run_groups` runs it group after group. Resume is the writer's: finished objects are not
 run again. A lost Ray worker (once Ray's retries are spent) leaves its object unfinished; the run
 goes on, and :class:`~dhagrasp_warp.distributed.TaskFailures` says which (raise it after writing the
 manifest).
@@ -30,7 +32,7 @@ from .store.writer import DatasetWriter
 #: The errors a job raises for bad input: with ``skip_bad`` the object is listed as skipped.
 BAD_INPUT = (DatasetError, ValueError, OSError)
 
-__all__ = ["BAD_INPUT", "RunResult", "TaskFailures", "run_objects"]
+__all__ = ["BAD_INPUT", "RunResult", "TaskFailures", "run_groups", "run_objects"]
 
 
 @dataclass
@@ -111,4 +113,41 @@ def run_objects(items: Iterable, job, writer: DatasetWriter, device: str = "cpu"
                 result.skipped.append({"code": code(item), "reason": out})
             else:
                 done(item, out)
+    return result
+
+
+def run_groups(items: Iterable, job, writer: DatasetWriter, device: str, size: int, *, skip_bad: bool = False,
+               progress: bool = True, code: Callable = lambda item: item.code, postfix: str | None = None,
+               fixed: bool = False) -> RunResult:
+    """In this process, ``size`` items at a time through ``job.run_many``; each item is written, atomically,
+    as soon as its group is done, so a killed run loses at most the group in progress. Groups are
+    ``size`` consecutive unfinished items, or with ``fixed`` consecutive items of ``items`` itself, a
+    group running again while any of its items is unfinished (only those are written): for jobs whose
+    results depend on the group (one random stream per batch), a rerun after a kill redoes the same groups."""
+    if size < 1:
+        raise ValueError(f"group size must be >= 1, got {size}")
+    items = list(items)
+    todo = writer.todo(items, code)
+    pending = {code(item) for item in todo}
+    result = RunResult()
+    state = job.setup(device)
+    source = items if fixed else todo
+    with tqdm(total=len(todo), desc="objects", unit="obj", disable=not progress) as bar:
+        for k in range(0, len(source), size):
+            group = source[k:k + size]
+            if not any(code(item) in pending for item in group):
+                continue
+            for item, out in zip(group, job.run_many(group, state, device, progress)):
+                if code(item) not in pending:
+                    continue
+                if isinstance(out, Exception):
+                    if not skip_bad:
+                        raise out
+                    result.skipped.append({"code": code(item), "reason": str(out)})
+                else:
+                    writer.write(code(item), *out)
+                    result.written.append(code(item))
+                    if postfix:
+                        bar.set_postfix({postfix: out[2][postfix]})
+                bar.update(1)
     return result

@@ -27,13 +27,14 @@ from .demo import demo_codes, demo_object, demo_objects, is_demo_code
 from .distributed import TaskFailures, init_ray
 from .hand import ShadowHand
 from .objects import MeshError, load_object
-from .runner import run_objects
+from .runner import BAD_INPUT, run_groups, run_objects
 from .store.atomic import atomic_write_npz, atomic_write_text
 from .store.convert import export_dataset
 from .store.errors import DatasetError
 from .store.layout import mesh_relpath, versions
 from .store.reader import Dataset, check_poses, read_npz
 from .store.writer import DatasetWriter
+from .energies import MeshSDF, MeshSDFSet
 from .seed_energy import SeedEnergy, contact_points, initial_poses, measure
 from .seed_search import SEARCH, SeedConfig
 
@@ -71,7 +72,7 @@ def check_config(config: SeedConfig, what: str = "seed config") -> None:
     """Raise ValueError naming the first bad setting."""
     if config.method not in SEARCH:
         raise ValueError(f"{what}: method must be one of {sorted(SEARCH)}, got {config.method!r}")
-    for name in ("batch", "n_contacts", "object_points", "max_rounds"):
+    for name in ("batch", "n_contacts", "object_points", "max_rounds", "batch_objects"):
         if getattr(config, name) < 1:
             raise ValueError(f"{what}: {name} must be >= 1, got {getattr(config, name)}")
     if config.steps < 0 or config.switch_proposals < 0 or config.min_kept < 0:
@@ -80,45 +81,83 @@ def check_config(config: SeedConfig, what: str = "seed config") -> None:
         raise ValueError(f"{what}: standoff must be (lo, hi) with 0 < lo <= hi, got {config.standoff}")
 
 
-def synthesize(obj, config: SeedConfig = SeedConfig(), hand: ShadowHand | None = None,
-               progress=None) -> SeedResult:
-    """Seed grasps of one ``ObjectMesh``, used at its physical size (vertices * scale): rounds of
-    ``batch`` hands, until ``min_kept`` are kept or ``max_rounds`` ran. ``hand`` (a right
-    ``ShadowHand``, default one on the CPU) sets the device; ``progress(n)`` is called per step."""
+def _check_object(obj, config: SeedConfig) -> None:
     check_config(config, obj.code)
     if not (isinstance(obj.scale, (int, float, np.floating)) and math.isfinite(obj.scale) and obj.scale > 0):
         raise ValueError(f"{obj.code}: scale must be a positive finite number, got {obj.scale!r}")
     size = float(np.ptp(obj.vertices, axis=0).max() * obj.scale)
     if not 0.005 <= size <= 1.0:
         warnings.warn(f"{obj.code}: the object is {size:.3g} m across (vertices * scale, metres); a hand "
-                      f"grasps 5 mm - 1 m objects: check the mesh units or pass --scale", stacklevel=2)
+                      f"grasps 5 mm - 1 m objects: check the mesh units or pass --scale", stacklevel=3)
+
+
+def synthesize(obj, config: SeedConfig = SeedConfig(), hand: ShadowHand | None = None,
+               progress=None) -> SeedResult:
+    """Seed grasps of one ``ObjectMesh``, used at its physical size (vertices * scale): rounds of
+    ``batch`` hands, until ``min_kept`` are kept or ``max_rounds`` ran. ``hand`` (a right
+    ``ShadowHand``, default one on the CPU) sets the device; ``progress(n)`` is called per step."""
+    return synthesize_objects([obj], config, hand, progress)[0]
+
+
+def synthesize_objects(objects, config: SeedConfig = SeedConfig(), hand: ShadowHand | None = None,
+                       progress=None) -> list[SeedResult]:
+    """:func:`synthesize` for several objects in one batch: each round optimises ``batch`` hands of every
+    object still short of ``min_kept`` together (rows of different objects in one search, each measured
+    against its own mesh), so a step's launches serve them all. One random stream for the batch: the
+    result is the same for the same objects in the same order and settings (one object: exactly
+    :func:`synthesize`'s), not the same as seeding each alone. Each result's ``seconds`` is its share of
+    the batch's wall time."""
+    objects = list(objects)
+    if not objects:
+        raise ValueError("synthesize_objects: no objects")
+    for obj in objects:
+        _check_object(obj, config)
     hand = hand or ShadowHand()
     if hand.side != "right":
-        raise ValueError(f"{obj.code}: seed grasps are right-hand grasps, got a {hand.side} hand")
+        raise ValueError(f"{objects[0].code}: seed grasps are right-hand grasps, got a {hand.side} hand")
     start = time.perf_counter()
-    vertices = obj.vertices * obj.scale
-    energy = SeedEnergy(hand, vertices, obj.faces, name=obj.code)
+    vertices = [obj.vertices * obj.scale for obj in objects]
+    sdfs = [MeshSDF(v, obj.faces, hand.device, check_finite=False, name=obj.code) for v, obj in zip(vertices, objects)]
+    energy = SeedEnergy(hand, sdfs[0])
+    sdf_set = MeshSDFSet(sdfs, check_finite=False) if len(objects) > 1 else None
     collision = HandCollision(hand)
-    points, _, _ = obj.sample_surface(config.object_points, seed=config.seed)
-    points = torch.as_tensor(points * obj.scale, dtype=hand.dtype, device=hand.device)
+    points = torch.stack([torch.as_tensor(obj.sample_surface(config.object_points, seed=config.seed)[0] * obj.scale,
+                                          dtype=hand.dtype, device=hand.device) for obj in objects])
     g = torch.Generator(device=hand.device).manual_seed(config.seed)
-    poses, points_on_hand, measures, n_kept, rounds = [], [], [], 0, 0
-    while rounds < config.max_rounds and (rounds == 0 or n_kept < config.min_kept):
-        pose = initial_poses(hand, vertices, config.batch, g, config.standoff, config.cone, config.joint_jitter)
-        contacts = torch.randint(len(energy.candidates.link), (config.batch, config.n_contacts),
+    n = len(objects)
+    poses, points_on_hand, measures = ([[] for _ in range(n)] for _ in range(3))
+    n_kept, rounds = [0] * n, [0] * n
+    for r in range(config.max_rounds):
+        active = [k for k in range(n) if r == 0 or n_kept[k] < config.min_kept]
+        if not active:
+            break
+        pose = torch.cat([initial_poses(hand, vertices[k], config.batch, g, config.standoff, config.cone,
+                                        config.joint_jitter) for k in active])
+        contacts = torch.randint(len(energy.candidates.link), (len(pose), config.n_contacts),
                                  generator=g, device=hand.device)
-        pose, contacts = SEARCH[config.method](energy, pose, contacts, config, g, progress)
+        rows = torch.as_tensor(active, device=hand.device).repeat_interleave(config.batch)
+        e = energy.on(sdf_set.bound(rows)) if sdf_set is not None else energy
+        pose, contacts = SEARCH[config.method](e, pose, contacts, config, g, progress)
         pose = hand.clamp_joints(pose)
-        m = measure(energy, collision, points, pose, contacts)
-        poses.append(pose)
-        points_on_hand.append(contact_points(hand.link_frames(pose), energy.candidates, contacts).detach())
-        measures.append(m)
-        n_kept += int(keep(m, config).sum())
-        rounds += 1
-    m = {k: torch.cat([r[k] for r in measures]).cpu().numpy() for k in measures[0]}
-    kept = keep(m, config)
-    return SeedResult(obj.code, float(obj.scale), torch.cat(poses).cpu().numpy(),
-                      torch.cat(points_on_hand).cpu().numpy(), m, kept, rounds, time.perf_counter() - start)
+        m = measure(e, collision, points[rows] if sdf_set is not None else points[0], pose, contacts)
+        on_hand = contact_points(hand.link_frames(pose), e.candidates, contacts).detach()
+        kept = keep(m, config)
+        for j, k in enumerate(active):
+            cut = slice(j * config.batch, (j + 1) * config.batch)
+            poses[k].append(pose[cut])
+            points_on_hand[k].append(on_hand[cut])
+            measures[k].append({name: v[cut] for name, v in m.items()})
+            n_kept[k] += int(kept[cut].sum())
+            rounds[k] += 1
+    seconds = time.perf_counter() - start
+    tried = sum(rounds)
+    out = []
+    for k, obj in enumerate(objects):
+        mk = {name: torch.cat([r[name] for r in measures[k]]).cpu().numpy() for name in measures[k][0]}
+        out.append(SeedResult(obj.code, float(obj.scale), torch.cat(poses[k]).cpu().numpy(),
+                              torch.cat(points_on_hand[k]).cpu().numpy(), mk, keep(mk, config), rounds[k],
+                              seconds * rounds[k] / tried))
+    return out
 
 
 # ------------------------------------------------------------------------------ dataset output
@@ -151,6 +190,28 @@ class SeedJob:
         steps = self.config.steps * self.config.max_rounds
         with tqdm(total=steps, desc=obj.code, unit="step", leave=False, disable=not progress) as bar:
             result = synthesize(obj, self.config, hand, progress=bar.update)
+        return self._output(obj, hand, result)
+
+    def run_many(self, objects: list, hand: ShadowHand, device, progress: bool = False) -> list:
+        """Several objects in one batch (:func:`synthesize_objects`): per object (object, arrays, entry) as
+        ``__call__`` gives it, or the bad-input exception its check raised (the others go on)."""
+        out, good = [None] * len(objects), []
+        for k, obj in enumerate(objects):
+            try:
+                _check_object(obj, self.config)
+                good.append(k)
+            except BAD_INPUT as e:
+                out[k] = e
+        if good:
+            steps = self.config.steps * self.config.max_rounds
+            with tqdm(total=steps, desc=f"{len(good)} objects", unit="step", leave=False,
+                      disable=not progress) as bar:
+                results = synthesize_objects([objects[k] for k in good], self.config, hand, progress=bar.update)
+            for k, result in zip(good, results):
+                out[k] = self._output(objects[k], hand, result)
+        return out
+
+    def _output(self, obj, hand: ShadowHand, result: SeedResult):
         arrays = result.kept_arrays()
         k = result.kept
         entry = {"code": obj.code, "mesh": mesh_relpath(obj.code), "source": obj.source,
@@ -179,6 +240,8 @@ def run_seeds(objects, out, config: SeedConfig = SeedConfig(), device="cpu", inp
     :class:`~dhagrasp_warp.distributed.TaskFailures` after writing the manifest if any failed.
     Returns the manifest's object entries."""
     check_config(config)
+    if config.batch_objects > 1 and ray:
+        raise ValueError("batch_objects > 1 runs in this process (not with ray)")
     objects = list(objects)
     codes = [o.code for o in objects]
     if len(set(codes)) != len(codes):
@@ -186,8 +249,12 @@ def run_seeds(objects, out, config: SeedConfig = SeedConfig(), device="cpu", inp
     paths = [*input_paths, *(o.source for o in objects if isinstance(o.source, str) and Path(o.source).exists())]
     writer = seed_writer(out, config, inputs, paths, force, retry_empty)
     start = time.perf_counter()
-    result = run_objects(objects, SeedJob(config), writer, device, progress=progress, ray=ray,
-                         max_retries=max_retries, max_in_flight=max_in_flight)
+    if config.batch_objects > 1:   # fixed groups: a group's grasps depend on its members (one random stream)
+        result = run_groups(objects, SeedJob(config), writer, device, config.batch_objects, progress=progress,
+                            postfix="grasps", fixed=True)
+    else:
+        result = run_objects(objects, SeedJob(config), writer, device, progress=progress, ray=ray,
+                             max_retries=max_retries, max_in_flight=max_in_flight)
     entries = writer.entries([c for c in codes if writer.entry_path(c).is_file()])
     totals = {"objects": len(entries), "grasps": sum(e["grasps"] for e in entries),
               "tried": sum(e["tried"] for e in entries), "seconds": sum(e["seconds"] for e in entries)}

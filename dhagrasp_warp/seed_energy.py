@@ -25,6 +25,7 @@ point-primitive pairs, six times the cost of a whole search step on the CPU here
 
 from __future__ import annotations
 
+import copy
 import math
 from dataclasses import dataclass
 
@@ -32,7 +33,7 @@ import numpy as np
 import torch
 
 from .collision import HandCollision
-from .energies import MeshSDF
+from .energies import MeshSDF, RowSDF
 from .hand import JOINT_NAMES, ShadowHand
 from .pose import JOINTS
 from .rotation import matrix_to_rot6d, quat_to_matrix
@@ -264,15 +265,32 @@ def contact_points(frames, c: Candidates, index: torch.Tensor) -> torch.Tensor:
 
 
 class SeedEnergy:
-    """The search energy for one object (physical vertices (V, 3) in metres, faces (F, 3))."""
+    """The search energy of a batch of hands on one object (``sdf`` a :class:`MeshSDF` of the physical
+    mesh, metres; :meth:`of_mesh`) or on each row's own object (a :class:`~dhagrasp_warp.energies.RowSDF`:
+    many objects in one batch)."""
 
-    def __init__(self, hand: ShadowHand, vertices, faces, weights=None, name: str = "object"):
+    def __init__(self, hand: ShadowHand, sdf, weights=None):
         self.hand = hand
-        self.sdf = MeshSDF(vertices, faces, hand.device, check_finite=False, name=name)
+        self.sdf = sdf
         self.candidates = contact_candidates(hand)
         self.spheres = collision_spheres(hand)               # E_pen: dense
         self.keypoints = collision_spheres(hand, 1.0, 2.0)    # E_spen: coarse
         self.weights = {**WEIGHTS, **(weights or {})}
+
+    @classmethod
+    def of_mesh(cls, hand: ShadowHand, vertices, faces, weights=None, name: str = "object") -> "SeedEnergy":
+        """The energy on one object: physical vertices (V, 3) in metres, faces (F, 3)."""
+        return cls(hand, MeshSDF(vertices, faces, hand.device, check_finite=False, name=name), weights)
+
+    def on(self, sdf) -> "SeedEnergy":
+        """The same energy (hand-side data shared) on another object or rows' objects ``sdf``."""
+        out = copy.copy(self)
+        out.sdf = sdf
+        return out
+
+    def rows(self, a: int, b: int) -> "SeedEnergy":
+        """The energy of batch rows a..b-1 (itself when every row has the same object)."""
+        return self.on(self.sdf[a:b]) if isinstance(self.sdf, RowSDF) else self
 
     def contact_terms(self, frames, contacts: torch.Tensor) -> dict[str, torch.Tensor]:
         """E_fc and E_dis (B,) of the candidates ``contacts`` (B, n) for link frames (R, t)."""
@@ -325,16 +343,17 @@ class SeedEnergy:
 def measure(energy: SeedEnergy, collision: HandCollision, object_points: torch.Tensor,
             pose: torch.Tensor, contacts: torch.Tensor, chunk: int = 64) -> dict[str, torch.Tensor]:
     """The keep-filter measures (B,) of final poses, no grad: E_fc, E_dis, E_spen, E_joints as in
-    the search, E_pen as DexGraspNet measures it (sum of depths of ``object_points`` (M, 3) inside
-    the collision primitives, ``terms.e_pen_capsules``), and ``pen_visual``, the largest depth of a hand
-    surface point (visual meshes) inside the object (winding-number sign)."""
+    the search, E_pen as DexGraspNet measures it (sum of depths of ``object_points`` (M, 3), or each
+    row's own (B, M, 3), inside the collision primitives, ``terms.e_pen_capsules``), and ``pen_visual``,
+    the largest depth of a hand surface point (visual meshes) inside the object (winding-number sign)."""
     out = []
     with torch.no_grad():
         for a in range(0, len(pose), chunk):
-            p, c = pose[a:a + chunk], contacts[a:a + chunk]
-            t = energy.terms(p, c)
-            T = energy.hand.link_transforms(p)
-            t["E_pen"] = e_pen_capsules(collision, object_points.expand(len(p), -1, -1), T)
-            t["pen_visual"] = (-energy.sdf(energy.hand.surface_points(p))).clamp_min(0).amax(-1)
+            p, c, e = pose[a:a + chunk], contacts[a:a + chunk], energy.rows(a, a + chunk)
+            t = e.terms(p, c)
+            T = e.hand.link_transforms(p)
+            y = object_points[a:a + chunk] if object_points.ndim == 3 else object_points.expand(len(p), -1, -1)
+            t["E_pen"] = e_pen_capsules(collision, y, T)
+            t["pen_visual"] = (-e.sdf(e.hand.surface_points(p))).clamp_min(0).amax(-1)
             out.append(t)
     return {k: torch.cat([o[k] for o in out]) for k in out[0]}

@@ -22,6 +22,8 @@ class SeedConfig:
     """Settings of one seed run (lengths in metres, angles in radians)."""
 
     batch: int = 32                  # hands optimised together per object and round
+    batch_objects: int = 1           # objects seeded together in one batch (consecutive, in the given order);
+                                     # other values give other grasps (one random stream a batch)
     steps: int = 300                 # search steps per round (DexGraspNet: 6000)
     method: str = "adam"             # "adam" or "anneal" (DexGraspNet's coupled MALA-like steps)
     n_contacts: int = 4

@@ -148,12 +148,15 @@ def unsigned_distance_kernel(
 
 @wp.kernel
 def closest_point_kernel(
-    mesh: wp.uint64,
+    meshes: wp.array(dtype=wp.uint64),
+    rows: wp.array(dtype=wp.int32),
+    per_row: int,
     points: wp.array(dtype=wp.vec3),
     closest: wp.array(dtype=wp.vec3),
     normal: wp.array(dtype=wp.vec3),
 ):
     i = wp.tid()
+    mesh = mesh_of_point(meshes, rows, per_row, i)
     c = points[i]  # kept only beyond the search radius
     n = wp.vec3(0.0)
     q = wp.mesh_query_point_no_sign(mesh, c, MAX_DIST)
@@ -242,13 +245,18 @@ def mesh_set(tris: list[TriMesh]) -> MeshSet:
                    device)
 
 
+def _addressing(meshes, rows, per_row):
+    """(mesh ids, rows, per_row, device) of one :class:`TriMesh` (every point on mesh 0) or of a
+    :class:`MeshSet` with the mesh of each row of ``per_row`` points."""
+    if isinstance(meshes, TriMesh):
+        return meshes.ids, meshes.rows, 0, meshes.mesh.device
+    if rows is None or per_row <= 0:
+        raise ValueError("mesh set: needs rows (the mesh of each row) and per_row > 0")
+    return meshes.ids, rows, per_row, meshes.device
+
+
 def _distance(kernel, meshes, rows, per_row, points, order, dist, grad, stream):
-    if isinstance(meshes, TriMesh):   # one mesh: every point on mesh 0
-        ids, rows, per_row, device = meshes.ids, meshes.rows, 0, meshes.mesh.device
-    else:
-        if rows is None or per_row <= 0:
-            raise ValueError("mesh set: needs rows (the mesh of each row) and per_row > 0")
-        ids, device = meshes.ids, meshes.device
+    ids, rows, per_row, device = _addressing(meshes, rows, per_row)
     wp.launch(kernel, dim=points.shape[0], inputs=[ids, rows, per_row, order, points], outputs=[dist, grad],
               device=device, stream=stream)
 
@@ -269,9 +277,13 @@ def unsigned_distance(meshes, points, order, dist, grad, stream=None, rows=None,
     _distance(unsigned_distance_kernel, meshes, rows, per_row, points, order, dist, grad, stream)
 
 
-def closest_point(tri: TriMesh, points: wp.array, closest: wp.array, normal: wp.array, stream=None):
-    """closest[i] = nearest surface point to points[i], normal[i] = that face's unit normal."""
-    _launch(closest_point_kernel, tri, points.shape[0], [tri.mesh.id, points], [closest, normal], stream)
+def closest_point(meshes, points: wp.array, closest: wp.array, normal: wp.array, stream=None, rows=None,
+                  per_row: int = 0):
+    """closest[i] = nearest surface point to points[i], normal[i] = that face's unit normal (``meshes``,
+    ``rows`` and ``per_row`` as in :func:`signed_distance`)."""
+    ids, rows, per_row, device = _addressing(meshes, rows, per_row)
+    wp.launch(closest_point_kernel, dim=points.shape[0], inputs=[ids, rows, per_row, points],
+              outputs=[closest, normal], device=device, stream=stream)
 
 
 def ray_hit(tri: TriMesh, origins: wp.array, directions: wp.array, hit: wp.array, t: wp.array, stream=None):

@@ -224,6 +224,7 @@ def test_object_size_range():
         check_object_size(obj, scale, any_size=True)
     with pytest.raises(MeshError, match="outside"):
         check_object_size(obj, np.array([0.05, 0.06, 1000.0]))
+    check_object_size(obj, np.zeros(0))   # no grasps: nothing to check (the loader says "no grasps")
 
 
 def test_demo_objects_are_in_the_size_range():

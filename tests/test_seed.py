@@ -14,7 +14,7 @@ from dhagrasp_warp.dataset import Dataset, DatasetError
 from dhagrasp_warp.demo import demo_object, demo_objects
 from dhagrasp_warp.hand import JOINT_NAMES, ShadowHand
 from dhagrasp_warp.rotation import rot6d_to_matrix
-from dhagrasp_warp.seed import SeedConfig, load_demo_seeds, main, synthesize
+from dhagrasp_warp.seed import SeedConfig, load_demo_seeds, main, run_seeds, synthesize, synthesize_objects
 from dhagrasp_warp.seed_energy import (collision_spheres, contact_candidates, force_closure, relaxed_pose,
                                        self_penetration, sphere_centres)
 
@@ -110,6 +110,48 @@ def test_same_seed_same_grasps(hand, bulb):
         assert np.array_equal(a.pose, b.pose) and np.array_equal(a.contact_points, b.contact_points)
         c = synthesize(bulb, SeedConfig(batch=3, steps=8, method=method, seed=1), hand)
         assert not np.allclose(a.pose, c.pose)
+
+
+def test_several_objects_in_one_batch(hand, bulb):
+    """synthesize_objects: one search over two objects' hands, each measured on its own mesh (an independent
+    float64 trimesh check of pen_visual and E_dis), deterministic, and one object alone is synthesize."""
+    bottle = demo_object("bottle")
+    cfg = SeedConfig(batch=4, steps=30)
+    a = synthesize_objects([bulb, bottle], cfg, hand)
+    b = synthesize_objects([bulb, bottle], cfg, hand)
+    assert [r.code for r in a] == [bulb.code, bottle.code] and all(len(r.pose) == 4 for r in a)
+    assert all(np.array_equal(x.pose, y.pose) and np.array_equal(x.contact_points, y.contact_points) for x, y in zip(a, b))
+    for obj, r in zip((bulb, bottle), a):
+        physical = trimesh.Trimesh(obj.vertices * obj.scale, obj.faces, process=False)
+        for i in range(len(r.pose)):
+            surface = hand.surface_points(torch.as_tensor(r.pose[i])[None])[0].numpy().astype(np.float64)
+            depth = trimesh.proximity.signed_distance(physical, surface).max()   # positive inside
+            assert max(depth, 0) == pytest.approx(r.measures["pen_visual"][i], abs=5e-5)
+            _, dist, _ = trimesh.proximity.closest_point(physical, r.contact_points[i].astype(np.float64))
+            assert dist.sum() == pytest.approx(r.measures["E_dis"][i], abs=2e-5)
+    one = synthesize_objects([bulb], cfg, hand)[0]
+    alone = synthesize(bulb, cfg, hand)
+    assert np.array_equal(one.pose, alone.pose) and np.array_equal(one.kept, alone.kept)
+
+
+def test_batched_seed_run_resumes_its_fixed_groups(hand, tmp_path):
+    """run_seeds with batch_objects: groups are fixed by the object list, so an object lost in a kill is
+    redone in its own group and comes out as in the uninterrupted run; other settings are refused."""
+    objects = [demo_object(c) for c in ("demo-lightbulb-000", "demo-bottle-000", "demo-lock-000")]
+    cfg = SeedConfig(batch=2, steps=5, batch_objects=2)
+    out = tmp_path / "seeds"
+    run_seeds(objects, out, cfg, progress=False)
+    first = {o.code: Dataset(out).grasps(o.code) for o in objects}
+    (out / "grasps" / "demo-bottle-000.json").unlink()   # as if killed before the first group's second object
+    (out / "grasps" / "demo-bottle-000.npz").unlink()
+    run_seeds(objects, out, cfg, progress=False)
+    again = Dataset(out).grasps("demo-bottle-000")
+    assert set(again) == set(first["demo-bottle-000"])
+    assert all(np.array_equal(again[k], first["demo-bottle-000"][k]) for k in again)
+    with pytest.raises(ValueError, match="batch_objects"):
+        run_seeds(objects, out, replace(cfg, batch_objects=3), progress=False)
+    with pytest.raises(ValueError, match="ray"):
+        run_seeds(objects, tmp_path / "other", cfg, progress=False, ray=True)
 
 
 def test_force_closure_matches_the_grasp_matrix():

@@ -42,6 +42,14 @@ def test_mesh_set_matches_reference_and_each_mesh_bit_for_bit(two_meshes):
         ref = torch.tensor(reference_sdf(p[b].numpy(), *meshes[k])[0])
         torch.testing.assert_close(d[b], ref, atol=TOL, rtol=0)
         assert torch.equal(d[b], sdfs[k](p[b])) and torch.equal(u[b], sdfs[k].unsigned(p[b]))
+    c, n = both.closest(p, index)
+    rows = both.bound(index)
+    assert torch.equal(rows(p), d) and torch.equal(rows.unsigned(p), u) and torch.equal(rows[1:3](p[1:3]), d[1:3])
+    for b, k in enumerate(index.tolist()):
+        ck, nk = sdfs[k].closest(p[b])
+        assert torch.equal(c[b], ck) and torch.equal(n[b], nk) and torch.equal(rows.closest(p)[0][b], ck)
+        # the closest point is where the distance says, on the surface (an independent distance)
+        torch.testing.assert_close((p[b] - c[b]).norm(dim=-1), u[b], atol=1e-5, rtol=0)
     q = p[:, :6].clone().requires_grad_()
     assert torch.autograd.gradcheck(lambda x: both(x, index), (q,), eps=1e-5, atol=5e-3, rtol=1e-2)
     with pytest.raises(ValueError, match=r"object_index: values must lie in \[0, 2\)"):

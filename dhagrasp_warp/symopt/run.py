@@ -22,7 +22,7 @@ from ..demo import demo_objects
 from ..dual_hands import DualHands
 from ..objects import load_object
 from ..store.layout import TRAJECTORIES
-from ..runner import BAD_INPUT, RunResult, run_objects
+from ..runner import BAD_INPUT, run_groups, run_objects
 from ..seed import load_demo_seeds
 from ..store.dexgraspnet import read_dexgraspnet
 from ..store.errors import DatasetError
@@ -88,7 +88,7 @@ class SymOptJob:
                                                   workers=self.workers)
         return obj, arrays, _entry(src, obj, counts, plane, time.perf_counter() - t0), {TRAJECTORIES: trajectory}
 
-    def run_many(self, srcs: list[Source], hands: DualHands, device: str) -> list:
+    def run_many(self, srcs: list[Source], hands: DualHands, device: str, progress: bool = False) -> list:
         """SymOpt on several sources at once, their pairs optimised in one stream
         (:func:`~dhagrasp_warp.symopt.stream.symopt_objects`): per source (object, arrays, entry) as
         ``__call__`` gives it, or the bad-input exception its loading or preparation raised."""
@@ -113,30 +113,6 @@ def _entry(src: Source, obj, counts: dict, plane, seconds: float) -> dict:
     """An object's manifest entry."""
     return {"code": src.code, "mesh": mesh_relpath(src.code), "source": src.origin,
             "category": getattr(obj, "category", None), **counts, "mirror_plane": plane.to_json(), "seconds": seconds}
-
-
-def run_stream(sources: list[Source], job: SymOptJob, writer: DatasetWriter, device: str, stream_objects: int, *,
-               skip_bad: bool = False, progress: bool = True) -> RunResult:
-    """The local run with ``stream_objects`` unfinished objects at a time optimised in one stream
-    (:meth:`SymOptJob.run_many`); each object is written, atomically, as soon as its group is done, so a
-    killed run loses at most the group in progress and a rerun skips what was written."""
-    todo = writer.todo(sources, lambda s: s.code)
-    result = RunResult()
-    hands = job.setup(device)
-    with tqdm(total=len(todo), desc="objects", unit="obj", disable=not progress) as bar:
-        for k in range(0, len(todo), stream_objects):
-            group = todo[k:k + stream_objects]
-            for src, out in zip(group, job.run_many(group, hands, device)):
-                if isinstance(out, Exception):
-                    if not skip_bad:
-                        raise out
-                    result.skipped.append({"code": src.code, "reason": str(out)})
-                else:
-                    writer.write(src.code, *out)
-                    result.written.append(src.code)
-                    bar.set_postfix({"kept": out[2]["kept"]})
-                bar.update(1)
-    return result
 
 
 def symopt_writer(out: str | Path, cfg: SymOptConfig, inputs: dict | None = None, input_paths=(),
@@ -172,8 +148,8 @@ def run_symopt(sources: Iterable[Source], out: str | Path, cfg: SymOptConfig, de
     writer = symopt_writer(out, cfg, inputs, paths, force, retry_empty)
     start = time.perf_counter()
     if stream_objects > 1:
-        result = run_stream(sources, SymOptJob(cfg, record, sync_every, workers), writer, device, stream_objects,
-                            skip_bad=skip_bad, progress=progress)
+        result = run_groups(sources, SymOptJob(cfg, record, sync_every, workers), writer, device, stream_objects,
+                            skip_bad=skip_bad, progress=progress, postfix="kept")
     else:
         job = SymOptJob(cfg, record, workers=1 if ray else workers)   # a Ray task has one core
         result = run_objects(sources, job, writer, device, skip_bad=skip_bad, progress=progress, ray=ray,
