@@ -174,17 +174,16 @@ symopt_real() {  # SymOpt on the real sample (4 objects streamed) and on the 27 
     --no-progress --stream-objects 27 --max-sources $(pick 10 5) $(pick "" "--objects demo-bottle-000")
 }
 
-seed_scale() {  # seeds of many demo variants: the first 9 objects alone (the per-object path) and in one batch, then all
-  local n=$(pick ${SEED_VARIANTS:-30} 1) few=$(pick 1 1) small=$(pick "" "--batch 4 --steps 60")
-  stage seed_alone 600 python -m dhagrasp_warp.seed --demo-variants $few --out "$RUNS/seed_alone" --device $DEV $small
-  stage seed_batched 600 python -m dhagrasp_warp.seed --demo-variants $few --batch-objects 9 --out "$RUNS/seed_batched" \
-    --device $DEV $small
+seed_scale() {  # seeding many objects in one batch: against one at a time (bench_seed), then all the variants
+  local n=$(pick ${SEED_VARIANTS:-30} 1) small=$(pick "" "--batch 4 --steps 60")
+  stage bench_seed_batched 600 python benchmarks/bench_seed.py --device $DEV --batch $(pick 32 4) \
+    --runs adam:$(pick 300 20) --objects variants:$(pick 2 1) --batch-objects $(pick 18 9)
   stage seed_all 900 python -m dhagrasp_warp.seed --demo-variants $n --batch-objects $((9 * n)) --out "$RUNS/seed_all" \
     --device $DEV $small
   # SymOpt on them (groups of 30 objects, each group written when done), the DualHands-Sem-like data
   stage symopt_seeds 420 python -m dhagrasp_warp.symopt --grasps "$RUNS/seed_all" --device $DEV --batch-size 4096 \
     --max-sources $(pick ${SEED_SOURCES:-8} 3) --out "$RUNS/sem_symopt" --no-progress --stream-objects $(pick 30 9) --skip-bad
-  for d in seed_alone seed_batched seed_all sem_symopt; do cp "$RUNS/$d/manifest.json" "$RES/manifest_$d.json" 2>/dev/null; done
+  for d in seed_all sem_symopt; do cp "$RUNS/$d/manifest.json" "$RES/manifest_$d.json" 2>/dev/null; done
 }
 
 symopt_job() {  # bench_symopt --job: per object, the stream, and the stream with a host sync every 8 steps
