@@ -165,11 +165,16 @@ fidelity() {  # Table II of the fidelity work: the contact rule, agreement, base
   for d in dgn demo abl_paper abl_full abl_dis abl_rule abl_bal abl_hold; do cp "$RUNS/$d/manifest.json" "$RES/manifest_$d.json" 2>/dev/null; done
 }
 
-symopt_real() {  # SymOpt on the real sample (4 objects streamed) and on the 27 demo objects: the throughput issue's job
+symopt_real() { symopt_sample; symopt_demo_set; }   # the throughput issue's job: the real sample, then the 27 demo objects
+
+symopt_sample() {  # SymOpt on the real sample, its 4 objects in one stream
   stage import_dgn 300 python -m dhagrasp_warp.dataset import "$DGN/dataset" --meshes "$DGN/meshdata" \
     --format dexgraspnet --trust-pickle --out "$RUNS/dgn_import"
   stage symopt_dgn 900 python -m dhagrasp_warp.symopt --grasps "$RUNS/dgn_import" --device $DEV --batch-size 4096 \
     --max-sources $(pick ${DGN_SOURCES:-130} 6) --out "$RUNS/dgn" --no-progress --stream-objects 4
+}
+
+symopt_demo_set() {  # SymOpt on the 27 demo objects in one stream
   stage symopt_demo 600 python -m dhagrasp_warp.symopt --device $DEV --batch-size 4096 --out "$RUNS/demo" \
     --no-progress --stream-objects 27 --max-sources $(pick 10 5) $(pick "" "--objects demo-bottle-000")
 }
@@ -177,7 +182,7 @@ symopt_real() {  # SymOpt on the real sample (4 objects streamed) and on the 27 
 seed_scale() {  # seeding many objects in one batch: against one at a time (bench_seed), then all the variants
   local n=$(pick ${SEED_VARIANTS:-30} 1) small=$(pick "" "--batch 4 --steps 60")
   stage bench_seed_batched 600 python benchmarks/bench_seed.py --device $DEV --batch $(pick 32 4) \
-    --runs adam:$(pick 300 20) --objects variants:$(pick 2 1) --batch-objects $(pick 18 9)
+    --runs adam:$(pick 300 20) --objects variants:1 --batch-objects 9
   stage seed_all 900 python -m dhagrasp_warp.seed --demo-variants $n --batch-objects $((9 * n)) --out "$RUNS/seed_all" \
     --device $DEV $small
   # SymOpt on them (groups of 30 objects, each group written when done), the DualHands-Sem-like data
@@ -249,8 +254,9 @@ case "$1" in
   scale)   # SymOpt on the real job (stage_seconds), seeding many objects in one batch, SymOpt on those seeds, bench_symopt --job
     begin warp
     if [ -d "$DGN" ]; then rm -rf /tmp/dgn && cp -r "$DGN" /tmp/dgn && DGN=/tmp/dgn; fi
-    symopt_real
+    symopt_sample
     seed_scale
+    symopt_demo_set
     symopt_job
     log "scale done"; touch "$RES/DONE" ;;
   learned_only)
