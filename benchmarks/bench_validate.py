@@ -18,8 +18,9 @@ demo set's SymOpt output together), all their objects and scales, through
 up to ``--max-worlds`` trials across objects and scales) and ``object`` (one model per object and
 scale, the per-object baseline). Per packing: models built, trials, worlds simulated (with the copies
 that fill short packed batches on CUDA), end-to-end seconds (files read
-before), the part of it spent building models and solvers and capturing CUDA graphs ("build") and
-the rest (simulation, hulls, outcomes), trials/s of the whole and without the build, the most
+before), the host seconds spent building models and solvers and capturing CUDA graphs ("build"; by
+default each batch is built while the last one simulates, so on CUDA most of it is hidden:
+``--packs objects/serial,objects`` times both) and the rest, trials/s of the whole and without the build, the most
 device memory one batch held (Warp's pool, CUDA), and the verdicts' agreement with the baseline.
 On the CPU the defaults are small (1 grasp per object, friction 1.0, 0.1 s trials). mujoco_warp
 compiles its kernels anew for every new world count (cached on disk afterwards), and that compile
@@ -124,28 +125,30 @@ def sweep(args) -> None:
           f"{grasps * 6 * len(frictions)} trials of {settings.steps} steps; --max-worlds {max_worlds}; {args.device}")
     warm = SimSettings(duration=settings.dt * 4, cuda_graph=settings.cuda_graph)
     few = [s.rows(slice(None, 1)) for s in sets[:2]]
-    for pack in args.packs.split(","):  # compile every kernel both paths use, untimed
+    packs = args.packs.split(",")   # "objects/serial": packed, each batch built only after the last one's result
+    for pack in dict.fromkeys(p.split("/")[0] for p in packs):  # compile every kernel the paths use, untimed
         validate_sets(few, frictions[:1], warm, args.device, 6 * len(few), pack=pack)
     print("\n| packing | models | trials | worlds simulated | end-to-end s | build s | rest s | trials/s end to end "
           "| trials/s without build | peak device MiB | verdicts equal to per-object % "
           "| max abs. displacement diff. m |")
     print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     results = {}
-    for pack in [p for _ in range(args.repeat) for p in args.packs.split(",")]:
+    for name in [p for _ in range(args.repeat) for p in packs]:
+        pack, serial = name.split("/")[0], name.endswith("/serial")
         t0 = time.perf_counter()
-        r = validate_sets(sets, frictions, settings, args.device, max_worlds, pack=pack)
+        r = validate_sets(sets, frictions, settings, args.device, max_worlds, pack=pack, overlap=not serial)
         total = time.perf_counter() - t0
-        results[pack] = r
+        results[name] = r
         base = results.get("object")
         agree = diff = "-"
-        if base is not None and pack != "object":
+        if base is not None and name != "object":
             same = np.r_[(r.ours == base.ours).ravel(), (r.anchors == base.anchors).ravel()]
             agree = f"{100 * same.mean():.2f}"
             diff = f"{np.abs(r.displacement - base.displacement).max():.2g}"
         plan = plan_batches(sets, 6 * len(frictions), max_worlds, pack)
         worlds = sum(batch_worlds(plan, 6 * len(frictions), max_worlds, pack, default_fill(pack, args.device)))
         run = total - r.build_time
-        print(f"| {pack} | {len(plan)} | {r.trial_count} | {worlds} | {total:.1f} | {r.build_time:.1f} | {run:.1f} | "
+        print(f"| {name} | {len(plan)} | {r.trial_count} | {worlds} | {total:.1f} | {r.build_time:.1f} | {run:.1f} | "
               f"{r.trial_count / total:.1f} | {r.trial_count / run:.1f} | {r.peak_device_bytes / 2**20:.0f} | "
               f"{agree} | {diff} |", flush=True)
 
@@ -164,7 +167,8 @@ def main(argv=None) -> None:
     p.add_argument("--sweep", default=None, nargs="+", metavar="DIR",
                    help="the Table II sweep of these dataset folders together (all objects and scales), per packing")
     p.add_argument("--packs", default="object,objects",
-                   help=f"packings for --sweep, in this order (of {','.join(PACKS)}; 'object' is the baseline)")
+                   help=f"packings for --sweep, in this order (of {','.join(PACKS)}; 'object' is the baseline; "
+                        "'<pack>/serial': without building the next batch while one simulates)")
     p.add_argument("--repeat", type=int, default=1,
                    help="--sweep: run the packings this many times (later rounds: every world count compiled)")
     p.add_argument("--limit", type=int, default=None, help="--sweep: grasps per object (default: all; 1 on cpu)")

@@ -9,6 +9,7 @@
 #   setsid nohup bash benchmarks/gpu.sh throughput_only >/dev/null 2>&1 </dev/null &   # SymOpt on the sample, then throughput()
 #   ... gpu.sh symopt_only              # SymOpt alone: the sample, the demo set, bench_symopt --job
 #   ... gpu.sh scale                    # symopt_only's stages and seed_scale (many objects seeded in one batch)
+#   ... gpu.sh session                  # scale's stages with Newton compiling beside them, and the validation sweep
 #   bash benchmarks/gpu.sh collect 540      # wait up to 540 s, then pack $RES into $OUT/res.tgz
 #   bash benchmarks/gpu.sh STAGE            # one stage (see the functions below)
 #   ... gpu.sh learned_only                 # Text2Dir / Dir2Grasp alone, on SymOpt data in .runs/symopt
@@ -179,16 +180,21 @@ symopt_demo_set() {  # SymOpt on the 27 demo objects in one stream
     --no-progress --stream-objects 27 --max-sources $(pick 10 5) $(pick "" "--objects demo-bottle-000")
 }
 
-seed_scale() {  # seeding many objects in one batch: against one at a time (bench_seed), then all the variants
+seed_scale() { seed_scale_seeds; seed_scale_symopt; }   # seeding at scale, then SymOpt on those seeds
+
+seed_scale_seeds() {  # seeding many objects in one batch: against one at a time (bench_seed), then all the variants
   local n=$(pick ${SEED_VARIANTS:-30} 1) small=$(pick "" "--batch 4 --steps 60")
   stage bench_seed_batched 600 python benchmarks/bench_seed.py --device $DEV --batch $(pick 32 4) \
     --runs adam:$(pick 300 20) --objects variants:1 --batch-objects 9
   stage seed_all 900 python -m dhagrasp_warp.seed --demo-variants $n --batch-objects $((9 * n)) --out "$RUNS/seed_all" \
     --device $DEV $small
-  # SymOpt on them (groups of 30 objects, each group written when done), the DualHands-Sem-like data
+  cp "$RUNS/seed_all/manifest.json" "$RES/manifest_seed_all.json" 2>/dev/null
+}
+
+seed_scale_symopt() {  # SymOpt on them (groups of 30 objects, each group written when done): DualHands-Sem-like data
   stage symopt_seeds 420 python -m dhagrasp_warp.symopt --grasps "$RUNS/seed_all" --device $DEV --batch-size 4096 \
     --max-sources $(pick ${SEED_SOURCES:-8} 3) --out "$RUNS/sem_symopt" --no-progress --stream-objects $(pick 30 9) --skip-bad
-  for d in seed_all sem_symopt; do cp "$RUNS/$d/manifest.json" "$RES/manifest_$d.json" 2>/dev/null; done
+  cp "$RUNS/sem_symopt/manifest.json" "$RES/manifest_sem_symopt.json" 2>/dev/null
 }
 
 symopt_job() {  # bench_symopt --job: per object, the stream, and the stream with a host sync every 8 steps
@@ -200,7 +206,7 @@ symopt_job() {  # bench_symopt --job: per object, the stream, and the stream wit
 throughput() {  # the throughput issue's benchmarks on the real job, each with its per-object baseline in-process
   local sets="$RUNS/dgn"; [ -d "$RUNS/demo" ] && sets="$sets $RUNS/demo"   # the DexGraspNet sample and the demo set
   stage bench_validate_sweep "$(pick 420 300)" python benchmarks/bench_validate.py --sweep $sets --device $DEV \
-    --limit $(pick ${SWEEP_GRASPS:-100} 1) --packs object,objects
+    --limit $(pick ${SWEEP_GRASPS:-100} 1) --packs object,objects/serial,objects
   stage bench_validate_worlds "$(pick 420 300)" python benchmarks/bench_validate.py --sweep $sets --device $DEV \
     --limit $(pick ${SWEEP_GRASPS:-100} 1) --packs objects --max-worlds $(pick 16384 72)   # 4x the default's worlds a model
   symopt_job
@@ -251,6 +257,21 @@ case "$1" in
     symopt_real
     symopt_job
     log "symopt done"; touch "$RES/DONE" ;;
+  session)   # the sample's SymOpt (stage_seconds) and seeding at scale while Newton compiles, then the sweep, then the rest
+    begin warp,newton
+    if [ -d "$DGN" ]; then rm -rf /tmp/dgn && cp -r "$DGN" /tmp/dgn && DGN=/tmp/dgn; fi
+    stage warm_validate 900 python benchmarks/bench_validate.py --device $DEV --worlds 6 --duration 0.05 \
+      --mujoco-c-trials 1 &
+    warm=$!
+    symopt_sample
+    seed_scale_seeds
+    wait $warm
+    stage bench_validate_sweep "$(pick 420 300)" python benchmarks/bench_validate.py --sweep "$RUNS/dgn" --device $DEV \
+      --limit $(pick ${SWEEP_GRASPS:-100} 1) --packs object,objects/serial,objects
+    seed_scale_symopt
+    symopt_demo_set
+    symopt_job
+    log "session done"; touch "$RES/DONE" ;;
   scale)   # SymOpt on the real job (stage_seconds), seeding many objects in one batch, SymOpt on those seeds, bench_symopt --job
     begin warp
     if [ -d "$DGN" ]; then rm -rf /tmp/dgn && cp -r "$DGN" /tmp/dgn && DGN=/tmp/dgn; fi

@@ -8,6 +8,11 @@ rule), and the object's motion per frame for the worlds asked to be recorded. Tw
 - ``mujoco-c``: MuJoCo's own C simulator, trial by trial on the CPU (:class:`~.reference.MujocoReference`).
 
 A new backend implements :class:`Backend` and is added to ``BACKENDS``.
+
+``prepare`` / ``launch`` / ``result`` split one batch in three so that a run can build the next batch
+while the last one simulates (``validate_sets``): the Newton backend builds its model, solver and CUDA
+graph on a side stream and queues the simulation without waiting for it; the MuJoCo C backend does the
+whole batch in ``launch``. ``simulate`` is the three in a row.
 """
 
 from __future__ import annotations
@@ -31,6 +36,16 @@ class SimOutput:
     stats: dict = field(default_factory=dict)  # optional: build_seconds (model, solver, graph capture), device_bytes
 
 
+class Batch(Protocol):
+    """A prepared batch (:meth:`Backend.prepare`)."""
+
+    def launch(self) -> None:
+        """Start the simulation (it may run on while the caller goes on)."""
+
+    def result(self) -> SimOutput:
+        """Wait for the launched simulation and return its output."""
+
+
 class Backend(Protocol):
     name: str
     packs_objects: bool  # simulate() also takes a list of objects with trials.object_index (several per call)
@@ -39,6 +54,9 @@ class Backend(Protocol):
                  record=()) -> SimOutput:
         """Run every world of ``trials``; record the object's motion of the worlds in ``record``."""
 
+    def prepare(self, geometry: ObjectGeometry, trials: TrialBatch, settings: SimSettings, device=None) -> Batch:
+        """Everything before the simulation of ``trials`` (no motion recording); the caller launches it."""
+
     def device_name(self, device) -> str:
         """The device the trials ran on, in words, for the report."""
 
@@ -46,16 +64,49 @@ class Backend(Protocol):
         """The device a worker task should be given (Ray): ``device``, or "cpu" for a CPU-only backend."""
 
 
+class _NewtonBatch:
+    """A built :class:`~.scene.BatchedScene`: on CUDA its model, solver and graph were made on the backend's
+    side stream (so they overlap the simulation queued before them), and it simulates on the device's
+    current stream once that stream has waited for the side stream's work."""
+
+    def __init__(self, scene, side, build_seconds: float):
+        self.scene, self.side, self.build_seconds = scene, side, build_seconds
+
+    def launch(self) -> None:
+        import warp as wp
+
+        if self.side is not None:
+            wp.get_stream(self.scene.device).wait_stream(self.side)
+        self.scene.launch()
+
+    def result(self) -> SimOutput:
+        import warp as wp
+
+        scene = self.scene
+        out = SimOutput(*scene.outputs())
+        pooled = scene.device.is_cuda and scene.device.is_mempool_enabled
+        used = wp.get_mempool_used_mem_current(scene.device) if pooled else 0
+        out.stats = {"build_seconds": self.build_seconds, "device_bytes": int(used)}
+        return out
+
+
 class NewtonBackend:
     """Every trial one world of a batched Newton model; ``geometry`` may be a list of objects
-    (``trials.object_index``), all in one model. ``stats``: the seconds of building the model and
-    solver (and capturing the CUDA graph), and the device memory in use (Warp's memory pool) at the
+    (``trials.object_index``), all in one model. ``stats``: the host seconds of building the model and
+    solver and capturing the CUDA graph, and the device memory in use (Warp's memory pool) at the
     end of the run, the scene still alive (0 on the CPU)."""
 
     name = "newton"
     packs_objects = True
 
+    def __init__(self):
+        self._side = {}   # device -> the side stream batches are prepared on (CUDA)
+
     def simulate(self, geometry, trials, settings, device=None, record=()) -> SimOutput:
+        if not len(record):
+            batch = self.prepare(geometry, trials, settings, device)
+            batch.launch()
+            return batch.result()
         import time
 
         import warp as wp
@@ -66,11 +117,29 @@ class NewtonBackend:
         scene = BatchedScene(geometry, trials, settings, device)
         wp.synchronize_device(scene.device)
         build = time.perf_counter() - t0
-        out = SimOutput(*scene.run_recorded(record)) if len(record) else SimOutput(*scene.run())
-        pooled = scene.device.is_cuda and scene.device.is_mempool_enabled
-        used = wp.get_mempool_used_mem_current(scene.device) if pooled else 0
-        out.stats = {"build_seconds": build + scene.capture_seconds, "device_bytes": int(used)}
+        out = SimOutput(*scene.run_recorded(record))
+        out.stats = {"build_seconds": build, "device_bytes": 0}
         return out
+
+    def prepare(self, geometry, trials, settings, device=None) -> _NewtonBatch:
+        import contextlib
+        import time
+
+        import warp as wp
+
+        from .scene import BatchedScene
+
+        d = wp.get_device(device)
+        side = None
+        if d.is_cuda:
+            if d.alias not in self._side:
+                self._side[d.alias] = wp.Stream(d)
+            side = self._side[d.alias]
+        t0 = time.perf_counter()
+        with wp.ScopedStream(side) if side is not None else contextlib.nullcontext():
+            scene = BatchedScene(geometry, trials, settings, d)
+            scene.capture()
+        return _NewtonBatch(scene, side, time.perf_counter() - t0)
 
     def device_name(self, device) -> str:
         import warp as wp
@@ -90,6 +159,19 @@ def _mujoco_slice(geometry, trials, settings, start: int, stop: int, record) -> 
     local = [w - start for w in record if start <= w < stop]
     poses, contact, motion = MujocoReference(geometry, trials.sides, settings).run_recorded(part, local)
     return poses, contact, {w + start: m for w, m in motion.items()}
+
+
+class _EagerBatch:
+    """A batch that does all its work in :meth:`launch` (a backend without asynchronous runs)."""
+
+    def __init__(self, run):
+        self.run, self.out = run, None
+
+    def launch(self) -> None:
+        self.out = self.run()
+
+    def result(self) -> SimOutput:
+        return self.out
 
 
 class MujocoCBackend:
@@ -116,6 +198,9 @@ class MujocoCBackend:
         parts = [j.result() for j in jobs]
         motion = {w: m for p in parts for w, m in p[2].items()}
         return SimOutput(np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts]), motion)
+
+    def prepare(self, geometry, trials, settings, device=None) -> "_EagerBatch":
+        return _EagerBatch(lambda: self.simulate(geometry, trials, settings, device))
 
     def device_name(self, device) -> str:
         return "cpu (MuJoCo C)"

@@ -313,7 +313,8 @@ class BatchedScene:
 
         self.settings, self.trials = settings, trials
         self.device = wp.get_device(device)
-        self.capture_seconds = 0.0  # time spent capturing the CUDA graph in run()
+        self.capture_seconds = 0.0  # time spent capturing the CUDA graph (capture())
+        self._graph = None
         objects, index = world_objects(geometry, trials)
         hull_count = None if len(objects) == 1 else max(len(g.hulls) for g in objects)
         templates = {}
@@ -387,19 +388,36 @@ class BatchedScene:
 
     def run(self) -> tuple[np.ndarray, np.ndarray]:
         """Simulate ``settings.duration`` seconds: (W, 7) final object transforms and (W,) contact flags."""
+        self.capture()
+        self.launch()
+        return self.outputs()
+
+    def capture(self) -> None:
+        """On CUDA (``settings.cuda_graph``), record two steps as one CUDA graph on the current stream
+        (recorded, not run; the state swap cancels out). Called by :meth:`launch` if not before."""
         import time
 
-        pairs, odd = divmod(self.settings.steps, 2)
-        if self.device.is_cuda and self.settings.cuda_graph and pairs > 0:  # replay two steps as one CUDA graph (the state swap cancels out)
+        if self._graph is None and self.device.is_cuda and self.settings.cuda_graph and self.settings.steps >= 2:
             t0 = time.perf_counter()
-            with wp.ScopedCapture(device=self.device) as capture:  # records, does not run
+            with wp.ScopedCapture(device=self.device) as capture:
                 self._steps(2)
+            self._graph = capture.graph
             self.capture_seconds = time.perf_counter() - t0
+
+    def launch(self) -> None:
+        """Queue the whole simulation on the current stream (on CUDA it runs while the host goes on;
+        :meth:`outputs` waits for it)."""
+        self.capture()
+        pairs, odd = divmod(self.settings.steps, 2)
+        if self._graph is not None:
             for _ in range(pairs):
-                wp.capture_launch(capture.graph)
+                wp.capture_launch(self._graph)
         else:
             self._steps(2 * pairs)
         self._steps(odd)
+
+    def outputs(self) -> tuple[np.ndarray, np.ndarray]:
+        """(W, 7) final object transforms and (W,) contact flags, once the launched simulation is done."""
         return self.object_poses(), self.touching()
 
     def _steps(self, n: int) -> None:

@@ -240,7 +240,7 @@ def default_fill(pack: str, device) -> bool:
 def validate_sets(sets: list[GraspSet], frictions=PAPER_FRICTIONS, settings: SimSettings | None = None,
                   device=None, max_worlds: int = 4096, backend: str = "newton", progress=None,
                   parts: PartStore | None = None, record: int = 0, motion_dir=None,
-                  pack: str = "objects", fill: bool | None = None) -> ValidationResult:
+                  pack: str = "objects", fill: bool | None = None, overlap: bool = True) -> ValidationResult:
     """Run every grasp x friction x direction trial of ``sets``; ``progress(n)`` is called per batch.
 
     ``pack``: "objects" (default) fills each batched model with up to ``max_worlds`` trials of any
@@ -250,7 +250,9 @@ def validate_sets(sets: list[GraspSet], frictions=PAPER_FRICTIONS, settings: Sim
     filled up with copies of its last world (their results dropped) to a power-of-two number of
     grasps (:func:`filled_worlds`), so the models of a run have a few world counts:
     mujoco_warp specialises kernels on the per-world arrays' sizes, and each new world count
-    compiles anew (default: on CUDA). ``parts``: finished
+    compiles anew (default: on CUDA). ``overlap``: each batch is prepared (model, solver, CUDA graph)
+    before the last one's result is read, so on CUDA the host builds it while the GPU simulates the
+    last (:meth:`~.backends.Backend.prepare`; the same results). ``parts``: finished
     batches are saved there and found again on a rerun (resume). ``record``: the object's motion
     of the first ``record`` trials (dataset order) is written to ``motion_dir``."""
     settings = settings or SimSettings()
@@ -273,59 +275,94 @@ def validate_sets(sets: list[GraspSet], frictions=PAPER_FRICTIONS, settings: Sim
             raise ValueError(f"{gs.code}: poses must be (N, {POSE_DIM}) arrays of equal shape")
         poses.append((right, left, right_target, left_target))
     geometries = {}  # (set, scale) -> ObjectGeometry, dropped once its group is done
-    codes, index, moved, turned, contact, seconds, build, peak = [], [], [], [], [], 0.0, 0.0, 0
-    grasp0 = 0  # dataset-order position of the batch's first grasp
     batches = plan_batches(sets, per_grasp, max_worlds, pack)
     targets = batch_worlds(batches, per_grasp, max_worlds, pack, fill)
-    for batch, target in zip(batches, targets):
+    plan, grasp0 = [], 0   # per batch: its grasps, their objects and file rows, recorded worlds, part name
+    for batch in batches:
         count = sum(len(seg.positions) for seg in batch)
         batch_codes = np.array([sets[seg.set_index].code for seg in batch for _ in seg.positions])
         rows = np.concatenate([sets[seg.set_index].file_rows()[seg.positions] for seg in batch])
         want = [w for w in range(count * per_grasp) if grasp0 * per_grasp + w < record]
         name = (f"{batch_codes[0]}.{int(rows[0])}-{len(rows)}" if pack == "object"
                 else f"batch-{grasp0:08d}-{count}")
-        part = None if parts is None or want else parts.load_part(name, rows, batch_codes)
-        if part is None:
-            t0 = time.perf_counter()
-            objects, trials = _batch_trials(batch, sets, poses, geometries, frictions, settings)
-            worlds = trials.world_count
-            if worlds < target:
-                trials = trials.take(np.minimum(np.arange(target), worlds - 1))
-            out = engine.simulate(objects[0] if len(objects) == 1 else objects, trials, settings, device, record=want)
-            out.poses, out.contact = out.poses[:worlds], out.contact[:worlds]
-            d, a = outcomes(out.poses, np.stack([g.com for g in objects])[trials.object_index[:worlds]])
-            shape = (count, len(frictions), 6)
-            part = {"grasp_index": rows, "codes": batch_codes, "displacement": d.reshape(shape),
-                    "rotation_deg": a.reshape(shape), "contact": out.contact.reshape(shape),
-                    "seconds": np.array(time.perf_counter() - t0),
-                    "build_seconds": np.array(out.stats.get("build_seconds", 0.0))}
-            peak = max(peak, int(out.stats.get("device_bytes", 0)))
-            if out.motion:
-                for seg in batch:
-                    n = len(seg.positions) * per_grasp
-                    mine = {w - seg.first_world: m for w, m in out.motion.items() if 0 <= w - seg.first_world < n}
-                    if mine:
-                        gs = sets[seg.set_index]
-                        write_motion(motion_dir, gs.code, gs.file_rows()[seg.positions], frictions, mine, settings)
-            if parts is not None:
-                parts.save_part(name, part)
-        moved.append(part["displacement"])
-        turned.append(part["rotation_deg"])
-        contact.append(part["contact"])
-        seconds += float(part["seconds"])
-        build += float(part.get("build_seconds", 0.0))
-        codes += list(batch_codes)
-        index.append(part["grasp_index"])
+        plan.append((count, batch_codes, rows, want, name))
         grasp0 += count
+    done, peak = [], 0   # finished parts in batch order
+    clock = time.perf_counter()   # when the last result was read: a batch's seconds run from there (or its start)
+    pending = None   # (plan index, prepared batch, worlds, objects, trials, start): launched, result not read
+
+    def finish(k: int, out, worlds: int, objects, trials, start: float) -> dict:
+        nonlocal clock, peak
+        count, batch_codes, rows, _, name = plan[k]
+        out.poses, out.contact = out.poses[:worlds], out.contact[:worlds]
+        d, a = outcomes(out.poses, np.stack([g.com for g in objects])[trials.object_index[:worlds]])
+        shape = (count, len(frictions), 6)
+        now = time.perf_counter()
+        part = {"grasp_index": rows, "codes": batch_codes, "displacement": d.reshape(shape),
+                "rotation_deg": a.reshape(shape), "contact": out.contact.reshape(shape),
+                "seconds": np.array(now - max(clock, start)),
+                "build_seconds": np.array(out.stats.get("build_seconds", 0.0))}
+        clock = now
+        peak = max(peak, int(out.stats.get("device_bytes", 0)))
+        if out.motion:
+            for seg in batches[k]:
+                n = len(seg.positions) * per_grasp
+                mine = {w - seg.first_world: m for w, m in out.motion.items() if 0 <= w - seg.first_world < n}
+                if mine:
+                    gs = sets[seg.set_index]
+                    write_motion(motion_dir, gs.code, gs.file_rows()[seg.positions], frictions, mine, settings)
+        if parts is not None:
+            parts.save_part(name, part)
+        return part
+
+    def settle() -> None:   # read the launched batch's result
+        nonlocal pending
+        if pending is not None:
+            k, job, *rest = pending
+            pending = None
+            done.append(finish(k, job.result(), *rest))
+            if progress is not None:
+                progress(plan[k][0])
+
+    for k, (batch, target) in enumerate(zip(batches, targets)):
+        count, batch_codes, rows, want, name = plan[k]
+        part = None if parts is None or want else parts.load_part(name, rows, batch_codes)
+        if part is not None:
+            settle()
+            done.append(part)
+            if progress is not None:
+                progress(count)
+            continue
+        start = time.perf_counter()
+        objects, trials = _batch_trials(batch, sets, poses, geometries, frictions, settings)
+        worlds = trials.world_count
+        if worlds < target:
+            trials = trials.take(np.minimum(np.arange(target), worlds - 1))
+        geometry = objects[0] if len(objects) == 1 else objects
         live = {(seg.set_index, seg.scale) for seg in batch[-1:]}
-        geometries = {k: g for k, g in geometries.items() if k in live}
-        if progress is not None:
-            progress(count)
-    if not index:
+        geometries = {key: g for key, g in geometries.items() if key in live}
+        if want:   # recorded motion: stepped eagerly, alone
+            settle()
+            done.append(finish(k, engine.simulate(geometry, trials, settings, device, record=want), worlds, objects,
+                               trials, start))
+            if progress is not None:
+                progress(count)
+            continue
+        if not overlap:
+            settle()
+        job = engine.prepare(geometry, trials, settings, device)   # while the last batch still simulates
+        settle()
+        job.launch()
+        pending = (k, job, worlds, objects, trials, start)
+    settle()
+    if not done:
         raise ValueError("nothing to validate: no grasps")
-    return ValidationResult(codes, np.concatenate(index), frictions, np.concatenate(moved),
-                            np.concatenate(turned), np.concatenate(contact), settings,
-                            seconds, engine.device_name(device), build, peak)  # seconds of the batches, resumed too
+    codes = [c for count, batch_codes, *_ in plan for c in batch_codes]
+    cat = lambda key: np.concatenate([p[key] for p in done])  # noqa: E731
+    seconds = sum(float(p["seconds"]) for p in done)   # seconds of the batches, resumed ones too
+    build = sum(float(p.get("build_seconds", 0.0)) for p in done)
+    return ValidationResult(codes, cat("grasp_index"), frictions, cat("displacement"), cat("rotation_deg"),
+                            cat("contact"), settings, seconds, engine.device_name(device), build, peak)
 
 
 def _batch_trials(batch, sets, poses, geometries: dict, frictions, settings: SimSettings):

@@ -194,6 +194,43 @@ def test_filling_a_short_batch_with_copies_changes_no_result(two_objects):
     np.testing.assert_array_equal(filled.contact, plain.contact)
 
 
+def test_the_next_batch_is_built_while_the_last_one_simulates(two_objects, monkeypatch):
+    """validate_sets prepares batch k+1 before it reads batch k's result (on CUDA the build overlaps the
+    simulation), and each interleaved batch gives exactly what simulating it alone gives."""
+    from dhagrasp_warp.sim import backends
+
+    real, log, short = backends.get_backend("newton"), [], SimSettings(duration=0.05)
+
+    class Watched:   # the real Newton backend, its calls logged and each result checked against a lone run
+        name, packs_objects = "newton", True
+
+        def prepare(self, geometry, trials, settings, device=None):
+            log.append("prepare")
+            batch = real.prepare(geometry, trials, settings, device)
+
+            class Batch:
+                def launch(self):
+                    log.append("launch")
+                    batch.launch()
+
+                def result(self):
+                    log.append("result")
+                    out = batch.result()
+                    alone = real.simulate(geometry, trials, settings, device)
+                    assert np.array_equal(out.poses, alone.poses) and np.array_equal(out.contact, alone.contact)
+                    return out
+
+            return Batch()
+
+        def device_name(self, device):
+            return real.device_name(device)
+
+    monkeypatch.setitem(backends.BACKENDS, "newton", Watched())
+    result = validate_sets(read_dataset(two_objects), [1.0], short, "cpu", max_worlds=18)
+    assert log == ["prepare", "launch", "prepare", "result", "launch", "result"]
+    assert result.codes == ["box", "box", "cross", "cross"] and result.wall_time > 0
+
+
 def test_the_command_takes_pack():
     from dhagrasp_warp.validate import build_parser
 
