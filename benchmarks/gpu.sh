@@ -16,6 +16,7 @@
 #                                           # (and .runs/sem, labels), e.g. made on the CPU:
 #   python -m dhagrasp_warp.symopt --device cpu --batch-size 4096 --out .runs/symopt --no-progress
 #   python -m dhagrasp_warp.labels .runs/symopt .runs/sem --device cpu --quiet
+# SPLIT=DIR: `learned` trains on DIR/train.txt's objects and tests on DIR/test.txt's (default: variants 000/001, 002).
 # D2G_MIN / T2D_MIN: training minutes of each Dir2Grasp variant / of Text2Dir (default 8 / 4);
 # EVAL=0 leaves out `learned`'s evaluate runs (collect brings the predicted datasets back in preds.tgz).
 # DGN_SOURCES / DGN_GRASPS / DEMO_GRASPS / ABL_SOURCES / ABL_GRASPS / MJC_GRASPS: sizes of the `fidelity`
@@ -48,6 +49,9 @@ stage() {  # stage NAME SECONDS CMD... : run with a time limit, log its end, nev
 CATS=$(pick "USBstick bottle flashlight hammer headphones knife lightbulb lock pistol" "bottle")
 TRAIN=$(for c in $CATS; do printf 'demo-%s-000 demo-%s-001 ' $c $c; done)
 HELD=$(for c in $CATS; do printf 'demo-%s-002 ' $c; done)
+if [ -n "${SPLIT:-}" ]; then   # a split by object (python -m dhagrasp_warp.splits): its train.txt / test.txt
+  TRAIN=$(tr '\n' ' ' <"$SPLIT/train.txt"); HELD=$(tr '\n' ' ' <"$SPLIT/test.txt")
+fi
 
 symopt_bench() {  # the issue's setting (200 sources that pass the filter), then the real sample
   stage bench_symopt_demo "$(pick 300 400)" python benchmarks/bench_symopt.py --device $DEV --objects 1 \
