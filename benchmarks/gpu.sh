@@ -9,7 +9,8 @@
 #   setsid nohup bash benchmarks/gpu.sh throughput_only >/dev/null 2>&1 </dev/null &   # SymOpt on the sample, then throughput()
 #   ... gpu.sh symopt_only              # SymOpt alone: the sample, the demo set, bench_symopt --job
 #   ... gpu.sh scale                    # symopt_only's stages and seed_scale (many objects seeded in one batch)
-#   ... gpu.sh session                  # scale's stages with Newton compiling beside them, and the validation sweep
+#   ... gpu.sh session                  # the sample's SymOpt, seeding at scale (Newton compiling beside), the
+#                                       # sweep, SymOpt on the seeds (SEEDS_SYMOPT_S seconds, default 420)
 #   bash benchmarks/gpu.sh collect 540      # wait up to 540 s, then pack $RES into $OUT/res.tgz
 #   bash benchmarks/gpu.sh STAGE            # one stage (see the functions below)
 #   ... gpu.sh learned_only                 # Text2Dir / Dir2Grasp alone, on SymOpt data in .runs/symopt
@@ -196,7 +197,7 @@ seed_scale_seeds() {  # seeding many objects in one batch: against one at a time
 }
 
 seed_scale_symopt() {  # SymOpt on them (groups of 30 objects, each group written when done): DualHands-Sem-like data
-  stage symopt_seeds 420 python -m dhagrasp_warp.symopt --grasps "$RUNS/seed_all" --device $DEV --batch-size 4096 \
+  stage symopt_seeds ${SEEDS_SYMOPT_S:-420} python -m dhagrasp_warp.symopt --grasps "$RUNS/seed_all" --device $DEV --batch-size 4096 \
     --max-sources $(pick ${SEED_SOURCES:-8} 3) --out "$RUNS/sem_symopt" --no-progress --stream-objects $(pick 30 9) --skip-bad
   cp "$RUNS/sem_symopt/manifest.json" "$RES/manifest_sem_symopt.json" 2>/dev/null
 }
@@ -273,8 +274,6 @@ case "$1" in
     stage bench_validate_sweep "$(pick 420 300)" python benchmarks/bench_validate.py --sweep "$RUNS/dgn" --device $DEV \
       --limit $(pick ${SWEEP_GRASPS:-100} 1) --packs object,objects/serial,objects
     seed_scale_symopt
-    symopt_demo_set
-    symopt_job
     log "session done"; touch "$RES/DONE" ;;
   scale)   # SymOpt on the real job (stage_seconds), seeding many objects in one batch, SymOpt on those seeds, bench_symopt --job
     begin warp
