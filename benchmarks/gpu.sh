@@ -9,8 +9,9 @@
 #   setsid nohup bash benchmarks/gpu.sh throughput_only >/dev/null 2>&1 </dev/null &   # SymOpt on the sample, then throughput()
 #   ... gpu.sh symopt_only              # SymOpt alone: the sample, the demo set, bench_symopt --job
 #   ... gpu.sh scale                    # symopt_only's stages and seed_scale (many objects seeded in one batch)
-#   ... gpu.sh session                  # the sample's SymOpt, seeding at scale (Newton compiling beside), the
-#                                       # sweep, SymOpt on the seeds (SEEDS_SYMOPT_S seconds, default 420)
+#   ... gpu.sh session                  # the sample's SymOpt and batched seeding (Newton compiling beside), the
+#                                       # sweep, seeding all variants (SEED_ALL_S seconds, SEED_GROUP objects a
+#                                       # batch), SymOpt on the seeds (SEEDS_SYMOPT_S seconds, default 420)
 #   bash benchmarks/gpu.sh collect 540      # wait up to 540 s, then pack $RES into $OUT/res.tgz
 #   bash benchmarks/gpu.sh STAGE            # one stage (see the functions below)
 #   ... gpu.sh learned_only                 # Text2Dir / Dir2Grasp alone, on SymOpt data in .runs/symopt
@@ -187,12 +188,17 @@ symopt_demo_set() {  # SymOpt on the 27 demo objects in one stream
 
 seed_scale() { seed_scale_seeds; seed_scale_symopt; }   # seeding at scale, then SymOpt on those seeds
 
-seed_scale_seeds() {  # seeding many objects in one batch: against one at a time (bench_seed), then all the variants
-  local n=$(pick ${SEED_VARIANTS:-30} 1) small=$(pick "" "--batch 4 --steps 60")
+seed_scale_seeds() { seed_batched_bench; seed_all; }   # seeding many objects in one batch, then all the variants
+
+seed_batched_bench() {  # seeding many objects in one batch against one at a time (bench_seed, one process)
   stage bench_seed_batched 600 python benchmarks/bench_seed.py --device $DEV --batch $(pick 32 4) \
     --runs adam:$(pick 300 20) --objects variants:1 --batch-objects 9
-  stage seed_all 900 python -m dhagrasp_warp.seed --demo-variants $n --batch-objects $((9 * n)) --out "$RUNS/seed_all" \
-    --device $DEV $small
+}
+
+seed_all() {  # the 9 x SEED_VARIANTS demo variants, SEED_GROUP objects a batch (each group written when done)
+  local n=$(pick ${SEED_VARIANTS:-30} 1) small=$(pick "" "--batch 4 --steps 60")
+  stage seed_all ${SEED_ALL_S:-900} python -m dhagrasp_warp.seed --demo-variants $n --batch-objects ${SEED_GROUP:-$((9 * n))} \
+    --out "$RUNS/seed_all" --device $DEV $small
   cp "$RUNS/seed_all/manifest.json" "$RES/manifest_seed_all.json" 2>/dev/null
 }
 
@@ -269,10 +275,11 @@ case "$1" in
       --mujoco-c-trials 1 &
     warm=$!
     symopt_sample
-    seed_scale_seeds
+    seed_batched_bench
     wait $warm
     stage bench_validate_sweep "$(pick 420 300)" python benchmarks/bench_validate.py --sweep "$RUNS/dgn" --device $DEV \
       --limit $(pick ${SWEEP_GRASPS:-100} 1) --packs object,objects/serial,objects
+    seed_all
     seed_scale_symopt
     log "session done"; touch "$RES/DONE" ;;
   scale)   # SymOpt on the real job (stage_seconds), seeding many objects in one batch, SymOpt on those seeds, bench_symopt --job
