@@ -25,6 +25,8 @@
 # chain (see fidelity()); ABLATION=0 leaves its ablation SymOpt runs and rows out, ACT=0 the rows with
 # actuator-limited drives, DEMO=0 the 27 demo objects.
 #
+# DEADLINE=S: no stage runs past S seconds after the chain started (each stage's limit shortened to fit;
+# a stage with under 30 s left is skipped), for a device budget that is short.
 # `all` and `fidelity` run in the background so that they outlive a shell session; `collect`
 # brings back what is finished so far. Timed stages run one at a time; untimed ones overlap.
 # SMOKE=1 runs every stage on the CPU with tiny sizes (checks this script, not the numbers).
@@ -43,7 +45,9 @@ fi
 pick() { if [ "$S" = 1 ]; then echo "$2"; else echo "$1"; fi; }   # pick GPU_VALUE SMOKE_VALUE
 log() { echo "[$(date +%T)] $*" | tee -a "$RES/log.txt"; }
 stage() {  # stage NAME SECONDS CMD... : run with a time limit, log its end, never stop the chain
-  local name=$1 limit=$2; shift 2
+  local name=$1 limit=$2 left=$(( ${DEADLINE:-100000} - SECONDS )); shift 2
+  if [ "$left" -lt 30 ]; then log "skip $name (DEADLINE)"; return; fi
+  [ "$left" -lt "$limit" ] && limit=$left
   log "start $name"
   timeout "$limit" "$@" >"$RES/$name.txt" 2>&1
   log "end $name rc=$?"
