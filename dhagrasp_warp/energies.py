@@ -97,20 +97,34 @@ def _distance(points, device, check_finite: bool, sort: bool, launch, ndim: int 
     return _KernelGradient.apply(flat, run).reshape(x.shape[:-1]).to(points.dtype)
 
 
+def _radius(radius, points: torch.Tensor, device) -> tuple[torch.Tensor, int]:
+    """(B,) float32 radii, one a batch row of ``points`` (B, ..., 3) (a number: the same for every row), and
+    the points a row."""
+    rows = points.shape[0] if points.dim() > 1 else 1
+    r = torch.as_tensor(radius, dtype=torch.float32, device=device).reshape(-1)
+    if r.numel() == 1:
+        r = r.expand(rows)
+    if r.shape != (rows,):
+        raise ValueError(f"radius: expected a number or shape ({rows},), got {tuple(r.shape)}")
+    return r.contiguous(), int(np.prod(points.shape[1:-1], dtype=np.int64)) if points.dim() > 1 else 1
+
+
 class MeshSDF:
     """Signed distance to a triangle mesh (negative inside, winding-number sign), built once.
 
     ``vertices`` (V, 3) and ``faces`` (F, 3) are numpy arrays or tensors; the mesh lives on ``device``
     and every query must be on that device. ``sort_points`` processes distance queries along a
-    Morton curve (same results, more coherent BVH traversal).
+    Morton curve (same results, more coherent BVH traversal). ``cull``: :meth:`depth` and :meth:`near` skip
+    the mesh query of points outside the mesh's box (same results; False queries every point, a baseline).
     """
 
     def __init__(self, vertices, faces, device="cpu", check_finite: bool = True, sort_points: bool = True,
-                 name: str = "mesh"):
+                 name: str = "mesh", cull: bool = True):
         self.wp_device = wp.get_device(str(device))
         self.device = torch.device(wp.device_to_torch(self.wp_device))
         self.check_finite = check_finite
         self.sort_points = sort_points
+        self.cull = cull   # box tests before the mesh queries of depth() and near(); False: every point queried
         self.tri = mesh_sdf.build_mesh(_host_array(vertices), _host_array(faces), self.wp_device, name)
 
     def _distance(self, points, kernel):
@@ -124,6 +138,23 @@ class MeshSDF:
     def unsigned(self, points: torch.Tensor) -> torch.Tensor:
         """(..., 3) -> (...,) unsigned distance to the surface, differentiable w.r.t. points."""
         return self._distance(points, mesh_sdf.unsigned_distance)
+
+    def depth(self, points: torch.Tensor) -> torch.Tensor:
+        """(..., 3) -> (...,) depth inside the mesh, ``(-self(points)).clamp_min(0)`` bit for bit (and its
+        gradient), with no BVH query for points outside the mesh's bounding box; differentiable."""
+        if not self.cull:
+            return (-self(points)).clamp_min(0)
+        return self._distance(points, mesh_sdf.depth)
+
+    def near(self, points: torch.Tensor, radius) -> torch.Tensor:
+        """(B, ..., 3) -> (B, ...): the signed distance (as ``self(points)``, bit for bit) of the points within
+        ``radius`` (a number, or (B,) one a row) of the mesh's bounding box; the others, surely farther than
+        ``radius`` from the mesh, get 1e6 m and a zero gradient with no BVH query (for capped terms)."""
+        r, row_len = _radius(radius, points, self.device)
+        if not self.cull:
+            return self(points)
+        return self._distance(points, lambda tri, p, order, dist, grad, stream: mesh_sdf.near_signed_distance(
+            tri, p, order, _wp(r), row_len, dist, grad, stream=stream))
 
     def closest(self, points: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(..., 3) -> closest surface points (..., 3) and their faces' unit normals (..., 3); no grad."""
@@ -170,6 +201,7 @@ class MeshSDFSet:
             raise ValueError("MeshSDFSet: all meshes must live on one device")
         self.check_finite = check_finite
         self.sort_points = sort_points
+        self.cull = all(s.cull for s in self.sdfs)   # as MeshSDF's
         self.meshes = mesh_sdf.mesh_set([s.tri for s in self.sdfs])
 
     def __len__(self) -> int:
@@ -201,6 +233,21 @@ class MeshSDFSet:
     def unsigned(self, points: torch.Tensor, object_index: torch.Tensor) -> torch.Tensor:
         """(B, ..., 3), (B,) -> (B, ...) unsigned distance to each row's object, differentiable w.r.t. points."""
         return self._distance(points, object_index, mesh_sdf.unsigned_distance)
+
+    def depth(self, points: torch.Tensor, object_index: torch.Tensor) -> torch.Tensor:
+        """(B, ..., 3), (B,) -> (B, ...) depth inside each row's object (:meth:`MeshSDF.depth`), differentiable."""
+        if not self.cull:
+            return (-self(points, object_index)).clamp_min(0)
+        return self._distance(points, object_index, mesh_sdf.depth)
+
+    def near(self, points: torch.Tensor, object_index: torch.Tensor, radius) -> torch.Tensor:
+        """(B, ..., 3), (B,), radius (a number or (B,)) -> (B, ...): :meth:`MeshSDF.near` on each row's object."""
+        r, row_len = _radius(radius, points, self.device)
+        if not self.cull:
+            return self(points, object_index)
+        return self._distance(points, object_index, lambda meshes, p, order, dist, grad, stream, rows, per_row:
+                              mesh_sdf.near_signed_distance(meshes, p, order, _wp(r), row_len, dist, grad,
+                                                            stream=stream, rows=rows, per_row=per_row))
 
     def closest(self, points: torch.Tensor, object_index: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(B, ..., 3), (B,) -> closest points on each row's object and their faces' unit normals; no grad."""
@@ -238,6 +285,12 @@ class RowSDF:
 
     def unsigned(self, points: torch.Tensor) -> torch.Tensor:
         return self.sdfs.unsigned(points, self.object_index)
+
+    def depth(self, points: torch.Tensor) -> torch.Tensor:
+        return self.sdfs.depth(points, self.object_index)
+
+    def near(self, points: torch.Tensor, radius) -> torch.Tensor:
+        return self.sdfs.near(points, self.object_index, radius)
 
     def closest(self, points: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         return self.sdfs.closest(points, self.object_index)

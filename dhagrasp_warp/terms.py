@@ -61,13 +61,22 @@ def e_phh_both(hands: DualHands, Tr, Tl, pr, pl):
     return e, torch.maximum(d_lr.amax(-1), d_rl.amax(-1))
 
 
+#: Relative slack on a cull radius: a point is skipped only when surely beyond it, whatever the rounding.
+CULL_SLACK = 1.0e-3
+
+
 def object_sdf(sdf: MeshSDF | MeshSDFSet, points: torch.Tensor, scale: torch.Tensor,
-               object_index: torch.Tensor | None = None) -> torch.Tensor:
+               object_index: torch.Tensor | None = None, within: float | None = None) -> torch.Tensor:
     """Signed distance (B, N) of points (B, N, 3) to the unit-scale object ``sdf`` scaled by scale (B,),
     negative inside: sdf_s(p) = s sdf_1(p / s). With a :class:`MeshSDFSet`, ``object_index`` (B,) names
-    each row's object (pairs of several objects in one batch)."""
+    each row's object (pairs of several objects in one batch). ``within`` (m): only distances below it are
+    wanted; points surely farther (from the object's box) get a huge distance and no gradient, unqueried
+    (:meth:`~dhagrasp_warp.energies.MeshSDF.near`); the others the same values, bit for bit."""
     s = scale[:, None]
     q = points / s[..., None]
+    if within is not None:
+        r = within * (1.0 + CULL_SLACK) / scale
+        return s * (sdf.near(q, r) if object_index is None else sdf.near(q, object_index, r))
     return s * (sdf(q) if object_index is None else sdf(q, object_index))
 
 
@@ -75,8 +84,12 @@ def object_depth(sdf: MeshSDF | MeshSDFSet, points: torch.Tensor, scale: torch.T
                  object_index: torch.Tensor | None = None) -> torch.Tensor:
     """Depth (B, N) of points (B, N, 3) in the unit-scale object ``sdf`` scaled by scale (B,):
     max(0, -sdf_s(p)); summed over both hands' points it is E_pho (DHAGrasp Eq. 2) at per-pair scales
-    (``object_index``: each row's object of a :class:`MeshSDFSet`, see :func:`object_sdf`)."""
-    return (-object_sdf(sdf, points, scale, object_index)).clamp_min(0)
+    (``object_index``: each row's object of a :class:`MeshSDFSet`, see :func:`object_sdf`). Equal, values and
+    gradients, to ``(-object_sdf(...)).clamp_min(0)``; points outside the object's box cost no mesh query
+    (:meth:`~dhagrasp_warp.energies.MeshSDF.depth`)."""
+    s = scale[:, None]
+    q = points / s[..., None]
+    return s * (sdf.depth(q) if object_index is None else sdf.depth(q, object_index))
 
 
 def e_pho_phh(hands: DualHands, sdfs: list[MeshSDF], cloud: torch.Tensor, poses: torch.Tensor, points) -> torch.Tensor:
@@ -125,7 +138,7 @@ def e_dis(hands: DualHands, sdf: MeshSDF | MeshSDFSet, pr: torch.Tensor, pl: tor
     inside (E_pho's side), so it pulls hands back to contact and never through -> (B,).
     ``object_index``: each row's object of a :class:`MeshSDFSet` (see :func:`object_sdf`)."""
     pts = torch.cat((pr[:, hands.right.fingertip_mask], pl[:, hands.left.fingertip_mask]), 1)
-    d = object_sdf(sdf, pts, scale, object_index).clamp_min(0)
+    d = object_sdf(sdf, pts, scale, object_index, within=cap).clamp_min(0)   # points beyond the cap: unqueried
     return torch.where(d < cap, d, torch.zeros_like(d)).sum(-1)
 
 

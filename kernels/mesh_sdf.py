@@ -1,4 +1,4 @@
-"""Warp kernels on triangle meshes: signed and unsigned distance with gradients (on one mesh, or on a
+"""Warp kernels on triangle meshes: signed and unsigned distance and depth with gradients (on one mesh, or on a
 set of meshes with a mesh per batch row, so one launch serves pairs on different objects), closest
 points, ray hits and the fused E_pho reduction (DHAGrasp Eq. 2). No torch here.
 
@@ -25,6 +25,8 @@ class TriMesh:
     max_dist: float  # just over |upper - lower|: any point in the box is closer than this to the surface
     ids: wp.array = None   # (1,) uint64: this mesh as a one-mesh set (the distance kernels' mesh argument)
     rows: wp.array = None  # (1,) int32 zeros: the row index of the one-mesh set (unused with per_row = 0)
+    lowers: wp.array = None  # (1,) vec3: ``lower`` as a one-mesh set's boxes (the depth kernel's)
+    uppers: wp.array = None  # (1,) vec3: ``upper``, likewise
 
 
 def check_mesh(vertices, faces, name: str) -> tuple[np.ndarray, np.ndarray]:
@@ -65,7 +67,8 @@ def build_mesh(vertices, faces, device, name: str = "mesh") -> TriMesh:
     lo, hi = v.min(axis=0), v.max(axis=0)
     return TriMesh(mesh, wp.vec3(*lo), wp.vec3(*hi), 1.01 * float(np.linalg.norm(hi - lo)) + 1.0e-6,
                    wp.array(np.array([mesh.id], dtype=np.uint64), dtype=wp.uint64, device=device),
-                   wp.zeros(1, dtype=wp.int32, device=device))
+                   wp.zeros(1, dtype=wp.int32, device=device),
+                   wp.array(lo[None], dtype=wp.vec3, device=device), wp.array(hi[None], dtype=wp.vec3, device=device))
 
 
 @wp.func
@@ -74,6 +77,12 @@ def in_box(p: wp.vec3, lower: wp.vec3, upper: wp.vec3):
         p[0] >= lower[0] and p[1] >= lower[1] and p[2] >= lower[2]
         and p[0] <= upper[0] and p[1] <= upper[1] and p[2] <= upper[2]
     )
+
+
+@wp.func
+def box_distance(p: wp.vec3, lower: wp.vec3, upper: wp.vec3):
+    """Distance from p to the box [lower, upper] (0 inside): a lower bound of p's distance to a mesh in it."""
+    return wp.length(wp.max(wp.max(lower - p, p - upper), wp.vec3(0.0)))
 
 
 @wp.func
@@ -120,6 +129,71 @@ def signed_distance_kernel(
         s = wp.where(q.sign < 0.0, -1.0, 1.0)
         d, g = distance_and_gradient(mesh, p, q.face, q.u, q.v, s)
         d = s * d
+    dist[i] = d
+    grad[i] = g
+
+
+@wp.kernel
+def near_signed_distance_kernel(
+    meshes: wp.array(dtype=wp.uint64),
+    lowers: wp.array(dtype=wp.vec3),
+    uppers: wp.array(dtype=wp.vec3),
+    rows: wp.array(dtype=wp.int32),
+    per_row: int,
+    radius: wp.array(dtype=float),
+    row_len: int,
+    order: wp.array(dtype=wp.int32),
+    points: wp.array(dtype=wp.vec3),
+    dist: wp.array(dtype=float),
+    grad: wp.array(dtype=wp.vec3),
+):
+    """``signed_distance_kernel`` for the points within ``radius[i // row_len]`` of their mesh's box; a point
+    farther away (so farther from the mesh) gets MAX_DIST and a zero gradient without a BVH query, as a
+    point beyond the search radius does."""
+    i = order[wp.tid()]
+    m = int(0)
+    if per_row > 0:
+        m = rows[i // per_row]
+    p = points[i]
+    d = float(MAX_DIST)
+    g = wp.vec3(0.0)
+    if box_distance(p, lowers[m], uppers[m]) <= radius[i // row_len]:
+        q = wp.mesh_query_point_sign_winding_number(meshes[m], p, MAX_DIST)
+        if q.result:
+            s = wp.where(q.sign < 0.0, -1.0, 1.0)
+            d, g = distance_and_gradient(meshes[m], p, q.face, q.u, q.v, s)
+            d = s * d
+    dist[i] = d
+    grad[i] = g
+
+
+@wp.kernel
+def depth_kernel(
+    meshes: wp.array(dtype=wp.uint64),
+    lowers: wp.array(dtype=wp.vec3),
+    uppers: wp.array(dtype=wp.vec3),
+    rows: wp.array(dtype=wp.int32),
+    per_row: int,
+    order: wp.array(dtype=wp.int32),
+    points: wp.array(dtype=wp.vec3),
+    dist: wp.array(dtype=float),
+    grad: wp.array(dtype=wp.vec3),
+):
+    """dist[i] = max(0, -sdf(points[i])), the depth inside the mesh (E_pho's per-point term, Eq. 2), and its
+    gradient; a point outside its mesh's bounding box is outside the mesh (depth 0) without a BVH query.
+    Equal, bit for bit, to ``signed_distance_kernel``'s value negated and clamped at 0."""
+    i = order[wp.tid()]
+    m = int(0)
+    if per_row > 0:
+        m = rows[i // per_row]
+    p = points[i]
+    d = float(0.0)
+    g = wp.vec3(0.0)
+    if in_box(p, lowers[m], uppers[m]):
+        q = wp.mesh_query_point_sign_winding_number(meshes[m], p, MAX_DIST)   # signed_distance_kernel's query
+        if q.result and q.sign < 0.0:
+            d, g = distance_and_gradient(meshes[m], p, q.face, q.u, q.v, -1.0)
+            g = -g
     dist[i] = d
     grad[i] = g
 
@@ -232,6 +306,8 @@ class MeshSet:
 
     ids: wp.array
     device: object
+    lowers: wp.array = None  # (M,) vec3: each mesh's axis-aligned box
+    uppers: wp.array = None
 
 
 def mesh_set(tris: list[TriMesh]) -> MeshSet:
@@ -242,7 +318,8 @@ def mesh_set(tris: list[TriMesh]) -> MeshSet:
     if any(t.mesh.device != device for t in tris):
         raise ValueError("mesh set: all meshes must live on one device")
     return MeshSet(wp.array(np.array([t.mesh.id for t in tris], dtype=np.uint64), dtype=wp.uint64, device=device),
-                   device)
+                   device, wp.array(np.array([tuple(t.lower) for t in tris], np.float32), dtype=wp.vec3, device=device),
+                   wp.array(np.array([tuple(t.upper) for t in tris], np.float32), dtype=wp.vec3, device=device))
 
 
 def _addressing(meshes, rows, per_row):
@@ -269,6 +346,26 @@ def signed_distance(meshes, points, order, dist, grad, stream=None, rows=None, p
     ``order`` (int32, a permutation of the point indices) only sets the processing order (see morton.py).
     """
     _distance(signed_distance_kernel, meshes, rows, per_row, points, order, dist, grad, stream)
+
+
+def depth(meshes, points, order, dist, grad, stream=None, rows=None, per_row: int = 0):
+    """dist[i] = depth of points[i] inside its mesh, max(0, -signed distance), grad[i] = its gradient; points
+    outside the mesh's box cost no BVH query (``meshes``, ``rows``, ``per_row`` and ``order`` as in
+    :func:`signed_distance`)."""
+    ids, rows, per_row, device = _addressing(meshes, rows, per_row)
+    wp.launch(depth_kernel, dim=points.shape[0], inputs=[ids, meshes.lowers, meshes.uppers, rows, per_row, order,
+                                                         points], outputs=[dist, grad], device=device, stream=stream)
+
+
+def near_signed_distance(meshes, points, order, radius, row_len: int, dist, grad, stream=None, rows=None,
+                         per_row: int = 0):
+    """:func:`signed_distance` of the points within ``radius[i // row_len]`` (float32, one a row of ``row_len``
+    points) of their mesh's bounding box; the others get MAX_DIST and a zero gradient, with no BVH query
+    (for terms that ignore distances beyond a cap). ``meshes``, ``rows``, ``per_row``, ``order``: as there."""
+    ids, rows, per_row, device = _addressing(meshes, rows, per_row)
+    wp.launch(near_signed_distance_kernel, dim=points.shape[0],
+              inputs=[ids, meshes.lowers, meshes.uppers, rows, per_row, radius, max(row_len, 1), order, points],
+              outputs=[dist, grad], device=device, stream=stream)
 
 
 def unsigned_distance(meshes, points, order, dist, grad, stream=None, rows=None, per_row: int = 0):

@@ -75,6 +75,77 @@ def test_mesh_sdf_gradients_match_finite_differences(ellipsoid):
     assert torch.autograd.gradcheck(sdf.unsigned, (p,), **GRADCHECK)
 
 
+def test_depth_is_the_clamped_signed_distance_bit_for_bit(ellipsoid):
+    """MeshSDF.depth (a box test before the mesh query) = (-sdf).clamp_min(0), values and gradients, bit for
+    bit; against float64 trimesh; finite differences inside; per row of a mesh set; scaled object_depth."""
+    from dhagrasp_warp.energies import MeshSDFSet
+    from dhagrasp_warp.terms import object_depth, object_sdf
+    rng = np.random.default_rng(16)
+    v, f, sdf = ellipsoid
+    v2, f2 = box_union(rng)
+    sdf2 = MeshSDF(v2, f2)
+    for (vv, ff), m in (((v, f), sdf), ((v2, f2), sdf2)):
+        far = rng.uniform(-0.3, 0.3, (200, 3))                 # mostly outside the box: no query
+        p = torch.tensor(np.concatenate([points_near(rng, vv, ff, 400), far]))
+        a, b = p.clone().requires_grad_(), p.clone().requires_grad_()
+        da, db = m.depth(a), (-m(b)).clamp_min(0)
+        assert torch.equal(da, db) and (da > 0).sum() > 20 and (da == 0).sum() > 200
+        w = torch.rand(len(p), dtype=torch.float64)
+        (da * w).sum().backward()
+        (db * w).sum().backward()
+        assert torch.equal(a.grad, b.grad)
+        torch.testing.assert_close(da, torch.tensor(-reference_sdf(p.numpy(), vv, ff)[0]).clamp_min(0), atol=TOL,
+                                   rtol=0)
+    inside = near_points(rng, v, f, 60)
+    inside = inside[sdf(inside) < 0][:12].requires_grad_()
+    assert len(inside) >= 6 and torch.autograd.gradcheck(sdf.depth, (inside,), **GRADCHECK)
+    both, index = MeshSDFSet([sdf, sdf2]), torch.tensor([1, 0, 1])
+    q = torch.stack([torch.tensor(points_near(rng, *((v, f), (v2, f2))[k], 50)) for k in index.tolist()])
+    d = both.depth(q, index)
+    assert torch.equal(both.bound(index).depth(q), d)
+    for row, k in enumerate(index.tolist()):
+        assert torch.equal(d[row], (sdf, sdf2)[k].depth(q[row]))
+    scale = torch.tensor([0.5, 2.0, 1.3], dtype=torch.float64)
+    assert torch.equal(object_depth(both, q, scale, index), (-object_sdf(both, q, scale, index)).clamp_min(0))
+
+
+def test_near_distance_culls_only_points_beyond_the_radius(ellipsoid):
+    """MeshSDF.near: the signed distance, bit for bit, of points within the radius of the box; farther ones
+    1e6 m and no gradient (they are surely beyond the radius); e_dis through it equals the unculled formula."""
+    from types import SimpleNamespace
+
+    from dhagrasp_warp.energies import MeshSDFSet
+    from dhagrasp_warp.terms import e_dis, object_sdf
+    rng = np.random.default_rng(17)
+    v, f, sdf = ellipsoid
+    p = torch.tensor(np.concatenate([points_near(rng, v, f, 300), rng.uniform(-0.3, 0.3, (300, 3))]))[None]
+    radius = 0.01
+    a, b = p.clone().requires_grad_(), p.clone().requires_grad_()
+    near, full = sdf.near(a, radius), sdf(b)
+    box = np.linalg.norm(np.maximum(np.maximum(v.min(0) - p[0].numpy(), p[0].numpy() - v.max(0)), 0), axis=-1)
+    kept = torch.tensor(box <= radius)
+    assert 50 < kept.sum() < 550
+    assert torch.equal(near[0, kept], full[0, kept]) and (near[0, ~kept] == 1.0e6).all()
+    assert (full[0, ~kept] > radius).all()                      # culled points are beyond the radius
+    w = torch.rand(600, dtype=torch.float64)
+    (near[0] * w * kept).sum().backward()
+    (full[0] * w * kept).sum().backward()
+    assert torch.equal(a.grad, b.grad)
+    plain = MeshSDF(v, f, cull=False)
+    assert torch.equal(plain.near(p, radius), full) and torch.equal(plain.depth(p), (-full).clamp_min(0))
+    both = MeshSDFSet([sdf, plain])
+    assert not both.cull and torch.equal(both.near(p, torch.tensor([0]), radius), full)
+    # E_dis (capped at 1 cm) through the culled distances, against the formula on plain distances
+    hands = SimpleNamespace(right=SimpleNamespace(fingertip_mask=torch.arange(600) % 3 == 0),
+                            left=SimpleNamespace(fingertip_mask=torch.arange(600) % 5 == 0))
+    pts = torch.cat([p, p.flip(1)])
+    scale = torch.tensor([0.8, 1.25], dtype=torch.float64)
+    tips = torch.cat((pts[:, hands.right.fingertip_mask], pts[:, hands.left.fingertip_mask]), 1)
+    d = object_sdf(sdf, tips, scale).clamp_min(0)
+    want = torch.where(d < 0.01, d, torch.zeros_like(d)).sum(-1)
+    assert torch.equal(e_dis(hands, sdf, pts, pts, scale, 0.01), want) and (want > 0).all()
+
+
 def test_e_pho_value_and_gradient():
     rng = np.random.default_rng(15)
     v, f = box_union(rng)

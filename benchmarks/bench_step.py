@@ -1,0 +1,134 @@
+"""SymOpt's optimisation step on real pairs: E (Eq. 1-3 and the capped E_dis) and its gradient, as the
+stream evaluates it (one batch of pairs of several objects, a MeshSDFSet), with the box tests before the
+object's mesh queries (the default) and without them (``MeshSDF(cull=False)``, every point queried), in one
+process. The pairs are SymOpt's own (sources filtered, mirrored, paired and scored by ``prepare_object`` /
+``score_works``), at their starting poses and after ``--warm-steps`` Adam steps of the stream. Not a test:
+
+    python benchmarks/bench_step.py --device cuda --pairs 4096
+    python benchmarks/bench_step.py --device cpu                   # 64 pairs, the demo objects' variant 000
+    python benchmarks/bench_step.py --dexgraspnet DATASET MESHDATA  # a DexGraspNet folder's objects instead
+
+Prints ms a step, object-mesh queries a step with the box tests (the share of points that reach a mesh
+query), the ratio, and whether E and its gradient are bit-identical between the two.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from dataclasses import replace
+
+import numpy as np
+import torch
+
+from dhagrasp_warp.dual_hands import DualHands
+from dhagrasp_warp.energies import MeshSDF, MeshSDFSet
+from dhagrasp_warp.pose import LEFT, RIGHT
+from dhagrasp_warp.symopt import SymOptConfig
+from dhagrasp_warp.symopt.core import PairEnergy, prepare_object, score_works
+
+
+def sources(a) -> list:
+    from dhagrasp_warp.hand import ShadowHand
+    from dhagrasp_warp.symopt import demo_sources, dexgraspnet_sources
+
+    if a.dexgraspnet:
+        return dexgraspnet_sources(*a.dexgraspnet, True, ShadowHand("right"))[:a.objects]
+    return [s for s in demo_sources() if s.code.endswith("-000")][:a.objects]
+
+
+def batch(works, n: int, device: str):
+    """The first pairs of each object, round robin (as the stream interleaves them), up to ``n``."""
+    per = [w.pairs.shape[1] for w in works]
+    take = [min(k, -(-n // len(works))) for k in per]
+    rp, lp, sc, obj = [], [], [], []
+    for k, (w, t) in enumerate(zip(works, take)):
+        i, j = w.pairs[:, :t]
+        rp.append(w.rp[i]), lp.append(w.lp[j]), obj.append(torch.full((t,), k))
+        sc.append(torch.as_tensor(w.scale[i], dtype=torch.float32))
+    cat = lambda xs: torch.cat(xs)[:n].to(device)  # noqa: E731
+    order = torch.argsort(cat(obj), stable=True)    # rows grouped by object, as the stream queries them
+    return cat(rp)[order], cat(lp)[order], cat(sc)[order], cat(obj)[order]
+
+
+def step(energy: PairEnergy, x: torch.Tensor, scale, obj):
+    r, l = x[:, RIGHT].clone().requires_grad_(True), x[:, LEFT].clone().requires_grad_(True)
+    e = energy.terms(r, l, scale, obj)[0]
+    e.sum().backward()
+    return e.detach(), torch.cat((r.grad, l.grad), 1)
+
+
+def timed(fn, device: str, repeat: int) -> float:
+    sync = torch.cuda.synchronize if device.startswith("cuda") else (lambda: None)
+    fn()
+    sync()
+    t0 = time.perf_counter()
+    for _ in range(repeat):
+        fn()
+    sync()
+    return (time.perf_counter() - t0) / repeat
+
+
+def queried(sdf: MeshSDFSet, points: torch.Tensor, scale, obj, cap: float) -> tuple[int, int]:
+    """(points in their object's box, points within the cap of it) of the hand points: the queries of
+    E_pho's depth and of E_dis' capped distance with the box tests."""
+    lo = torch.stack([torch.as_tensor(s.tri.lower) for s in sdf.sdfs]).to(points)[obj][:, None]
+    hi = torch.stack([torch.as_tensor(s.tri.upper) for s in sdf.sdfs]).to(points)[obj][:, None]
+    q = points / scale[:, None, None]
+    gap = torch.maximum(torch.maximum(lo - q, q - hi), torch.zeros_like(q)).norm(dim=-1)
+    return int((gap == 0).sum()), int((gap <= cap / scale[:, None]).sum())
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
+    p.add_argument("--objects", type=int, default=9, help="objects in the batch (default: %(default)s)")
+    p.add_argument("--pairs", type=int, help="pairs in the batch (default: 4096 on cuda, 64 on the cpu)")
+    p.add_argument("--dexgraspnet", nargs=2, metavar=("GRASPS", "MESHES"))
+    p.add_argument("--warm-steps", type=int, default=20, help="stream steps before the second timing")
+    p.add_argument("--repeat", type=int, help="timed steps (default: 20 on cuda, 3 on the cpu)")
+    p.add_argument("--threads", type=int, default=1, help="torch threads on the cpu (default: %(default)s)")
+    a = p.parse_args()
+    torch.set_num_threads(a.threads)
+    cuda = a.device.startswith("cuda")
+    n, repeat = a.pairs or (4096 if cuda else 64), a.repeat or (20 if cuda else 3)
+    cfg = SymOptConfig()
+    hands = DualHands.build(cfg.hand_points, a.device, cfg.seed)
+    works = []
+    for src in sources(a):
+        obj, pose, scale = src.load()
+        works.append(prepare_object(obj, pose, scale, hands, cfg, a.device, score=False))
+    score_works(works, cfg)
+    works = [w for w in works if w.pairs.shape[1]]
+    rp, lp, scale, obj = batch(works, n, a.device)
+    culled = PairEnergy(hands, MeshSDFSet([w.energy.sdf for w in works], check_finite=False), cfg)
+    plain = PairEnergy(hands, MeshSDFSet([MeshSDF(w.obj.vertices, w.obj.faces, a.device, check_finite=False,
+                                                  cull=False) for w in works], check_finite=False), cfg)
+    x = torch.cat((rp, lp), 1)
+    name = torch.cuda.get_device_name() if cuda else "cpu"
+    print(f"SymOpt step on {name}: {len(x)} pairs of {len(works)} objects, {cfg.hand_points} points a hand")
+    print(f"{'poses':22} {'culled ms':>10} {'all ms':>9} {'ratio':>6} {'in box %':>9} {'in cap %':>9} {'same':>5}")
+    for label in ("start", f"after {a.warm_steps} steps"):
+        if label != "start":                    # Adam on E for warm_steps steps, with the library's step size
+            x = x.clone().requires_grad_(True)
+            opt = torch.optim.Adam([x], lr=cfg.lr)
+            for _ in range(a.warm_steps):
+                opt.zero_grad()
+                e = culled.terms(x[:, RIGHT], x[:, LEFT], scale, obj)[0]
+                e.sum().backward()
+                opt.step()
+            x = x.detach()
+        t_cull = timed(lambda: step(culled, x, scale, obj), a.device, repeat)
+        t_all = timed(lambda: step(plain, x, scale, obj), a.device, repeat)
+        (ea, ga), (eb, gb) = step(culled, x, scale, obj), step(plain, x, scale, obj)
+        with torch.no_grad():
+            pts = torch.cat((hands.right.surface_points(x[:, RIGHT]), hands.left.surface_points(x[:, LEFT])), 1)
+            in_box, in_cap = queried(culled.sdf, pts, scale, obj, cfg.contact_cap)
+        total = pts.shape[0] * pts.shape[1]
+        same = torch.equal(ea, eb) and torch.equal(ga, gb)
+        print(f"{label:22} {1e3 * t_cull:10.2f} {1e3 * t_all:9.2f} {t_all / t_cull:6.2f} "
+              f"{100 * in_box / total:9.1f} {100 * in_cap / total:9.1f} {str(same):>5}")
+
+
+if __name__ == "__main__":
+    main()
