@@ -9,6 +9,7 @@
 #   setsid nohup bash benchmarks/gpu.sh throughput_only >/dev/null 2>&1 </dev/null &   # SymOpt on the sample, then throughput()
 #   ... gpu.sh symopt_only              # SymOpt alone: the sample, the demo set, bench_symopt --job
 #   ... gpu.sh scale                    # symopt_only's stages and seed_scale (many objects seeded in one batch)
+#   ... gpu.sh short                    # no Newton: bench_step, the sample's SymOpt, batched seeding, the seeds
 #   ... gpu.sh session                  # the sample's SymOpt and batched seeding (Newton compiling beside), the
 #                                       # sweep, seeding all variants (SEED_ALL_S seconds, SEED_GROUP objects a
 #                                       # batch), SymOpt on the seeds (SEEDS_SYMOPT_S seconds, default 420)
@@ -185,6 +186,13 @@ symopt_sample() {  # SymOpt on the real sample, its 4 objects in one stream
     --max-sources $(pick ${DGN_SOURCES:-130} 6) --out "$RUNS/dgn" --no-progress --stream-objects 4
 }
 
+step_bench() {  # SymOpt's step on real pairs, with and without the box tests before the mesh queries
+  stage bench_step "$(pick 200 200)" python benchmarks/bench_step.py --device $DEV --pairs $(pick 4096 16) \
+    --objects 9 --repeat $(pick 20 1) --warm-steps $(pick 20 2)
+  [ -d "$DGN" ] && stage bench_step_dgn "$(pick 200 200)" python benchmarks/bench_step.py --device $DEV \
+    --pairs $(pick 4096 16) --dexgraspnet "$DGN/dataset" "$DGN/meshdata" --repeat $(pick 20 1) --warm-steps $(pick 20 2)
+}
+
 symopt_demo_set() {  # SymOpt on the 27 demo objects in one stream
   stage symopt_demo 600 python -m dhagrasp_warp.symopt --device $DEV --batch-size 4096 --out "$RUNS/demo" \
     --no-progress --stream-objects 27 --max-sources $(pick 10 5) $(pick "" "--objects demo-bottle-000")
@@ -278,6 +286,7 @@ case "$1" in
     stage warm_validate 900 python benchmarks/bench_validate.py --device $DEV --worlds 6 --duration 0.05 \
       --mujoco-c-trials 1 &
     warm=$!
+    step_bench
     symopt_sample
     seed_batched_bench
     wait $warm
@@ -286,6 +295,15 @@ case "$1" in
     seed_all
     seed_scale_symopt
     log "session done"; touch "$RES/DONE" ;;
+  short)   # no Newton (no compile): the SymOpt step, the sample's SymOpt, batched seeding, then the seeds at scale
+    begin warp
+    if [ -d "$DGN" ]; then rm -rf /tmp/dgn && cp -r "$DGN" /tmp/dgn && DGN=/tmp/dgn; fi
+    step_bench
+    symopt_sample
+    seed_batched_bench
+    seed_all
+    seed_scale_symopt
+    log "short done"; touch "$RES/DONE" ;;
   scale)   # SymOpt on the real job (stage_seconds), seeding many objects in one batch, SymOpt on those seeds, bench_symopt --job
     begin warp
     if [ -d "$DGN" ]; then rm -rf /tmp/dgn && cp -r "$DGN" /tmp/dgn && DGN=/tmp/dgn; fi
