@@ -119,12 +119,14 @@ def test_stream_equals_per_object_path_bit_for_bit(hands, one_thread):
 def test_stream_with_full_check_and_squeeze_equals_per_object_path(hands, one_thread):
     cfg = replace(CFG, full_check=True, squeeze_depth=1e-3, full_spacing=2e-3, full_face_spacing=4e-3,
                   refine_points=(1024,), contact_rule=True, balance_friction=0.5)
-    inputs = _inputs(CODES[:1])
+    inputs = _inputs(CODES)
+    refined = 0
     for (obj, pose, scale), (arrays, counts, _, _, _) in zip(inputs, symopt_objects(inputs, hands, cfg)):
         ref, ref_counts, _ = symopt_object(obj, pose, scale, hands, cfg)
         _assert_same(ref, arrays)
-        assert _counts(counts) == _counts(ref_counts) and counts["kept"] > 0 and "failed_full" in counts and "failed_contact" in counts
-        assert "right_squeeze" in arrays
+        assert _counts(counts) == _counts(ref_counts) and "failed_contact" in counts and "right_squeeze" in arrays
+        refined += counts.get("failed_full_first", 0) > 0 and "failed_full_after_1024" in counts
+    assert refined >= 2   # the refinement rounds of several objects ran as one stream (refine_stream)
 
 
 def test_cli_stream_objects_gives_the_same_dataset_and_resumes(tmp_path, one_thread):

@@ -370,32 +370,52 @@ def finish_object(work: ObjectWork, arrays: dict, cfg: SymOptConfig, stage=None,
     acceptance (:func:`accept_full`; ``stage(name)`` is told as each step starts), the terms measured on the stored poses
     (:func:`measure_kept`) and the squeeze poses (:func:`add_squeeze`); fills ``work.counts``. ``workers``:
     processes for the balance's linear programs (:func:`accept_balance`; the same results for any number)."""
-    energy, counts, scale = work.energy, work.counts, work.scale
-    stage = StageClock(work.seconds, stage)
-    counts["kept_sampled"] = int(len(arrays["right_pose"]))
-    stage("contact rule")
-    arrays, contacts = accept_contact(energy, arrays, cfg, counts, "failed_contact_first")
-    if cfg.full_check and len(arrays["right_pose"]):
-        stage("full check")
-        check = full_geometry_check(energy.hands, work.obj, float(scale.max()), cfg.full_spacing,
-                                    cfg.full_face_spacing)
-        arrays = accept_full(energy, check, arrays, cfg, counts)
-    elif cfg.full_check:
-        arrays = dict(arrays, **{k: np.zeros(0, np.float32) for k in FULL_KEYS})
-    if cfg.full_check:   # the full check's refinement moved some poses: the rule again, on the final ones
-        arrays, contacts = accept_contact(energy, arrays, cfg, counts, "failed_contact")
-    stage("balance")
-    arrays = accept_balance(energy, arrays, cfg, counts, contacts, workers)   # the last rule's contacts: of the final poses
-    stage("measure")
-    arrays = measure_kept(energy, arrays, cfg)
-    if cfg.squeeze_depth > 0:
-        stage("squeeze poses")
-        arrays = add_squeeze(energy, arrays, cfg)
-    stage.stop()
-    counts["stage_seconds"] = stage_seconds(work)
-    counts["kept"] = int(len(arrays["right_pose"]))
-    counts["mean_steps"] = float(arrays["steps"].mean()) if counts["kept"] else 0.0
-    return arrays
+    return finish_works([work], [arrays], cfg, stage, workers)[0]
+
+
+def finish_works(works: list[ObjectWork], arrays: list[dict], cfg: SymOptConfig, stage=None, workers: int = 1,
+                 refine=None) -> list[dict]:
+    """:func:`finish_object` of several objects: the full check's refinement rounds optimise the failing pairs of
+    all of them together (``refine``, see :func:`accept_full_many`; its time shared by the pairs checked), every
+    other step runs object by object. The same arrays and counts as :func:`finish_object` on each."""
+    out, contacts, clocks = list(arrays), [], [StageClock(w.seconds, stage) for w in works]
+    for k, (w, clock) in enumerate(zip(works, clocks)):
+        w.counts["kept_sampled"] = int(len(out[k]["right_pose"]))
+        clock("contact rule")
+        out[k], c = accept_contact(w.energy, out[k], cfg, w.counts, "failed_contact_first")
+        contacts.append(c)
+        clock.stop()
+    full = [k for k, a in enumerate(out) if cfg.full_check and len(a["right_pose"])]
+    if full:
+        t0 = time.perf_counter()
+        if stage is not None:
+            stage("full check")
+        items = [(works[k].energy, full_geometry_check(works[k].energy.hands, works[k].obj, float(works[k].scale.max()),
+                                                       cfg.full_spacing, cfg.full_face_spacing), out[k], works[k].counts)
+                 for k in full]
+        sizes = [len(out[k]["right_pose"]) for k in full]
+        for k, a in zip(full, accept_full_many(items, cfg, refine)):
+            out[k] = a
+        share_seconds([works[k] for k in full], "full check", time.perf_counter() - t0, sizes)
+    for k, (w, clock) in enumerate(zip(works, clocks)):
+        energy, counts = w.energy, w.counts
+        if cfg.full_check:   # the full check's refinement moved some poses: the rule again, on the final ones
+            if k not in full:
+                out[k] = dict(out[k], **{key: np.zeros(0, np.float32) for key in FULL_KEYS})
+            clock("full check" if k in full else "contact rule")
+            out[k], contacts[k] = accept_contact(energy, out[k], cfg, counts, "failed_contact")
+        clock("balance")   # the last rule's contacts: of the final poses
+        out[k] = accept_balance(energy, out[k], cfg, counts, contacts[k], workers)
+        clock("measure")
+        out[k] = measure_kept(energy, out[k], cfg)
+        if cfg.squeeze_depth > 0:
+            clock("squeeze poses")
+            out[k] = add_squeeze(energy, out[k], cfg)
+        clock.stop()
+        counts["stage_seconds"] = stage_seconds(w)
+        counts["kept"] = int(len(out[k]["right_pose"]))
+        counts["mean_steps"] = float(out[k]["steps"].mean()) if counts["kept"] else 0.0
+    return out
 
 
 def symopt_object(obj, right_pose: np.ndarray, scale: np.ndarray, hands: DualHands, cfg: SymOptConfig,
@@ -521,32 +541,57 @@ def accept_full(energy: PairEnergy, check: FullGeometryCheck, arrays: dict, cfg:
     points (``refine_points``, one round each, stopping once the sampled depths are below
     ``refine_margin * depth_threshold``), and checked again; those still failing are dropped
     (``counts["failed_full"]``). Adds the full depths to ``arrays``."""
-    hands = energy.hands
-    full = full_depths(check, hands, arrays["right_pose"], arrays["left_pose"], arrays["scale"])
-    ok = _passes(full, cfg.depth_threshold)
-    counts["failed_full_first"] = int((~ok).sum())
-    arrays = dict(arrays, **full)
+    return accept_full_many([(energy, check, arrays, counts)], cfg)[0]
+
+
+def accept_full_many(items: list[tuple], cfg: SymOptConfig, refine=None) -> list[dict]:
+    """:func:`accept_full` of several objects' pairs, ``items`` [(energy, check, arrays, counts)], with each
+    refinement round's failing pairs of all objects optimised in one go: ``refine(hands, sdfs, parts, cfg)``
+    (dense ``hands``, the objects' unit-scale ``sdfs``, per object a dict of the failing pairs' right_pose,
+    left_pose (R, 31) and scale (R,), the round's tightened ``cfg``) -> per object {right_pose, left_pose,
+    steps}; default :func:`refine_batches`, object by object. The same results for any ``refine`` whose
+    pairs' trajectories are their own (:func:`optimise_pairs`, :func:`~dhagrasp_warp.symopt.stream.refine_stream`)."""
+    refine = refine or refine_batches
+    hands = items[0][0].hands
+    arrays, ok = [], []
+    for _, check, a, counts in items:
+        full = full_depths(check, hands, a["right_pose"], a["left_pose"], a["scale"])
+        ok.append(_passes(full, cfg.depth_threshold))
+        counts["failed_full_first"] = int((~ok[-1]).sum())
+        arrays.append(dict(a, **full))
     for n_points in cfg.refine_points:
-        bad = np.flatnonzero(~ok)
-        if len(bad) == 0:
+        bad = [np.flatnonzero(~o) for o in ok]
+        if not any(len(b) for b in bad):
             break
         tight = replace(cfg, depth_threshold=cfg.depth_threshold * cfg.refine_margin)
-        dense = PairEnergy(hands.with_points(n_points, cfg.seed), energy.sdf, tight)
-        dev = hands.right.device
-        for k in range(0, len(bad), cfg.batch_size):
-            rows = bad[k:k + cfg.batch_size]
-            res = optimise_pairs(dense, *(torch.as_tensor(arrays[key][rows], device=dev)
-                                          for key in ("right_pose", "left_pose", "scale")), tight)
-            for key in ("right_pose", "left_pose"):
-                arrays[key][rows] = res[key]
-            arrays["steps"][rows] += res["steps"]
-        redo = full_depths(check, hands, arrays["right_pose"][bad], arrays["left_pose"][bad], arrays["scale"][bad])
-        for key, v in redo.items():
-            arrays[key][bad] = v
-        ok[bad] = _passes(redo, cfg.depth_threshold)
-        counts[f"failed_full_after_{n_points}"] = int((~ok).sum())
-    counts["failed_full"] = int((~ok).sum())
-    return {key: v[ok] for key, v in arrays.items()}
+        now = [k for k, b in enumerate(bad) if len(b)]   # an object with none failing is done (no more rounds)
+        res = refine(hands.with_points(n_points, cfg.seed), [items[k][0].sdf for k in now],
+                     [{key: arrays[k][key][bad[k]] for key in ("right_pose", "left_pose", "scale")} for k in now], tight)
+        for k, r in zip(now, res):
+            a, b, (_, check, _, counts) = arrays[k], bad[k], items[k]
+            a["right_pose"][b], a["left_pose"][b] = r["right_pose"], r["left_pose"]
+            a["steps"][b] += r["steps"]
+            redo = full_depths(check, hands, a["right_pose"][b], a["left_pose"][b], a["scale"][b])
+            for key, v in redo.items():
+                a[key][b] = v
+            ok[k][b] = _passes(redo, cfg.depth_threshold)
+            counts[f"failed_full_after_{n_points}"] = int((~ok[k]).sum())
+    for (_, _, _, counts), o in zip(items, ok):
+        counts["failed_full"] = int((~o).sum())
+    return [{key: v[o] for key, v in a.items()} for a, o in zip(arrays, ok)]
+
+
+def refine_batches(hands: DualHands, sdfs: list, parts: list[dict], cfg: SymOptConfig) -> list[dict]:
+    """The refinement of :func:`accept_full_many`, object by object in batches of ``batch_size``
+    (:func:`optimise_pairs`)."""
+    dev, out = hands.right.device, []
+    for sdf, part in zip(sdfs, parts):
+        energy, res = PairEnergy(hands, sdf, cfg), []
+        for k in range(0, len(part["scale"]), cfg.batch_size):
+            res.append(optimise_pairs(energy, *(torch.as_tensor(part[key][k:k + cfg.batch_size], device=dev)
+                                                for key in ("right_pose", "left_pose", "scale")), cfg))
+        out.append({key: np.concatenate([r[key] for r in res]) for key in ("right_pose", "left_pose", "steps")})
+    return out
 
 
 CONTACT_KEYS = ("contact_links_right", "contact_links_left")

@@ -10,8 +10,9 @@ stop, or at ``max_steps``) leaves, and the next waiting pair, of any object, tak
 Each row carries its pair's own Adam state (moments and step count, :class:`~dhagrasp_warp.symopt.adam.RowAdam`),
 and a pair's energy depends only on its own poses, scale and object, so a pair's trajectory does not depend
 on its row, its batch-mates or when it entered: on the CPU the results are bit-identical to the per-object
-path (tests/test_stream.py). The per-object steps before (source filter, mirror plane, scoring) and after
-(full-geometry acceptance, measurements, squeeze poses) stay per object.
+path (tests/test_stream.py). The per-object steps before (source filter, mirror plane) and after (contact
+rule, full-geometry acceptance, balance, measurements, squeeze poses) stay per object, but for the scoring (one
+batched pass) and the full check's refinement rounds (the failing pairs of every object in one stream).
 """
 
 from __future__ import annotations
@@ -26,7 +27,7 @@ from ..dual_hands import DualHands
 from ..energies import MeshSDFSet
 from ..pose import LEFT, LEFT_JOINTS, POSE_DIM, RIGHT, RIGHT_JOINTS
 from .adam import RowAdam
-from .core import (ObjectWork, PairEnergy, SymOptConfig, empty_arrays, finish_object, kept_arrays, normalise_pose,
+from .core import (ObjectWork, PairEnergy, SymOptConfig, empty_arrays, finish_works, kept_arrays, normalise_pose,
                    prepare_object, score_works, share_seconds, trajectory_rows)
 
 
@@ -226,15 +227,30 @@ def optimise_works(works: list[ObjectWork], cfg: SymOptConfig, tick=None,
     return out
 
 
+def refine_stream(hands: DualHands, sdfs: list, parts: list[dict], cfg: SymOptConfig, sync_every: int = 1) -> list[dict]:
+    """The full check's refinement (:func:`~dhagrasp_warp.symopt.core.accept_full_many`) of several objects' failing
+    pairs as one stream (:func:`optimise_stream` on a :class:`~dhagrasp_warp.energies.MeshSDFSet`): per object
+    {right_pose, left_pose, steps}, the same as :func:`~dhagrasp_warp.symopt.core.refine_batches` gives."""
+    dev = hands.right.device
+    sizes = [len(p["scale"]) for p in parts]
+    cat = lambda key: torch.as_tensor(np.concatenate([p[key] for p in parts]), device=dev)  # noqa: E731
+    obj = torch.as_tensor(np.repeat(np.arange(len(parts)), sizes), device=dev)
+    energy = PairEnergy(hands, MeshSDFSet(sdfs, check_finite=False), cfg)
+    res = optimise_stream(energy, cat("right_pose"), cat("left_pose"), cat("scale"), obj, cfg, sync_every=sync_every)
+    bounds = np.cumsum([0] + sizes)
+    return [{key: res[key][a:b] for key in ("right_pose", "left_pose", "steps")} for a, b in zip(bounds, bounds[1:])]
+
+
 def symopt_objects(inputs: list[tuple], hands: DualHands, cfg: SymOptConfig, device: str = "cpu",
                    tick=None, bad: tuple = (), record: tuple[int, int] = (0, 0), sync_every: int = 1,
                    workers: int = 1) -> list:
     """SymOpt on several objects at once: ``inputs`` [(obj, right_pose (N, 31), scale (N,))]. Each object is
-    prepared on its own, all their pairs are scored in one batched pass and optimised in one stream, and each
-    object is finished on its own.
+    prepared on its own, all their pairs are scored in one batched pass and optimised in one stream, and the
+    objects are finished together (:func:`~dhagrasp_warp.symopt.core.finish_works`: the full check's refinement
+    of all of them in one stream, :func:`refine_stream`; the other steps object by object).
     Returns per object (arrays, counts, mirror plane, seconds, trajectory) with the same arrays, counts and
     (``record = (every, K)``) trajectory as :func:`~dhagrasp_warp.symopt.core.symopt_object`; ``seconds`` is
-    its own preparation and finish plus its share (by pairs) of the stream's time. An object whose preparation raises one of ``bad`` gets that
+    its own preparation plus its share (by pairs) of the stream's and the finish's time. An object whose preparation raises one of ``bad`` gets that
     exception in its place and the others go on. ``sync_every``: host syncs of the stream
     (:func:`optimise_stream`; the same results for any value); ``workers``: processes for the balance
     (:func:`~dhagrasp_warp.symopt.core.finish_object`)."""
@@ -249,11 +265,11 @@ def symopt_objects(inputs: list[tuple], hands: DualHands, cfg: SymOptConfig, dev
     t0 = time.perf_counter()
     score_works([w for _, w in works], cfg)              # all objects' pairs scored in one batched pass
     arrays = optimise_works([w for _, w in works], cfg, tick, record, sync_every)
-    stream_time = time.perf_counter() - t0
+    finished = finish_works([w for _, w in works], [a for a, _ in arrays], cfg, workers=workers,
+                            refine=lambda *args: refine_stream(*args, sync_every=sync_every))   # refined together
+    shared = time.perf_counter() - t0
     total = sum(w.pairs.shape[1] for _, w in works)
-    for (k, w), (a, trajectory) in zip(works, arrays):
-        t0 = time.perf_counter()
-        a = finish_object(w, a, cfg, workers=workers)
-        share = stream_time * w.pairs.shape[1] / total if total else stream_time / len(works)
-        out[k] = (a, w.counts, w.plane, seconds[k] + share + time.perf_counter() - t0, trajectory_rows(trajectory, a))
+    for (k, w), a, (_, trajectory) in zip(works, finished, arrays):
+        share = shared * w.pairs.shape[1] / total if total else shared / len(works)
+        out[k] = (a, w.counts, w.plane, seconds[k] + share, trajectory_rows(trajectory, a))
     return out
