@@ -17,6 +17,7 @@ import numpy as np
 import torch
 
 from ._hand_assets import HandPart
+from .energies import CULL_SLACK
 from .rotation import quat_to_matrix
 
 
@@ -137,16 +138,23 @@ def link_contact_distance(collision: HandCollision, samples, object_sdf, link_T:
     return out.scatter_reduce(1, link.expand(len(link_T), -1), d, reduce="amin", include_self=True)
 
 
-def link_contacts(collision: HandCollision, samples, sdf, scale: torch.Tensor, link_T: torch.Tensor):
+def link_contacts(collision: HandCollision, samples, sdf, scale: torch.Tensor, link_T: torch.Tensor,
+                  within: float | None = None):
     """Each link's contact with the object ``sdf`` (a unit-scale :class:`~dhagrasp_warp.energies.MeshSDF`) at
     scales (B,), measured on its collision primitives: its distance (B, L) as :func:`link_contact_distance`
     (``inf`` without primitives), and the object's surface point (B, L, 3) nearest the link's closest sample
-    with the inward unit normal there (B, L, 3). No gradient."""
+    with the inward unit normal there (B, L, 3). No gradient. ``within`` (m): only links closer than that
+    are wanted; a link surely farther gets distance ``inf`` and point and normal 0, its samples unqueried
+    (:meth:`~dhagrasp_warp.energies.MeshSDF.near`); the others the same values, bit for bit."""
     _, link, offset = samples
     with torch.no_grad():
         world = _sample_points(samples, link_T)
         s = scale[:, None]
-        d = s * sdf(world / s[..., None]) - offset
+        if within is None:
+            d = s * sdf(world / s[..., None]) - offset
+        else:   # a sample is wanted while its primitive's surface (offset nearer) may lie within ``within``
+            r = (within + (float(offset.max()) if offset.numel() else 0.0)) * (1.0 + CULL_SLACK) / scale
+            d = s * sdf.near(world / s[..., None], r) - offset
         B, L = len(link_T), collision.num_links
         dist = torch.full((B, L), float("inf"), dtype=d.dtype, device=d.device)
         best = torch.zeros(B, L, dtype=torch.long, device=d.device)
@@ -155,7 +163,12 @@ def link_contacts(collision: HandCollision, samples, sdf, scale: torch.Tensor, l
             best[:, k] = arg
         nearest = torch.gather(world, 1, best[..., None].expand(-1, -1, 3))
         closest, normal = sdf.closest(nearest / s[..., None])
-    return dist, closest * s[..., None], -normal
+        closest, normal = closest * s[..., None], -normal
+        if within is not None:   # links beyond it: no contact (their nearest sample was not measured)
+            far = ~(dist <= within)
+            dist = dist.masked_fill(far, float("inf"))
+            closest, normal = closest.masked_fill(far[..., None], 0.0), normal.masked_fill(far[..., None], 0.0)
+    return dist, closest, normal
 
 
 def opposed_contact(link_distance: torch.Tensor, link_parts: torch.Tensor, tolerance: float,

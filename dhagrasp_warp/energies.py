@@ -18,6 +18,8 @@ import warp as wp
 from dhagrasp_warp.kernels import full_check, hand_sdf, mesh_sdf, morton
 
 CHAMFER_CHUNK = 1 << 24  # pairwise distances held at once by chamfer_distance
+#: Relative slack on a cull radius (:meth:`MeshSDF.near`): a point is skipped only when surely beyond it.
+CULL_SLACK = 1.0e-3
 
 
 def _wp(t: torch.Tensor, dtype=None):

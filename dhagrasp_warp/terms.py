@@ -37,7 +37,7 @@ import torch
 
 from .collision import HandCollision, e_pen
 from .contact import NUM_PARTS
-from .energies import MeshSDF, MeshSDFSet, e_phh, e_pho
+from .energies import CULL_SLACK, MeshSDF, MeshSDFSet, e_phh, e_pho
 
 if TYPE_CHECKING:
     from .dual_hands import DualHands
@@ -59,10 +59,6 @@ def e_phh_both(hands: DualHands, Tr, Tl, pr, pl):
     d_rl = hands.left_sdf.depth(pr, Tl)
     e = d_lr.sum(-1) + d_rl.sum(-1)
     return e, torch.maximum(d_lr.amax(-1), d_rl.amax(-1))
-
-
-#: Relative slack on a cull radius: a point is skipped only when surely beyond it, whatever the rounding.
-CULL_SLACK = 1.0e-3
 
 
 def object_sdf(sdf: MeshSDF | MeshSDFSet, points: torch.Tensor, scale: torch.Tensor,

@@ -184,6 +184,12 @@ def test_balance_keeps_the_pairs_whose_contacts_balance_at_the_friction():
         ref = link_contact_distance(col, col.contact_samples(), lambda q: object_sdf(energy.sdf, q, pose["scale"]),
                                     hand.link_transforms(p))   # the rule's distances (checked against MuJoCo above)
         assert torch.equal(d, ref)
+        # with ``within`` (SymOpt's: samples beyond it unqueried): the touching links bit for bit, the rest none
+        dw, cw, nw = link_contacts(col, col.contact_samples(), energy.sdf, pose["scale"], hand.link_transforms(p),
+                                   within=off.contact_tolerance)
+        touch = d <= off.contact_tolerance
+        assert touch.any() and (~touch).any() and torch.equal(dw[touch], d[touch]) and torch.isinf(dw[~touch]).all()
+        assert torch.equal(cw[touch], c[touch]) and torch.equal(nw[touch], nn[touch]) and (cw[~touch] == 0).all()
         pts.append(c[0][d[0] <= off.contact_tolerance]); nrm.append(nn[0][d[0] <= off.contact_tolerance])
     mu = balance_friction(torch.cat(pts).numpy(), torch.cat(nrm).numpy(), tight.balance_share, upper=tight.balance_friction)
     assert mu == pytest.approx(kept["mu_balance"][0], abs=1e-6)

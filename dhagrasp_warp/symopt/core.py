@@ -601,7 +601,8 @@ CONTACT_KEYS = ("contact_links_right", "contact_links_left")
 class PrimitiveContacts:
     """Per pair, each link of the right hand then of the left (N, 2L), measured on the collision primitives
     (the simulator's hand) at the stored poses: signed distance to the object, the object's surface point
-    nearest the link and the inward unit normal there (:func:`~dhagrasp_warp.collision.link_contacts`)."""
+    nearest the link and the inward unit normal there (:func:`~dhagrasp_warp.collision.link_contacts`), for the
+    links within ``contact_tolerance``; the others (no contact) distance inf, point and normal 0."""
 
     distance: np.ndarray  # (N, 2L)
     point: np.ndarray     # (N, 2L, 3)
@@ -618,7 +619,7 @@ def primitive_contacts(energy: PairEnergy, arrays: dict, cfg: SymOptConfig) -> P
     cols = (hands.collision, hands.left_collision)
     samples = [c.contact_samples() for c in cols]
     for rp, lp, sc in _stored_batches(energy, arrays, cfg):
-        found = [link_contacts(col, smp, energy.sdf, sc, hand.link_transforms(pose))
+        found = [link_contacts(col, smp, energy.sdf, sc, hand.link_transforms(pose), within=cfg.contact_tolerance)
                  for hand, col, smp, pose in zip((hands.right, hands.left), cols, samples, (rp, lp))]
         parts.append([torch.cat(z, 1).cpu().numpy() for z in zip(*found)])
     if not parts:
