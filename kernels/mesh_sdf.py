@@ -100,13 +100,32 @@ def distance_and_gradient(mesh: wp.uint64, p: wp.vec3, face: int, u: float, v: f
 
 
 @wp.func
-def mesh_of_point(meshes: wp.array(dtype=wp.uint64), rows: wp.array(dtype=wp.int32), per_row: int, i: int):
-    """The mesh of flat point i: ``meshes[rows[i // per_row]]`` (row b's object), or ``meshes[0]`` for every
-    point when ``per_row`` is 0 (one mesh)."""
+def mesh_index(rows: wp.array(dtype=wp.int32), per_row: int, i: int):
+    """The mesh of flat point i: ``rows[i // per_row]`` (row b's object), or 0 for every point when ``per_row``
+    is 0 (one mesh)."""
     m = int(0)
     if per_row > 0:
         m = rows[i // per_row]
-    return meshes[m]
+    return m
+
+
+@wp.func
+def mesh_of_point(meshes: wp.array(dtype=wp.uint64), rows: wp.array(dtype=wp.int32), per_row: int, i: int):
+    """The mesh id of flat point i (:func:`mesh_index`)."""
+    return meshes[mesh_index(rows, per_row, i)]
+
+
+@wp.func
+def signed_distance_at(mesh: wp.uint64, p: wp.vec3):
+    """Signed distance of p (negative inside; MAX_DIST, kept only beyond the search radius) and its gradient."""
+    d = float(MAX_DIST)
+    g = wp.vec3(0.0)
+    q = wp.mesh_query_point_sign_winding_number(mesh, p, MAX_DIST)
+    if q.result:
+        s = wp.where(q.sign < 0.0, -1.0, 1.0)
+        d, g = distance_and_gradient(mesh, p, q.face, q.u, q.v, s)
+        d = s * d
+    return d, g
 
 
 @wp.kernel
@@ -120,15 +139,7 @@ def signed_distance_kernel(
     grad: wp.array(dtype=wp.vec3),
 ):
     i = order[wp.tid()]
-    mesh = mesh_of_point(meshes, rows, per_row, i)
-    p = points[i]
-    d = float(MAX_DIST)  # kept only beyond the search radius
-    g = wp.vec3(0.0)
-    q = wp.mesh_query_point_sign_winding_number(mesh, p, MAX_DIST)
-    if q.result:
-        s = wp.where(q.sign < 0.0, -1.0, 1.0)
-        d, g = distance_and_gradient(mesh, p, q.face, q.u, q.v, s)
-        d = s * d
+    d, g = signed_distance_at(mesh_of_point(meshes, rows, per_row, i), points[i])
     dist[i] = d
     grad[i] = g
 
@@ -151,18 +162,12 @@ def near_signed_distance_kernel(
     farther away (so farther from the mesh) gets MAX_DIST and a zero gradient without a BVH query, as a
     point beyond the search radius does."""
     i = order[wp.tid()]
-    m = int(0)
-    if per_row > 0:
-        m = rows[i // per_row]
+    m = mesh_index(rows, per_row, i)
     p = points[i]
     d = float(MAX_DIST)
     g = wp.vec3(0.0)
     if box_distance(p, lowers[m], uppers[m]) <= radius[i // row_len]:
-        q = wp.mesh_query_point_sign_winding_number(meshes[m], p, MAX_DIST)
-        if q.result:
-            s = wp.where(q.sign < 0.0, -1.0, 1.0)
-            d, g = distance_and_gradient(meshes[m], p, q.face, q.u, q.v, s)
-            d = s * d
+        d, g = signed_distance_at(meshes[m], p)
     dist[i] = d
     grad[i] = g
 
@@ -183,14 +188,12 @@ def depth_kernel(
     gradient; a point outside its mesh's bounding box is outside the mesh (depth 0) without a BVH query.
     Equal, bit for bit, to ``signed_distance_kernel``'s value negated and clamped at 0."""
     i = order[wp.tid()]
-    m = int(0)
-    if per_row > 0:
-        m = rows[i // per_row]
+    m = mesh_index(rows, per_row, i)
     p = points[i]
     d = float(0.0)
     g = wp.vec3(0.0)
     if in_box(p, lowers[m], uppers[m]):
-        q = wp.mesh_query_point_sign_winding_number(meshes[m], p, MAX_DIST)   # signed_distance_kernel's query
+        q = wp.mesh_query_point_sign_winding_number(meshes[m], p, MAX_DIST)   # signed_distance_at's query
         if q.result and q.sign < 0.0:
             d, g = distance_and_gradient(meshes[m], p, q.face, q.u, q.v, -1.0)
             g = -g
