@@ -117,17 +117,19 @@ class MeshSDF:
     ``vertices`` (V, 3) and ``faces`` (F, 3) are numpy arrays or tensors; the mesh lives on ``device``
     and every query must be on that device. ``sort_points`` processes distance queries along a
     Morton curve (same results, more coherent BVH traversal). ``cull``: :meth:`depth` and :meth:`near` skip
-    the mesh query of points outside the mesh's box (same results; False queries every point, a baseline).
+    the mesh query of points outside the mesh's box (same results; False queries every point, a baseline);
+    with ``grid_nodes`` > 1 (a signed-distance grid of that many nodes along the box's longest side, built
+    once, ``kernels/grids.py``) also of the points the grid proves outside, or beyond the radius.
     """
 
     def __init__(self, vertices, faces, device="cpu", check_finite: bool = True, sort_points: bool = True,
-                 name: str = "mesh", cull: bool = True):
+                 name: str = "mesh", cull: bool = True, grid_nodes: int = 0):
         self.wp_device = wp.get_device(str(device))
         self.device = torch.device(wp.device_to_torch(self.wp_device))
         self.check_finite = check_finite
         self.sort_points = sort_points
         self.cull = cull   # box tests before the mesh queries of depth() and near(); False: every point queried
-        self.tri = mesh_sdf.build_mesh(_host_array(vertices), _host_array(faces), self.wp_device, name)
+        self.tri = mesh_sdf.build_mesh(_host_array(vertices), _host_array(faces), self.wp_device, name, grid_nodes)
 
     def _distance(self, points, kernel):
         return _distance(points, self.device, self.check_finite, self.sort_points,

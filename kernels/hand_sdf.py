@@ -22,12 +22,11 @@ from dataclasses import dataclass
 import numpy as np
 import warp as wp
 
-from .mesh_sdf import build_mesh, distance_and_gradient, in_box, signed_distance
+from .grids import GRID_TOL, NO_BOUND, holes, nearest_node  # noqa: F401  (holes: part of this module's API)
+from .mesh_sdf import build_mesh, distance_and_gradient, distance_grid, in_box
 
 BOX_PAD = 1.0e-3  # metres added to every side of a link's local bounding box before culling
 GRID_SPACING = 2.0e-3  # metres between the nodes of a link's distance grid
-GRID_TOL = 1.0e-5  # metres of slack on the grid bound (float32 rounding)
-NO_BOUND = -1.0e6  # grid values below this carry no bound (nodes near a mesh hole)
 
 
 @dataclass
@@ -76,44 +75,10 @@ def build_link_meshes(link_meshes, device, name: str = "link_meshes",
     )
 
 
-def holes(vertices, faces, step: float = 5.0e-4) -> list[tuple[np.ndarray, float]]:
-    """The mesh's holes (boundary edges, of one face each after merging duplicate vertices, grouped
-    into connected loops): per hole, points every ``step`` along it (K, 3) and its perimeter (m)."""
-    import trimesh
-
-    mesh = trimesh.Trimesh(np.asarray(vertices, np.float64), np.asarray(faces), process=True)
-    edges = mesh.edges_sorted[trimesh.grouping.group_rows(mesh.edges_sorted, require_count=1)]
-    out = []
-    for loop in trimesh.graph.connected_components(edges, min_len=1):
-        seg = mesh.vertices[edges[np.isin(edges[:, 0], loop)]]
-        length = np.linalg.norm(seg[:, 1] - seg[:, 0], axis=1)
-        pts = [a + t[:, None] * (b - a) for (a, b), n in zip(seg, np.ceil(length / step).astype(int) + 1)
-               for t in [np.linspace(0.0, 1.0, n)]]
-        out.append((np.concatenate(pts), float(length.sum())))
-    return out
-
-
 def _link_grid(tri, vertices, faces, lower, dims, spacing: float, device) -> np.ndarray:
-    """Signed distance (negative inside) at the (i, j, k) nodes lower + spacing * (i, j, k), k fastest.
-
-    The winding-number sign of a mesh with holes flips off the surface on a cap spanning each
-    hole, where s jumps; nodes closer to a hole than half its perimeter plus a cell and 1 mm get
-    ``2 * NO_BOUND`` (no bound there).
-    """
-    count = int(np.prod(dims))
-    ijk = np.stack(np.meshgrid(*[np.arange(n) for n in dims], indexing="ij"), -1).reshape(-1, 3)
-    nodes = (lower + spacing * ijk).astype(np.float32)
-    dist = wp.empty(count, dtype=float, device=device)
-    signed_distance(tri, wp.array(nodes, dtype=wp.vec3, device=device),
-                    wp.array(np.arange(count, dtype=np.int32), device=device), dist,
-                    wp.empty(count, dtype=wp.vec3, device=device))
-    values = dist.numpy()
-    from scipy.spatial import cKDTree
-
-    for points, perimeter in holes(vertices, faces):
-        reach = 0.5 * perimeter + spacing * np.sqrt(3.0) + 1.0e-3
-        values[cKDTree(points).query(nodes, distance_upper_bound=reach)[0] < reach] = 2.0 * NO_BOUND
-    return values
+    """Signed distance (negative inside) at the (i, j, k) nodes lower + spacing * (i, j, k), k fastest
+    (:func:`~.mesh_sdf.distance_grid`; nodes near a hole carry no bound)."""
+    return distance_grid(tri, vertices, faces, lower, dims, spacing, device)
 
 
 @wp.func
@@ -152,21 +117,6 @@ def hand_bounds_kernel(
         hi = wp.max(hi, c + e)
     hand_lower[b] = lo
     hand_upper[b] = hi
-
-
-@wp.func
-def nearest_node(grid: wp.array(dtype=float), offset: int, dims: wp.vec3i, spacing: float, lower: wp.vec3,
-                 q: wp.vec3):
-    """(s(n), |q - n|) for the grid node n nearest to local point q (in the link's box).
-
-    With s 1-Lipschitz: s(n) - |q - n| <= s(q) <= s(n) + |q - n| (negative inside).
-    """
-    f = (q - lower) / spacing
-    i = wp.clamp(int(wp.floor(f[0] + 0.5)), 0, dims[0] - 1)
-    j = wp.clamp(int(wp.floor(f[1] + 0.5)), 0, dims[1] - 1)
-    k = wp.clamp(int(wp.floor(f[2] + 0.5)), 0, dims[2] - 1)
-    node = lower + spacing * wp.vec3(float(i), float(j), float(k))
-    return grid[offset + (i * dims[1] + j) * dims[2] + k], wp.length(q - node)
 
 
 @wp.func

@@ -12,6 +12,8 @@ from dataclasses import dataclass
 import numpy as np
 import warp as wp
 
+from .grids import GRID_TOL, NO_BOUND, grid_nodes, nearest_node, unbound_near_holes
+
 MAX_DIST = 1.0e6  # metres; "unbounded" closest-point search
 
 
@@ -27,6 +29,20 @@ class TriMesh:
     rows: wp.array = None  # (1,) int32 zeros: the row index of the one-mesh set (unused with per_row = 0)
     lowers: wp.array = None  # (1,) vec3: ``lower`` as a one-mesh set's boxes (the depth kernel's)
     uppers: wp.array = None  # (1,) vec3: ``upper``, likewise
+    grid: "MeshGrids" = None  # this mesh's signed-distance grid (a one-node grid without bound: none)
+
+
+@dataclass
+class MeshGrids:
+    """The signed-distance grids (``grids.py``) of M meshes as device arrays, for the depth and near kernels:
+    node values one mesh after another (``values``), and per mesh its first node, node counts, first node's
+    position and spacing. A mesh without a grid has one node of value 2 * NO_BOUND (no bound)."""
+
+    values: wp.array   # (sum of node counts,) float
+    offset: wp.array   # (M,) int32
+    dims: wp.array     # (M,) vec3i
+    lower: wp.array    # (M,) vec3
+    spacing: wp.array  # (M,) float
 
 
 def check_mesh(vertices, faces, name: str) -> tuple[np.ndarray, np.ndarray]:
@@ -56,8 +72,10 @@ def check_mesh(vertices, faces, name: str) -> tuple[np.ndarray, np.ndarray]:
     return v.astype(np.float32), f.astype(np.int32)
 
 
-def build_mesh(vertices, faces, device, name: str = "mesh") -> TriMesh:
-    """Validate and upload a mesh once; the BVH and winding-number data live on ``device``."""
+def build_mesh(vertices, faces, device, name: str = "mesh", grid_nodes: int = 0) -> TriMesh:
+    """Validate and upload a mesh once; the BVH and winding-number data live on ``device``. ``grid_nodes`` > 1:
+    also a signed-distance grid over its box, that many nodes along its longest side (the depth and near
+    kernels skip the points it proves outside; the same results, fewer mesh queries)."""
     v, f = check_mesh(vertices, faces, name)
     mesh = wp.Mesh(
         points=wp.array(v, dtype=wp.vec3, device=device),
@@ -65,10 +83,39 @@ def build_mesh(vertices, faces, device, name: str = "mesh") -> TriMesh:
         support_winding_number=True,
     )
     lo, hi = v.min(axis=0), v.max(axis=0)
-    return TriMesh(mesh, wp.vec3(*lo), wp.vec3(*hi), 1.01 * float(np.linalg.norm(hi - lo)) + 1.0e-6,
-                   wp.array(np.array([mesh.id], dtype=np.uint64), dtype=wp.uint64, device=device),
-                   wp.zeros(1, dtype=wp.int32, device=device),
-                   wp.array(lo[None], dtype=wp.vec3, device=device), wp.array(hi[None], dtype=wp.vec3, device=device))
+    tri = TriMesh(mesh, wp.vec3(*lo), wp.vec3(*hi), 1.01 * float(np.linalg.norm(hi - lo)) + 1.0e-6,
+                  wp.array(np.array([mesh.id], dtype=np.uint64), dtype=wp.uint64, device=device),
+                  wp.zeros(1, dtype=wp.int32, device=device),
+                  wp.array(lo[None], dtype=wp.vec3, device=device), wp.array(hi[None], dtype=wp.vec3, device=device))
+    if grid_nodes > 1:
+        spacing = float((hi - lo).max()) / (grid_nodes - 1)
+        dims = (np.floor((hi - lo) / spacing) + 2).astype(np.int32)   # last node at or past upper
+        values = distance_grid(tri, v, f, lo, dims, spacing, device)
+    else:
+        spacing, dims, values = 1.0, np.ones(3, np.int32), np.full(1, 2.0 * NO_BOUND, np.float32)
+    tri.grid = _grids([values], [dims], [lo], [spacing], device)
+    return tri
+
+
+def _grids(values: list, dims: list, lower: list, spacing: list, device) -> MeshGrids:
+    offset = np.concatenate([[0], np.cumsum([len(g) for g in values])[:-1]]).astype(np.int32)
+    return MeshGrids(wp.array(np.concatenate(values).astype(np.float32), dtype=float, device=device),
+                     wp.array(offset, dtype=wp.int32, device=device),
+                     wp.array(np.array(dims, np.int32).reshape(-1, 3), dtype=wp.vec3i, device=device),
+                     wp.array(np.array(lower, np.float32).reshape(-1, 3), dtype=wp.vec3, device=device),
+                     wp.array(np.array(spacing, np.float32), dtype=float, device=device))
+
+
+def distance_grid(tri: TriMesh, vertices, faces, lower, dims, spacing: float, device) -> np.ndarray:
+    """Signed distance (negative inside) at the (i, j, k) nodes lower + spacing * (i, j, k), k fastest, of the
+    mesh ``tri`` (its ``vertices`` and ``faces``); nodes near a hole carry no bound (``grids.unbound_near_holes``)."""
+    nodes = grid_nodes(lower, dims, spacing)
+    count = len(nodes)
+    dist = wp.empty(count, dtype=float, device=device)
+    signed_distance(tri, wp.array(nodes, dtype=wp.vec3, device=device),
+                    wp.array(np.arange(count, dtype=np.int32), device=device), dist,
+                    wp.empty(count, dtype=wp.vec3, device=device))
+    return unbound_near_holes(dist.numpy(), nodes, vertices, faces, spacing)
 
 
 @wp.func
@@ -116,6 +163,18 @@ def mesh_of_point(meshes: wp.array(dtype=wp.uint64), rows: wp.array(dtype=wp.int
 
 
 @wp.func
+def outside_bound(values: wp.array(dtype=float), offset: wp.array(dtype=wp.int32), dims: wp.array(dtype=wp.vec3i),
+                  lower: wp.array(dtype=wp.vec3), spacing: wp.array(dtype=float), m: int, p: wp.vec3):
+    """A lower bound of how far p lies outside mesh m, from its grid: s(n) - |p - n| - GRID_TOL for the nearest
+    node n (``grids.py``); -1 where the grid gives none (near a hole, or no grid)."""
+    s_n, r_n = nearest_node(values, offset[m], dims[m], spacing[m], lower[m], p)
+    b = float(-1.0)
+    if s_n > NO_BOUND:
+        b = s_n - r_n - GRID_TOL
+    return b
+
+
+@wp.func
 def signed_distance_at(mesh: wp.uint64, p: wp.vec3):
     """Signed distance of p (negative inside; MAX_DIST, kept only beyond the search radius) and its gradient."""
     d = float(MAX_DIST)
@@ -151,6 +210,11 @@ def near_signed_distance_kernel(
     uppers: wp.array(dtype=wp.vec3),
     rows: wp.array(dtype=wp.int32),
     per_row: int,
+    grid: wp.array(dtype=float),
+    grid_offset: wp.array(dtype=wp.int32),
+    grid_dims: wp.array(dtype=wp.vec3i),
+    grid_lower: wp.array(dtype=wp.vec3),
+    grid_spacing: wp.array(dtype=float),
     radius: wp.array(dtype=float),
     row_len: int,
     order: wp.array(dtype=wp.int32),
@@ -158,16 +222,18 @@ def near_signed_distance_kernel(
     dist: wp.array(dtype=float),
     grad: wp.array(dtype=wp.vec3),
 ):
-    """``signed_distance_kernel`` for the points within ``radius[i // row_len]`` of their mesh's box; a point
-    farther away (so farther from the mesh) gets MAX_DIST and a zero gradient without a BVH query, as a
-    point beyond the search radius does."""
+    """``signed_distance_kernel`` for the points within ``radius[i // row_len]`` of their mesh; a point that its
+    mesh's box or grid proves farther away gets MAX_DIST and a zero gradient without a BVH query, as a point
+    beyond the search radius does."""
     i = order[wp.tid()]
     m = mesh_index(rows, per_row, i)
     p = points[i]
     d = float(MAX_DIST)
     g = wp.vec3(0.0)
-    if box_distance(p, lowers[m], uppers[m]) <= radius[i // row_len]:
-        d, g = signed_distance_at(meshes[m], p)
+    r = radius[i // row_len]
+    if box_distance(p, lowers[m], uppers[m]) <= r:
+        if outside_bound(grid, grid_offset, grid_dims, grid_lower, grid_spacing, m, p) <= r:
+            d, g = signed_distance_at(meshes[m], p)
     dist[i] = d
     grad[i] = g
 
@@ -179,20 +245,27 @@ def depth_kernel(
     uppers: wp.array(dtype=wp.vec3),
     rows: wp.array(dtype=wp.int32),
     per_row: int,
+    grid: wp.array(dtype=float),
+    grid_offset: wp.array(dtype=wp.int32),
+    grid_dims: wp.array(dtype=wp.vec3i),
+    grid_lower: wp.array(dtype=wp.vec3),
+    grid_spacing: wp.array(dtype=float),
     order: wp.array(dtype=wp.int32),
     points: wp.array(dtype=wp.vec3),
     dist: wp.array(dtype=float),
     grad: wp.array(dtype=wp.vec3),
 ):
     """dist[i] = max(0, -sdf(points[i])), the depth inside the mesh (E_pho's per-point term, Eq. 2), and its
-    gradient; a point outside its mesh's bounding box is outside the mesh (depth 0) without a BVH query.
-    Equal, bit for bit, to ``signed_distance_kernel``'s value negated and clamped at 0."""
+    gradient; a point outside its mesh's bounding box, or that its grid proves outside, is outside the mesh
+    (depth 0) without a BVH query. Equal, bit for bit, to ``signed_distance_kernel``'s value negated and
+    clamped at 0."""
     i = order[wp.tid()]
     m = mesh_index(rows, per_row, i)
     p = points[i]
     d = float(0.0)
     g = wp.vec3(0.0)
-    if in_box(p, lowers[m], uppers[m]):
+    if in_box(p, lowers[m], uppers[m]) and outside_bound(grid, grid_offset, grid_dims, grid_lower, grid_spacing,
+                                                         m, p) <= 0.0:
         q = wp.mesh_query_point_sign_winding_number(meshes[m], p, MAX_DIST)   # signed_distance_at's query
         if q.result and q.sign < 0.0:
             d, g = distance_and_gradient(meshes[m], p, q.face, q.u, q.v, -1.0)
@@ -311,6 +384,7 @@ class MeshSet:
     device: object
     lowers: wp.array = None  # (M,) vec3: each mesh's axis-aligned box
     uppers: wp.array = None
+    grid: MeshGrids = None   # each mesh's signed-distance grid
 
 
 def mesh_set(tris: list[TriMesh]) -> MeshSet:
@@ -322,7 +396,9 @@ def mesh_set(tris: list[TriMesh]) -> MeshSet:
         raise ValueError("mesh set: all meshes must live on one device")
     return MeshSet(wp.array(np.array([t.mesh.id for t in tris], dtype=np.uint64), dtype=wp.uint64, device=device),
                    device, wp.array(np.array([tuple(t.lower) for t in tris], np.float32), dtype=wp.vec3, device=device),
-                   wp.array(np.array([tuple(t.upper) for t in tris], np.float32), dtype=wp.vec3, device=device))
+                   wp.array(np.array([tuple(t.upper) for t in tris], np.float32), dtype=wp.vec3, device=device),
+                   _grids([t.grid.values.numpy() for t in tris], [t.grid.dims.numpy()[0] for t in tris],
+                          [t.grid.lower.numpy()[0] for t in tris], [t.grid.spacing.numpy()[0] for t in tris], device))
 
 
 def _addressing(meshes, rows, per_row):
@@ -333,6 +409,10 @@ def _addressing(meshes, rows, per_row):
     if rows is None or per_row <= 0:
         raise ValueError("mesh set: needs rows (the mesh of each row) and per_row > 0")
     return meshes.ids, rows, per_row, meshes.device
+
+
+def _grid_inputs(grid: MeshGrids) -> list:
+    return [grid.values, grid.offset, grid.dims, grid.lower, grid.spacing]
 
 
 def _distance(kernel, meshes, rows, per_row, points, order, dist, grad, stream):
@@ -356,8 +436,9 @@ def depth(meshes, points, order, dist, grad, stream=None, rows=None, per_row: in
     outside the mesh's box cost no BVH query (``meshes``, ``rows``, ``per_row`` and ``order`` as in
     :func:`signed_distance`)."""
     ids, rows, per_row, device = _addressing(meshes, rows, per_row)
-    wp.launch(depth_kernel, dim=points.shape[0], inputs=[ids, meshes.lowers, meshes.uppers, rows, per_row, order,
-                                                         points], outputs=[dist, grad], device=device, stream=stream)
+    wp.launch(depth_kernel, dim=points.shape[0],
+              inputs=[ids, meshes.lowers, meshes.uppers, rows, per_row, *_grid_inputs(meshes.grid), order, points],
+              outputs=[dist, grad], device=device, stream=stream)
 
 
 def near_signed_distance(meshes, points, order, radius, row_len: int, dist, grad, stream=None, rows=None,
@@ -367,8 +448,8 @@ def near_signed_distance(meshes, points, order, radius, row_len: int, dist, grad
     (for terms that ignore distances beyond a cap). ``meshes``, ``rows``, ``per_row``, ``order``: as there."""
     ids, rows, per_row, device = _addressing(meshes, rows, per_row)
     wp.launch(near_signed_distance_kernel, dim=points.shape[0],
-              inputs=[ids, meshes.lowers, meshes.uppers, rows, per_row, radius, max(row_len, 1), order, points],
-              outputs=[dist, grad], device=device, stream=stream)
+              inputs=[ids, meshes.lowers, meshes.uppers, rows, per_row, *_grid_inputs(meshes.grid), radius,
+                      max(row_len, 1), order, points], outputs=[dist, grad], device=device, stream=stream)
 
 
 def unsigned_distance(meshes, points, order, dist, grad, stream=None, rows=None, per_row: int = 0):

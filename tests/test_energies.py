@@ -99,6 +99,23 @@ def test_depth_is_the_clamped_signed_distance_bit_for_bit(ellipsoid):
     inside = near_points(rng, v, f, 60)
     inside = inside[sdf(inside) < 0][:12].requires_grad_()
     assert len(inside) >= 6 and torch.autograd.gradcheck(sdf.depth, (inside,), **GRADCHECK)
+    # with signed-distance grids (points they prove outside, or beyond the radius, unqueried): the same, bit
+    # for bit, on the ellipsoid, the union of boxes and a box with one side open (a hole: no bound near it)
+    box = trimesh.creation.box((0.08, 0.05, 0.06))
+    opened = (np.asarray(box.vertices), np.asarray(box.faces)[2:])
+    for vv, ff in ((v, f), (v2, f2), opened):
+        plain, gridded = MeshSDF(vv, ff), MeshSDF(vv, ff, grid_nodes=12)
+        p = torch.tensor(np.concatenate([points_near(rng, vv, ff, 600), rng.uniform(-0.2, 0.2, (200, 3))]))[None]
+        for near in (False, True):   # near: the same within the radius; beyond it, the true value or none (1e6)
+            a, b = p.clone().requires_grad_(), p.clone().requires_grad_()
+            da, db = (gridded.near(a, 0.01), plain.near(b, 0.01)) if near else (gridded.depth(a), plain.depth(b))
+            keep = db <= 0.01 if near else torch.ones_like(db, dtype=torch.bool)
+            assert keep.sum() > 100 and torch.equal(da[keep], db[keep])
+            assert ((da[~keep] == db[~keep]) | (da[~keep] == 1.0e6)).all()
+            w = torch.rand_like(da) * keep
+            (da * w).sum().backward()
+            (db * w).sum().backward()
+            assert torch.equal(a.grad, b.grad)
     both, index = MeshSDFSet([sdf, sdf2]), torch.tensor([1, 0, 1])
     q = torch.stack([torch.tensor(points_near(rng, *((v, f), (v2, f2))[k], 50)) for k in index.tolist()])
     d = both.depth(q, index)

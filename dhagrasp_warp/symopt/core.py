@@ -315,7 +315,8 @@ def prepare_object(obj, right_pose: np.ndarray, scale: np.ndarray, hands: DualHa
     counts = dict(sources=len(right_pose), sources_projected=int((projection > PROJECTION_TOL).sum()),
                   max_projection=float(projection.max(initial=0.0)), sources_dropped=0, proposals=0, discarded=0,
                   optimised=0, kept=0)
-    energy = PairEnergy(hands, MeshSDF(obj.vertices, obj.faces, device=device, check_finite=False), cfg)
+    energy = PairEnergy(hands, MeshSDF(obj.vertices, obj.faces, device=device, check_finite=False,
+                                       grid_nodes=OBJECT_GRID_NODES), cfg)
     rp = torch.as_tensor(right_pose, dtype=torch.float32, device=device)
     lp = torch.zeros_like(rp)                            # mirrors of the sources that pass the filter
     groups = []                                          # source rows of each scale that passed the filter
@@ -491,6 +492,7 @@ def trajectory_rows(trajectory: dict, arrays: dict) -> dict:
 
 
 FULL_KEYS = ("depth_ho_full", "depth_hh_full", "depth_oh_full")
+OBJECT_GRID_NODES = 32   # nodes along the longest side of each object's signed-distance grid (fewer mesh queries)
 PROJECTION_TOL = 1.0e-6  # rad: a source whose joints moved more than this onto the limits counts as projected
 
 
