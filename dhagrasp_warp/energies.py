@@ -145,15 +145,17 @@ class MeshSDF:
 
     def depth(self, points: torch.Tensor) -> torch.Tensor:
         """(..., 3) -> (...,) depth inside the mesh, ``(-self(points)).clamp_min(0)`` bit for bit (and its
-        gradient), with no BVH query for points outside the mesh's bounding box; differentiable."""
+        gradient), with no BVH query for points that the mesh's bounding box (or grid) proves outside;
+        differentiable."""
         if not self.cull:
             return (-self(points)).clamp_min(0)
         return self._distance(points, mesh_sdf.depth)
 
     def near(self, points: torch.Tensor, radius) -> torch.Tensor:
         """(B, ..., 3) -> (B, ...): the signed distance (as ``self(points)``, bit for bit) of the points within
-        ``radius`` (a number, or (B,) one a row) of the mesh's bounding box; the others, surely farther than
-        ``radius`` from the mesh, get 1e6 m and a zero gradient with no BVH query (for capped terms)."""
+        ``radius`` (a number, or (B,) one a row) of the mesh; the points that the mesh's bounding box (or grid)
+        proves farther get 1e6 m and a zero gradient with no BVH query (for capped terms), the others between
+        may get either."""
         r, row_len = _radius(radius, points, self.device)
         if not self.cull:
             return self(points)

@@ -66,7 +66,7 @@ def object_sdf(sdf: MeshSDF | MeshSDFSet, points: torch.Tensor, scale: torch.Ten
     """Signed distance (B, N) of points (B, N, 3) to the unit-scale object ``sdf`` scaled by scale (B,),
     negative inside: sdf_s(p) = s sdf_1(p / s). With a :class:`MeshSDFSet`, ``object_index`` (B,) names
     each row's object (pairs of several objects in one batch). ``within`` (m): only distances below it are
-    wanted; points surely farther (from the object's box) get a huge distance and no gradient, unqueried
+    wanted; points surely farther (by the object's box or grid) get a huge distance and no gradient, unqueried
     (:meth:`~dhagrasp_warp.energies.MeshSDF.near`); the others the same values, bit for bit."""
     s = scale[:, None]
     q = points / s[..., None]

@@ -59,7 +59,7 @@ def build_link_meshes(link_meshes, device, name: str = "link_meshes",
         grids = [np.full(1, 2.0 * NO_BOUND, dtype=np.float32) for _ in tris]
     else:
         dims = (np.floor((upper - lower) / grid_spacing) + 2).astype(np.int32)  # last node at or past upper
-        grids = [_link_grid(tri, v, f, lo, d, grid_spacing, device)
+        grids = [distance_grid(tri, v, f, lo, d, grid_spacing, device)
                  for tri, lo, d, (v, f) in zip(tris, lower, dims, link_meshes)]
     offset = np.concatenate([[0], np.cumsum([len(g) for g in grids])[:-1]]).astype(np.int32)
     return LinkMeshes(
@@ -73,12 +73,6 @@ def build_link_meshes(link_meshes, device, name: str = "link_meshes",
         grid_dims=wp.array(dims, dtype=wp.vec3i, device=device),
         grid_spacing=float(grid_spacing or 1.0),
     )
-
-
-def _link_grid(tri, vertices, faces, lower, dims, spacing: float, device) -> np.ndarray:
-    """Signed distance (negative inside) at the (i, j, k) nodes lower + spacing * (i, j, k), k fastest
-    (:func:`~.mesh_sdf.distance_grid`; nodes near a hole carry no bound)."""
-    return distance_grid(tri, vertices, faces, lower, dims, spacing, device)
 
 
 @wp.func

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
+from functools import partial
 
 import numpy as np
 import torch
@@ -266,7 +267,7 @@ def symopt_objects(inputs: list[tuple], hands: DualHands, cfg: SymOptConfig, dev
     score_works([w for _, w in works], cfg)              # all objects' pairs scored in one batched pass
     arrays = optimise_works([w for _, w in works], cfg, tick, record, sync_every)
     finished = finish_works([w for _, w in works], [a for a, _ in arrays], cfg, workers=workers,
-                            refine=lambda *args: refine_stream(*args, sync_every=sync_every))   # refined together
+                            refine=partial(refine_stream, sync_every=sync_every))   # refined together
     shared = time.perf_counter() - t0
     total = sum(w.pairs.shape[1] for _, w in works)
     for (k, w), a, (_, trajectory) in zip(works, finished, arrays):
