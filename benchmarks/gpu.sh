@@ -10,7 +10,7 @@
 #   ... gpu.sh symopt_only              # SymOpt alone: the sample, the demo set, bench_symopt --job
 #   ... gpu.sh scale                    # symopt_only's stages and seed_scale (many objects seeded in one batch)
 #   ... gpu.sh short                    # no Newton: bench_step, the sample's SymOpt, batched seeding, the seeds
-#   ... gpu.sh session                  # the sample's SymOpt and batched seeding (Newton compiling beside), the
+#   ... gpu.sh measure                  # the sample's SymOpt and batched seeding (Newton compiling beside), the
 #                                       # sweep, seeding all variants (SEED_ALL_S seconds, SEED_GROUP objects a
 #                                       # batch), SymOpt on the seeds (SEEDS_SYMOPT_S seconds, default 420)
 #   bash benchmarks/gpu.sh collect 540      # wait up to 540 s, then pack $RES into $OUT/res.tgz
@@ -280,7 +280,7 @@ case "$1" in
     symopt_real
     symopt_job
     log "symopt done"; touch "$RES/DONE" ;;
-  session)   # the sample's SymOpt (stage_seconds) and seeding at scale while Newton compiles, then the sweep, then the rest
+  measure)   # the sample's SymOpt (stage_seconds) and seeding at scale while Newton compiles, then the sweep, then the rest
     begin warp,newton
     if [ -d "$DGN" ]; then rm -rf /tmp/dgn && cp -r "$DGN" /tmp/dgn && DGN=/tmp/dgn; fi
     stage warm_validate 900 python benchmarks/bench_validate.py --device $DEV --worlds 6 --duration 0.05 \
@@ -294,7 +294,7 @@ case "$1" in
       --limit $(pick ${SWEEP_GRASPS:-100} 1) --packs object,objects/serial,objects
     seed_all
     seed_scale_symopt
-    log "session done"; touch "$RES/DONE" ;;
+    log "measure done"; touch "$RES/DONE" ;;
   short)   # no Newton (no compile): the SymOpt step, the sample's SymOpt, batched seeding, then the seeds at scale
     begin warp
     if [ -d "$DGN" ]; then rm -rf /tmp/dgn && cp -r "$DGN" /tmp/dgn && DGN=/tmp/dgn; fi
