@@ -35,13 +35,13 @@ class TriMesh:
 @dataclass
 class MeshGrids:
     """The signed-distance grids (``grids.py``) of M meshes as device arrays, for the depth and near kernels:
-    node values one mesh after another (``values``), and per mesh its first node, node counts, first node's
-    position and spacing. A mesh without a grid has one node of value 2 * NO_BOUND (no bound)."""
+    node values one mesh after another (``values``), and per mesh its first node, node counts and spacing; a
+    grid's first node is its mesh's box corner ``lower``. A mesh without a grid has one node of value
+    2 * NO_BOUND (no bound)."""
 
     values: wp.array   # (sum of node counts,) float
     offset: wp.array   # (M,) int32
     dims: wp.array     # (M,) vec3i
-    lower: wp.array    # (M,) vec3
     spacing: wp.array  # (M,) float
 
 
@@ -93,16 +93,15 @@ def build_mesh(vertices, faces, device, name: str = "mesh", grid_nodes: int = 0)
         values = distance_grid(tri, v, f, lo, dims, spacing, device)
     else:
         spacing, dims, values = 1.0, np.ones(3, np.int32), np.full(1, 2.0 * NO_BOUND, np.float32)
-    tri.grid = _grids([values], [dims], [lo], [spacing], device)
+    tri.grid = _grids([values], [dims], [spacing], device)
     return tri
 
 
-def _grids(values: list, dims: list, lower: list, spacing: list, device) -> MeshGrids:
+def _grids(values: list, dims: list, spacing: list, device) -> MeshGrids:
     offset = np.concatenate([[0], np.cumsum([len(g) for g in values])[:-1]]).astype(np.int32)
     return MeshGrids(wp.array(np.concatenate(values).astype(np.float32), dtype=float, device=device),
                      wp.array(offset, dtype=wp.int32, device=device),
                      wp.array(np.array(dims, np.int32).reshape(-1, 3), dtype=wp.vec3i, device=device),
-                     wp.array(np.array(lower, np.float32).reshape(-1, 3), dtype=wp.vec3, device=device),
                      wp.array(np.array(spacing, np.float32), dtype=float, device=device))
 
 
@@ -164,9 +163,10 @@ def mesh_of_point(meshes: wp.array(dtype=wp.uint64), rows: wp.array(dtype=wp.int
 
 @wp.func
 def outside_bound(values: wp.array(dtype=float), offset: wp.array(dtype=wp.int32), dims: wp.array(dtype=wp.vec3i),
-                  lower: wp.array(dtype=wp.vec3), spacing: wp.array(dtype=float), m: int, p: wp.vec3):
-    """A lower bound of how far p lies outside mesh m, from its grid: s(n) - |p - n| - GRID_TOL for the nearest
-    node n (``grids.py``); -1 where the grid gives none (near a hole, or no grid)."""
+                  spacing: wp.array(dtype=float), lower: wp.array(dtype=wp.vec3), m: int, p: wp.vec3):
+    """A lower bound of how far p lies outside mesh m, from its grid (first node at ``lower[m]``, the mesh's box
+    corner): s(n) - |p - n| - GRID_TOL for the nearest node n (``grids.py``); -1 where the grid gives none
+    (near a hole, or no grid)."""
     s_n, r_n = nearest_node(values, offset[m], dims[m], spacing[m], lower[m], p)
     b = float(-1.0)
     if s_n > NO_BOUND:
@@ -213,7 +213,6 @@ def near_signed_distance_kernel(
     grid: wp.array(dtype=float),
     grid_offset: wp.array(dtype=wp.int32),
     grid_dims: wp.array(dtype=wp.vec3i),
-    grid_lower: wp.array(dtype=wp.vec3),
     grid_spacing: wp.array(dtype=float),
     radius: wp.array(dtype=float),
     row_len: int,
@@ -232,7 +231,7 @@ def near_signed_distance_kernel(
     g = wp.vec3(0.0)
     r = radius[i // row_len]
     if box_distance(p, lowers[m], uppers[m]) <= r:
-        if outside_bound(grid, grid_offset, grid_dims, grid_lower, grid_spacing, m, p) <= r:
+        if outside_bound(grid, grid_offset, grid_dims, grid_spacing, lowers, m, p) <= r:
             d, g = signed_distance_at(meshes[m], p)
     dist[i] = d
     grad[i] = g
@@ -248,7 +247,6 @@ def depth_kernel(
     grid: wp.array(dtype=float),
     grid_offset: wp.array(dtype=wp.int32),
     grid_dims: wp.array(dtype=wp.vec3i),
-    grid_lower: wp.array(dtype=wp.vec3),
     grid_spacing: wp.array(dtype=float),
     order: wp.array(dtype=wp.int32),
     points: wp.array(dtype=wp.vec3),
@@ -264,7 +262,7 @@ def depth_kernel(
     p = points[i]
     d = float(0.0)
     g = wp.vec3(0.0)
-    if in_box(p, lowers[m], uppers[m]) and outside_bound(grid, grid_offset, grid_dims, grid_lower, grid_spacing,
+    if in_box(p, lowers[m], uppers[m]) and outside_bound(grid, grid_offset, grid_dims, grid_spacing, lowers,
                                                          m, p) <= 0.0:
         q = wp.mesh_query_point_sign_winding_number(meshes[m], p, MAX_DIST)   # signed_distance_at's query
         if q.result and q.sign < 0.0:
@@ -398,7 +396,7 @@ def mesh_set(tris: list[TriMesh]) -> MeshSet:
                    device, wp.array(np.array([tuple(t.lower) for t in tris], np.float32), dtype=wp.vec3, device=device),
                    wp.array(np.array([tuple(t.upper) for t in tris], np.float32), dtype=wp.vec3, device=device),
                    _grids([t.grid.values.numpy() for t in tris], [t.grid.dims.numpy()[0] for t in tris],
-                          [t.grid.lower.numpy()[0] for t in tris], [t.grid.spacing.numpy()[0] for t in tris], device))
+                          [t.grid.spacing.numpy()[0] for t in tris], device))
 
 
 def _addressing(meshes, rows, per_row):
@@ -412,7 +410,7 @@ def _addressing(meshes, rows, per_row):
 
 
 def _grid_inputs(grid: MeshGrids) -> list:
-    return [grid.values, grid.offset, grid.dims, grid.lower, grid.spacing]
+    return [grid.values, grid.offset, grid.dims, grid.spacing]
 
 
 def _distance(kernel, meshes, rows, per_row, points, order, dist, grad, stream):
@@ -433,7 +431,7 @@ def signed_distance(meshes, points, order, dist, grad, stream=None, rows=None, p
 
 def depth(meshes, points, order, dist, grad, stream=None, rows=None, per_row: int = 0):
     """dist[i] = depth of points[i] inside its mesh, max(0, -signed distance), grad[i] = its gradient; points
-    outside the mesh's box cost no BVH query (``meshes``, ``rows``, ``per_row`` and ``order`` as in
+    that the mesh's box or grid proves outside cost no BVH query (``meshes``, ``rows``, ``per_row`` and ``order`` as in
     :func:`signed_distance`)."""
     ids, rows, per_row, device = _addressing(meshes, rows, per_row)
     wp.launch(depth_kernel, dim=points.shape[0],
@@ -444,7 +442,7 @@ def depth(meshes, points, order, dist, grad, stream=None, rows=None, per_row: in
 def near_signed_distance(meshes, points, order, radius, row_len: int, dist, grad, stream=None, rows=None,
                          per_row: int = 0):
     """:func:`signed_distance` of the points within ``radius[i // row_len]`` (float32, one a row of ``row_len``
-    points) of their mesh's bounding box; the others get MAX_DIST and a zero gradient, with no BVH query
+    points) of their mesh; the points that its box or grid proves farther get MAX_DIST and a zero gradient, with no BVH query
     (for terms that ignore distances beyond a cap). ``meshes``, ``rows``, ``per_row``, ``order``: as there."""
     ids, rows, per_row, device = _addressing(meshes, rows, per_row)
     wp.launch(near_signed_distance_kernel, dim=points.shape[0],
