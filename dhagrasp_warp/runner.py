@@ -11,7 +11,8 @@ A job is a picklable object (a frozen dataclass of its settings) with two method
 
 So a new pipeline is Ray-able without new code. A job that can also do several objects at once (one
 batch over many objects) adds ``run_many(items, state, device, progress)`` -> one ``(obj, arrays,
-entry)`` or bad-input exception per item, and :func:`run_groups` runs it group after group. Resume is the writer's: finished objects are not
+entry)`` or bad-input exception per item, and :func:`run_groups` runs it group after group (in one
+process, or one Ray task per group). Resume is the writer's: finished objects are not
 run again. A lost Ray worker (once Ray's retries are spent) leaves its object unfinished; the run
 goes on, and :class:`~dhagrasp_warp.distributed.TaskFailures` says which (raise it after writing the
 manifest).
@@ -116,38 +117,71 @@ def run_objects(items: Iterable, job, writer: DatasetWriter, device: str = "cpu"
     return result
 
 
+def _ray_group_task(job, group: list, device: str) -> list:
+    """One group on a Ray worker: per item ``(obj, arrays, entry)`` or its bad-input message as a string."""
+    outs = job.run_many(group, _worker_state(job, device), device, False)
+    return [str(out) if isinstance(out, Exception) else out for out in outs]
+
+
 def run_groups(items: Iterable, job, writer: DatasetWriter, device: str, size: int, *, skip_bad: bool = False,
                progress: bool = True, code: Callable = lambda item: item.code, postfix: str | None = None,
-               fixed: bool = False) -> RunResult:
-    """In this process, ``size`` items at a time through ``job.run_many``; each item is written, atomically,
-    as soon as its group is done, so a killed run loses at most the group in progress. Groups are
-    ``size`` consecutive unfinished items, or with ``fixed`` consecutive items of ``items`` itself, a
-    group running again while any of its items is unfinished (only those are written): for jobs whose
-    results depend on the group (one random stream per batch), a rerun after a kill redoes the same groups."""
+               fixed: bool = False, ray: bool = False, max_retries: int = 3, max_in_flight: int = 256) -> RunResult:
+    """``size`` items at a time through ``job.run_many``, in this process or as one Ray task per group
+    (``ray=True``, after :func:`dhagrasp_warp.distributed.init_ray`: each task one GPU with a CUDA device,
+    else one core; the same results); each item is written, atomically, as soon as its group is done, so a
+    killed run loses at most the groups in progress. Groups are ``size`` consecutive unfinished items, or
+    with ``fixed`` consecutive items of ``items`` itself, a group running again while any of its items is
+    unfinished (only those are written): for jobs whose results depend on the group (one random stream
+    per batch), a rerun after a kill redoes the same groups. A failed Ray task fails its group's items."""
     if size < 1:
         raise ValueError(f"group size must be >= 1, got {size}")
     items = list(items)
     todo = writer.todo(items, code)
     pending = {code(item) for item in todo}
     result = RunResult()
-    state = job.setup(device)
     source = items if fixed else todo
-    with tqdm(total=len(todo), desc="objects", unit="obj", disable=not progress) as bar:
-        for k in range(0, len(source), size):
-            group = source[k:k + size]
-            if not any(code(item) in pending for item in group):
+    groups = [g for g in (source[k:k + size] for k in range(0, len(source), size))
+              if any(code(item) in pending for item in g)]
+    refs = []
+
+    def take(group, outs, bar):
+        for item, out in zip(group, outs):
+            if code(item) not in pending:
                 continue
-            for item, out in zip(group, job.run_many(group, state, device, progress)):
-                if code(item) not in pending:
-                    continue
-                if isinstance(out, Exception):
-                    if not skip_bad:
-                        raise out
-                    result.skipped.append({"code": code(item), "reason": str(out)})
-                else:
-                    writer.write(code(item), *out)
-                    result.written.append(code(item))
-                    if postfix:
-                        bar.set_postfix({postfix: out[2][postfix]})
-                bar.update(1)
+            if isinstance(out, (Exception, str)):
+                if not skip_bad:
+                    if refs:
+                        cancel_pending(refs)
+                    raise out if isinstance(out, Exception) else DatasetError(out)
+                result.skipped.append({"code": code(item), "reason": str(out)})
+            else:
+                writer.write(code(item), *out)
+                result.written.append(code(item))
+                if postfix:
+                    bar.set_postfix({postfix: out[2][postfix]})
+            bar.update(1)
+
+    with tqdm(total=len(todo), desc="objects", unit="obj", disable=not progress) as bar:
+        if not ray:
+            state = job.setup(device)
+            for group in groups:
+                take(group, job.run_many(group, state, device, progress), bar)
+            return result
+        import ray as ray_module
+
+        options, task_device = task_resources(device)
+        task = ray_module.remote(_ray_group_task).options(max_retries=max_retries, **options)
+
+        def submit(group):
+            refs.append(task.remote(job, group, task_device))
+            return refs[-1]
+
+        for group, outs, error in stream(submit, groups, max_in_flight):
+            if error is None:
+                take(group, outs, bar)
+                continue
+            for item in group:
+                if code(item) in pending:
+                    result.failed[code(item)] = error
+                    bar.update(1)
     return result

@@ -235,13 +235,11 @@ def run_seeds(objects, out, config: SeedConfig = SeedConfig(), device="cpu", inp
     """Seed grasps of every ``ObjectMesh`` into the single-hand dataset folder ``out``
     (``objects/<code>.obj``, ``grasps/<code>.npz`` with right_pose, scale and the measures,
     ``grasps/<code>.json`` its manifest entry). Resumes: an object whose entry exists is skipped
-    (one that kept nothing too, unless ``retry_empty``). ``ray``: one Ray task per unfinished object
-    (after :func:`dhagrasp_warp.distributed.init_ray`); raises
+    (one that kept nothing too, unless ``retry_empty``). ``ray``: one Ray task per unfinished object,
+    or per group of ``config.batch_objects`` (after :func:`dhagrasp_warp.distributed.init_ray`); raises
     :class:`~dhagrasp_warp.distributed.TaskFailures` after writing the manifest if any failed.
     Returns the manifest's object entries."""
     check_config(config)
-    if config.batch_objects > 1 and ray:
-        raise ValueError("batch_objects > 1 runs in this process (not with ray)")
     objects = list(objects)
     codes = [o.code for o in objects]
     if len(set(codes)) != len(codes):
@@ -251,7 +249,8 @@ def run_seeds(objects, out, config: SeedConfig = SeedConfig(), device="cpu", inp
     start = time.perf_counter()
     if config.batch_objects > 1:   # fixed groups: a group's grasps depend on its members (one random stream)
         result = run_groups(objects, SeedJob(config), writer, device, config.batch_objects, progress=progress,
-                            postfix="grasps", fixed=True)
+                            postfix="grasps", fixed=True, ray=ray, max_retries=max_retries,
+                            max_in_flight=max_in_flight)
     else:
         result = run_objects(objects, SeedJob(config), writer, device, progress=progress, ray=ray,
                              max_retries=max_retries, max_in_flight=max_in_flight)

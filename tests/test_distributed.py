@@ -98,6 +98,38 @@ def test_ray_matches_single_process_and_resumes_after_lost_worker(local_ray, bas
     _assert_same(baseline, Dataset(out))
 
 
+def test_stream_groups_on_ray_match_single_process_and_a_lost_group_resumes(local_ray, baseline, tmp_path):
+    """--stream-objects with --ray: one task per group of objects; a killed task fails its whole group."""
+    marker, out = tmp_path / "crashed", tmp_path / "ray"
+    with pytest.raises(TaskFailures) as e:
+        run_symopt(_sources(CODES[1], marker), out, CFG, progress=False, max_retries=0, ray=True, stream_objects=2)
+    assert sorted(e.value.failed) == sorted(CODES) and not (out / "grasps" / f"{CODES[0]}.npz").exists()
+    report = run_symopt(_sources(), out, CFG, progress=False, ray=True, stream_objects=2)
+    assert [o["code"] for o in report.objects] == sorted(CODES) and not list(out.rglob("*.tmp"))
+    _assert_same(baseline, Dataset(out))
+
+
+def test_seed_groups_on_ray_match_single_process(local_ray, tmp_path):
+    from dhagrasp_warp.seed import SeedConfig, run_seeds
+
+    objects = [demo_object(c) for c in ("demo-lightbulb-000", *CODES)]
+    cfg = SeedConfig(batch=2, steps=6, batch_objects=2)   # groups (lightbulb, bottle) and (flashlight)
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        run_seeds(objects, tmp_path / "local", cfg, progress=False)
+    finally:
+        torch.set_num_threads(threads)
+    run_seeds(objects, tmp_path / "ray", cfg, progress=False, ray=True)
+    a, b = Dataset(tmp_path / "local"), Dataset(tmp_path / "ray")
+    assert a.codes == b.codes and len(a.codes) == 3
+    for code in a.codes:
+        ga, gb = a.grasps(code), b.grasps(code)
+        assert set(ga) == set(gb)
+        for k in ga:
+            np.testing.assert_allclose(ga[k], gb[k], rtol=0, atol=1e-6, err_msg=f"{code} {k}")
+
+
 def test_ray_retries_a_lost_worker(local_ray, baseline, tmp_path):
     marker = tmp_path / "crashed"
     report = run_symopt(_sources(CODES[0], marker), tmp_path / "ray", CFG, progress=False, max_retries=1, ray=True)

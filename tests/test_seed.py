@@ -150,8 +150,6 @@ def test_batched_seed_run_resumes_its_fixed_groups(hand, tmp_path):
     assert all(np.array_equal(again[k], first["demo-bottle-000"][k]) for k in again)
     with pytest.raises(ValueError, match="batch_objects"):
         run_seeds(objects, out, replace(cfg, batch_objects=3), progress=False)
-    with pytest.raises(ValueError, match="ray"):
-        run_seeds(objects, tmp_path / "other", cfg, progress=False, ray=True)
 
 
 def test_force_closure_matches_the_grasp_matrix():

@@ -151,11 +151,6 @@ def test_cli_stream_objects_gives_the_same_dataset_and_resumes(tmp_path, one_thr
     assert (one / "grasps" / f"{CODES[1]}.npz").read_bytes() == (three / "grasps" / f"{CODES[1]}.npz").read_bytes()
 
 
-def test_cli_stream_objects_refuses_ray(tmp_path, capsys):
-    assert symopt_main(["--stream-objects", "2", "--ray", "--out", str(tmp_path / "o")]) == 2
-    assert "--stream-objects above 1 runs in this process" in capsys.readouterr().err
-
-
 def test_stream_skips_bad_objects_of_a_group_and_writes_the_rest(tmp_path, one_thread):
     from dhagrasp_warp.store.errors import DatasetError
     from dhagrasp_warp.symopt import demo_sources, run_symopt

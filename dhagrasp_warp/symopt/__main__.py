@@ -53,7 +53,7 @@ def build_parser() -> argparse.ArgumentParser:
     io.add_argument("--stream-objects", type=cli.positive_int, default=1, metavar="K",
                     help="prepare K objects at a time and optimise all their pairs in one stream of full batches "
                          "(finished pairs leave, waiting pairs of any object take their rows; the same results); "
-                         "not with --ray (default: %(default)s, each object on its own)")
+                         "with --ray one task per K objects (default: %(default)s, each object on its own)")
     io.add_argument("--workers", type=cli.positive_int, default=None, metavar="N",
                     help="processes for the balance test's linear programs (the same results for any N; default: "
                          "every core of this machine, 1 a task with --ray)")
@@ -62,7 +62,8 @@ def build_parser() -> argparse.ArgumentParser:
                          "once every N steps, stopped rows staying masked in between; the same results for any "
                          "N, fewer host round trips on a GPU (default: %d on CUDA, 1 on the CPU)" % SYNC_EVERY_CUDA)
     io.add_argument("--ray", nargs="?", const="local", metavar="ADDRESS",
-                    help="one Ray task per object (a GPU each with --device cuda, else a CPU core): on this machine, "
+                    help="one Ray task per object, or per --stream-objects group (a GPU each with --device cuda, else a "
+                         "CPU core): on this machine, "
                          "or on the cluster at ADDRESS (e.g. auto, ray://head:10001); see docs/scale-out.md")
     run = p.add_argument_group("optimisation")
     run.add_argument("--device", default="cpu", help="cpu or cuda[:N] (default: %(default)s)")
@@ -149,8 +150,6 @@ PROG = "python -m dhagrasp_warp.symopt"
 @cli.command(PROG)
 def main(argv=None) -> int:
     args = parse_args(argv)
-    if args.stream_objects > 1 and args.ray:
-        build_parser().error("--stream-objects above 1 runs in this process, not with --ray")
     cli.start(args, args.device)
     cli.check_out_dir(args.out)
     for option, path in (("--grasps", args.grasps), ("--meshes", args.meshes)):

@@ -137,19 +137,18 @@ def run_symopt(sources: Iterable[Source], out: str | Path, cfg: SymOptConfig, de
 
     ``stream_objects`` > 1: that many objects at a time are prepared and their pairs optimised together
     in one stream of full batches (:mod:`dhagrasp_warp.symopt.stream`; the same results), in this process
-    (not with ``ray``), the host learning which pairs stopped once every ``sync_every`` steps
+    or, with ``ray``, one Ray task per group of objects, the host learning which pairs stopped once every ``sync_every`` steps
     (:func:`~dhagrasp_warp.symopt.stream.optimise_stream`; the same results for any value). ``workers``:
     processes for the balance's linear programs of each object (spawned: a script that calls this with
     ``workers`` > 1 needs the ``if __name__ == "__main__":`` guard; the same results for any number)."""
-    if stream_objects > 1 and ray:
-        raise ValueError("stream_objects > 1 runs in this process (not with ray)")
     sources = list(sources)
     paths = [*input_paths, *(s.origin for s in sources if s.origin and Path(s.origin).exists())]
     writer = symopt_writer(out, cfg, inputs, paths, force, retry_empty)
     start = time.perf_counter()
     if stream_objects > 1:
-        result = run_groups(sources, SymOptJob(cfg, record, sync_every, workers), writer, device, stream_objects,
-                            skip_bad=skip_bad, progress=progress, postfix="kept")
+        job = SymOptJob(cfg, record, sync_every, 1 if ray else workers)   # a Ray task has one core
+        result = run_groups(sources, job, writer, device, stream_objects, skip_bad=skip_bad, progress=progress,
+                            postfix="kept", ray=ray, max_retries=max_retries, max_in_flight=max_in_flight)
     else:
         job = SymOptJob(cfg, record, workers=1 if ray else workers)   # a Ray task has one core
         result = run_objects(sources, job, writer, device, skip_bad=skip_bad, progress=progress, ray=ray,
