@@ -9,7 +9,7 @@ from functools import cached_property
 import torch
 
 from .collision import HandCollision
-from .energies import HandSDF
+from .energies import HandSDF, LinkPoints
 from .hand import ShadowHand
 from .kernels.hand_sdf import GRID_SPACING
 
@@ -49,6 +49,20 @@ class DualHands:
     @cached_property
     def left_sdf(self) -> HandSDF:
         return self._sdf(self.left)
+
+    @cached_property
+    def right_points(self) -> LinkPoints:
+        """The right hand's surface points on the device: ``right_points(T)`` (B, Nh, 3) from link transforms."""
+        return LinkPoints(self.right.local_points, self.right.point_link, self.right.n_links, self.right.device)
+
+    @cached_property
+    def left_points(self) -> LinkPoints:
+        return LinkPoints(self.left.local_points, self.left.point_link, self.left.n_links, self.left.device)
+
+    def posed_points(self, right_T: torch.Tensor, left_T: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Both hands' world surface points (B, Nh, 3) from their link transforms (B, L, 4, 4), as
+        ``surface_points`` of the poses (float32 rounding), differentiable w.r.t. the transforms."""
+        return self.right_points(right_T), self.left_points(left_T)
 
     @cached_property
     def collision(self) -> HandCollision:

@@ -1,5 +1,5 @@
 """Torch front end of the Warp distance kernels: mesh signed distance (one mesh, or a set of meshes with an
-object per batch row), E_pho, E_phh, Chamfer.
+object per batch row), E_pho, E_phh, Chamfer; and of the posed hand points (:class:`LinkPoints`).
 
 Warp arrays alias the torch tensors (``wp.from_torch``) and kernels run on torch's current stream:
 no host copies and no device synchronisation, except the optional finite check on inputs
@@ -15,7 +15,7 @@ import numpy as np
 import torch
 import warp as wp
 
-from dhagrasp_warp.kernels import full_check, hand_sdf, mesh_sdf, morton
+from dhagrasp_warp.kernels import full_check, hand_sdf, mesh_sdf, morton, posed_points
 
 CHAMFER_CHUNK = 1 << 24  # pairwise distances held at once by chamfer_distance
 #: Relative slack on a cull radius (:meth:`MeshSDF.near`): a point is skipped only when surely beyond it.
@@ -348,6 +348,54 @@ class _HandDepth(torch.autograd.Function):
             _wp(grad_points, dtype=wp.vec3), _wp(grad_T, dtype=wp.mat44),
             stream=_stream(points.device))
         return grad_points, grad_T, None
+
+
+class _PosedPoints(torch.autograd.Function):
+    @staticmethod
+    def forward(ctx, link_T, pts):
+        world = torch.empty(link_T.shape[0], pts.count, 3, dtype=torch.float32, device=link_T.device)
+        posed_points.posed_points(_wp(link_T, dtype=wp.mat44), pts.local, pts.link, _wp(world, dtype=wp.vec3),
+                                  stream=_stream(link_T.device))
+        ctx.pts = pts
+        return world
+
+    @staticmethod
+    @torch.autograd.function.once_differentiable
+    def backward(ctx, grad_world):
+        pts = ctx.pts
+        grad_T = torch.empty(grad_world.shape[0], pts.num_links, 4, 4, dtype=torch.float32, device=grad_world.device)
+        posed_points.posed_points_backward(pts.local, pts.starts, _wp(grad_world.contiguous(), dtype=wp.vec3),
+                                           _wp(grad_T, dtype=wp.mat44), stream=_stream(grad_world.device))
+        return grad_T, None
+
+
+class LinkPoints:
+    """Points fixed to the links of a hand, in the links' frames and grouped by link (``point_link``
+    non-decreasing, as ``ShadowHand.point_link``), on the device: :meth:`__call__` maps link transforms to
+    world points in one Warp launch, and its gradient w.r.t. the transforms in one more."""
+
+    def __init__(self, local_points, point_link, num_links: int, device="cpu"):
+        self.wp_device = wp.get_device(str(device))
+        self.device = torch.device(wp.device_to_torch(self.wp_device))
+        local = np.asarray(_host_array(local_points), dtype=np.float32)
+        link = np.asarray(_host_array(point_link), dtype=np.int64)
+        if local.ndim != 2 or local.shape[1] != 3 or link.shape != (len(local),):
+            raise ValueError(f"LinkPoints: expected points (N, 3) and their links (N,), got {local.shape} and "
+                             f"{link.shape}")
+        if len(link) and (np.any(np.diff(link) < 0) or link[0] < 0 or link[-1] >= num_links):
+            raise ValueError(f"LinkPoints: point_link must be non-decreasing link indices in [0, {num_links})")
+        self.count, self.num_links = len(local), int(num_links)
+        self.local = wp.array(local, dtype=wp.vec3, device=self.wp_device)
+        self.link = wp.array(link.astype(np.int32), dtype=wp.int32, device=self.wp_device)
+        starts = np.searchsorted(link, np.arange(num_links + 1)).astype(np.int32)
+        self.starts = wp.array(starts, dtype=wp.int32, device=self.wp_device)
+
+    def __call__(self, link_T: torch.Tensor) -> torch.Tensor:
+        """link_T (B, L, 4, 4) -> world points (B, N, 3): R q + t of each point's link; differentiable w.r.t.
+        link_T, in its dtype (float32 precision; no finite check: transforms come from checked poses)."""
+        batch = link_T.shape[0] if isinstance(link_T, torch.Tensor) and link_T.dim() == 4 else -1
+        T = _check_transforms(link_T, batch, self.num_links, self.device, False)
+        return _PosedPoints.apply(T, self).to(link_T.dtype)
 
 
 class HandSDF:

@@ -13,7 +13,7 @@ from test_kernels import (TOL, box_union, points_near, random_ellipsoid, random_
                           reference_sdf)
 from torch.overrides import TorchFunctionMode
 
-from dhagrasp_warp.energies import HandSDF, MeshSDF, chamfer_distance, e_phh, e_pho
+from dhagrasp_warp.energies import HandSDF, LinkPoints, MeshSDF, chamfer_distance, e_phh, e_pho
 
 # Kernels compute in float32: central differences on float64 inputs with a step of 10 um see
 # ~1e-8 m of rounding in the distance, i.e. ~1e-3 error in a unit-size gradient.
@@ -197,6 +197,49 @@ def test_hand_depth_gradients_wrt_points_and_link_T(hand):
     assert torch.autograd.gradcheck(hsdf.depth, (p, T), **GRADCHECK)
     hsdf.depth(p, T).sum().backward()
     assert T.grad.abs().sum() > 0 and torch.all(T.grad[..., 3, :] == 0)
+
+
+def test_link_points_match_float64_transforms_and_their_gradient():
+    """LinkPoints (one Warp launch each way) against R q + t in float64 numpy, and its gradient against
+    torch autograd of the same formula in float64; a link without points gets a zero gradient."""
+    rng = np.random.default_rng(21)
+    L, counts = 4, [5, 0, 7, 3]
+    link = np.repeat(np.arange(L), counts)
+    local = rng.uniform(-0.03, 0.03, (len(link), 3))
+    R = np.linalg.qr(rng.normal(size=(3, L, 3, 3)))[0]
+    T = np.zeros((3, L, 4, 4))
+    T[..., :3, :3], T[..., :3, 3], T[..., 3, 3] = R, rng.uniform(-0.1, 0.1, (3, L, 3)), 1.0
+    ref = np.einsum("bnij,nj->bni", T[:, link][..., :3, :3], local) + T[:, link][..., :3, 3]
+    pts = LinkPoints(torch.tensor(local), torch.tensor(link), L)
+    Tt = torch.tensor(T, requires_grad=True)
+    world = pts(Tt)
+    assert world.shape == (3, len(link), 3) and world.dtype == torch.float64
+    np.testing.assert_allclose(world.detach().numpy(), ref, atol=1e-7, rtol=0)
+    w = torch.tensor(rng.normal(size=ref.shape))
+    (world * w).sum().backward()
+    T64 = torch.tensor(T, requires_grad=True)
+    loc = torch.tensor(local)
+    ((torch.einsum("bnij,nj->bni", T64[:, link, :3, :3], loc) + T64[:, link, :3, 3]) * w).sum().backward()
+    np.testing.assert_allclose(Tt.grad.numpy(), T64.grad.numpy(), atol=1e-5, rtol=1e-5)
+    assert torch.all(Tt.grad[:, 1] == 0) and torch.all(Tt.grad[..., 3, :] == 0)
+    with pytest.raises(ValueError, match="non-decreasing"):
+        LinkPoints(torch.tensor(local), torch.tensor(link[::-1].copy()), L)
+    with pytest.raises(ValueError, match="link_T"):
+        pts(Tt[:, :2])
+
+
+def test_symopt_hand_points_are_the_poses_surface_points():
+    """DualHands.posed_points of the link transforms = ShadowHand.surface_points of the poses (float32)."""
+    from dhagrasp_warp.dual_hands import DualHands
+    from dhagrasp_warp.pose import POSE_DIM
+
+    hands = DualHands.build(256)
+    pose = torch.zeros(3, POSE_DIM)
+    pose[:, 3], pose[:, 7] = 1.0, 1.0
+    pose[:, 9:] = torch.tensor(np.random.default_rng(3).uniform(0.0, 0.4, (3, POSE_DIM - 9)), dtype=torch.float32)
+    pr, pl = hands.posed_points(hands.right.link_transforms(pose), hands.left.link_transforms(pose))
+    torch.testing.assert_close(pr, hands.right.surface_points(pose), atol=1e-6, rtol=0)
+    torch.testing.assert_close(pl, hands.left.surface_points(pose), atol=1e-6, rtol=0)
 
 
 def test_chamfer_distance_matches_kdtree():

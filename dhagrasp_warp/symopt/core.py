@@ -95,12 +95,6 @@ class SymOptConfig:
         return asdict(self)
 
 
-def _points(hand: ShadowHand, T: torch.Tensor) -> torch.Tensor:
-    """World surface points (B, N, 3) from link transforms (B, L, 4, 4)."""
-    Tp = T[:, hand.point_link]
-    return (Tp[..., :3, :3] @ hand.local_points[:, :, None])[..., 0] + Tp[..., :3, 3]
-
-
 class PairEnergy:
     """E_phh, E_pho and the maximum depths of dual-hand proposals against an object at per-pair scales,
     composed of :mod:`dhagrasp_warp.terms` (``e_phh_both``, ``object_depth``, ``e_dis``, ``e_dis_links``).
@@ -131,7 +125,7 @@ class PairEnergy:
         cfg = self.cfg
         Tr = self.hands.right.link_transforms(right_pose)
         Tl = self.hands.left.link_transforms(left_pose)
-        pr, pl = _points(self.hands.right, Tr), _points(self.hands.left, Tl)
+        pr, pl = self.hands.posed_points(Tr, Tl)
         e_phh, depth_hh = e_phh_both(self.hands, Tr, Tl, pr, pl)
         d_o = object_depth(self.sdf, torch.cat((pr, pl), 1), scale, object_index)
         e_pho, depth_ho = d_o.sum(-1), d_o.amax(-1)
@@ -239,8 +233,8 @@ def score_groups(hands: DualHands, groups: list[tuple[torch.Tensor, torch.Tensor
         for right_pose, left_pose in groups:
             Tr.append(hands.right.link_transforms(right_pose))
             Tl.append(hands.left.link_transforms(left_pose))
-            pr.append(_points(hands.right, Tr[-1]))
-            pl.append(_points(hands.left, Tl[-1]))
+            pr.append(hands.right_points(Tr[-1]))
+            pl.append(hands.left_points(Tl[-1]))
             n = len(right_pose)
             i.append(offset + np.repeat(np.arange(n), n))
             j.append(offset + np.tile(np.arange(n), n))
@@ -704,7 +698,7 @@ def measure_kept(energy: PairEnergy, arrays: dict, cfg: SymOptConfig) -> dict:
         for rp, lp, sc in _stored_batches(energy, arrays, cfg):
             _, e_phh, e_pho, d_hh, d_ho = energy(rp, lp, sc)
             Tr, Tl = energy.hands.right.link_transforms(rp), energy.hands.left.link_transforms(lp)
-            pr, pl = _points(energy.hands.right, Tr), _points(energy.hands.left, Tl)
+            pr, pl = energy.hands.posed_points(Tr, Tl)
             gap = fingertip_gap(energy.hands, energy.sdf, pr, pl, sc).mean(-1)
             parts.append({"e_phh": e_phh, "e_pho": e_pho, "depth_hh": d_hh, "depth_ho": d_ho, "tip_gap": gap})
     out = dict(arrays)
