@@ -116,18 +116,19 @@ class MeshSDF:
 
     ``vertices`` (V, 3) and ``faces`` (F, 3) are numpy arrays or tensors; the mesh lives on ``device``
     and every query must be on that device. ``sort_points`` processes distance queries along a
-    Morton curve (same results, more coherent BVH traversal). ``cull``: :meth:`depth` and :meth:`near` skip
+    Morton curve (same results, more coherent BVH traversal; None, the default: on a CUDA device only; on
+    the CPU the sort cost more than it saved, SymOpt's step 80 -> 71 ms without it). ``cull``: :meth:`depth` and :meth:`near` skip
     the mesh query of points outside the mesh's box (same results; False queries every point, a baseline);
     with ``grid_nodes`` > 1 (a signed-distance grid of that many nodes along the box's longest side, built
     once, ``kernels/grids.py``) also of the points the grid proves outside, or beyond the radius.
     """
 
-    def __init__(self, vertices, faces, device="cpu", check_finite: bool = True, sort_points: bool = True,
+    def __init__(self, vertices, faces, device="cpu", check_finite: bool = True, sort_points: bool | None = None,
                  name: str = "mesh", cull: bool = True, grid_nodes: int = 0):
         self.wp_device = wp.get_device(str(device))
         self.device = torch.device(wp.device_to_torch(self.wp_device))
         self.check_finite = check_finite
-        self.sort_points = sort_points
+        self.sort_points = self.wp_device.is_cuda if sort_points is None else sort_points
         self.cull = cull   # box tests before the mesh queries of depth() and near(); False: every point queried
         self.tri = mesh_sdf.build_mesh(_host_array(vertices), _host_array(faces), self.wp_device, name, grid_nodes)
 
@@ -195,10 +196,10 @@ class MeshSDFSet:
     ``sdfs``: the objects' :class:`MeshSDF` (one device; their meshes are shared, not rebuilt). A point's
     distance is exactly (bit for bit) what its own object's :class:`MeshSDF` gives. ``sort_points`` processes
     each row's points along a Morton curve (rows of different objects are not mixed; pass rows grouped by
-    object for the most coherent BVH traversal).
+    object for the most coherent BVH traversal; None: as the meshes', by default on a CUDA device only).
     """
 
-    def __init__(self, sdfs: list[MeshSDF], check_finite: bool = True, sort_points: bool = True):
+    def __init__(self, sdfs: list[MeshSDF], check_finite: bool = True, sort_points: bool | None = None):
         self.sdfs = list(sdfs)
         if not self.sdfs:
             raise ValueError("MeshSDFSet: needs at least one MeshSDF")
@@ -206,7 +207,7 @@ class MeshSDFSet:
         if any(s.device != self.device for s in self.sdfs):
             raise ValueError("MeshSDFSet: all meshes must live on one device")
         self.check_finite = check_finite
-        self.sort_points = sort_points
+        self.sort_points = self.sdfs[0].sort_points if sort_points is None else sort_points
         self.cull = all(s.cull for s in self.sdfs)   # as MeshSDF's
         self.meshes = mesh_sdf.mesh_set([s.tri for s in self.sdfs])
 

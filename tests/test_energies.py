@@ -293,10 +293,13 @@ def test_morton_ordering_does_not_change_results(ellipsoid, hand):
     v, f, sdf = ellipsoid
     links, T, hsdf = hand
     p = torch.tensor(np.random.default_rng(21).uniform(-0.06, 0.06, (2, 500, 3)), dtype=torch.float32)
-    plain, sorted_hand = MeshSDF(v, f, sort_points=False), HandSDF(links, sort_points=True)
-    assert torch.equal(sdf(p), plain(p)) and torch.equal(sdf.unsigned(p), plain.unsigned(p))
+    plain, sorted_mesh = MeshSDF(v, f, sort_points=False), MeshSDF(v, f, sort_points=True)
+    sorted_hand = HandSDF(links, sort_points=True)
+    assert not sdf.sort_points and sorted_mesh.sort_points   # the default sorts on CUDA devices only
+    assert torch.equal(sorted_mesh(p), plain(p)) and torch.equal(sorted_mesh.unsigned(p), plain.unsigned(p))
+    assert torch.equal(sorted_mesh.depth(p), plain.depth(p))
     assert torch.equal(hsdf.depth(p, T.float()), sorted_hand.depth(p, T.float()))
-    torch.testing.assert_close(e_pho(sdf, p), e_pho(plain, p), atol=1e-6, rtol=0)  # summation order differs
+    torch.testing.assert_close(e_pho(sorted_mesh, p), e_pho(plain, p), atol=1e-6, rtol=0)  # summation order differs
 
 
 @pytest.mark.skipif(not (torch.cuda.is_available() and wp.is_cuda_available()), reason="needs CUDA")
