@@ -9,6 +9,7 @@
 #   setsid nohup bash benchmarks/gpu.sh throughput_only >/dev/null 2>&1 </dev/null &   # SymOpt on the sample, then throughput()
 #   ... gpu.sh symopt_only              # SymOpt alone: the sample, the demo set, bench_symopt --job
 #   ... gpu.sh scale                    # symopt_only's stages and seed_scale (many objects seeded in one batch)
+#   ... gpu.sh quick                    # bench_step and the sample's SymOpt alone (a short device budget)
 #   ... gpu.sh short                    # no Newton: bench_step, the sample's SymOpt, batched seeding, the seeds
 #   ... gpu.sh measure                  # the sample's SymOpt and batched seeding (Newton compiling beside), the
 #                                       # sweep, seeding all variants (SEED_ALL_S seconds, SEED_GROUP objects a
@@ -295,6 +296,12 @@ case "$1" in
     seed_all
     seed_scale_symopt
     log "measure done"; touch "$RES/DONE" ;;
+  quick)   # the least that says where SymOpt's GPU time goes: the step (bench_step), then the sample's SymOpt
+    begin warp
+    if [ -d "$DGN" ]; then rm -rf /tmp/dgn && cp -r "$DGN" /tmp/dgn && DGN=/tmp/dgn; fi
+    step_bench
+    symopt_sample
+    log "quick done"; touch "$RES/DONE" ;;
   short)   # no Newton (no compile): the SymOpt step, the sample's SymOpt, batched seeding, then the seeds at scale
     begin warp
     if [ -d "$DGN" ]; then rm -rf /tmp/dgn && cp -r "$DGN" /tmp/dgn && DGN=/tmp/dgn; fi
