@@ -162,16 +162,18 @@ def mesh_of_point(meshes: wp.array(dtype=wp.uint64), rows: wp.array(dtype=wp.int
 
 
 @wp.func
-def outside_bound(values: wp.array(dtype=float), offset: wp.array(dtype=wp.int32), dims: wp.array(dtype=wp.vec3i),
-                  spacing: wp.array(dtype=float), lower: wp.array(dtype=wp.vec3), m: int, p: wp.vec3):
-    """A lower bound of how far p lies outside mesh m, from its grid (first node at ``lower[m]``, the mesh's box
-    corner): s(n) - |p - n| - GRID_TOL for the nearest node n (``grids.py``); -1 where the grid gives none
-    (near a hole, or no grid)."""
+def distance_bounds(values: wp.array(dtype=float), offset: wp.array(dtype=wp.int32), dims: wp.array(dtype=wp.vec3i),
+                    spacing: wp.array(dtype=float), lower: wp.array(dtype=wp.vec3), m: int, p: wp.vec3):
+    """(lo, hi) with lo <= s(p) <= hi for mesh m's signed distance s, from its grid (first node at ``lower[m]``,
+    the mesh's box corner): s(n) -/+ (|p - n| + GRID_TOL) for the nearest node n (``grids.py``); (-MAX_DIST,
+    MAX_DIST) where the grid gives none (near a hole, or no grid)."""
     s_n, r_n = nearest_node(values, offset[m], dims[m], spacing[m], lower[m], p)
-    b = float(-1.0)
+    lo = float(-MAX_DIST)
+    hi = float(MAX_DIST)
     if s_n > NO_BOUND:
-        b = s_n - r_n - GRID_TOL
-    return b
+        lo = s_n - r_n - GRID_TOL
+        hi = s_n + r_n + GRID_TOL
+    return lo, hi
 
 
 @wp.func
@@ -182,6 +184,23 @@ def signed_distance_at(mesh: wp.uint64, p: wp.vec3):
     q = wp.mesh_query_point_sign_winding_number(mesh, p, MAX_DIST)
     if q.result:
         s = wp.where(q.sign < 0.0, -1.0, 1.0)
+        d, g = distance_and_gradient(mesh, p, q.face, q.u, q.v, s)
+        d = s * d
+    return d, g
+
+
+@wp.func
+def signed_distance_bounded(mesh: wp.uint64, p: wp.vec3, lo: float, hi: float):
+    """``signed_distance_at`` given bounds lo <= s(p) <= hi (``distance_bounds``): where they fix the sign, the
+    closest point alone is queried (the winding-number query finds the same one, then adds the sign: the
+    same bits, without the winding number)."""
+    if lo <= 0.0 and hi >= 0.0:
+        return signed_distance_at(mesh, p)
+    s = wp.where(hi < 0.0, -1.0, 1.0)
+    d = float(MAX_DIST)
+    g = wp.vec3(0.0)
+    q = wp.mesh_query_point_no_sign(mesh, p, MAX_DIST)
+    if q.result:
         d, g = distance_and_gradient(mesh, p, q.face, q.u, q.v, s)
         d = s * d
     return d, g
@@ -223,7 +242,7 @@ def near_signed_distance_kernel(
 ):
     """``signed_distance_kernel`` for the points within ``radius[i // row_len]`` of their mesh; a point that its
     mesh's box or grid proves farther away gets MAX_DIST and a zero gradient without a BVH query, as a point
-    beyond the search radius does."""
+    beyond the search radius does, and one whose sign the grid proves skips the winding number."""
     i = order[wp.tid()]
     m = mesh_index(rows, per_row, i)
     p = points[i]
@@ -231,8 +250,9 @@ def near_signed_distance_kernel(
     g = wp.vec3(0.0)
     r = radius[i // row_len]
     if box_distance(p, lowers[m], uppers[m]) <= r:
-        if outside_bound(grid, grid_offset, grid_dims, grid_spacing, lowers, m, p) <= r:
-            d, g = signed_distance_at(meshes[m], p)
+        lo, hi = distance_bounds(grid, grid_offset, grid_dims, grid_spacing, lowers, m, p)
+        if lo <= r:
+            d, g = signed_distance_bounded(meshes[m], p, lo, hi)
     dist[i] = d
     grad[i] = g
 
@@ -255,19 +275,20 @@ def depth_kernel(
 ):
     """dist[i] = max(0, -sdf(points[i])), the depth inside the mesh (E_pho's per-point term, Eq. 2), and its
     gradient; a point outside its mesh's bounding box, or that its grid proves outside, is outside the mesh
-    (depth 0) without a BVH query. Equal, bit for bit, to ``signed_distance_kernel``'s value negated and
-    clamped at 0."""
+    (depth 0) without a BVH query, and one that the grid proves inside skips the winding number. Equal, bit
+    for bit, to ``signed_distance_kernel``'s value negated and clamped at 0."""
     i = order[wp.tid()]
     m = mesh_index(rows, per_row, i)
     p = points[i]
     d = float(0.0)
     g = wp.vec3(0.0)
-    if in_box(p, lowers[m], uppers[m]) and outside_bound(grid, grid_offset, grid_dims, grid_spacing, lowers,
-                                                         m, p) <= 0.0:
-        q = wp.mesh_query_point_sign_winding_number(meshes[m], p, MAX_DIST)   # signed_distance_at's query
-        if q.result and q.sign < 0.0:
-            d, g = distance_and_gradient(meshes[m], p, q.face, q.u, q.v, -1.0)
-            g = -g
+    if in_box(p, lowers[m], uppers[m]):
+        lo, hi = distance_bounds(grid, grid_offset, grid_dims, grid_spacing, lowers, m, p)
+        if lo <= 0.0:
+            s, ds = signed_distance_bounded(meshes[m], p, lo, hi)
+            if s < 0.0:
+                d = -s
+                g = -ds
     dist[i] = d
     grad[i] = g
 

@@ -99,13 +99,14 @@ def test_depth_is_the_clamped_signed_distance_bit_for_bit(ellipsoid):
     inside = near_points(rng, v, f, 60)
     inside = inside[sdf(inside) < 0][:12].requires_grad_()
     assert len(inside) >= 6 and torch.autograd.gradcheck(sdf.depth, (inside,), **GRADCHECK)
-    # with signed-distance grids (points they prove outside, or beyond the radius, unqueried): the same, bit
-    # for bit, on the ellipsoid, the union of boxes and a box with one side open (a hole: no bound near it)
+    # with signed-distance grids (points they prove outside, or beyond the radius, unqueried; those whose sign
+    # they prove without the winding number): the same, bit for bit, on the ellipsoid, the union of boxes and a box with one side open (a hole: no bound near it)
     box = trimesh.creation.box((0.08, 0.05, 0.06))
     opened = (np.asarray(box.vertices), np.asarray(box.faces)[2:])
     for vv, ff in ((v, f), (v2, f2), opened):
         plain, gridded = MeshSDF(vv, ff), MeshSDF(vv, ff, grid_nodes=12)
-        p = torch.tensor(np.concatenate([points_near(rng, vv, ff, 600), rng.uniform(-0.2, 0.2, (200, 3))]))[None]
+        deep = 0.3 * vv[rng.choice(len(vv), 200)] + 0.7 * vv.mean(0)   # mostly deep inside: the grid proves it
+        p = torch.tensor(np.concatenate([points_near(rng, vv, ff, 600), rng.uniform(-0.2, 0.2, (200, 3)), deep]))[None]
         for near in (False, True):   # near: the same within the radius; beyond it, the true value or none (1e6)
             a, b = p.clone().requires_grad_(), p.clone().requires_grad_()
             da, db = (gridded.near(a, 0.01), plain.near(b, 0.01)) if near else (gridded.depth(a), plain.depth(b))
