@@ -146,6 +146,12 @@ def test_ray_bad_input(local_ray, tmp_path):
     assert json.loads((tmp_path / "b" / "manifest.json").read_text())["skipped"][0]["code"] == "demo-bottle-000"
     with pytest.raises(ValueError, match="no GPUs|none"):
         run_symopt(bad, tmp_path / "c", CFG, device="cuda", progress=False, ray=True)
+    # a group on Ray with one bad object: refused, or (skip_bad) the bad one listed and the other written
+    group = [*bad, Source(CODES[1], lambda: _load(CODES[1]), "test")]
+    with pytest.raises(DatasetError, match="demo-bottle-000.*NaN"):
+        run_symopt(group, tmp_path / "d", CFG, progress=False, ray=True, stream_objects=2)
+    report = run_symopt(group, tmp_path / "e", CFG, progress=False, skip_bad=True, ray=True, stream_objects=2)
+    assert [o["code"] for o in report.objects] == [CODES[1]] and report.skipped[0]["code"] == "demo-bottle-000"
 
 
 def test_ray_validation_matches_and_redoes_only_missing_chunks(local_ray, baseline, tmp_path):
