@@ -23,7 +23,7 @@ import numpy as np
 import warp as wp
 
 from .grids import GRID_TOL, NO_BOUND, holes, nearest_node  # noqa: F401  (holes: part of this module's API)
-from .mesh_sdf import build_mesh, distance_and_gradient, distance_grid, in_box
+from .mesh_sdf import build_mesh, closest_with_sign, distance_and_gradient, distance_grid, in_box
 
 BOX_PAD = 1.0e-3  # metres added to every side of a link's local bounding box before culling
 GRID_SPACING = 2.0e-3  # metres between the nodes of a link's distance grid
@@ -114,16 +114,6 @@ def hand_bounds_kernel(
 
 
 @wp.func
-def closest_if_inside(mesh: wp.uint64, q: wp.vec3, max_dist: float, known_inside: int):
-    """(q is inside, face, u, v of its closest surface point); the winding number only when not known."""
-    if known_inside != 0:
-        c = wp.mesh_query_point_no_sign(mesh, q, max_dist)
-        return c.result, c.face, c.u, c.v
-    r = wp.mesh_query_point_sign_winding_number(mesh, q, max_dist)
-    return r.result and r.sign < 0.0, r.face, r.u, r.v
-
-
-@wp.func
 def point_depth(
     ids: wp.array(dtype=wp.uint64),
     lower: wp.array(dtype=wp.vec3),
@@ -148,7 +138,7 @@ def point_depth(
         T = link_T[b, l]
         q = wp.transpose(rotation(T)) @ (p - translation(T))
         if cull == 0 or in_box(q, lower[l], upper[l]):
-            inside = int(0)  # 1: the grid proves q inside, so the unsigned query suffices
+            known = float(0.0)  # -1: the grid proves q inside, so the closest point alone suffices
             skip = False
             if cull != 0:
                 s_n, r_n = nearest_node(grid, grid_offset[l], grid_dims[l], grid_spacing, lower[l], q)
@@ -156,10 +146,10 @@ def point_depth(
                     if r_n - s_n + GRID_TOL <= best:  # depth(q) <= r_n - s_n cannot beat best
                         skip = True
                     if s_n + r_n < -GRID_TOL:
-                        inside = 1
+                        known = -1.0
             if not skip:
-                hit, face, u, v = closest_if_inside(ids[l], q, max_dist[l], inside)
-                if hit:
+                found, sign, face, u, v = closest_with_sign(ids[l], q, max_dist[l], known)
+                if found and sign < 0.0:
                     d, outward = distance_and_gradient(ids[l], q, face, u, v, -1.0)
                     if d > best:
                         best = d

@@ -177,31 +177,38 @@ def distance_bounds(values: wp.array(dtype=float), offset: wp.array(dtype=wp.int
 
 
 @wp.func
-def signed_distance_at(mesh: wp.uint64, p: wp.vec3):
-    """Signed distance of p (negative inside; MAX_DIST, kept only beyond the search radius) and its gradient."""
-    d = float(MAX_DIST)
-    g = wp.vec3(0.0)
-    q = wp.mesh_query_point_sign_winding_number(mesh, p, MAX_DIST)
-    if q.result:
-        s = wp.where(q.sign < 0.0, -1.0, 1.0)
-        d, g = distance_and_gradient(mesh, p, q.face, q.u, q.v, s)
-        d = s * d
-    return d, g
+def closest_with_sign(mesh: wp.uint64, p: wp.vec3, max_dist: float, known: float):
+    """(found, sign, face, u, v): p's closest surface point within ``max_dist`` and the sign of its signed
+    distance (-1 inside). ``known`` = +1 / -1 where the sign is already proven (a grid's bound): only the closest
+    point is queried (Warp's winding-number query finds the same one first, then adds the winding number, so
+    the bits are the same); 0: the winding number decides."""
+    if known != 0.0:
+        c = wp.mesh_query_point_no_sign(mesh, p, max_dist)
+        return c.result, known, c.face, c.u, c.v
+    r = wp.mesh_query_point_sign_winding_number(mesh, p, max_dist)
+    return r.result, wp.where(r.sign < 0.0, -1.0, 1.0), r.face, r.u, r.v
 
 
 @wp.func
-def signed_distance_bounded(mesh: wp.uint64, p: wp.vec3, lo: float, hi: float):
-    """``signed_distance_at`` given bounds lo <= s(p) <= hi (``distance_bounds``): where they fix the sign, the
-    closest point alone is queried (the winding-number query finds the same one, then adds the sign: the
-    same bits, without the winding number)."""
-    if lo <= 0.0 and hi >= 0.0:
-        return signed_distance_at(mesh, p)
-    s = wp.where(hi < 0.0, -1.0, 1.0)
+def known_sign(lo: float, hi: float):
+    """The sign that bounds lo <= s <= hi (``distance_bounds``) prove: -1 or +1, 0 where they straddle 0."""
+    k = float(0.0)
+    if hi < 0.0:
+        k = -1.0
+    elif lo > 0.0:
+        k = 1.0
+    return k
+
+
+@wp.func
+def signed_distance_known(mesh: wp.uint64, p: wp.vec3, known: float):
+    """Signed distance of p (negative inside; MAX_DIST, kept only beyond the search radius) and its gradient,
+    the sign ``known`` or, for 0, from the winding number (:func:`closest_with_sign`)."""
     d = float(MAX_DIST)
     g = wp.vec3(0.0)
-    q = wp.mesh_query_point_no_sign(mesh, p, MAX_DIST)
-    if q.result:
-        d, g = distance_and_gradient(mesh, p, q.face, q.u, q.v, s)
+    found, s, face, u, v = closest_with_sign(mesh, p, MAX_DIST, known)
+    if found:
+        d, g = distance_and_gradient(mesh, p, face, u, v, s)
         d = s * d
     return d, g
 
@@ -217,7 +224,7 @@ def signed_distance_kernel(
     grad: wp.array(dtype=wp.vec3),
 ):
     i = order[wp.tid()]
-    d, g = signed_distance_at(mesh_of_point(meshes, rows, per_row, i), points[i])
+    d, g = signed_distance_known(mesh_of_point(meshes, rows, per_row, i), points[i], 0.0)
     dist[i] = d
     grad[i] = g
 
@@ -252,7 +259,7 @@ def near_signed_distance_kernel(
     if box_distance(p, lowers[m], uppers[m]) <= r:
         lo, hi = distance_bounds(grid, grid_offset, grid_dims, grid_spacing, lowers, m, p)
         if lo <= r:
-            d, g = signed_distance_bounded(meshes[m], p, lo, hi)
+            d, g = signed_distance_known(meshes[m], p, known_sign(lo, hi))
     dist[i] = d
     grad[i] = g
 
@@ -285,7 +292,7 @@ def depth_kernel(
     if in_box(p, lowers[m], uppers[m]):
         lo, hi = distance_bounds(grid, grid_offset, grid_dims, grid_spacing, lowers, m, p)
         if lo <= 0.0:
-            s, ds = signed_distance_bounded(meshes[m], p, lo, hi)
+            s, ds = signed_distance_known(meshes[m], p, known_sign(lo, hi))
             if s < 0.0:
                 d = -s
                 g = -ds
