@@ -53,11 +53,11 @@ class DualHands:
     @cached_property
     def right_points(self) -> LinkPoints:
         """The right hand's surface points on the device: ``right_points(T)`` (B, Nh, 3) from link transforms."""
-        return LinkPoints(self.right.local_points, self.right.point_link, self.right.n_links, self.right.device)
+        return self._link_points(self.right)
 
     @cached_property
     def left_points(self) -> LinkPoints:
-        return LinkPoints(self.left.local_points, self.left.point_link, self.left.n_links, self.left.device)
+        return self._link_points(self.left)
 
     def posed_points(self, right_T: torch.Tensor, left_T: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Both hands' world surface points (B, Nh, 3) from their link transforms (B, L, 4, 4), as
@@ -73,6 +73,10 @@ class DualHands:
     def left_collision(self) -> HandCollision:
         """The left hand's collision primitives (the mirror of the right's)."""
         return HandCollision(self.left)
+
+    @staticmethod
+    def _link_points(hand: ShadowHand) -> LinkPoints:
+        return LinkPoints(hand.local_points, hand.point_link, hand.n_links, hand.device)
 
     def _sdf(self, hand: ShadowHand) -> HandSDF:
         return HandSDF(hand.link_meshes, device=hand.device, check_finite=False, grid_spacing=self.grid_spacing)
