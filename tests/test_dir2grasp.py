@@ -226,6 +226,53 @@ def test_tta_lowers_e_t_on_every_grasp(tset, hands):
     assert torch.equal(again.poses, res.poses)  # same inputs, same result on CPU
 
 
+def _concatenated_forward(model: Dir2Grasp, points, normals, directions, mask, diameter, centres):
+    """The network as the paper's PointNet++ + heads read, every layer on its concatenated input (the
+    grouped [rel, feature] of each set abstraction, [h, g, ...] of each head with g copied to every point):
+    the independent reference of the model's factored first layers."""
+    from dhagrasp_warp.dir2grasp.model import N_CLASSES, gather
+
+    def sa(layer, xyz, feat, idx):
+        cxyz = gather(xyz, idx)
+        nn_idx = torch.cdist(cxyz, xyz).topk(min(model.cfg.neighbours, xyz.shape[1]), dim=-1, largest=False).indices
+        rel = (gather(xyz, nn_idx) - cxyz[:, :, None]) / diameter[:, None, None, None]
+        return cxyz, layer.mlp(torch.cat((rel, gather(feat, nn_idx)), -1)).amax(dim=2)
+
+    B, N, _ = points.shape
+    f0 = model.point_features(points, normals, directions, mask, diameter)
+    x1, f1 = sa(model.sa1, points, f0, centres[0])
+    x2, f2 = sa(model.sa2, x1, f1, centres[1])
+    g = model.glob(torch.cat(((x2 - points.mean(1, keepdim=True)) / diameter[:, None, None], f2), -1)).amax(1)
+    h = torch.cat((model.fp1(points, f0, x1, model.fp2(x1, f1, x2, f2)), g[:, None].expand(-1, N, -1)), -1)
+    part = model.part_head(h)
+    part_p = part.reshape(B, N, 2, N_CLASSES).softmax(-1).reshape(B, N, -1)
+    contact = torch.sigmoid(model.contact_head(torch.cat((h, part_p), -1)))
+    pooled = model.hand_points(torch.cat((h, part_p, contact), -1)).amax(1)
+    return part, contact, model.hand_head(torch.cat((pooled, g), -1))
+
+
+def test_factored_layers_equal_the_concatenated_network(tset):
+    """The set abstractions apply their first layer's feature columns once per point and the heads their
+    global-feature columns once per sample; values and gradients equal the concatenated layers in float64."""
+    torch.manual_seed(3)
+    model = Dir2Grasp(TINY).double()
+    c = tset.cloud
+    args = (tset.points[c].double(), tset.normals[c].double(), tset.directions.double(), tset.mask,
+            tset.diameter[c].double())
+    centres = model.centres(args[0])
+    out = model(*args, centres)
+    part, contact, hand = _concatenated_forward(model, *args, centres)
+    assert torch.allclose(out.part_logits.reshape(part.shape), part, rtol=0, atol=1e-12)
+    assert torch.allclose(out.contact, contact, rtol=0, atol=1e-12)
+    mine = torch.cat((out.translation, out.rot6d, out.joints), -1).reshape(hand.shape)
+    assert torch.allclose(mine, hand, rtol=0, atol=1e-12)
+    weights = torch.randn_like(hand)
+    grads = [torch.autograd.grad((y * weights).sum() + z.sum(), list(model.parameters()))
+             for y, z in ((mine, out.contact), (hand, contact))]
+    for a, b in zip(*grads):
+        assert torch.allclose(a, b, rtol=1e-10, atol=1e-12)
+
+
 def test_checkpoint_round_trip_and_bad_files(tset, tmp_path):
     torch.manual_seed(0)
     model = Dir2Grasp(TINY).eval()

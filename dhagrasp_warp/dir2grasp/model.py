@@ -22,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 from ..contact import NUM_PARTS
@@ -73,6 +74,17 @@ def mlp(*sizes: int, last_relu: bool = True) -> nn.Sequential:
     return nn.Sequential(*layers)
 
 
+def split_first_layer(seq: nn.Sequential, local: torch.Tensor, shared: torch.Tensor, at: int) -> torch.Tensor:
+    """``seq`` applied to each row of ``cat(local[..., :at], shared expanded over the rows, local[..., at:])``
+    without building that concatenation: ``shared`` (B, G) is one vector per sample, ``local`` (B, N, C).
+    The first layer's weight columns ``at:at+G`` act on ``shared`` once per sample instead of once per
+    row; the same parameters (and checkpoints), the same values up to float rounding."""
+    first, G = seq[0], shared.shape[-1]
+    w = first.weight
+    y = F.linear(local, torch.cat((w[:, :at], w[:, at + G:]), 1), first.bias) + F.linear(shared, w[:, at:at + G])[:, None]
+    return seq[1:](y)
+
+
 def farthest_points(xyz: torch.Tensor, m: int) -> torch.Tensor:
     """(B, N, 3) -> (B, m) indices of farthest-point samples, starting from point 0 (deterministic)."""
     B, N, _ = xyz.shape
@@ -105,7 +117,11 @@ class SetAbstraction(nn.Module):
         cxyz = gather(xyz, centres)
         nn_idx = torch.cdist(cxyz, xyz).topk(min(k, xyz.shape[1]), dim=-1, largest=False).indices
         rel = (gather(xyz, nn_idx) - cxyz[:, :, None]) / d[:, None, None, None]
-        return cxyz, self.mlp(torch.cat((rel, gather(feat, nn_idx)), -1)).amax(dim=2)
+        # the first layer on [rel, feat] is W_rel rel + W_feat feat: W_feat feat once per point, then
+        # gathered into the groups (k times fewer products than on the grouped features)
+        first, w = self.mlp[0], self.mlp[0].weight
+        y = F.linear(rel, w[:, :3], first.bias) + gather(F.linear(feat, w[:, 3:]), nn_idx)
+        return cxyz, self.mlp[1:](y).amax(dim=2)
 
 
 class FeaturePropagation(nn.Module):
@@ -204,12 +220,13 @@ class Dir2Grasp(nn.Module):
         x2, f2 = self.sa2(x1, f1, c2, cfg.neighbours, diameter)
         rel2 = (x2 - points.mean(dim=1, keepdim=True)) / diameter[:, None, None]
         g = self.glob(torch.cat((rel2, f2), -1)).amax(dim=1)  # (B, 4w)
-        h = self.fp1(points, f0, x1, self.fp2(x1, f1, x2, f2))
-        h = torch.cat((h, g[:, None].expand(-1, N, -1)), -1)
-        part = self.part_head(h)  # (B, N, 14)
+        h = self.fp1(points, f0, x1, self.fp2(x1, f1, x2, f2))  # (B, N, w)
+        # each head sees [h, g, ...] per point, g the global feature (split_first_layer: g once per sample)
+        w = h.shape[-1]
+        part = split_first_layer(self.part_head, h, g, w)  # (B, N, 14)
         part_p = part.reshape(B, N, 2, N_CLASSES).softmax(-1).reshape(B, N, -1)
-        contact = torch.sigmoid(self.contact_head(torch.cat((h, part_p), -1)))
-        pooled = self.hand_points(torch.cat((h, part_p, contact), -1)).amax(dim=1)
+        contact = torch.sigmoid(split_first_layer(self.contact_head, torch.cat((h, part_p), -1), g, w))
+        pooled = split_first_layer(self.hand_points, torch.cat((h, part_p, contact), -1), g, w).amax(dim=1)
         hand = self.hand_head(torch.cat((pooled, g), -1)).reshape(B, 2, POSE_DIM)
         return Dir2GraspOutput(part_logits=part.reshape(B, N, 2, N_CLASSES), contact=contact,
                                translation=hand[..., TRANSLATION], rot6d=hand[..., ROT6D], joints=hand[..., JOINTS],
