@@ -189,14 +189,48 @@ def _read_sidecar(path: str, n_faces: int) -> dict:
             "category": meta.get("category"), "scale": meta.get("scale")}
 
 
+USD_SUFFIXES = (".usd", ".usda", ".usdc", ".usdz")
+
+
+def read_usd_mesh(path: str) -> tuple[np.ndarray, np.ndarray, float]:
+    """Every ``UsdGeom.Mesh`` of a USD stage, in stage order, posed by its world transform and
+    concatenated: vertices (V, 3) float64 in stage units, faces (F, 3) (each polygon fanned from its
+    first vertex, order kept) and the stage's metersPerUnit. Raises MeshError naming the file."""
+    from pxr import Usd, UsdGeom
+
+    stage = Usd.Stage.Open(path)
+    if stage is None:
+        raise MeshError(f"{path}: cannot open as a USD stage")
+    vertices, faces, offset = [], [], 0
+    for prim in stage.Traverse():
+        if not prim.IsA(UsdGeom.Mesh):
+            continue
+        mesh = UsdGeom.Mesh(prim)
+        points = np.asarray(mesh.GetPointsAttr().Get() or [], dtype=np.float64).reshape(-1, 3)
+        counts = np.asarray(mesh.GetFaceVertexCountsAttr().Get() or [], dtype=np.int64)
+        index = np.asarray(mesh.GetFaceVertexIndicesAttr().Get() or [], dtype=np.int64)
+        if counts.sum() != len(index) or (counts < 3).any() or (index.size and not 0 <= index.min() <= index.max() < len(points)):
+            raise MeshError(f"{path}: mesh {prim.GetPath()} has inconsistent faceVertexCounts / faceVertexIndices")
+        world = np.asarray(UsdGeom.Xformable(prim).ComputeLocalToWorldTransform(Usd.TimeCode.Default()), dtype=np.float64)
+        vertices.append(points @ world[:3, :3] + world[3, :3])   # USD's row-vector convention
+        first = np.repeat(np.cumsum(counts) - counts, counts - 2)   # fan: (v0, v_k, v_k+1) of each polygon
+        k = np.arange(len(first)) - np.repeat(np.cumsum(counts - 2) - (counts - 2), counts - 2) + 1
+        faces.append(np.stack((index[first], index[first + k], index[first + k + 1]), 1) + offset)
+        offset += len(points)
+    if not vertices:
+        raise MeshError(f"{path}: no UsdGeom.Mesh in the stage")
+    return np.concatenate(vertices), np.concatenate(faces), float(UsdGeom.GetStageMetersPerUnit(stage))
+
+
 def load_object(path, scale: float | None = None) -> ObjectMesh:
-    """Load one object mesh from any file trimesh reads (obj, stl, ply, off, glb, ...) or from a
+    """Load one object mesh from any file trimesh reads (obj, stl, ply, off, glb, ...), a USD stage
+    (usd, usda, usdc, usdz: its meshes posed and concatenated, :func:`read_usd_mesh`) or a
     DexGraspNet meshdata folder ``<code>/`` (reads ``<code>/coacd/decomposed.obj``).
 
     Scenes are concatenated into one mesh; vertex and face order are kept (exactly coincident
     vertices are merged, in first-seen order, only if the mesh as stored is not closed, as in
     STL files). Part labels come from ``<stem>.parts.json`` if present.
-    ``scale`` sets ``ObjectMesh.scale`` (default: the sidecar's, else 1). Raises MeshError for a
+    ``scale`` sets ``ObjectMesh.scale`` (default: the sidecar's, else a USD stage's metersPerUnit, else 1). Raises MeshError for a
     missing/unreadable file or an empty, non-finite or zero-volume mesh; warns if the mesh is
     not watertight (it stays usable, ``watertight=False``).
     """
@@ -204,11 +238,17 @@ def load_object(path, scale: float | None = None) -> ObjectMesh:
 
     path = os.fspath(path)
     mesh_file = _mesh_file(path)
+    units = 1.0
     try:
-        mesh = trimesh.load(mesh_file, force="mesh", process=False)
-        vertices = np.asarray(mesh.vertices, dtype=np.float64)
-        faces = np.asarray(mesh.faces, dtype=np.int64).reshape(-1, 3)
-    except Exception as e:  # trimesh raises many types for bad files
+        if mesh_file.lower().endswith(USD_SUFFIXES):
+            vertices, faces, units = read_usd_mesh(mesh_file)
+        else:
+            mesh = trimesh.load(mesh_file, force="mesh", process=False)
+            vertices = np.asarray(mesh.vertices, dtype=np.float64)
+            faces = np.asarray(mesh.faces, dtype=np.int64).reshape(-1, 3)
+    except MeshError:
+        raise
+    except Exception as e:  # trimesh and USD raise many types for bad files
         raise MeshError(f"{mesh_file}: cannot read mesh ({type(e).__name__}: {e})") from e
     watertight = check_mesh(vertices, faces, mesh_file)
     if not watertight:  # STL (and OBJ with split normals) store unshared vertices: merge them
@@ -226,7 +266,7 @@ def load_object(path, scale: float | None = None) -> ObjectMesh:
     if os.path.isfile(sidecar):
         meta = _read_sidecar(sidecar, len(faces))
     category = meta["category"] or (_dexgraspnet_category(code) if is_folder else None)
-    scale = scale if scale is not None else (meta["scale"] if meta["scale"] is not None else 1.0)
+    scale = scale if scale is not None else (meta["scale"] if meta["scale"] is not None else units)
     return ObjectMesh(code=meta["code"] or code, vertices=vertices, faces=faces,
                       face_part=meta["face_part"], part_names=meta["part_names"],
                       category=category, source=mesh_file, watertight=watertight,

@@ -39,7 +39,7 @@ def _random_closed_mesh(seed: int):
     return vertices, faces
 
 
-@pytest.mark.parametrize("seed, ext", enumerate(["obj", "stl", "ply", "off", "glb"]))
+@pytest.mark.parametrize("seed, ext", list(enumerate(["obj", "stl", "ply", "off", "glb"])))
 def test_load_formats_keep_geometry_and_order(tmp_path, seed, ext):
     vertices, faces = _random_closed_mesh(seed)
     path = tmp_path / f"thing.{ext}"
@@ -202,3 +202,70 @@ def test_sample_surface_points_lie_on_their_faces():
     big = np.argmax(area)
     expected = 500 * area[big] / area.sum()
     assert abs((face == big).sum() - expected) < 5 * np.sqrt(expected) + 2
+
+
+def _usd_stage(path, meshes, meters_per_unit=0.01):
+    """A USD stage with one Xform per mesh: meshes [(points, counts, indices, translate, scale, rotate_z_deg)]."""
+    from pxr import Gf, Usd, UsdGeom
+
+    stage = Usd.Stage.CreateNew(str(path))
+    UsdGeom.SetStageMetersPerUnit(stage, meters_per_unit)
+    for i, (points, counts, indices, translate, scale, angle) in enumerate(meshes):
+        xf = UsdGeom.Xform.Define(stage, f"/World/part{i}")
+        xf.AddTranslateOp().Set(Gf.Vec3d(*translate))
+        xf.AddRotateZOp().Set(float(angle))
+        xf.AddScaleOp().Set(Gf.Vec3d(*scale))
+        mesh = UsdGeom.Mesh.Define(stage, f"/World/part{i}/mesh")
+        mesh.GetPointsAttr().Set([Gf.Vec3f(*map(float, p)) for p in points])
+        mesh.GetFaceVertexCountsAttr().Set([int(c) for c in counts])
+        mesh.GetFaceVertexIndicesAttr().Set([int(k) for k in indices])
+    stage.GetRootLayer().Save()
+    return path
+
+
+CUBE = np.array([[x, y, z] for x in (0, 1) for y in (0, 1) for z in (0, 1)], float)
+CUBE_QUADS = [[0, 1, 3, 2], [4, 6, 7, 5], [0, 4, 5, 1], [2, 3, 7, 6], [0, 2, 6, 4], [1, 5, 7, 3]]  # outward
+
+
+@pytest.mark.parametrize("ext", ["usda", "usdc"])
+def test_usd_stage_meshes_posed_fanned_and_concatenated(tmp_path, ext):
+    """Quads and triangles of two posed meshes, read back against the same construction in numpy: each
+    polygon (v0, v1, ..., vn) becomes (v0, vk, vk+1) in order, points go through scale, rotation, translation."""
+    hull_v, hull_f = _random_closed_mesh(4)
+    meshes = [(CUBE, [4] * 6, np.ravel(CUBE_QUADS), (1.0, 2.0, 3.0), (2.0, 3.0, 4.0), 0.0),
+              (hull_v, [3] * len(hull_f), hull_f.ravel(), (-5.0, 0.5, 0.0), (1.0, 1.0, 1.0), 30.0)]
+    obj = load_object(_usd_stage(tmp_path / f"two.{ext}", meshes))
+    c, s = np.cos(np.radians(30.0)), np.sin(np.radians(30.0))
+    rot = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
+    want_v = [CUBE * (2.0, 3.0, 4.0) + (1.0, 2.0, 3.0), hull_v @ rot.T + (-5.0, 0.5, 0.0)]
+    want_f = [np.array([[q[0], q[k], q[k + 1]] for q in CUBE_QUADS for k in (1, 2)]), hull_f + len(CUBE)]
+    np.testing.assert_allclose(obj.vertices, np.concatenate(want_v), atol=1e-5)   # points are float32 in USD
+    np.testing.assert_array_equal(obj.faces, np.concatenate(want_f))
+    assert obj.watertight and obj.scale == 0.01 and obj.code == "two"   # scale: the stage's metersPerUnit
+    assert load_object(tmp_path / f"two.{ext}", scale=0.5).scale == 0.5
+
+
+def test_usd_assets_of_warp_load():
+    """A real scanned mesh every install has: the Stanford bunny of Warp's example assets."""
+    import warp
+
+    bunny = load_object(os.path.join(os.path.dirname(warp.__file__), "examples", "assets", "bunny.usd"), scale=0.1)
+    assert bunny.vertices.shape == (6102, 3) and len(bunny.faces) > 12000 and bunny.scale == 0.1
+    extent = bunny.vertices.max(0) - bunny.vertices.min(0)
+    np.testing.assert_allclose(extent, [1.612916, 1.6189482, 1.2305002], rtol=1e-6)
+
+
+def test_bad_usd_names_the_file(tmp_path):
+    (tmp_path / "junk.usda").write_text("#usda 1.0\n(\n  this is not usd\n")
+    with pytest.raises(MeshError, match="junk.usda"):
+        load_object(tmp_path / "junk.usda")
+    from pxr import Usd, UsdGeom
+
+    stage = Usd.Stage.CreateNew(str(tmp_path / "empty.usda"))
+    UsdGeom.Xform.Define(stage, "/World")
+    stage.GetRootLayer().Save()
+    with pytest.raises(MeshError, match="empty.usda: no UsdGeom.Mesh"):
+        load_object(tmp_path / "empty.usda")
+    bad = _usd_stage(tmp_path / "bad.usda", [(CUBE, [4] * 6, np.ravel(CUBE_QUADS)[:-1], (0, 0, 0), (1, 1, 1), 0.0)])
+    with pytest.raises(MeshError, match="bad.usda: mesh /World/part0/mesh has inconsistent"):
+        load_object(bad)

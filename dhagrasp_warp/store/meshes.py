@@ -6,11 +6,11 @@ from pathlib import Path
 
 from .errors import DatasetError
 
-MESH_SUFFIXES = (".obj", ".stl", ".ply", ".off", ".glb")
+MESH_SUFFIXES = (".obj", ".stl", ".ply", ".off", ".glb", ".usd", ".usda", ".usdc", ".usdz")
 
 
 def find_mesh(mesh_root: str | Path, code: str) -> Path:
-    """``<root>/<code>/`` (DexGraspNet meshdata) or ``<root>/<code>.<obj|stl|ply|off|glb>``."""
+    """``<root>/<code>/`` (DexGraspNet meshdata) or ``<root>/<code>.<obj|stl|ply|off|glb|usd|usda|usdc|usdz>``."""
     root = Path(mesh_root)
     if not root.is_dir():
         raise DatasetError(f"{root}: mesh folder is missing")
@@ -19,4 +19,4 @@ def find_mesh(mesh_root: str | Path, code: str) -> Path:
     for suffix in MESH_SUFFIXES:
         if (root / f"{code}{suffix}").is_file():
             return root / f"{code}{suffix}"
-    raise DatasetError(f"object {code}: no mesh under {root} (looked for {code}/ and {code}.obj|stl|ply|off|glb)")
+    raise DatasetError(f"object {code}: no mesh under {root} (looked for {code}/ and {code}.obj|stl|ply|off|glb|usd*)")

@@ -29,7 +29,7 @@ def build_parser() -> argparse.ArgumentParser:
     io.add_argument("--grasps", help="source grasps: a dataset folder of this project (manifest.json), or a folder "
                                      "of DexGraspNet <code>.npy files (needs --meshes and --trust-pickle)")
     io.add_argument("--meshes", help="object meshes for DexGraspNet input: meshdata layout (<code>/coacd/"
-                                     "decomposed.obj) or a flat folder of <code>.obj|stl|ply|off|glb")
+                                     "decomposed.obj) or a flat folder of <code>.obj|stl|ply|off|glb|usd")
     io.add_argument("--trust-pickle", action="store_true",
                     help="allow reading pickled .npy files (pickles can run code: only for files you trust)")
     io.add_argument("--out", default="out/symopt", help="dataset folder to write (default: %(default)s)")
