@@ -16,6 +16,7 @@
 #                                       # batch), SymOpt on the seeds (SEEDS_SYMOPT_S seconds, default 420)
 #   bash benchmarks/gpu.sh collect 540      # wait up to 540 s, then pack $RES into $OUT/res.tgz
 #   bash benchmarks/gpu.sh STAGE            # one stage (see the functions below)
+#   ... gpu.sh d2g_only                 # bench_step, then Dir2Grasp (3 variants) on data made elsewhere (see d2g_scale)
 #   ... gpu.sh learned_only                 # Text2Dir / Dir2Grasp alone, on SymOpt data in .runs/symopt
 #                                           # (and .runs/sem, labels), e.g. made on the CPU:
 #   python -m dhagrasp_warp.symopt --device cpu --batch-size 4096 --out .runs/symopt --no-progress
@@ -121,6 +122,26 @@ learned() {  # Text2Dir and Dir2Grasp on the demo SymOpt data: train on variants
     "Dir2Grasp + TTA=$RES/eval_d2g_tta" "no translation scaling, no TTA=$RES/eval_d2g_notau_notta" \
     "no translation scaling + TTA=$RES/eval_d2g_notau" "Text2Dir -> Dir2Grasp + TTA=$RES/eval_full" \
     "Text2Dir's directions, SymOpt grasps=$RES/eval_t2d_pred" >"$RES/table3.md" 2>&1
+}
+d2g_scale() {  # Dir2Grasp on SymOpt data made elsewhere: $RUNS/sem_symopt (training, D2G_TRAIN: a file of codes),
+  # $RUNS/sem (the labelled grasps of the held-out objects, $HELD) and $RUNS/t2d_pred (Text2Dir's directions for them)
+  local m=$(pick $D2G_MIN 0.05) lim=$(pick $((D2G_MIN * 60 + 180)) 300) train=$(tr '\n' ' ' <"${D2G_TRAIN:-/dev/null}")
+  [ -n "$train" ] || train=$TRAIN
+  for v in d2g:"" d2g_notau:--no-translation-scaling d2g_nomaps:--no-maps; do
+    stage "train_${v%%:*}" $lim python -m dhagrasp_warp.dir2grasp train "$RUNS/sem_symopt" --out "$RES/${v%%:*}.pt" \
+      --device $DEV --epochs 2000 --max-minutes $m --objects $train ${v#*:} &
+  done
+  wait
+  for v in d2g_tta:d2g: d2g_notta:d2g:--no-tta d2g_notau:d2g_notau: d2g_notau_notta:d2g_notau:--no-tta d2g_nomaps:d2g_nomaps:; do
+    IFS=: read -r out ckpt flag <<<"$v"
+    stage "predict_$out" 300 python -m dhagrasp_warp.dir2grasp predict "$RUNS/sem" --dir2grasp "$RES/$ckpt.pt" \
+      --out "$RUNS/$out" --objects $HELD --device $DEV $flag &
+  done
+  stage predict_full 300 python -m dhagrasp_warp.dir2grasp predict "$RUNS/sem" --dir2grasp "$RES/d2g.pt" \
+    --out "$RUNS/full" --objects $HELD --device $DEV --directions-from "$RUNS/t2d_pred" &   # text -> grasp
+  stage predict_full_notta 300 python -m dhagrasp_warp.dir2grasp predict "$RUNS/sem" --dir2grasp "$RES/d2g.pt" \
+    --out "$RUNS/d2g_full_notta" --objects $HELD --device $DEV --directions-from "$RUNS/t2d_pred" --no-tta &
+  wait
 }
 table2() {  # Table II: the friction sweep on the SymOpt datasets (untimed)
   stage validate_dgn "$(pick 400 300)" python -m dhagrasp_warp.validate "$RUNS/dgn_symopt" --device $DEV \
@@ -319,6 +340,15 @@ case "$1" in
     symopt_demo_set
     symopt_job
     log "scale done"; touch "$RES/DONE" ;;
+  d2g_only)   # bench_step alone on the GPU, then d2g_scale on .runs/learn_data.tgz (sem_symopt, sem, t2d_pred, split/, d2g_train.txt)
+    begin warp,trimesh
+    if [ -d "$DGN" ]; then rm -rf /tmp/dgn && cp -r "$DGN" /tmp/dgn && DGN=/tmp/dgn; fi
+    tar xzf .runs/learn_data.tgz -C "$RUNS" || { log ".runs/learn_data.tgz missing"; touch "$RES/DONE"; exit 1; }
+    TRAIN=$(tr '\n' ' ' <"$RUNS/split/train.txt"); HELD=$(tr '\n' ' ' <"$RUNS/split/test.txt")
+    D2G_TRAIN=${D2G_TRAIN:-$RUNS/d2g_train.txt}
+    step_bench
+    d2g_scale
+    log "d2g done"; touch "$RES/DONE" ;;
   learned_only)
     begin warp,trimesh
     [ -d .runs/symopt ] || { log ".runs/symopt missing: make it first (this file's header)"; touch "$RES/DONE"; exit 1; }
