@@ -53,14 +53,6 @@ def load_target(name: str, scale: float | None = None):
     return obj
 
 
-def normalisation(obj) -> tuple[np.ndarray, float]:
-    """Centre and size s of the physical object such that (x - centre) / s has radius 1/1.03 (the
-    normalisation Text2Dir expects; for a DexGraspNet-normalised mesh, centre 0 and s = scale)."""
-    v = obj.vertices * obj.scale
-    centre = 0.5 * (v.max(0) + v.min(0))
-    return centre, 1.03 * float(np.linalg.norm(v - centre, axis=1).max())
-
-
 def generate(obj, directions, mask, model: Dir2Grasp, tta: TTAConfig | None = TTAConfig(), device="cpu",
              seed: int = 0, hand_points: int = 1024) -> Generation:
     """One grasp per row of directions (n, 2, 6, 3) and mask (n, 2, 6) on ``obj`` at its physical size."""
@@ -86,15 +78,6 @@ def generate(obj, directions, mask, model: Dir2Grasp, tta: TTAConfig | None = TT
     poses = res.poses.detach().cpu().numpy()
     return Generation(right_pose=poses[:, 0], left_pose=poses[:, 1], directions=directions.cpu().numpy(),
                       mask=mask.cpu().numpy(), e_t_init=res.e_t_init.cpu().numpy(), e_t=res.e_t.cpu().numpy())
-
-
-def sample_directions(obj, text: str, n: int, text2dir, seed: int = 0):
-    """Text2Dir's n (D, M) for ``text`` on ``obj`` (normalised points, log of its size)."""
-    centre, s = normalisation(obj)
-    pts, _, _ = obj.sample_surface(max(2048, text2dir.cfg.n_points), seed=seed)
-    unit = (pts * obj.scale - centre) / s
-    D, M = text2dir.sample(unit, float(np.log(s)), text, n=n, seed=seed)
-    return D, M
 
 
 def generation_writer(out, settings: dict, force: bool = False) -> DatasetWriter:
@@ -184,7 +167,7 @@ def _main(argv=None) -> int:
     text2dir = Text2Dir.load(args.text2dir, args.device)
     template = meta["template"] = text2dir.instruction(args.text).text  # free wording with a sentence encoder
     dir2grasp = Dir2Grasp.load(args.dir2grasp, args.device)
-    D, M = sample_directions(obj, args.text, args.n, text2dir, args.seed)
+    D, M = text2dir.sample_object(obj, args.text, args.n, seed=args.seed)
     gen = generate(obj, D, M, dir2grasp, tta, args.device, args.seed)
     paths = write_generation(writer, obj, gen, meta, args.renders)
     print(f"{args.n} grasps of {obj.code} for {template!r}: E_T {gen.e_t_init.mean():.4g} -> {gen.e_t.mean():.4g}")

@@ -13,8 +13,10 @@ from dhagrasp_warp.dataset import Dataset
 from dhagrasp_warp.demo import demo_object
 from dhagrasp_warp.dir2grasp import Dir2Grasp, TTAConfig
 from dhagrasp_warp.dir2grasp.__main__ import main as dir2grasp_main
-from dhagrasp_warp.generate import generate, main as generate_main, normalisation
+from dhagrasp_warp.generate import generate, main as generate_main
+from dhagrasp_warp.objects import load_object, write_object
 from dhagrasp_warp.scenes import validate_stage
+from dhagrasp_warp.text2dir.model import normalisation
 from test_dir2grasp import CODE, make_dataset
 
 TEXT = "hold the bottle body with the right hand and twist the lid with the left"
@@ -96,7 +98,7 @@ def test_generate_from_given_directions_with_and_without_tta(checkpoints):
     np.testing.assert_array_equal(raw.e_t, raw.e_t_init)
     np.testing.assert_allclose(tuned.e_t_init, raw.e_t_init, rtol=1e-5)
     assert bool((tuned.e_t < tuned.e_t_init).all())
-    centre, s = normalisation(obj)
+    centre, s = normalisation(obj.vertices * obj.scale)
     assert s == pytest.approx(obj.scale, rel=1e-6) and np.abs(centre).max() < 1e-9
 
 
@@ -154,3 +156,25 @@ def test_predict_regenerates_a_dataset(checkpoints, tmp_path):
     made = json.loads((out / "manifest.json").read_text())  # the output says which model made it, and how
     assert made["model"]["config"]["scale_translation"] is True and made["model"]["epochs_run"] >= 1
     assert made["tta"]["steps"] == 3
+
+
+def test_text2dir_samples_any_frame_and_units_alike(checkpoints, tmp_path, capsys):
+    """A mesh stored in centimetres, moved off the origin (as real meshes come), gives the directions of the
+    same object normalised: ``text2dir sample --scale`` and ``generate`` put it in the training frame."""
+    from dhagrasp_warp.objects import ObjectMesh
+    from dhagrasp_warp.text2dir import Text2Dir
+    from dhagrasp_warp.text2dir.__main__ import main as text2dir_main
+
+    obj = demo_object(CODE)
+    cm = ObjectMesh("bottle_cm", obj.vertices * obj.scale * 100.0 + (12.0, -3.0, 40.0), obj.faces)
+    path = write_object(cm, tmp_path / "bottle_cm.obj")
+    model = Text2Dir.load(checkpoints[0])
+    want = model.sample_object(obj, TEXT, 3, seed=2)
+    got = model.sample_object(load_object(path), TEXT, 3, seed=2, scale=0.01)
+    for a, b in zip(want, got):
+        np.testing.assert_allclose(b.numpy(), a.numpy(), atol=1e-4)
+    out = tmp_path / "d.npz"
+    assert text2dir_main(["sample", "--object", str(path), "--scale", "0.01", "--text", TEXT, "-n", "3", "--seed", "2",
+                          "--checkpoint", str(checkpoints[0]), "--out", str(out)]) == 0
+    capsys.readouterr()
+    np.testing.assert_allclose(np.load(out)["right_directions"], want[0][:, 0].numpy(), atol=1e-4)

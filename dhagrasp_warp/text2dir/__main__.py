@@ -145,11 +145,9 @@ def main(argv=None) -> int:
             raise DatasetError(f"{args.out}: exists; pass --force to overwrite it")
         model = Text2Dir.load(args.checkpoint, args.device)
         obj = _object(args.object)
-        scale = args.scale if args.scale is not None else obj.scale
-        points = obj.sample_surface(4 * model.cfg.n_points, seed=args.seed)[0]
         instruction = model.instruction(args.text)
         template = instruction.text
-        D, M = model.sample(points, float(np.log(scale)), args.text, args.n, args.guidance, args.seed)
+        D, M = model.sample_object(obj, args.text, args.n, args.guidance, args.seed, scale=args.scale)
         print(f"{obj.code}: {template!r}" + ("" if instruction.parsed else " (free wording)"))
         for k in range(args.n):
             for h, side in enumerate(("right", "left")):

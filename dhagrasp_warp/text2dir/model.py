@@ -31,6 +31,15 @@ HANDS, PARTS = 2, 6
 MAX_RADIUS = 1.5  # centred normalised objects have radius ~1/1.03
 
 
+def normalisation(physical_vertices: np.ndarray) -> tuple[np.ndarray, float]:
+    """Centre and size s of a physical object (vertices in metres, (V, 3)) such that (x - centre) / s has
+    radius 1/1.03 about the bounding-box centre: the frame of the training data (DexGraspNet-normalised
+    meshes, whose physical size is s = their scale)."""
+    v = np.asarray(physical_vertices, dtype=np.float64)
+    centre = 0.5 * (v.max(0) + v.min(0))
+    return centre, 1.03 * float(np.linalg.norm(v - centre, axis=1).max())
+
+
 @dataclass(frozen=True)
 class Text2DirConfig:
     """Model and diffusion settings (stored in every checkpoint)."""
@@ -236,6 +245,16 @@ class Text2Dir(nn.Module):
         M = torch.where(on | (M < 0.5), M, torch.zeros_like(M))
         D = torch.where(on[..., None], x[..., :3] / norm.clamp_min(1e-8)[..., None], torch.zeros_like(x[..., :3]))
         return D, M
+
+    def sample_object(self, obj, text: str, n: int = 1, guidance: float | None = None, seed: int = 0,
+                      scale: float | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """:meth:`sample` for an :class:`~dhagrasp_warp.objects.ObjectMesh` of any frame and units: its
+        surface at physical size (``scale``, default ``obj.scale``) put in the frame Text2Dir was trained in
+        (:func:`normalisation`). D is in the object's own axes (normalising moves and scales, never turns)."""
+        s = obj.scale if scale is None else float(scale)
+        centre, size = normalisation(obj.vertices * s)
+        points = obj.sample_surface(4 * self.cfg.n_points, seed=seed)[0]
+        return self.sample((points * s - centre) / size, float(np.log(size)), text, n, guidance, seed)
 
     # ------------------------------------------------------------------ checkpoints
     def save(self, path: str | Path, extra: dict | None = None) -> Path:
