@@ -2,11 +2,13 @@
 
     python -m dhagrasp_warp.generate --object demo-bottle-000 \\
         --text "hold the bottle body with the right hand and twist the lid with the left" -n 8 --out DIR \\
-        --text2dir T2D_CKPT --dir2grasp D2G_CKPT [--device cuda] [--no-tta]
+        [--text2dir T2D_CKPT] [--dir2grasp D2G_CKPT] [--device cuda] [--no-tta]
 
-``--object`` is a demo code or a mesh file / DexGraspNet meshdata folder (physical size: vertices
-times the mesh's scale, ``--scale`` overrides it). Text2Dir samples n affordance directions D, M
-for the text on the unit-normalised object; Dir2Grasp turns each into a dual-hand grasp on the
+``--object`` is a demo code or a mesh file (any format :func:`~dhagrasp_warp.objects.load_object` reads,
+USD included) / DexGraspNet meshdata folder (physical size: vertices times the mesh's scale, ``--scale``
+overrides it). The checkpoints default to the ones shipped with the package (``pretrained``, :data:`PRETRAINED`).
+Text2Dir samples n affordance directions D, M for the text on the object put in its training frame
+(:meth:`~dhagrasp_warp.text2dir.Text2Dir.sample_object`); Dir2Grasp turns each into a dual-hand grasp on the
 physical object; TTA polishes them (``--no-tta`` skips it). DIR becomes a dataset folder
 (:mod:`dhagrasp_warp.dataset`: manifest.json, objects/<code>.obj, grasps/<code>.npz with the poses,
 directions, masks and E_T) plus ``scene.usda`` (all grasps in a grid) and ``render/grasp_<i>.png``.
@@ -80,11 +82,26 @@ def generate(obj, directions, mask, model: Dir2Grasp, tta: TTAConfig | None = TT
                       mask=mask.cpu().numpy(), e_t_init=res.e_t_init.cpu().numpy(), e_t=res.e_t.cpu().numpy())
 
 
+PRETRAINED = "data/models"
+"""Package data: the Text2Dir (``text2dir/``, all-MiniLM-L6-v2 text encoder) and Dir2Grasp (``dir2grasp.pt``)
+checkpoints trained on the seeded demo variants, each folder's README.md saying how (docs/results.md)."""
+
+
+def checkpoint_path(name: str, which: str) -> str:
+    """The checkpoint a ``--text2dir`` / ``--dir2grasp`` value names: ``pretrained`` (the shipped one, ``which``
+    ``text2dir`` or ``dir2grasp``) or a path, returned as given."""
+    from importlib import resources
+
+    if name != "pretrained":
+        return name
+    return str(resources.files("dhagrasp_warp").joinpath(PRETRAINED, "text2dir" if which == "text2dir" else "dir2grasp.pt"))
+
+
 def generation_writer(out, settings: dict, force: bool = False) -> DatasetWriter:
     """The writer of a generated dataset folder; ``settings`` (object, text, checkpoints, n, TTA,
     seed) must match an existing one's unless ``force``. Applies the output rule at once."""
     return DatasetWriter(out, "dual-hand", "dhagrasp", config=settings, force=force, count_key="kept",
-                         input_paths=[settings.get(k) for k in ("text2dir", "dir2grasp")])
+                         input_paths=[checkpoint_path(settings[k], k) for k in ("text2dir", "dir2grasp") if settings.get(k)])
 
 
 def write_generation(out, obj, gen: Generation, meta: dict, renders: int = 4, force: bool = False) -> dict:
@@ -128,8 +145,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--text", required=True, help=TEXT_HELP)
     p.add_argument("-n", type=cli.positive_int, default=8, help="grasps to generate")
     p.add_argument("--out", required=True, help="output folder")
-    p.add_argument("--text2dir", default="text2dir-ckpt", help="Text2Dir checkpoint (file or folder)")
-    p.add_argument("--dir2grasp", default="dir2grasp.pt", help="Dir2Grasp checkpoint")
+    p.add_argument("--text2dir", default="pretrained", help="Text2Dir checkpoint (file or folder; default: "
+                   "'pretrained', the one shipped with the package, trained on 90 seeded demo variants, which needs "
+                   "the sentence encoder of pip install 'dhagrasp-warp[text]')")
+    p.add_argument("--dir2grasp", default="pretrained", help="Dir2Grasp checkpoint (default: 'pretrained', the one "
+                   "shipped with the package, trained on 150 seeded demo variants)")
     p.add_argument("--scale", type=cli.positive_float, help="object size factor (default: the mesh's own scale)")
     cli.add_any_size(p)
     cli.add_device(p)
@@ -160,13 +180,14 @@ def _main(argv=None) -> int:
     settings = {**{k: v for k, v in meta.items() if k != "device"}, "object": args.object, "scale": args.scale,
                 "n": args.n}
     writer = generation_writer(args.out, settings, args.force)   # the output rule, before any work
-    for option, path in (("--text2dir", args.text2dir), ("--dir2grasp", args.dir2grasp)):
+    t2d_path, d2g_path = checkpoint_path(args.text2dir, "text2dir"), checkpoint_path(args.dir2grasp, "dir2grasp")
+    for option, path in (("--text2dir", t2d_path), ("--dir2grasp", d2g_path)):
         cli.check_in_path(path, option)
     obj = load_target(args.object, args.scale)
     check_object_size(obj, any_size=args.any_size)
-    text2dir = Text2Dir.load(args.text2dir, args.device)
+    text2dir = Text2Dir.load(t2d_path, args.device)
     template = meta["template"] = text2dir.instruction(args.text).text  # free wording with a sentence encoder
-    dir2grasp = Dir2Grasp.load(args.dir2grasp, args.device)
+    dir2grasp = Dir2Grasp.load(d2g_path, args.device)
     D, M = text2dir.sample_object(obj, args.text, args.n, seed=args.seed)
     gen = generate(obj, D, M, dir2grasp, tta, args.device, args.seed)
     paths = write_generation(writer, obj, gen, meta, args.renders)

@@ -178,3 +178,27 @@ def test_text2dir_samples_any_frame_and_units_alike(checkpoints, tmp_path, capsy
                           "--checkpoint", str(checkpoints[0]), "--out", str(out)]) == 0
     capsys.readouterr()
     np.testing.assert_allclose(np.load(out)["right_directions"], want[0][:, 0].numpy(), atol=1e-4)
+
+
+def test_the_shipped_checkpoints_load_and_generate(tmp_path):
+    """``--text2dir pretrained --dir2grasp pretrained`` (the defaults) name the package's own checkpoints;
+    the Dir2Grasp one turns given directions into grasps that TTA improves; Text2Dir's needs the `text` extra."""
+    from pathlib import Path
+
+    from dhagrasp_warp.generate import checkpoint_path
+
+    d2g_path, t2d_path = checkpoint_path("pretrained", "dir2grasp"), checkpoint_path("pretrained", "text2dir")
+    assert Path(d2g_path).is_file() and (Path(t2d_path) / "text2dir.pt").is_file()
+    assert checkpoint_path("mine.pt", "dir2grasp") == "mine.pt"
+    model = Dir2Grasp.load(d2g_path)
+    assert model.meta["epochs_run"] >= 1 and "/" not in model.meta["data"]["dataset"].split(" ")[0]
+    obj = demo_object("demo-bottle-003")
+    D = torch.zeros(2, 2, 6, 3)
+    D[:, 0, :, 0], D[:, 1, :, 0] = 1.0, -1.0
+    gen = generate(obj, D, torch.ones(2, 2, 6), model, TTAConfig(steps=5))
+    assert np.isfinite(gen.right_pose).all() and bool((gen.e_t < gen.e_t_init).all())
+    pytest.importorskip("sentence_transformers")
+    from dhagrasp_warp.text2dir import Text2Dir
+
+    D, M = Text2Dir.load(t2d_path).sample_object(obj, TEXT, 2)
+    assert D.shape == (2, 2, 6, 3) and M.shape == (2, 2, 6)
