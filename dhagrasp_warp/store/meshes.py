@@ -4,9 +4,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from ..objects import USD_SUFFIXES
 from .errors import DatasetError
 
-MESH_SUFFIXES = (".obj", ".stl", ".ply", ".off", ".glb", ".usd", ".usda", ".usdc", ".usdz")
+MESH_SUFFIXES = (".obj", ".stl", ".ply", ".off", ".glb") + USD_SUFFIXES
 
 
 def find_mesh(mesh_root: str | Path, code: str) -> Path:
