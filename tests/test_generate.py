@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import torch
 
-from dhagrasp_warp.dataset import Dataset
+from dhagrasp_warp.dataset import Dataset, atomic_save_npz
 from dhagrasp_warp.demo import demo_object
 from dhagrasp_warp.dir2grasp import Dir2Grasp, TTAConfig
 from dhagrasp_warp.dir2grasp.__main__ import main as dir2grasp_main
@@ -115,8 +115,6 @@ def test_generate_bad_inputs(checkpoints, tmp_path, capsys):
 
 
 def test_predict_carries_labels_and_takes_given_directions(checkpoints, tmp_path, capsys):
-    from dhagrasp_warp.dataset import atomic_save_npz
-
     _, d2g = checkpoints
     data = make_dataset(tmp_path / "data", k=3)
     g = dict(Dataset(data).grasps(CODE))
@@ -156,6 +154,19 @@ def test_predict_regenerates_a_dataset(checkpoints, tmp_path):
     made = json.loads((out / "manifest.json").read_text())  # the output says which model made it, and how
     assert made["model"]["config"]["scale_translation"] is True and made["model"]["epochs_run"] >= 1
     assert made["tta"]["steps"] == 3
+
+
+def test_predict_passes_over_an_object_without_grasps(checkpoints, tmp_path):
+    """A labelled dataset may list an object whose grasps were all dropped: predict regenerates the others
+    and names it in the manifest (``without_grasps``) instead of stopping."""
+    _, d2g = checkpoints
+    data = make_dataset(tmp_path / "data", codes=(CODE, "demo-lock-000"), k=2)
+    atomic_save_npz(data / "grasps" / "demo-lock-000.npz", right_pose=np.zeros((0, 31), np.float32),
+                    left_pose=np.zeros((0, 31), np.float32), scale=np.zeros(0, np.float32))
+    out = tmp_path / "pred"
+    assert dir2grasp_main(["predict", str(data), "--dir2grasp", str(d2g), "--out", str(out), "--no-tta"]) == 0
+    assert Dataset(out).codes == [CODE] and Dataset(out).grasps(CODE)["right_pose"].shape == (2, 31)
+    assert json.loads((out / "manifest.json").read_text())["without_grasps"] == ["demo-lock-000"]
 
 
 def test_text2dir_samples_any_frame_and_units_alike(checkpoints, tmp_path, capsys):

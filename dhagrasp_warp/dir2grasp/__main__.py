@@ -133,10 +133,14 @@ def predict(data, model, out, codes=None, tta=None, device="cpu", seed: int = 0,
     settings = {"seed": seed, "tta": None if tta is None else tta.to_json(), "codes": codes}
     writer = writer or predict_writer(data, out, settings, directions, force)
     ds, given = Dataset(data), None if directions is None else Dataset(directions)
-    entries, total = [], 0
+    entries, total, empty = [], 0, []
     for code in codes or ds.codes:
+        src = ds.grasps(code)
+        if len(src.get("right_pose", ())) == 0:   # nothing to regenerate (e.g. labels whose balancing dropped them all)
+            empty.append(code)
+            continue
         ts = build_training_set(data, model.cfg.n_points, device, [code], seed)
-        src, rows = ds.grasps(code), ts.row.cpu().numpy()
+        rows = ts.row.cpu().numpy()
         D, M = ts.directions, ts.mask
         if given is not None:
             D, M = (torch.as_tensor(x[rows], device=device) for x in _directions(given, code, len(src["right_pose"])))
@@ -156,7 +160,7 @@ def predict(data, model, out, codes=None, tta=None, device="cpu", seed: int = 0,
         total += len(rows)
     writer.finish(model={"config": model.cfg.to_json(), "epochs_run": model.meta.get("epochs_run"),
                          "trained_on": model.meta.get("data", {}).get("dataset")},
-                  seed=seed, tta=None if tta is None else tta.to_json(), objects=entries)
+                  seed=seed, tta=None if tta is None else tta.to_json(), objects=entries, without_grasps=empty)
     return total
 
 
