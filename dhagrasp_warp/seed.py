@@ -12,6 +12,7 @@ E_dis < 5 mm) are kept. The search is Adam (default) or DexGraspNet's annealing
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 import warnings
@@ -387,7 +388,10 @@ def _main(argv=None) -> int:
         unknown = [c for c in codes if not is_demo_code(c)]
         if unknown:
             raise ValueError(f"--demo: unknown codes {unknown} (demo codes are demo-<category>-<variant>)")
-        objects += [demo_object(c) for c in dict.fromkeys(codes)]
+        demos = [demo_object(c) for c in dict.fromkeys(codes)]
+        if args.scale is not None:   # --scale is every mesh's, the demo objects' too (DexGraspNet's rescaled copies)
+            demos = [dataclasses.replace(o, scale=args.scale) for o in demos]
+        objects += demos
     if not objects:
         raise ValueError("no objects: give mesh paths or --demo")
     inputs = {"meshes": args.meshes, "demo": args.demo, "demo_variants": args.demo_variants, "scale": args.scale}

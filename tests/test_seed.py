@@ -269,3 +269,14 @@ def test_shipped_demo_seeds():
         assert np.allclose(s["scale"], objects[code].scale, rtol=1e-6)
         assert (s["E_pen"] < 1e-3).all() and (s["E_dis"] < 5e-3).all()
         assert (s["E_fc"] < SeedConfig.max_fc).all() and (s["E_spen"] < SeedConfig.max_spen).all()
+
+
+def test_cli_scale_applies_to_demo_objects(tmp_path):
+    """--scale is every object's physical scale, the demo set's too (it was once ignored for them)."""
+    out = tmp_path / "seeds"
+    assert main(["--demo", "demo-lightbulb-000", "--scale", "0.2", "--out", str(out), "--batch", "2",
+                 "--steps", "2", "--max-pen", "1", "--max-dis", "1", "--max-fc", "100", "--max-spen", "1"]) == 0
+    ds = Dataset(out)
+    assert ds.manifest["inputs"]["scale"] == 0.2
+    assert ds.load_object("demo-lightbulb-000").scale == pytest.approx(0.2)
+    assert np.allclose(ds.grasps("demo-lightbulb-000")["scale"], 0.2)
