@@ -12,6 +12,7 @@ function              term                                equation              
 ``e_phh_both``        E_phh both ways, and the max depth  DHAGrasp Eq. 1, both hands     SymOpt
 ``e_pho``             E_pho, both hands in the object     DHAGrasp Eq. 2                 L_pen, TTA E_pen
 ``object_depth``      E_pho's per-point depths, scaled    DHAGrasp Eq. 2                 SymOpt (E_pho, depth_ho)
+``e_poh_both``        E_poh, object points in the hands   -- (full check's depth_oh)     SymOpt's refinement rounds
 ``e_pho_phh``         E_pho + E_phh (one way)             L_pen (IV-B2); E_pen, Eq. 6    Dir2Grasp L_pen, TTA
 ``e_con``             E_con, fingertip contact            DHAGrasp Eq. 6                 TTA
 ``e_d``               E_D, affordance directions          DHAGrasp Eq. 6                 TTA
@@ -45,7 +46,7 @@ if TYPE_CHECKING:
     from .seed_energy import Spheres
 
 __all__ = ["contact_distance", "e_con", "e_d", "e_dis", "e_pen_capsules", "e_pen_spheres", "e_phh", "e_phh_both",
-           "e_pho", "e_pho_phh", "fingertip_gap", "force_closure", "joint_violation", "object_depth", "object_sdf",
+           "e_pho", "e_pho_phh", "e_poh_both", "fingertip_gap", "force_closure", "joint_violation", "object_depth", "object_sdf",
            "self_penetration"]
 
 
@@ -59,6 +60,18 @@ def e_phh_both(hands: DualHands, Tr, Tl, pr, pl):
     d_rl = hands.left_sdf.depth(pr, Tl)
     e = d_lr.sum(-1) + d_rl.sum(-1)
     return e, torch.maximum(d_lr.amax(-1), d_rl.amax(-1))
+
+
+def e_poh_both(hands: DualHands, Tr, Tl, object_points: torch.Tensor):
+    """E_poh, the object's points ``object_points`` (B, M, 3) (already at each pair's scale) inside either hand
+    (link transforms ``Tr``, ``Tl`` (B, L, 4, 4)): the sum of their depths in both hands and the deepest,
+    ((B,), (B,)). Not a term of the paper: the full-geometry check's third depth (``depth_oh_full``: the
+    object's vertices and edge samples in a hand) as an energy, which E_pho (hand points in the object) cannot
+    see when an object's edge or corner pokes into a hand between the hand's samples. Points far outside both
+    hands (padding, say) cost only the hands' box tests and add nothing."""
+    d_r = hands.right_sdf.depth(object_points, Tr)
+    d_l = hands.left_sdf.depth(object_points, Tl)
+    return d_r.sum(-1) + d_l.sum(-1), torch.maximum(d_r.amax(-1), d_l.amax(-1))
 
 
 def object_sdf(sdf: MeshSDF | MeshSDFSet, points: torch.Tensor, scale: torch.Tensor,

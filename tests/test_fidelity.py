@@ -55,6 +55,18 @@ def test_surface_grid_has_every_vertex_and_no_edge_gap_over_the_spacing():
     assert gap.max() <= 2.0e-3 / np.sqrt(3) + 1e-9 and len(faces) > len(pts)
 
 
+def _sphere_in_palms(hands):
+    """A unit icosphere at scales 4 and 3 cm with its centre at a palm point of two right hands and their
+    mirrors: (sphere, scale (2,), right (2, 31), left (2, 31)), every depth of the full check real."""
+    sphere = trimesh.creation.icosphere(subdivisions=2, radius=1.0)
+    right = hands.right.canonical_pose(2)
+    right[:, 9:] = 0.3 * (hands.right.joint_lower + hands.right.joint_upper)
+    centre = hands.right.surface_points(right)[0, 0]           # a palm point: put the object's centre there
+    right[:, :3] = -centre + torch.tensor([[0.0, 0.0, 0.0], [0.01, -0.01, 0.02]])
+    left = mirror_pose(right, torch.tensor([0.0, 1.0, 0.0]), torch.tensor([0.0, 0.0, 0.0]))
+    return sphere, torch.tensor([0.04, 0.03]), right, left
+
+
 def test_full_check_matches_float64_reference_on_real_hand_points(hands):
     rng = np.random.default_rng(0)
     picks = []
@@ -62,15 +74,9 @@ def test_full_check_matches_float64_reference_on_real_hand_points(hands):
         local, link = hand.dense_surface_points(3.0e-3, 6.0e-3)
         i = rng.choice(len(local), 150, replace=False)
         picks.append((local[i], link[i]))
-    sphere = trimesh.creation.icosphere(subdivisions=2, radius=1.0)
-    scale = torch.tensor([0.04, 0.03])
+    sphere, scale, right, left = _sphere_in_palms(hands)
     check = FullGeometryCheck(hands.right_sdf, hands.left_sdf, picks[0], picks[1], sphere.vertices, sphere.faces,
                               sphere.vertices)
-    right = hands.right.canonical_pose(2)
-    right[:, 9:] = 0.3 * (hands.right.joint_lower + hands.right.joint_upper)
-    centre = hands.right.surface_points(right)[0, 0]           # a palm point: put the object's centre there
-    right[:, :3] = -centre + torch.tensor([[0.0, 0.0, 0.0], [0.01, -0.01, 0.02]])
-    left = mirror_pose(right, torch.tensor([0.0, 1.0, 0.0]), torch.tensor([0.0, 0.0, 0.0]))
     Tr, Tl = hands.right.link_transforms(right), hands.left.link_transforms(left)
     got = {k: v.numpy() for k, v in check(Tr, Tl, scale).items()}
     for b in range(2):
@@ -88,6 +94,51 @@ def test_full_check_matches_float64_reference_on_real_hand_points(hands):
                                    [ho, hh, oh], atol=2e-5)
     for key in ("depth_ho_full", "depth_hh_full", "depth_oh_full"):      # every kernel met real depths
         assert (got[key] > 1e-3).all()
+
+
+def test_e_poh_matches_float64_reference_and_padding_adds_nothing(hands):
+    """E_poh (terms.e_poh_both: the object's points in either hand, the refinement's term) against the float64
+    winding-number reference, with padded rows (core.padded_points) giving the same sums and depths, and its
+    gradient against central differences of the right hand's translation."""
+    from dhagrasp_warp.terms import e_poh_both
+
+    sphere, scale, right, left = _sphere_in_palms(hands)
+    Tr, Tl = hands.right.link_transforms(right), hands.left.link_transforms(left)
+    unit = sphere.vertices.astype(np.float32)
+    points = torch.as_tensor(unit)[None] * scale[:, None, None]
+    e, depth = e_poh_both(hands, Tr, Tl, points)
+    for b in range(2):
+        world = sphere.vertices * float(scale[b])
+        d = [reference_depth(world, world_links(h, T[b].double().numpy()))
+             for h, T in ((hands.right, Tr), (hands.left, Tl))]
+        assert d[0].max() > 1e-3 and d[1].max() > 1e-3              # both hands hold real depths
+        np.testing.assert_allclose(float(depth[b]), max(d[0].max(), d[1].max()), atol=2e-5)
+        np.testing.assert_allclose(float(e[b]), d[0].sum() + d[1].sum(), rtol=1e-4)
+    padded = core.padded_points([unit, unit[:10]], "cpu")         # the second object's rows padded far away
+    assert padded.shape == (2, len(unit), 3)
+    e_pad, depth_pad = e_poh_both(hands, Tr, Tl, padded[[1, 1]] * scale[:, None, None])
+    e_few, depth_few = e_poh_both(hands, Tr, Tl, points[:, :10])
+    np.testing.assert_allclose(e_pad.numpy(), e_few.numpy(), rtol=1e-6)
+    np.testing.assert_array_equal(depth_pad.numpy(), depth_few.numpy())
+
+    deep = reference_depth(sphere.vertices * float(scale[0]), world_links(hands.right, Tr[0].double().numpy()))
+    inner = torch.as_tensor(unit[deep > 2e-3], dtype=torch.float64)[None] * float(scale[0])   # away from kinks
+    assert inner.shape[1] >= 5
+
+    def energy(t):
+        pose = right[:1].double().clone()
+        pose[:, :3] = t
+        return e_poh_both(hands, hands.right.link_transforms(pose), Tl[:1].double(), inner)[0].sum()
+
+    t = right[:1, :3].double().clone().requires_grad_(True)
+    energy(t).backward()
+    assert t.grad.norm() > 1.0                                         # a real push, not zero against zero
+    h = 1e-5
+    for i in range(3):
+        step = torch.zeros_like(t)
+        step[:, i] = h
+        fd = (energy(t.detach() + step) - energy(t.detach() - step)).item() / (2 * h)
+        np.testing.assert_allclose(t.grad[0, i].item(), fd, rtol=1e-2, atol=5e-3 * inner.shape[1])
 
 
 def test_frozen_pose_is_stored_as_measured(hands, one_thread):

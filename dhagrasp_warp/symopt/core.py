@@ -46,7 +46,8 @@ from ..mirror import MirrorPlane, find_mirror_plane, surface_centroid
 from ..pose import JOINTS, LEFT, LEFT_JOINTS, POSE_DIM, RIGHT, RIGHT_JOINTS, ROT6D, TRANSLATION
 from ..rotation import matrix_to_rot6d, rot6d_to_matrix
 from ..squeeze import squeeze_pairs
-from ..terms import e_dis, e_dis_links, e_pen_capsules, e_phh_both, fingertip_gap, object_depth, object_sdf
+from ..terms import (e_dis, e_dis_links, e_pen_capsules, e_phh_both, e_poh_both, fingertip_gap, object_depth,
+                     object_sdf)
 from .adam import RowAdam
 
 
@@ -74,6 +75,10 @@ class SymOptConfig:
     full_face_spacing: float = 2.0e-3    # dense points of the full check: hand face-grid step (m)
     refine_points: tuple = (4096, 16384)  # hand points of the refinement rounds of pairs failing the full check
     refine_margin: float = 0.5           # refinement rounds stop at this fraction of depth_threshold (sampled)
+    refine_object_spacing: float = 2.0e-3  # refinement rounds add E_poh on the object's vertices and edge samples
+                                         # this far apart (m) at its largest scale (0: off, hand points only)
+    refine_object_points: int = 32768    # ... at most this many of them (a fixed random subset beyond)
+    lambda_poh: float = 1.0              # weight of E_poh in the refinement rounds
     squeeze_depth: float = 1.0e-3        # stored squeeze poses push each contact link this far in (0: none)
     contact_rule: bool = True            # keep a pair only if each hand holds with thumb and finger (accept_contact)
     contact_tolerance: float = 2.0e-3    # a link touches when its collision primitives are this close (m)
@@ -102,10 +107,15 @@ class PairEnergy:
     ``sdf`` is the object's unit-scale (normalised) mesh; pair b's object is that mesh times scale[b].
     With a :class:`~dhagrasp_warp.energies.MeshSDFSet` of several objects, each call names pair b's
     object (``object_index[b]``), so one batch mixes objects.
+
+    ``object_points`` (the full check's refinement rounds): per object of ``sdf`` its unit-scale points
+    (M_k, 3); E then also has lambda_poh E_poh (:func:`~dhagrasp_warp.terms.e_poh_both`, those points in
+    either hand) and a pair is done only once none of them is deeper than ``depth_threshold`` in a hand.
     """
 
-    def __init__(self, hands: DualHands, sdf: MeshSDF | MeshSDFSet, cfg: SymOptConfig):
+    def __init__(self, hands: DualHands, sdf: MeshSDF | MeshSDFSet, cfg: SymOptConfig, object_points=None):
         self.hands, self.sdf, self.cfg = hands, sdf, cfg
+        self.object_points = None if object_points is None else padded_points(object_points, hands.right.device)
         self.cols = (hands.collision, hands.left_collision)
         self.samples = [c.contact_samples(*cfg.hold_spacing) for c in self.cols] if cfg.hold_contact else None
 
@@ -133,12 +143,43 @@ class PairEnergy:
         if cfg.energy == "contact" and cfg.lambda_dis:
             energy = energy + cfg.lambda_dis * e_dis(self.hands, self.sdf, pr, pl, scale, cfg.contact_cap, object_index)
         done = (depth_hh <= cfg.depth_threshold) & (depth_ho <= cfg.depth_threshold)
+        if self.object_points is not None:
+            rows = self.object_points[0 if object_index is None else object_index]
+            e_poh, depth_oh = e_poh_both(self.hands, Tr, Tl, rows.expand(len(scale), -1, -1) * scale[:, None, None])
+            energy = energy + cfg.lambda_poh * e_poh
+            done = done & (depth_oh <= cfg.depth_threshold)
         if self.samples is not None:
             for col, smp, T in zip(self.cols, self.samples, (Tr, Tl)):
                 d = link_contact_distance(col, smp, lambda p: object_sdf(self.sdf, p, scale, object_index), T)
                 energy = energy + cfg.lambda_hold * e_dis_links(d, cfg.hold_gap, cfg.contact_cap)
                 done = done & opposed_contact(d.detach(), col.link_parts, cfg.contact_tolerance, cfg.min_contact_links)
         return energy, e_phh, e_pho, depth_hh, depth_ho, done
+
+
+PAD_POINT = 1.0e3   # unit-scale padding of a shorter point set: far outside every hand (no depth, no query)
+
+
+def padded_points(points: list, device) -> torch.Tensor:
+    """Per object its points (M_k, 3) -> one (K, max M_k, 3) float32 tensor, the shorter ones padded with
+    :data:`PAD_POINT` (outside every hand at any scale, so they add no depth)."""
+    m = max(len(p) for p in points)
+    out = np.full((len(points), m, 3), PAD_POINT, np.float32)
+    for k, p in enumerate(points):
+        out[k, :len(p)] = p
+    return torch.as_tensor(out, device=device)
+
+
+def refine_object_points(obj, max_scale: float, cfg: SymOptConfig) -> np.ndarray | None:
+    """The unit-scale object points of E_poh in the refinement rounds (None with ``refine_object_spacing`` 0):
+    vertices and edge samples ``refine_object_spacing`` apart at the object's largest scale (the full check's
+    kind of point, coarser), at most ``refine_object_points`` of them (a random subset fixed by ``seed``)."""
+    if not cfg.refine_object_spacing:
+        return None
+    points = surface_grid(obj.vertices, obj.faces, cfg.refine_object_spacing / max_scale, interior=False)
+    if len(points) > cfg.refine_object_points:
+        rng = np.random.default_rng(cfg.seed)
+        points = points[np.sort(rng.choice(len(points), cfg.refine_object_points, replace=False))]
+    return points.astype(np.float32)
 
 
 def normalise_pose(pose: torch.Tensor) -> torch.Tensor:
@@ -386,7 +427,8 @@ def finish_works(works: list[ObjectWork], arrays: list[dict], cfg: SymOptConfig,
         if stage is not None:
             stage("full check")
         items = [(works[k].energy, full_geometry_check(works[k].energy.hands, works[k].obj, float(works[k].scale.max()),
-                                                       cfg.full_spacing, cfg.full_face_spacing), out[k], works[k].counts)
+                                                       cfg.full_spacing, cfg.full_face_spacing), out[k], works[k].counts,
+                  refine_object_points(works[k].obj, float(works[k].scale.max()), cfg))
                  for k in full]
         sizes = [len(out[k]["right_pose"]) for k in full]
         for k, a in zip(full, accept_full_many(items, cfg, refine)):
@@ -531,26 +573,29 @@ def _passes(full: dict, threshold: float) -> np.ndarray:
         (full["depth_oh_full"] <= threshold)
 
 
-def accept_full(energy: PairEnergy, check: FullGeometryCheck, arrays: dict, cfg: SymOptConfig, counts: dict) -> dict:
+def accept_full(energy: PairEnergy, check: FullGeometryCheck, arrays: dict, cfg: SymOptConfig, counts: dict,
+                object_points: np.ndarray | None = None) -> dict:
     """Keep only the pairs that pass the full-geometry acceptance test; pairs that pass the sampled
     test but fail the full one are optimised further, from where they stopped, with denser hand
     points (``refine_points``, one round each, stopping once the sampled depths are below
     ``refine_margin * depth_threshold``), and checked again; those still failing are dropped
-    (``counts["failed_full"]``). Adds the full depths to ``arrays``."""
-    return accept_full_many([(energy, check, arrays, counts)], cfg)[0]
+    (``counts["failed_full"]``). ``object_points``: the object's unit-scale points of E_poh in the refinement
+    (:func:`refine_object_points`; None: hand points only). Adds the full depths to ``arrays``."""
+    return accept_full_many([(energy, check, arrays, counts, object_points)], cfg)[0]
 
 
 def accept_full_many(items: list[tuple], cfg: SymOptConfig, refine=None) -> list[dict]:
-    """:func:`accept_full` of several objects' pairs, ``items`` [(energy, check, arrays, counts)], with each
-    refinement round's failing pairs of all objects optimised in one go: ``refine(hands, sdfs, parts, cfg)``
-    (dense ``hands``, the objects' unit-scale ``sdfs``, per object a dict of the failing pairs' right_pose,
-    left_pose (R, 31) and scale (R,), the round's tightened ``cfg``) -> per object {right_pose, left_pose,
+    """:func:`accept_full` of several objects' pairs, ``items`` [(energy, check, arrays, counts, object_points)],
+    with each refinement round's failing pairs of all objects optimised in one go: ``refine(hands, sdfs, parts,
+    cfg)`` (dense ``hands``, the objects' unit-scale ``sdfs``, per object a dict of the failing pairs' right_pose,
+    left_pose (R, 31) and scale (R,), and its ``object_points`` when not None (E_poh), the round's tightened
+    ``cfg``) -> per object {right_pose, left_pose,
     steps}; default :func:`refine_batches`, object by object. The same results for any ``refine`` whose
     pairs' trajectories are their own (:func:`optimise_pairs`, :func:`~dhagrasp_warp.symopt.stream.refine_stream`)."""
     refine = refine or refine_batches
     hands = items[0][0].hands
     arrays, ok = [], []
-    for _, check, a, counts in items:
+    for _, check, a, counts, _ in items:
         full = full_depths(check, hands, a["right_pose"], a["left_pose"], a["scale"])
         ok.append(_passes(full, cfg.depth_threshold))
         counts["failed_full_first"] = int((~ok[-1]).sum())
@@ -561,10 +606,13 @@ def accept_full_many(items: list[tuple], cfg: SymOptConfig, refine=None) -> list
             break
         tight = replace(cfg, depth_threshold=cfg.depth_threshold * cfg.refine_margin)
         now = [k for k, b in enumerate(bad) if len(b)]   # an object with none failing is done (no more rounds)
-        res = refine(hands.with_points(n_points, cfg.seed), [items[k][0].sdf for k in now],
-                     [{key: arrays[k][key][bad[k]] for key in ("right_pose", "left_pose", "scale")} for k in now], tight)
+        parts = [{key: arrays[k][key][bad[k]] for key in ("right_pose", "left_pose", "scale")} for k in now]
+        for k, part in zip(now, parts):
+            if items[k][4] is not None:
+                part["object_points"] = items[k][4]
+        res = refine(hands.with_points(n_points, cfg.seed), [items[k][0].sdf for k in now], parts, tight)
         for k, r in zip(now, res):
-            a, b, (_, check, _, counts) = arrays[k], bad[k], items[k]
+            a, b, (_, check, _, counts, _) = arrays[k], bad[k], items[k]
             a["right_pose"][b], a["left_pose"][b] = r["right_pose"], r["left_pose"]
             a["steps"][b] += r["steps"]
             redo = full_depths(check, hands, a["right_pose"][b], a["left_pose"][b], a["scale"][b])
@@ -572,7 +620,7 @@ def accept_full_many(items: list[tuple], cfg: SymOptConfig, refine=None) -> list
                 a[key][b] = v
             ok[k][b] = _passes(redo, cfg.depth_threshold)
             counts[f"failed_full_after_{n_points}"] = int((~ok[k]).sum())
-    for (_, _, _, counts), o in zip(items, ok):
+    for (_, _, _, counts, _), o in zip(items, ok):
         counts["failed_full"] = int((~o).sum())
     return [{key: v[o] for key, v in a.items()} for a, o in zip(arrays, ok)]
 
@@ -582,7 +630,8 @@ def refine_batches(hands: DualHands, sdfs: list, parts: list[dict], cfg: SymOptC
     (:func:`optimise_pairs`)."""
     dev, out = hands.right.device, []
     for sdf, part in zip(sdfs, parts):
-        energy, res = PairEnergy(hands, sdf, cfg), []
+        points = part.get("object_points")
+        energy, res = PairEnergy(hands, sdf, cfg, None if points is None else [points]), []
         for k in range(0, len(part["scale"]), cfg.batch_size):
             res.append(optimise_pairs(energy, *(torch.as_tensor(part[key][k:k + cfg.batch_size], device=dev)
                                                 for key in ("right_pose", "left_pose", "scale")), cfg))

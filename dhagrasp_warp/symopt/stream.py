@@ -236,7 +236,8 @@ def refine_stream(hands: DualHands, sdfs: list, parts: list[dict], cfg: SymOptCo
     sizes = [len(p["scale"]) for p in parts]
     cat = lambda key: torch.as_tensor(np.concatenate([p[key] for p in parts]), device=dev)  # noqa: E731
     obj = torch.as_tensor(np.repeat(np.arange(len(parts)), sizes), device=dev)
-    energy = PairEnergy(hands, MeshSDFSet(sdfs, check_finite=False), cfg)
+    points = [p["object_points"] for p in parts] if all("object_points" in p for p in parts) else None
+    energy = PairEnergy(hands, MeshSDFSet(sdfs, check_finite=False), cfg, points)
     res = optimise_stream(energy, cat("right_pose"), cat("left_pose"), cat("scale"), obj, cfg, sync_every=sync_every)
     bounds = np.cumsum([0] + sizes)
     return [{key: res[key][a:b] for key in ("right_pose", "left_pose", "steps")} for a, b in zip(bounds, bounds[1:])]
