@@ -16,7 +16,7 @@
 #                                       # batch), SymOpt on the seeds (SEEDS_SYMOPT_S seconds, default 420)
 #   bash benchmarks/gpu.sh collect 540      # wait up to 540 s, then pack $RES into $OUT/res.tgz
 #   bash benchmarks/gpu.sh STAGE            # one stage (see the functions below)
-#   ... gpu.sh d2g_only                 # bench_step (SAMPLE=1: and the sample's SymOpt), then Dir2Grasp (3 variants)
+#   ... gpu.sh d2g_only                 # bench_step (STEP=0: not; SAMPLE=1: and the sample's SymOpt), then Dir2Grasp (3 variants)
 #                                       # on data made elsewhere (see d2g_scale)
 #   ... gpu.sh learned_only                 # Text2Dir / Dir2Grasp alone, on SymOpt data in .runs/symopt
 #                                           # (and .runs/sem, labels), e.g. made on the CPU:
@@ -347,7 +347,7 @@ case "$1" in
     tar xzf .runs/learn_data.tgz -C "$RUNS" || { log ".runs/learn_data.tgz missing"; touch "$RES/DONE"; exit 1; }
     TRAIN=$(tr '\n' ' ' <"$RUNS/split/train.txt"); HELD=$(tr '\n' ' ' <"$RUNS/split/test.txt")
     D2G_TRAIN=${D2G_TRAIN:-$RUNS/d2g_train.txt}
-    step_bench
+    [ "${STEP:-1}" = 1 ] && step_bench        # STEP=0: without bench_step (a short device budget)
     [ "${SAMPLE:-0}" = 1 ] && symopt_sample   # SAMPLE=1: the sample's SymOpt (timed) before the training
     d2g_scale
     log "d2g done"; touch "$RES/DONE" ;;

@@ -1,0 +1,90 @@
+"""SymOpt's full check and its refinement rounds with E_poh (the object's vertices and edge samples pushed out
+of the hands, the default) and without it (``refine_object_spacing=0``: hand points only, the baseline), in one
+process, end to end on the same sources (the stream of ``symopt_objects``, as the CLI runs it). Not a test:
+
+    python benchmarks/bench_refine.py                                   # the built-in demo set, 10 sources
+    python benchmarks/bench_refine.py --grasps SEEDS --codes demo-headphones-015 demo-pistol-012
+    python benchmarks/bench_refine.py --dexgraspnet DATASET MESHDATA --sources 24 --device cuda
+
+Prints per object the pairs failing the first full check, still failing after each refinement round, failing the
+contact rule afterwards and the balance, the kept pairs and the seconds of the full check; then the totals, the
+ratio of wall times, and how many kept pairs the two runs share (the pairs that pass the first check are the same
+poses in both: the refinement moves only the others).
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from dataclasses import replace
+
+from dhagrasp_warp.dual_hands import DualHands
+from dhagrasp_warp.symopt import SymOptConfig, dataset_sources, demo_sources, dexgraspnet_sources, symopt_objects
+
+KEYS = ("failed_full_first", "failed_full_after_4096", "failed_full_after_16384", "failed_contact",
+        "failed_balance", "kept")
+
+
+def sources(a) -> list:
+    from dhagrasp_warp.hand import ShadowHand
+
+    if a.dexgraspnet:
+        found = dexgraspnet_sources(*a.dexgraspnet, True, ShadowHand("right"), a.codes)
+    elif a.grasps:
+        found = dataset_sources(a.grasps, a.codes)
+    else:
+        found = demo_sources(a.codes)
+    return found[:a.objects]
+
+
+def run(inputs, hands, cfg, device):
+    t0 = time.perf_counter()
+    out = symopt_objects(inputs, hands, cfg, device)
+    return out, time.perf_counter() - t0
+
+
+def pair_ids(arrays) -> set:
+    return {(int(r), int(l), float(s)) for r, l, s in zip(arrays["right_source"], arrays["left_source"], arrays["scale"])}
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--device", default="cpu")
+    p.add_argument("--dexgraspnet", nargs=2, metavar=("DATASET", "MESHDATA"), help="a DexGraspNet folder's objects")
+    p.add_argument("--grasps", help="a dataset folder of right-hand grasps (seed's output)")
+    p.add_argument("--codes", nargs="+", help="only these object codes")
+    p.add_argument("--objects", type=int, default=9, help="at most this many objects (default: %(default)s)")
+    p.add_argument("--sources", type=int, default=10, help="source grasps an object (default: %(default)s)")
+    p.add_argument("--batch-size", type=int, default=SymOptConfig.batch_size)
+    a = p.parse_args()
+    cfg = SymOptConfig(max_sources=a.sources, batch_size=a.batch_size)
+    hands = DualHands.build(cfg.hand_points, a.device, cfg.seed)
+    srcs = sources(a)
+    inputs = [s.load() for s in srcs]
+    configs = (("hand points only", replace(cfg, refine_object_spacing=0.0)), ("with E_poh", cfg))
+    for _, c in configs:   # warm-up (kernel compiles and loads), untimed: the first object, 3 sources
+        symopt_objects([(inputs[0][0], inputs[0][1][:3], inputs[0][2][:3])], hands, replace(c, max_sources=3), a.device)
+    runs = {}
+    for name, c in configs:
+        runs[name] = run(inputs, hands, c, a.device)
+    print(f"{len(srcs)} objects, {a.sources} sources each, {a.device}")
+    print("| object | run | " + " | ".join(KEYS) + " | full check s |")
+    print("| --- | --- |" + " ---: |" * (len(KEYS) + 1))
+    for k, s in enumerate(srcs):
+        for name, (out, _) in runs.items():
+            counts = out[k][1]
+            cells = [str(counts.get(key, "")) for key in KEYS]
+            print(f"| {s.code} | {name} | " + " | ".join(cells) + f" | {counts['stage_seconds'].get('full check', 0):.1f} |")
+    (base, t_base), (new, t_new) = runs.values()
+    for name, (out, t) in runs.items():
+        kept = sum(o[1]["kept"] for o in out)
+        proposals = sum(o[1]["proposals"] for o in out)
+        full = sum(o[1]["stage_seconds"].get("full check", 0) for o in out)
+        print(f"{name}: {kept} kept of {proposals} proposals, {t:.1f} s wall ({proposals / t:.2f} proposals/s), "
+              f"full check {full:.1f} s")
+    shared = sum(len(pair_ids(b[0]) & pair_ids(n[0])) for b, n in zip(base, new))
+    print(f"ratio (hand points only / with E_poh) of wall times: {t_base / t_new:.2f}x; kept pairs in both: {shared}")
+
+
+if __name__ == "__main__":
+    main()
