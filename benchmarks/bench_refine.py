@@ -56,8 +56,12 @@ def main() -> None:
     p.add_argument("--objects", type=int, default=9, help="at most this many objects (default: %(default)s)")
     p.add_argument("--sources", type=int, default=10, help="source grasps an object (default: %(default)s)")
     p.add_argument("--batch-size", type=int, default=SymOptConfig.batch_size)
+    p.add_argument("--lambda-poh", type=float, default=SymOptConfig.lambda_poh, help="weight of E_poh")
+    p.add_argument("--refine-object-spacing", type=float, default=SymOptConfig.refine_object_spacing,
+                   help="E_poh's point spacing (m) of the run with E_poh")
     a = p.parse_args()
-    cfg = SymOptConfig(max_sources=a.sources, batch_size=a.batch_size)
+    cfg = SymOptConfig(max_sources=a.sources, batch_size=a.batch_size, lambda_poh=a.lambda_poh,
+                       refine_object_spacing=a.refine_object_spacing)
     hands = DualHands.build(cfg.hand_points, a.device, cfg.seed)
     srcs = sources(a)
     inputs = [s.load() for s in srcs]

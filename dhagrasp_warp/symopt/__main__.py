@@ -105,6 +105,8 @@ def build_parser() -> argparse.ArgumentParser:
                      metavar="M", help="the full check's refinement rounds also push the object's vertices and edge "
                           "samples, this far apart (m), out of the hands (E_poh) (default: %(default)s; 0: hand points "
                           "only)")
+    run.add_argument("--lambda-poh", type=cli.positive_float, default=D.lambda_poh,
+                     help="weight of E_poh in the refinement rounds (default: %(default)s)")
     run.add_argument("--no-contact-rule", action="store_true",
                      help="keep pairs without the contact rule (each hand touches the object with its thumb and another "
                           "finger on --min-contact-links links, on its collision primitives; for the ablation)")
@@ -167,7 +169,7 @@ def main(argv=None) -> int:
                        batch_size=args.batch_size, seed=args.seed, max_sources=args.max_sources, energy=args.energy,
                        lambda_dis=args.lambda_dis, contact_cap=args.contact_cap, full_check=not args.no_full_check,
                        full_spacing=args.full_spacing, full_face_spacing=args.full_face_spacing,
-                       refine_object_spacing=args.refine_object_spacing,
+                       refine_object_spacing=args.refine_object_spacing, lambda_poh=args.lambda_poh,
                        squeeze_depth=args.squeeze_depth, contact_rule=not args.no_contact_rule,
                        contact_tolerance=args.contact_tolerance, min_contact_links=args.min_contact_links,
                        hold_contact=args.hold_contact, lambda_hold=args.lambda_hold,

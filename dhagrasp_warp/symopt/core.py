@@ -78,7 +78,7 @@ class SymOptConfig:
     refine_object_spacing: float = 2.0e-3  # refinement rounds add E_poh on the object's vertices and edge samples
                                          # this far apart (m) at its largest scale (0: off, hand points only)
     refine_object_points: int = 32768    # ... at most this many of them (a fixed random subset beyond)
-    lambda_poh: float = 1.0              # weight of E_poh in the refinement rounds
+    lambda_poh: float = 0.1              # weight of E_poh in the refinement rounds (1.0 loses contacts: docs/symopt.md)
     squeeze_depth: float = 1.0e-3        # stored squeeze poses push each contact link this far in (0: none)
     contact_rule: bool = True            # keep a pair only if each hand holds with thumb and finger (accept_contact)
     contact_tolerance: float = 2.0e-3    # a link touches when its collision primitives are this close (m)
