@@ -5,12 +5,14 @@ closest points and winding numbers of test_kernels) on a few hundred real hand p
 """
 
 import os
+from dataclasses import replace
 
 import numpy as np
 import pytest
 import torch
 import trimesh
 
+from dhagrasp_warp.demo import demo_object
 from dhagrasp_warp.dense_points import surface_grid
 from dhagrasp_warp.dual_hands import DualHands
 from dhagrasp_warp.energies import FullGeometryCheck, MeshSDF
@@ -224,3 +226,17 @@ def test_trajectories_start_at_the_sources_and_end_at_the_results(hands, one_thr
     np.testing.assert_allclose(res["trajectory_right"][0], right[:2].numpy(), atol=1e-6)
     np.testing.assert_allclose(res["trajectory_right"][-1], res["right_pose"][:2], atol=1e-6)
     np.testing.assert_allclose(res["trajectory_left"][-1], res["left_pose"][:2], atol=1e-6)
+
+
+def test_refine_groups_give_e_poh_only_to_pairs_with_the_object_in_a_hand():
+    cfg = core.SymOptConfig()
+    arrays = {"depth_oh_full": np.array([0.0, 2e-3, 1e-3, 5e-3, 0.0], np.float32)}
+    points = np.ones((4, 3), np.float32)
+    bad = np.array([0, 1, 3, 4])
+    (with_poh, p), (plain, none) = core.refine_groups(arrays, bad, points, cfg)
+    assert with_poh.tolist() == [1, 3] and p is points and plain.tolist() == [0, 4] and none is None
+    assert [g.tolist() for g, _ in core.refine_groups(arrays, bad, None, cfg)] == [[0, 1, 3, 4]]   # E_poh off
+    assert [(g.tolist(), q is None) for g, q in core.refine_groups(arrays, np.array([0]), points, cfg)] == [([0], True)]
+    assert core.refine_object_points(demo_object("demo-bottle-000"), 0.1, replace(cfg, refine_object_spacing=0)) is None
+    few = core.refine_object_points(demo_object("demo-bottle-000"), 0.1, replace(cfg, refine_object_points=500))
+    assert few.shape == (500, 3) and few.dtype == np.float32

@@ -157,6 +157,7 @@ class PairEnergy:
 
 
 PAD_POINT = 1.0e3   # unit-scale padding of a shorter point set: far outside every hand (no depth, no query)
+NO_POINTS = np.zeros((0, 3), np.float32)   # an object's rows without E_poh among rows with it (padding only)
 
 
 def padded_points(points: list, device) -> torch.Tensor:
@@ -587,9 +588,9 @@ def accept_full(energy: PairEnergy, check: FullGeometryCheck, arrays: dict, cfg:
 def accept_full_many(items: list[tuple], cfg: SymOptConfig, refine=None) -> list[dict]:
     """:func:`accept_full` of several objects' pairs, ``items`` [(energy, check, arrays, counts, object_points)],
     with each refinement round's failing pairs of all objects optimised in one go: ``refine(hands, sdfs, parts,
-    cfg)`` (dense ``hands``, the objects' unit-scale ``sdfs``, per object a dict of the failing pairs' right_pose,
-    left_pose (R, 31) and scale (R,), and its ``object_points`` when not None (E_poh), the round's tightened
-    ``cfg``) -> per object {right_pose, left_pose,
+    cfg)`` (dense ``hands``, and per part (a group of one object's failing pairs, :func:`refine_groups`) the
+    object's unit-scale sdf and a dict of the pairs' right_pose, left_pose (R, 31) and scale (R,), with
+    ``object_points`` for the pairs refined with E_poh; the round's tightened ``cfg``) -> per part {right_pose, left_pose,
     steps}; default :func:`refine_batches`, object by object. The same results for any ``refine`` whose
     pairs' trajectories are their own (:func:`optimise_pairs`, :func:`~dhagrasp_warp.symopt.stream.refine_stream`)."""
     refine = refine or refine_batches
@@ -606,15 +607,18 @@ def accept_full_many(items: list[tuple], cfg: SymOptConfig, refine=None) -> list
             break
         tight = replace(cfg, depth_threshold=cfg.depth_threshold * cfg.refine_margin)
         now = [k for k, b in enumerate(bad) if len(b)]   # an object with none failing is done (no more rounds)
-        parts = [{key: arrays[k][key][bad[k]] for key in ("right_pose", "left_pose", "scale")} for k in now]
-        for k, part in zip(now, parts):
-            if items[k][4] is not None:
-                part["object_points"] = items[k][4]
-        res = refine(hands.with_points(n_points, cfg.seed), [items[k][0].sdf for k in now], parts, tight)
-        for k, r in zip(now, res):
+        groups = [(k, g, points) for k in now for g, points in refine_groups(arrays[k], bad[k], items[k][4], cfg)]
+        parts = [{key: arrays[k][key][g] for key in ("right_pose", "left_pose", "scale")} for k, g, _ in groups]
+        for part, (_, _, points) in zip(parts, groups):
+            if points is not None:
+                part["object_points"] = points
+        res = refine(hands.with_points(n_points, cfg.seed), [items[k][0].sdf for k, _, _ in groups], parts, tight)
+        for (k, g, _), r in zip(groups, res):
+            a = arrays[k]
+            a["right_pose"][g], a["left_pose"][g] = r["right_pose"], r["left_pose"]
+            a["steps"][g] += r["steps"]
+        for k in now:
             a, b, (_, check, _, counts, _) = arrays[k], bad[k], items[k]
-            a["right_pose"][b], a["left_pose"][b] = r["right_pose"], r["left_pose"]
-            a["steps"][b] += r["steps"]
             redo = full_depths(check, hands, a["right_pose"][b], a["left_pose"][b], a["scale"][b])
             for key, v in redo.items():
                 a[key][b] = v
@@ -623,6 +627,17 @@ def accept_full_many(items: list[tuple], cfg: SymOptConfig, refine=None) -> list
     for (_, _, _, counts, _), o in zip(items, ok):
         counts["failed_full"] = int((~o).sum())
     return [{key: v[o] for key, v in a.items()} for a, o in zip(arrays, ok)]
+
+
+def refine_groups(arrays: dict, bad: np.ndarray, object_points: np.ndarray | None, cfg: SymOptConfig) -> list:
+    """The failing pairs ``bad`` (rows of ``arrays``, with their latest full depths) of one object in a refinement
+    round, as [(rows, object_points or None)]: those with an object point deeper than ``depth_threshold`` in a
+    hand (``depth_oh_full``) refined with E_poh on ``object_points``, the others with hand points only (as
+    without E_poh: E_poh joins only where the full check found the object inside a hand)."""
+    if object_points is None:
+        return [(bad, None)]
+    poh = arrays["depth_oh_full"][bad] > cfg.depth_threshold
+    return [(rows, points) for rows, points in ((bad[poh], object_points), (bad[~poh], None)) if len(rows)]
 
 
 def refine_batches(hands: DualHands, sdfs: list, parts: list[dict], cfg: SymOptConfig) -> list[dict]:

@@ -28,8 +28,8 @@ from ..dual_hands import DualHands
 from ..energies import MeshSDFSet
 from ..pose import LEFT, LEFT_JOINTS, POSE_DIM, RIGHT, RIGHT_JOINTS
 from .adam import RowAdam
-from .core import (ObjectWork, PairEnergy, SymOptConfig, empty_arrays, finish_works, kept_arrays, normalise_pose,
-                   prepare_object, score_works, share_seconds, trajectory_rows)
+from .core import (NO_POINTS, ObjectWork, PairEnergy, SymOptConfig, empty_arrays, finish_works, kept_arrays,
+                   normalise_pose, prepare_object, score_works, share_seconds, trajectory_rows)
 
 
 def optimise_stream(energy: PairEnergy, right_pose: torch.Tensor, left_pose: torch.Tensor, scale: torch.Tensor,
@@ -236,7 +236,8 @@ def refine_stream(hands: DualHands, sdfs: list, parts: list[dict], cfg: SymOptCo
     sizes = [len(p["scale"]) for p in parts]
     cat = lambda key: torch.as_tensor(np.concatenate([p[key] for p in parts]), device=dev)  # noqa: E731
     obj = torch.as_tensor(np.repeat(np.arange(len(parts)), sizes), device=dev)
-    points = [p["object_points"] for p in parts] if all("object_points" in p for p in parts) else None
+    # E_poh's points per part (a part without them gets padding only: no E_poh, the same values as without it)
+    points = [p.get("object_points", NO_POINTS) for p in parts] if any("object_points" in p for p in parts) else None
     energy = PairEnergy(hands, MeshSDFSet(sdfs, check_finite=False), cfg, points)
     res = optimise_stream(energy, cat("right_pose"), cat("left_pose"), cat("scale"), obj, cfg, sync_every=sync_every)
     bounds = np.cumsum([0] + sizes)
