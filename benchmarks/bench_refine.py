@@ -44,7 +44,8 @@ def run(inputs, hands, cfg, device):
 
 
 def pair_ids(arrays) -> set:
-    return {(int(r), int(l), float(s)) for r, l, s in zip(arrays["right_source"], arrays["left_source"], arrays["scale"])}
+    return {(int(r), int(l), float(s))
+            for r, l, s in zip(arrays["right_source"], arrays["left_source"], arrays["scale"])}
 
 
 def main() -> None:
@@ -78,7 +79,8 @@ def main() -> None:
         for name, (out, _) in runs.items():
             counts = out[k][1]
             cells = [str(counts.get(key, "")) for key in KEYS]
-            print(f"| {s.code} | {name} | " + " | ".join(cells) + f" | {counts['stage_seconds'].get('full check', 0):.1f} |")
+            full = counts["stage_seconds"].get("full check", 0)
+            print(f"| {s.code} | {name} | " + " | ".join(cells) + f" | {full:.1f} |")
     (base, t_base), (new, t_new) = runs.values()
     for name, (out, t) in runs.items():
         kept = sum(o[1]["kept"] for o in out)

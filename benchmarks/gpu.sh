@@ -16,8 +16,8 @@
 #                                       # batch), SymOpt on the seeds (SEEDS_SYMOPT_S seconds, default 420)
 #   bash benchmarks/gpu.sh collect 540      # wait up to 540 s, then pack $RES into $OUT/res.tgz
 #   bash benchmarks/gpu.sh STAGE            # one stage (see the functions below)
-#   ... gpu.sh d2g_only                 # bench_step (STEP=0: not; SAMPLE=1: and the sample's SymOpt), then Dir2Grasp (3 variants)
-#                                       # on data made elsewhere (see d2g_scale)
+#   ... gpu.sh d2g_only                 # bench_step (STEP=0: not; SAMPLE=1: and the sample's SymOpt), then
+#                                       # Dir2Grasp (3 variants) on data made elsewhere (see d2g_scale)
 #   ... gpu.sh learned_only                 # Text2Dir / Dir2Grasp alone, on SymOpt data in .runs/symopt
 #                                           # (and .runs/sem, labels), e.g. made on the CPU:
 #   python -m dhagrasp_warp.symopt --device cpu --batch-size 4096 --out .runs/symopt --no-progress

@@ -46,8 +46,8 @@ if TYPE_CHECKING:
     from .seed_energy import Spheres
 
 __all__ = ["contact_distance", "e_con", "e_d", "e_dis", "e_pen_capsules", "e_pen_spheres", "e_phh", "e_phh_both",
-           "e_pho", "e_pho_phh", "e_poh_both", "fingertip_gap", "force_closure", "joint_violation", "object_depth", "object_sdf",
-           "self_penetration"]
+           "e_pho", "e_pho_phh", "e_poh_both", "fingertip_gap", "force_closure", "joint_violation", "object_depth",
+           "object_sdf", "self_penetration"]
 
 
 # --- DHAGrasp: E_phh, E_pho (Eq. 1-2), L_pen / E_pen (Sec. IV-B2, Eq. 6) -------------------------------------------

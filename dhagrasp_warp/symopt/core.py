@@ -428,7 +428,8 @@ def finish_works(works: list[ObjectWork], arrays: list[dict], cfg: SymOptConfig,
         if stage is not None:
             stage("full check")
         items = [(works[k].energy, full_geometry_check(works[k].energy.hands, works[k].obj, float(works[k].scale.max()),
-                                                       cfg.full_spacing, cfg.full_face_spacing), out[k], works[k].counts,
+                                                       cfg.full_spacing, cfg.full_face_spacing), out[k],
+                  works[k].counts,
                   refine_object_points(works[k].obj, float(works[k].scale.max()), cfg))
                  for k in full]
         sizes = [len(out[k]["right_pose"]) for k in full]
@@ -590,8 +591,8 @@ def accept_full_many(items: list[tuple], cfg: SymOptConfig, refine=None) -> list
     with each refinement round's failing pairs of all objects optimised in one go: ``refine(hands, sdfs, parts,
     cfg)`` (dense ``hands``, and per part (a group of one object's failing pairs, :func:`refine_groups`) the
     object's unit-scale sdf and a dict of the pairs' right_pose, left_pose (R, 31) and scale (R,), with
-    ``object_points`` for the pairs refined with E_poh; the round's tightened ``cfg``) -> per part {right_pose, left_pose,
-    steps}; default :func:`refine_batches`, object by object. The same results for any ``refine`` whose
+    ``object_points`` for the pairs refined with E_poh; the round's tightened ``cfg``) -> per part {right_pose,
+    left_pose, steps}; default :func:`refine_batches`, object by object. The same results for any ``refine`` whose
     pairs' trajectories are their own (:func:`optimise_pairs`, :func:`~dhagrasp_warp.symopt.stream.refine_stream`)."""
     refine = refine or refine_batches
     hands = items[0][0].hands
