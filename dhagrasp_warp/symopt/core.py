@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import asdict, dataclass, field, replace
+from functools import partial
 
 import numpy as np
 import torch
@@ -429,8 +430,7 @@ def finish_works(works: list[ObjectWork], arrays: list[dict], cfg: SymOptConfig,
             stage("full check")
         items = [(works[k].energy, full_geometry_check(works[k].energy.hands, works[k].obj, float(works[k].scale.max()),
                                                        cfg.full_spacing, cfg.full_face_spacing), out[k],
-                  works[k].counts,
-                  refine_object_points(works[k].obj, float(works[k].scale.max()), cfg))
+                  works[k].counts, partial(refine_object_points, works[k].obj, float(works[k].scale.max()), cfg))
                  for k in full]
         sizes = [len(out[k]["right_pose"]) for k in full]
         for k, a in zip(full, accept_full_many(items, cfg, refine)):
@@ -583,11 +583,12 @@ def accept_full(energy: PairEnergy, check: FullGeometryCheck, arrays: dict, cfg:
     ``refine_margin * depth_threshold``), and checked again; those still failing are dropped
     (``counts["failed_full"]``). ``object_points``: the object's unit-scale points of E_poh in the refinement
     (:func:`refine_object_points`; None: hand points only). Adds the full depths to ``arrays``."""
-    return accept_full_many([(energy, check, arrays, counts, object_points)], cfg)[0]
+    return accept_full_many([(energy, check, arrays, counts, lambda: object_points)], cfg)[0]
 
 
 def accept_full_many(items: list[tuple], cfg: SymOptConfig, refine=None) -> list[dict]:
-    """:func:`accept_full` of several objects' pairs, ``items`` [(energy, check, arrays, counts, object_points)],
+    """:func:`accept_full` of several objects' pairs, ``items`` [(energy, check, arrays, counts, object_points)]
+    (``object_points()``: the object's E_poh points or None, asked for only if some pair of it fails),
     with each refinement round's failing pairs of all objects optimised in one go: ``refine(hands, sdfs, parts,
     cfg)`` (dense ``hands``, and per part (a group of one object's failing pairs, :func:`refine_groups`) the
     object's unit-scale sdf and a dict of the pairs' right_pose, left_pose (R, 31) and scale (R,), with
@@ -596,7 +597,7 @@ def accept_full_many(items: list[tuple], cfg: SymOptConfig, refine=None) -> list
     pairs' trajectories are their own (:func:`optimise_pairs`, :func:`~dhagrasp_warp.symopt.stream.refine_stream`)."""
     refine = refine or refine_batches
     hands = items[0][0].hands
-    arrays, ok = [], []
+    arrays, ok, points = [], [], {}   # points: per object refined, its E_poh points (made when first needed)
     for _, check, a, counts, _ in items:
         full = full_depths(check, hands, a["right_pose"], a["left_pose"], a["scale"])
         ok.append(_passes(full, cfg.depth_threshold))
@@ -608,11 +609,12 @@ def accept_full_many(items: list[tuple], cfg: SymOptConfig, refine=None) -> list
             break
         tight = replace(cfg, depth_threshold=cfg.depth_threshold * cfg.refine_margin)
         now = [k for k, b in enumerate(bad) if len(b)]   # an object with none failing is done (no more rounds)
-        groups = [(k, g, points) for k in now for g, points in refine_groups(arrays[k], bad[k], items[k][4], cfg)]
+        points.update({k: items[k][4]() for k in now if k not in points})
+        groups = [(k, g, p) for k in now for g, p in refine_groups(arrays[k], bad[k], points[k], cfg)]
         parts = [{key: arrays[k][key][g] for key in ("right_pose", "left_pose", "scale")} for k, g, _ in groups]
-        for part, (_, _, points) in zip(parts, groups):
-            if points is not None:
-                part["object_points"] = points
+        for part, (_, _, p) in zip(parts, groups):
+            if p is not None:
+                part["object_points"] = p
         res = refine(hands.with_points(n_points, cfg.seed), [items[k][0].sdf for k, _, _ in groups], parts, tight)
         for (k, g, _), r in zip(groups, res):
             a = arrays[k]
