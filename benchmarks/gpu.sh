@@ -16,6 +16,8 @@
 #                                       # batch), SymOpt on the seeds (SEEDS_SYMOPT_S seconds, default 420)
 #   bash benchmarks/gpu.sh collect 540      # wait up to 540 s, then pack $RES into $OUT/res.tgz
 #   bash benchmarks/gpu.sh STAGE            # one stage (see the functions below)
+#   ... gpu.sh learn                    # the sample's SymOpt, then the demo variants seeded, paired, labelled,
+#                                       # split, and Dir2Grasp trained (D2G_MIN) and predicted on them (learn_scale)
 #   ... gpu.sh d2g_only                 # bench_step (STEP=0: not; SAMPLE=1: and the sample's SymOpt), then
 #                                       # Dir2Grasp (3 variants) on data made elsewhere (see d2g_scale)
 #   ... gpu.sh learned_only                 # Text2Dir / Dir2Grasp alone, on SymOpt data in .runs/symopt
@@ -258,6 +260,39 @@ throughput() {  # the throughput issue's benchmarks on the real job, each with i
   symopt_job
 }
 
+learn_scale() {  # #24's data and Dir2Grasp on one GPU: the 270 demo variants seeded and paired by SymOpt,
+  # labelled, split by object (demo variant codes), Dir2Grasp (full size, with and without the maps) trained on
+  # every kept object of the train side, predicted on the test side's labelled grasps (TTA and not)
+  local n=$(pick ${SEED_VARIANTS:-30} 1) split=$RUNS/split sem=$RUNS/sem d=$RUNS/sem_symopt
+  stage seed_all ${SEED_ALL_S:-300} python -m dhagrasp_warp.seed --demo-variants $n --batch-objects $(pick 27 9) \
+    --batch $(pick ${SEED_BATCH:-64} 4) $(pick "" "--steps 60") --out "$RUNS/seed_all" --device $DEV
+  stage symopt_seeds ${SEEDS_SYMOPT_S:-480} python -m dhagrasp_warp.symopt --grasps "$RUNS/seed_all" --device $DEV \
+    --batch-size 4096 --max-sources $(pick ${SEED_SOURCES:-10} 3) --out "$d" --no-progress --stream-objects $(pick 30 9) --skip-bad
+  cp "$d/manifest.json" "$RES/manifest_sem_symopt.json" 2>/dev/null
+  stage labels 300 python -m dhagrasp_warp.labels "$d" "$sem" --device $DEV --quiet
+  python -m dhagrasp_warp.splits --demo-variants $n --out "$split" >"$RES/split.txt" 2>&1; cp -r "$split" "$RES/split"
+  python - "$d/manifest.json" "$split/test.txt" >"$RES/d2g_train.txt" <<'PY'
+import json, sys
+test = set(open(sys.argv[2]).read().split())
+print("\n".join(o["code"] for o in json.load(open(sys.argv[1]))["objects"] if o.get("kept") and o["code"] not in test))
+PY
+  HELD=$(tr '\n' ' ' <"$split/test.txt"); local train=$(tr '\n' ' ' <"$RES/d2g_train.txt")
+  local m=$(pick $D2G_MIN 0.05) lim=$(pick $((D2G_MIN * 60 + 120)) 300)
+  for v in d2g:"" d2g_nomaps:--no-maps; do
+    stage "train_${v%%:*}" $lim python -m dhagrasp_warp.dir2grasp train "$d" --out "$RES/${v%%:*}.pt" \
+      --device $DEV --epochs 2000 --max-minutes $m --objects $train ${v#*:} &
+  done
+  wait
+  local heldl=$(python -c "import sys, json; from pathlib import Path; t = set(sys.argv[2].split()); print(' '.join(o['code'] for o in json.load(open(sys.argv[1]))['objects'] if o['code'] in t))" "$sem/manifest.json" "$HELD" 2>/dev/null)
+  [ -n "$heldl" ] || { log "no labelled test object: no predictions"; return 0; }
+  for v in d2g_tta:d2g: d2g_notta:d2g:--no-tta d2g_nomaps:d2g_nomaps:; do
+    IFS=: read -r out ckpt flag <<<"$v"
+    stage "predict_$out" 300 python -m dhagrasp_warp.dir2grasp predict "$sem" --dir2grasp "$RES/$ckpt.pt" \
+      --out "$RUNS/$out" --objects $heldl --device $DEV $flag &
+  done
+  wait
+}
+
 begin() {  # begin MODULES: the packages the stages need (the learned stages need no Newton)
   rm -f "$RES/DONE"
   # a machine taken back between the staging calls comes back bare: stop at once, not per stage
@@ -351,6 +386,12 @@ case "$1" in
     [ "${SAMPLE:-0}" = 1 ] && symopt_sample   # SAMPLE=1: the sample's SymOpt (timed) before the training
     d2g_scale
     log "d2g done"; touch "$RES/DONE" ;;
+  learn)   # the sample's SymOpt (#22's figure, DGN_SOURCES), then learn_scale (#24's data and Dir2Grasp)
+    begin warp,trimesh
+    if [ -d "$DGN" ]; then rm -rf /tmp/dgn && cp -r "$DGN" /tmp/dgn && DGN=/tmp/dgn; fi
+    [ "${SAMPLE:-1}" = 1 ] && symopt_sample
+    learn_scale
+    log "learn done"; touch "$RES/DONE" ;;
   learned_only)
     begin warp,trimesh
     [ -d .runs/symopt ] || { log ".runs/symopt missing: make it first (this file's header)"; touch "$RES/DONE"; exit 1; }
@@ -367,7 +408,7 @@ case "$1" in
     cp -r "$RUNS/symopt/manifest.json" "$RES/symopt_manifest.json" 2>/dev/null
     tar czf "${OUT:-/tmp/out}/res.tgz" --exclude='*.pt' -C "$RES" .   # checkpoints (~18 MB) apart:
     (cd "$RUNS" && ls -d t2d_pred d2g_* full 2>/dev/null | tar czf "${OUT:-/tmp/out}/preds.tgz" -T -)
-    for d in dgn demo seed_all sem_symopt; do   # the datasets, for the full-mesh check and training elsewhere
+    for d in dgn demo seed_all sem_symopt sem; do   # the datasets, for the full-mesh check and training elsewhere
       [ -d "$RUNS/$d" ] && tar czf "${OUT:-/tmp/out}/runs_$d.tgz" -C "$RUNS" "$d"
     done
     # without the resume states (15 MB each), in parts: 16 MiB a file comes back; cat models.part.* | tar x
