@@ -1,10 +1,12 @@
-"""SymOpt's full check and its refinement rounds with E_poh (the object's vertices and edge samples pushed out
-of the hands, the default) and without it (``refine_object_spacing=0``: hand points only, the baseline), in one
-process, end to end on the same sources (the stream of ``symopt_objects``, as the CLI runs it). Not a test:
+"""SymOpt's full check and its refinement rounds under two settings, in one process, end to end on the same
+sources (the stream of ``symopt_objects``, as the CLI runs it): by default with E_poh (the object's vertices and
+edge samples pushed out of the hands, the default) and without it (``refine_object_spacing=0``: hand points only,
+the baseline); ``--baseline`` / ``--new`` set other SymOptConfig fields (KEY=VALUE) for either run. Not a test:
 
     python benchmarks/bench_refine.py                                   # the built-in demo set, 10 sources
     python benchmarks/bench_refine.py --grasps SEEDS --codes demo-headphones-015 demo-pistol-012
     python benchmarks/bench_refine.py --dexgraspnet DATASET MESHDATA --sources 24 --device cuda
+    python benchmarks/bench_refine.py --baseline refine_steps=200 --new refine_steps=50   # the round's step cap
 
 Prints per object the pairs failing the first full check, still failing after each refinement round, failing the
 contact rule afterwards and the balance, the kept pairs and the seconds of the full check; then the totals, the
@@ -37,6 +39,18 @@ def sources(a) -> list:
     return found[:a.objects]
 
 
+def overrides(pairs: list[str]) -> dict:
+    """KEY=VALUE strings -> SymOptConfig fields, each value of its field's default's type."""
+    out, defaults = {}, SymOptConfig()
+    for pair in pairs:
+        key, _, value = pair.partition("=")
+        if not hasattr(defaults, key):
+            raise SystemExit(f"bench_refine: no SymOptConfig field {key!r}")
+        default = getattr(defaults, key)
+        out[key] = value.lower() in ("1", "true", "yes") if isinstance(default, bool) else type(default)(value)
+    return out
+
+
 def run(inputs, hands, cfg, device):
     t0 = time.perf_counter()
     out = symopt_objects(inputs, hands, cfg, device)
@@ -60,13 +74,17 @@ def main() -> None:
     p.add_argument("--lambda-poh", type=float, default=SymOptConfig.lambda_poh, help="weight of E_poh")
     p.add_argument("--refine-object-spacing", type=float, default=SymOptConfig.refine_object_spacing,
                    help="E_poh's point spacing (m) of the run with E_poh")
+    p.add_argument("--baseline", nargs="+", default=["refine_object_spacing=0"], metavar="KEY=VALUE",
+                   help="the baseline run's SymOptConfig fields (default: %(default)s)")
+    p.add_argument("--new", nargs="*", default=[], metavar="KEY=VALUE", help="the other run's fields (default: none)")
     a = p.parse_args()
     cfg = SymOptConfig(max_sources=a.sources, batch_size=a.batch_size, lambda_poh=a.lambda_poh,
                        refine_object_spacing=a.refine_object_spacing)
     hands = DualHands.build(cfg.hand_points, a.device, cfg.seed)
     srcs = sources(a)
     inputs = [s.load() for s in srcs]
-    configs = (("hand points only", replace(cfg, refine_object_spacing=0.0)), ("with E_poh", cfg))
+    names = (" ".join(a.baseline), " ".join(a.new) or "defaults")
+    configs = ((names[0], replace(cfg, **overrides(a.baseline))), (names[1], replace(cfg, **overrides(a.new))))
     for _, c in configs:   # warm-up (kernel compiles and loads), untimed: the first object, 3 sources
         symopt_objects([(inputs[0][0], inputs[0][1][:3], inputs[0][2][:3])], hands, replace(c, max_sources=3), a.device)
     runs = {}
@@ -89,7 +107,7 @@ def main() -> None:
         print(f"{name}: {kept} kept of {proposals} proposals, {t:.1f} s wall ({proposals / t:.2f} proposals/s), "
               f"full check {full:.1f} s")
     shared = sum(len(pair_ids(b[0]) & pair_ids(n[0])) for b, n in zip(base, new))
-    print(f"ratio (hand points only / with E_poh) of wall times: {t_base / t_new:.2f}x; kept pairs in both: {shared}")
+    print(f"ratio ({names[0]} / {names[1]}) of wall times: {t_base / t_new:.2f}x; kept pairs in both: {shared}")
 
 
 if __name__ == "__main__":

@@ -132,7 +132,7 @@ d2g_scale() {  # Dir2Grasp on SymOpt data made elsewhere: $RUNS/sem_symopt (trai
   [ -n "$train" ] || train=$TRAIN
   for v in d2g:"" d2g_notau:--no-translation-scaling d2g_nomaps:--no-maps; do
     stage "train_${v%%:*}" $lim python -m dhagrasp_warp.dir2grasp train "$RUNS/sem_symopt" --out "$RES/${v%%:*}.pt" \
-      --device $DEV --epochs 2000 --max-minutes $m --objects $train ${v#*:} &
+      --device $DEV --epochs 2000 --max-minutes $m --objects $train --val-fraction ${VAL_FRACTION:-0.1} ${v#*:} &
   done
   wait
   for v in d2g_tta:d2g: d2g_notta:d2g:--no-tta d2g_notau:d2g_notau: d2g_notau_notta:d2g_notau:--no-tta d2g_nomaps:d2g_nomaps:; do
@@ -280,7 +280,7 @@ PY
   local m=$(pick $D2G_MIN 0.05) lim=$(pick $((D2G_MIN * 60 + 120)) 300)
   for v in d2g:"" d2g_nomaps:--no-maps; do
     stage "train_${v%%:*}" $lim python -m dhagrasp_warp.dir2grasp train "$d" --out "$RES/${v%%:*}.pt" \
-      --device $DEV --epochs 2000 --max-minutes $m --objects $train ${v#*:} &
+      --device $DEV --epochs 2000 --max-minutes $m --objects $train --val-fraction ${VAL_FRACTION:-0.1} ${v#*:} &
   done
   wait
   local heldl=$(python -c "import sys, json; from pathlib import Path; t = set(sys.argv[2].split()); print(' '.join(o['code'] for o in json.load(open(sys.argv[1]))['objects'] if o['code'] in t))" "$sem/manifest.json" "$HELD" 2>/dev/null)

@@ -129,6 +129,39 @@ def test_a_stopped_run_resumes_to_the_uninterrupted_result(tset, tmp_path):
         train(tset, replace(TINY, width=16), LossConfig(), cfg, state=tmp_path / "cut.pt", resume=True)
 
 
+def test_held_out_objects_select_the_best_epoch_and_resume_with_it(tmp_path):
+    """With a held-out set of other objects each epoch records its L2 there, the model returned has the weights of
+    the epoch where it was lowest (re-measured here), patience stops the run, and a resumed run keeps its best."""
+    from dhagrasp_warp.dir2grasp.train import _Batches, held_out_loss, held_out_split
+
+    data = make_dataset(tmp_path / "data", codes=(CODE, "demo-bottle-001", "demo-hammer-000", "demo-hammer-001"))
+    fit, held = held_out_split(data, fraction=0.5, seed=0)
+    assert len(held) == 2 and not set(fit) & set(held) and {c.split("-")[1] for c in held} == {"bottle", "hammer"}
+    ts, val = (build_training_set(data, n_points=TINY.n_points, codes=c) for c in (fit, held))
+    cfg = TrainConfig(epochs=8, batch_size=2, lr=2e-2, hand_points=128)   # a high step: held-out L2 goes up and down
+    model, history = train(ts, TINY, LossConfig(), cfg, val=val)
+    losses = [h["val_total"] for h in history]
+    best = int(np.argmin(losses))
+    assert model.meta["best_epoch"] == best and model.meta["best_val_total"] == losses[best]
+    again = held_out_loss(model, _Batches(val, model, "cpu"), DualHands.build(128, seed=0), LossConfig(), 2)
+    assert again["total"] == pytest.approx(losses[best], rel=1e-6)
+    plain, h_plain = train(ts, TINY, LossConfig(), cfg)   # no held-out set: the same training steps
+    assert [h["total"] for h in h_plain] == [h["total"] for h in history]
+    if best < len(history) - 1:   # the last epoch's weights are not the ones returned
+        assert not all(torch.equal(a, b) for a, b in zip(plain.state_dict().values(), model.state_dict().values()))
+    stopped, h_stop = train(ts, TINY, LossConfig(), replace(cfg, patience=1), val=val)
+    first_worse = next(k for k in range(1, len(losses)) if losses[k] >= min(losses[:k]))
+    assert len(h_stop) == first_worse + 1
+    cut = replace(cfg, max_minutes=1e-9)
+    train(ts, TINY, LossConfig(), cut, state=tmp_path / "cut.pt", val=val)
+    resumed, h_resumed = train(ts, TINY, LossConfig(), cfg, state=tmp_path / "cut.pt", resume=True, val=val)
+    assert h_resumed == history and resumed.meta["best_epoch"] == best
+    for a, b in zip(model.state_dict().values(), resumed.state_dict().values()):
+        assert torch.equal(a, b)
+    with pytest.raises(ValueError, match="held_out differ"):
+        train(ts, TINY, LossConfig(), cfg, state=tmp_path / "cut.pt", resume=True)
+
+
 def test_precomputed_centres_give_the_same_output(tset):
     torch.manual_seed(0)
     model = Dir2Grasp(TINY)

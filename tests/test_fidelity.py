@@ -240,3 +240,35 @@ def test_refine_groups_give_e_poh_only_to_pairs_with_the_object_in_a_hand():
     assert core.refine_object_points(demo_object("demo-bottle-000"), 0.1, replace(cfg, refine_object_spacing=0)) is None
     few = core.refine_object_points(demo_object("demo-bottle-000"), 0.1, replace(cfg, refine_object_points=500))
     assert few.shape == (500, 3) and few.dtype == np.float32
+
+
+def test_a_capped_refinement_round_is_a_prefix_of_the_longer_one(hands, one_thread):
+    """``refine_steps`` caps each refinement round; Adam's step has no schedule, so a pair capped at k steps has the
+    poses of the uncapped run after k steps (its trajectory), and the rounds are given the cap."""
+    sphere = trimesh.creation.icosphere(subdivisions=2, radius=1.0)
+    cfg = core.SymOptConfig(max_steps=12)
+    energy = core.PairEnergy(hands, MeshSDF(sphere.vertices, sphere.faces), cfg)
+    right = hands.right.canonical_pose(2)
+    right[:, :3] = torch.tensor([[0.0, 0.0, 0.02], [0.0, 0.01, 0.0]])   # deep in the sphere: never done in 12 steps
+    left = mirror_pose(right, torch.tensor([0.0, 0.0, 1.0]))
+    whole = core.optimise_pairs(energy, right, left, torch.full((2,), 0.05), cfg, record_every=1, record_pairs=2)
+    capped = core.optimise_pairs(energy, right, left, torch.full((2,), 0.05), replace(cfg, max_steps=5))
+    assert (capped["steps"] == 5).all() and (whole["steps"] == 12).all()
+    np.testing.assert_array_equal(capped["right_pose"], whole["trajectory_right"][5])
+    np.testing.assert_array_equal(capped["left_pose"], whole["trajectory_left"][5])
+    seen = []
+
+    def refine(dense, sdfs, parts, tight):   # records the rounds' settings, moves nothing
+        seen.append(tight.max_steps)
+        return [{"right_pose": p["right_pose"], "left_pose": p["left_pose"], "steps": np.zeros(len(p["scale"]), np.int64)}
+                for p in parts]
+
+    obj = demo_object("demo-bottle-000")   # the hands sit in its middle: both rounds refine them
+    arrays = {"right_pose": right.numpy(), "left_pose": left.numpy(), "scale": np.full(2, 0.05, np.float32),
+              "steps": np.zeros(2, np.int64)}
+    check = core.full_geometry_check(hands, obj, 0.05, 2e-3, 4e-3)
+    cfg = core.SymOptConfig(refine_steps=7, refine_points=(512, 1024), refine_object_spacing=0.0)
+    core.accept_full_many([(energy, check, arrays, {}, lambda: None)], cfg, refine)
+    assert seen == [7, 7]
+    with pytest.raises(ValueError, match="refine_steps must be at least 1"):
+        core.SymOptConfig(refine_steps=0)

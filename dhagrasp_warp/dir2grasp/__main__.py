@@ -52,6 +52,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="surface points per hand for L_pen")
     t.add_argument("--no-translation-scaling", action="store_true", help="regress tau, not tau / d")
     t.add_argument("--no-maps", action="store_true", help="drop L_con and L_part")
+    t.add_argument("--val-fraction", type=cli.positive_float, default=None, metavar="F",
+                   help="hold out this share of each category's training objects (by object) and keep the weights of "
+                        "the epoch with the lowest held-out L2 (default: none held out, the last epoch's weights)")
+    t.add_argument("--patience", type=cli.positive_int, default=None, metavar="N",
+                   help="with --val-fraction: stop after N epochs without a lower held-out L2 (default: no stop)")
     q = sub.add_parser("predict", help="regenerate a dataset's grasps from their own directions")
     q.add_argument("data", help="dual-hand dataset folder")
     q.add_argument("--dir2grasp", required=True, help="checkpoint")
@@ -85,6 +90,10 @@ def _check(args) -> None:
         refuse_own_input(args.out, [args.data])
         for path in (Path(args.out), Path(args.out).with_suffix(".resume.pt")):   # the checkpoint rule
             check_checkpoint(path, args.resume, args.force)
+        if args.val_fraction is not None and not args.val_fraction < 1:
+            raise cli.InputError(f"--val-fraction: a share of the objects below 1, got {args.val_fraction}")
+        if args.patience is not None and args.val_fraction is None:
+            raise cli.InputError("--patience needs --val-fraction (a held-out set to be patient about)")
     cli.check_dataset(args.data, args.objects, "DATA")
     if args.command == "predict":
         cli.check_out_dir(args.out)
@@ -173,21 +182,28 @@ def _main(argv=None) -> int:
     if args.command == "train":
         from ..resume import write_loss_history
         from .losses import LossConfig
-        from .train import TrainConfig, build_training_set, train
+        from .train import TrainConfig, build_training_set, held_out_split, train
 
         model_cfg = Dir2GraspConfig(n_points=args.points, width=args.width,
                                     scale_translation=not args.no_translation_scaling)
         loss_cfg = LossConfig(lambda_con=0.0, lambda_part=0.0) if args.no_maps else LossConfig()
         cfg = TrainConfig(epochs=args.epochs, batch_size=args.batch_size, lr=args.lr,
                           hand_points=args.hand_points, seed=args.seed, max_minutes=args.max_minutes,
-                          checkpoint_minutes=args.checkpoint_minutes)
-        ts = build_training_set(args.data, args.points, args.device, args.objects, args.seed, progress=True)
+                          checkpoint_minutes=args.checkpoint_minutes, patience=args.patience)
+        codes, val = args.objects, None
+        if args.val_fraction is not None:
+            codes, held = held_out_split(args.data, args.objects, args.val_fraction, args.seed)
+            val = build_training_set(args.data, args.points, args.device, held, args.seed, progress=True)
+        ts = build_training_set(args.data, args.points, args.device, codes, args.seed, progress=True)
         model, history = train(ts, model_cfg, loss_cfg, cfg, args.device, progress=True,
-                               state=Path(args.out).with_suffix(".resume.pt"), resume=args.resume)
+                               state=Path(args.out).with_suffix(".resume.pt"), resume=args.resume, val=val)
         model.save(args.out, model.meta)
-        write_loss_history(history, Path(args.out).with_suffix(".loss"), LOSS_CURVES, "Dir2Grasp training")
-        print(f"trained on {len(ts)} grasps of {len(set(ts.codes))} objects; last epoch "
-              f"{json.dumps({k: round(v, 5) for k, v in history[-1].items()})}; wrote {args.out}")
+        curves = LOSS_CURVES if val is None else {**LOSS_CURVES, "val_total": "L2, held-out objects"}
+        write_loss_history(history, Path(args.out).with_suffix(".loss"), curves, "Dir2Grasp training")
+        kept = "last epoch" if val is None else (f"held out {len(set(val.codes))} objects ({len(val)} grasps); "
+                                                 f"weights of epoch {model.meta['best_epoch']}")
+        print(f"trained on {len(ts)} grasps of {len(set(ts.codes))} objects; {kept}: "
+              f"{json.dumps({k: round(v, 5) for k, v in model.meta['history'][-1].items()})}; wrote {args.out}")
     else:
         tta = None if args.no_tta else TTAConfig(steps=args.tta_steps)
         settings = {"checkpoint": args.dir2grasp, "seed": args.seed, "tta": None if tta is None else tta.to_json(),

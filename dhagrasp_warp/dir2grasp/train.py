@@ -4,7 +4,9 @@
 with its contact map C, part map P and affordance directions D, M (:mod:`dhagrasp_warp.contact`);
 :func:`train` fits the model with Adam on L_2 (:mod:`.losses`); given a ``state`` file it keeps
 the run's full state there (every ``checkpoint_minutes`` and at the end), and ``resume=True`` goes on
-from it after a kill or a ``max_minutes`` stop.
+from it after a kill or a ``max_minutes`` stop. Given a held-out set (``val``: other objects, never other
+grasps of the training objects) it measures L_2 there after every epoch and returns the weights of the epoch
+where it was lowest (model selection; ``patience`` stops a run that has not improved for that many epochs).
 """
 
 from __future__ import annotations
@@ -37,10 +39,13 @@ class TrainConfig:
     seed: int = 0
     max_minutes: float | None = None  # stop after the epoch that passes this wall time (None: run all epochs)
     checkpoint_minutes: float = 5.0  # how often the state file is rewritten
+    patience: int | None = None  # with a held-out set: stop after this many epochs without a lower held-out L_2
 
     def __post_init__(self):
         if self.epochs < 1 or self.batch_size < 1 or self.lr <= 0 or self.hand_points < 1:
             raise ValueError(f"TrainConfig: epochs, batch_size, hand_points must be >= 1 and lr > 0, got {self}")
+        if self.patience is not None and self.patience < 1:
+            raise ValueError(f"TrainConfig: patience must be >= 1 (or None), got {self.patience}")
         if self.max_minutes is not None and not self.max_minutes > 0:
             raise ValueError(f"TrainConfig: max_minutes must be > 0 (or None), got {self.max_minutes}")
 
@@ -119,12 +124,78 @@ def build_training_set(folder, n_points: int = 2048, device="cpu", codes=None, s
         meta={"dataset": str(folder), "n_points": n_points, "seed": seed, "contact": contact_cfg.to_json()})
 
 
+def held_out_split(folder, codes=None, fraction: float = 0.1, seed: int = 0) -> tuple[list[str], list[str]]:
+    """(training codes, held-out codes) of the dataset folder's objects ``codes`` (default all) with grasps: per
+    category a share ``fraction`` of the objects held out (:func:`~dhagrasp_warp.splits.split_objects`), by
+    object, never by grasp."""
+    from ..splits import split_objects
+
+    ds = Dataset(folder)
+    entries = ds.objects
+    codes = [c for c in (list(codes) if codes else ds.codes) if entries.get(c, {}).get("kept", 1)]
+    if len(codes) < 2:
+        raise DatasetError(f"{folder}: a held-out set needs at least 2 objects with grasps, got {len(codes)}")
+    return split_objects(codes, {c: entries[c].get("category", "") for c in codes}, fraction, seed)
+
+
+class BestEpoch:
+    """The held-out set's best epoch so far: its number, held-out L_2 and the model weights then (on the CPU);
+    a part of the :class:`~dhagrasp_warp.resume.TrainingState`, so that a resumed run keeps its best."""
+
+    def __init__(self):
+        self.epoch, self.loss, self.weights = -1, float("inf"), None
+
+    def offer(self, epoch: int, loss: float, model: torch.nn.Module) -> bool:
+        """Keep ``model``'s weights if ``loss`` is lower than the best so far; True if it was."""
+        if not loss < self.loss:
+            return False
+        self.epoch, self.loss = epoch, loss
+        self.weights = {k: v.detach().cpu().clone() for k, v in model.state_dict().items()}
+        return True
+
+    def state_dict(self) -> dict:
+        return {"epoch": self.epoch, "loss": self.loss, "weights": self.weights}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.epoch, self.loss, self.weights = int(state["epoch"]), float(state["loss"]), state["weights"]
+
+
+class _Batches:
+    """What an epoch over a training set needs, made once: the set, its clouds' FPS centres and object SDFs."""
+
+    def __init__(self, ts: TrainingSet, model: Dir2Grasp, device):
+        self.ts, self.centres = ts, model.centres(ts.points)   # (S, m1), (S, m2)
+        self.sdfs = [MeshSDF(v, f, device=device, check_finite=False) for v, f in ts.meshes]
+        self.cloud = ts.cloud.cpu()
+
+    def loss(self, model: Dir2Grasp, b_host: torch.Tensor, b: torch.Tensor, hands: DualHands, loss_cfg: LossConfig):
+        """L_2 and its terms on the grasps ``b`` (host copy ``b_host``) of the set."""
+        ts, c = self.ts, self.ts.cloud[b]
+        out = model(ts.points[c], ts.normals[c], ts.directions[b], ts.mask[b], ts.diameter[c],
+                    tuple(x[c] for x in self.centres))
+        return dir2grasp_loss(out, ts.contact[b], ts.part[b], ts.pose[b], self.sdfs, self.cloud[b_host], hands, loss_cfg)
+
+
+def held_out_loss(model: Dir2Grasp, batches: _Batches, hands: DualHands, loss_cfg: LossConfig,
+                  batch_size: int) -> dict:
+    """Mean L_2 terms over every grasp of a held-out set, in order, without gradients (one read back)."""
+    n, sums, terms = len(batches.ts), 0.0, None
+    with torch.no_grad():
+        order = torch.arange(n)
+        for b_host, b in zip(order.split(batch_size), order.to(batches.ts.cloud.device).split(batch_size)):
+            _, terms = batches.loss(model, b_host, b, hands, loss_cfg)
+            sums = sums + torch.stack(list(terms.values())).double() * len(b)
+    return dict(zip(terms, (sums / n).tolist()))
+
+
 def train(ts: TrainingSet, model_cfg: Dir2GraspConfig = Dir2GraspConfig(), loss_cfg: LossConfig = LossConfig(),
           cfg: TrainConfig = TrainConfig(), device="cpu", progress: bool = False, state: str | Path | None = None,
-          resume: bool = False) -> tuple[Dir2Grasp, list[dict]]:
+          resume: bool = False, val: TrainingSet | None = None) -> tuple[Dir2Grasp, list[dict]]:
     """Fit a Dir2Grasp on ``ts`` (its tensors must live on ``device``). Returns the model and the
     mean loss terms of every epoch. ``state``: the resumable-state file (:class:`TrainingState`);
-    ``resume``: go on from it (same settings; ``max_minutes`` counts from the restart).
+    ``resume``: go on from it (same settings; ``max_minutes`` counts from the restart). ``val``: a held-out
+    set of other objects; each epoch's row then also has its mean terms (``val_total``, ...), and the model
+    returned has the weights of the epoch with the lowest ``val_total`` (``meta["best_epoch"]``).
 
     A step reads nothing back from the device but the input check (one sync): the clouds' FPS centres
     are computed once, batches are grouped by object on the host, and the terms are summed on the
@@ -134,14 +205,18 @@ def train(ts: TrainingSet, model_cfg: Dir2GraspConfig = Dir2GraspConfig(), loss_
     torch.manual_seed(cfg.seed)
     model = Dir2Grasp(model_cfg).to(device)
     hands = DualHands.build(cfg.hand_points, device=device, seed=cfg.seed)
-    sdfs = [MeshSDF(v, f, device=device, check_finite=False) for v, f in ts.meshes]
-    centres = model.centres(ts.points)  # (S, m1), (S, m2)
-    cloud = ts.cloud.cpu()
+    data = _Batches(ts, model, device)
+    held = None if val is None else _Batches(val, model, device)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
     g = torch.Generator().manual_seed(cfg.seed)
     settings = {"model": model_cfg.to_json(), "loss": loss_cfg.to_json(), "data": ts.meta, "grasps": len(ts),
                 "train": {**cfg.to_json(), "max_minutes": None, "checkpoint_minutes": None}}
-    saver = None if state is None else TrainingState(state, settings, g, cfg.checkpoint_minutes, model=model, optimiser=opt)
+    best = BestEpoch()
+    parts = {"model": model, "optimiser": opt}
+    if val is not None:
+        settings["held_out"] = {"codes": sorted(set(val.codes)), "grasps": len(val)}
+        parts["best"] = best
+    saver = None if state is None else TrainingState(state, settings, g, cfg.checkpoint_minutes, **parts)
     history = saver.load() if resume and saver is not None and saver.path.exists() else []
     start = time.perf_counter()
     for epoch in tqdm(range(len(history), cfg.epochs), desc="epochs", disable=not progress, initial=len(history),
@@ -149,22 +224,29 @@ def train(ts: TrainingSet, model_cfg: Dir2GraspConfig = Dir2GraspConfig(), loss_
         order = torch.randperm(len(ts), generator=g)
         sums = 0.0
         for b_host, b in zip(order.split(cfg.batch_size), order.to(device).split(cfg.batch_size)):
-            c = ts.cloud[b]
-            out = model(ts.points[c], ts.normals[c], ts.directions[b], ts.mask[b], ts.diameter[c],
-                        tuple(x[c] for x in centres))
-            loss, terms = dir2grasp_loss(out, ts.contact[b], ts.part[b], ts.pose[b], sdfs, cloud[b_host], hands,
-                                         loss_cfg)
+            loss, terms = data.loss(model, b_host, b, hands, loss_cfg)
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
             sums = sums + torch.stack(list(terms.values())).double() * len(b)
         history.append({"epoch": epoch, **dict(zip(terms, (sums / len(ts)).tolist()))})
+        if held is not None:
+            history[-1].update({f"val_{k}": v for k, v in held_out_loss(model, held, hands, loss_cfg,
+                                                                      cfg.batch_size).items()})
+            best.offer(epoch, history[-1]["val_total"], model)
         if cfg.max_minutes is not None and time.perf_counter() - start > 60 * cfg.max_minutes:
+            break
+        if held is not None and cfg.patience is not None and epoch - best.epoch >= cfg.patience:
             break
         if saver is not None:
             saver.save_if_due(history)
     if saver is not None:
         saver.save(history)
+    model.meta = {"train": cfg.to_json(), "epochs_run": len(history), "loss": loss_cfg.to_json(), "data": ts.meta,
+                  "history": history[-1:]}
+    if held is not None and best.weights is not None:
+        model.load_state_dict(best.weights)
+        model.meta.update(best_epoch=best.epoch, best_val_total=best.loss, held_out=settings["held_out"],
+                          history=[h for h in history if h["epoch"] == best.epoch])
     model.eval()
-    model.meta = {"train": cfg.to_json(), "epochs_run": len(history), "loss": loss_cfg.to_json(), "data": ts.meta, "history": history[-1:]}
     return model, history

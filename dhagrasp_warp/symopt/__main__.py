@@ -107,6 +107,9 @@ def build_parser() -> argparse.ArgumentParser:
                           "only)")
     run.add_argument("--lambda-poh", type=cli.positive_float, default=D.lambda_poh,
                      help="weight of E_poh in the refinement rounds (default: %(default)s)")
+    run.add_argument("--refine-steps", type=cli.positive_int, default=D.refine_steps,
+                     help="at most this many Adam steps in each of the full check's refinement rounds "
+                          "(default: %(default)s)")
     run.add_argument("--no-contact-rule", action="store_true",
                      help="keep pairs without the contact rule (each hand touches the object with its thumb and another "
                           "finger on --min-contact-links links, on its collision primitives; for the ablation)")
@@ -170,6 +173,7 @@ def main(argv=None) -> int:
                        lambda_dis=args.lambda_dis, contact_cap=args.contact_cap, full_check=not args.no_full_check,
                        full_spacing=args.full_spacing, full_face_spacing=args.full_face_spacing,
                        refine_object_spacing=args.refine_object_spacing, lambda_poh=args.lambda_poh,
+                       refine_steps=args.refine_steps,
                        squeeze_depth=args.squeeze_depth, contact_rule=not args.no_contact_rule,
                        contact_tolerance=args.contact_tolerance, min_contact_links=args.min_contact_links,
                        hold_contact=args.hold_contact, lambda_hold=args.lambda_hold,

@@ -76,6 +76,8 @@ class SymOptConfig:
     full_face_spacing: float = 2.0e-3    # dense points of the full check: hand face-grid step (m)
     refine_points: tuple = (4096, 16384)  # hand points of the refinement rounds of pairs failing the full check
     refine_margin: float = 0.5           # refinement rounds stop at this fraction of depth_threshold (sampled)
+    refine_steps: int = 200              # ... or after this many Adam steps a round (a prefix of the longer run:
+                                         # the step size has no schedule; docs/symopt.md, step 6)
     refine_object_spacing: float = 2.0e-3  # refinement rounds add E_poh on the object's vertices and edge samples
                                          # this far apart (m) at its largest scale (0: off, hand points only)
     refine_object_points: int = 32768    # ... at most this many of them (a fixed random subset beyond)
@@ -94,6 +96,8 @@ class SymOptConfig:
                                          # box faces and edges coarser (contact_samples' axis, face, edge steps)
 
     def __post_init__(self):
+        if self.max_steps < 1 or self.refine_steps < 1:
+            raise ValueError(f"max_steps and refine_steps must be at least 1, got {self.max_steps}, {self.refine_steps}")
         if self.energy not in ("paper", "contact"):
             raise ValueError(f"energy must be 'paper' or 'contact', got {self.energy!r}")
 
@@ -607,7 +611,7 @@ def accept_full_many(items: list[tuple], cfg: SymOptConfig, refine=None) -> list
         bad = [np.flatnonzero(~o) for o in ok]
         if not any(len(b) for b in bad):
             break
-        tight = replace(cfg, depth_threshold=cfg.depth_threshold * cfg.refine_margin)
+        tight = replace(cfg, depth_threshold=cfg.depth_threshold * cfg.refine_margin, max_steps=cfg.refine_steps)
         now = [k for k, b in enumerate(bad) if len(b)]   # an object with none failing is done (no more rounds)
         points.update({k: items[k][4]() for k in now if k not in points})
         groups = [(k, g, p) for k in now for g, p in refine_groups(arrays[k], bad[k], points[k], cfg)]
