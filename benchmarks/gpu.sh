@@ -262,7 +262,8 @@ throughput() {  # the throughput issue's benchmarks on the real job, each with i
 
 learn_scale() {  # #24's data and Dir2Grasp on one GPU: the 270 demo variants seeded and paired by SymOpt,
   # labelled, split by object (demo variant codes), Dir2Grasp (full size, with and without the maps) trained on
-  # every kept object of the train side, predicted on the test side's labelled grasps (TTA and not)
+  # every kept object of the train side (10 % of them held out to pick the epoch), predicted on the test side's
+  # labelled grasps (TTA and not). D2G_VARIANTS: "name:flag ..." (default "d2g: d2g_nomaps:--no-maps")
   local n=$(pick ${SEED_VARIANTS:-30} 1) split=$RUNS/split sem=$RUNS/sem d=$RUNS/sem_symopt
   stage seed_all ${SEED_ALL_S:-300} python -m dhagrasp_warp.seed --demo-variants $n --batch-objects $(pick 27 9) \
     --batch $(pick ${SEED_BATCH:-64} 4) $(pick "" "--steps 60") --out "$RUNS/seed_all" --device $DEV
@@ -278,7 +279,7 @@ print("\n".join(o["code"] for o in json.load(open(sys.argv[1]))["objects"] if o.
 PY
   HELD=$(tr '\n' ' ' <"$split/test.txt"); local train=$(tr '\n' ' ' <"$RES/d2g_train.txt")
   local m=$(pick $D2G_MIN 0.05) lim=$(pick $((D2G_MIN * 60 + 120)) 300)
-  for v in d2g:"" d2g_nomaps:--no-maps; do
+  for v in ${D2G_VARIANTS:-d2g: d2g_nomaps:--no-maps}; do   # name:flag, trained side by side
     stage "train_${v%%:*}" $lim python -m dhagrasp_warp.dir2grasp train "$d" --out "$RES/${v%%:*}.pt" \
       --device $DEV --epochs 2000 --max-minutes $m --objects $train --val-fraction ${VAL_FRACTION:-0.1} ${v#*:} &
   done
@@ -287,6 +288,7 @@ PY
   [ -n "$heldl" ] || { log "no labelled test object: no predictions"; return 0; }
   for v in d2g_tta:d2g: d2g_notta:d2g:--no-tta d2g_nomaps:d2g_nomaps:; do
     IFS=: read -r out ckpt flag <<<"$v"
+    [ -e "$RES/$ckpt.pt" ] || continue
     stage "predict_$out" 300 python -m dhagrasp_warp.dir2grasp predict "$sem" --dir2grasp "$RES/$ckpt.pt" \
       --out "$RUNS/$out" --objects $heldl --device $DEV $flag &
   done
