@@ -76,7 +76,7 @@ class SymOptConfig:
     full_face_spacing: float = 2.0e-3    # dense points of the full check: hand face-grid step (m)
     refine_points: tuple = (4096, 16384)  # hand points of the refinement rounds of pairs failing the full check
     refine_margin: float = 0.5           # refinement rounds stop at this fraction of depth_threshold (sampled)
-    refine_steps: int = 200              # ... or after this many Adam steps a round (a prefix of the longer run:
+    refine_steps: int = 50               # ... or after this many Adam steps a round (a prefix of the longer run:
                                          # the step size has no schedule; docs/symopt.md, step 6)
     refine_object_spacing: float = 2.0e-3  # refinement rounds add E_poh on the object's vertices and edge samples
                                          # this far apart (m) at its largest scale (0: off, hand points only)
