@@ -130,19 +130,20 @@ d2g_scale() {  # Dir2Grasp on SymOpt data made elsewhere: $RUNS/sem_symopt (trai
   # $RUNS/sem (the labelled grasps of the held-out objects, $HELD) and $RUNS/t2d_pred (Text2Dir's directions for them)
   local m=$(pick $D2G_MIN 0.05) lim=$(pick $((D2G_MIN * 60 + 180)) 300) train=$(tr '\n' ' ' <"${D2G_TRAIN:-/dev/null}")
   [ -n "$train" ] || train=$TRAIN
-  for v in d2g:"" d2g_notau:--no-translation-scaling d2g_nomaps:--no-maps; do
+  for v in ${D2G_VARIANTS:-d2g: d2g_notau:--no-translation-scaling d2g_nomaps:--no-maps}; do
     stage "train_${v%%:*}" $lim python -m dhagrasp_warp.dir2grasp train "$RUNS/sem_symopt" --out "$RES/${v%%:*}.pt" \
       --device $DEV --epochs 2000 --max-minutes $m --objects $train --val-fraction ${VAL_FRACTION:-0.1} ${v#*:} &
   done
   wait
   for v in d2g_tta:d2g: d2g_notta:d2g:--no-tta d2g_notau:d2g_notau: d2g_notau_notta:d2g_notau:--no-tta d2g_nomaps:d2g_nomaps:; do
     IFS=: read -r out ckpt flag <<<"$v"
+    [ -e "$RES/$ckpt.pt" ] || continue
     stage "predict_$out" 300 python -m dhagrasp_warp.dir2grasp predict "$RUNS/sem" --dir2grasp "$RES/$ckpt.pt" \
       --out "$RUNS/$out" --objects $HELD --device $DEV $flag &
   done
-  stage predict_full 300 python -m dhagrasp_warp.dir2grasp predict "$RUNS/sem" --dir2grasp "$RES/d2g.pt" \
+  [ -d "$RUNS/t2d_pred" ] && stage predict_full 300 python -m dhagrasp_warp.dir2grasp predict "$RUNS/sem" --dir2grasp "$RES/d2g.pt" \
     --out "$RUNS/full" --objects $HELD --device $DEV --directions-from "$RUNS/t2d_pred" &   # text -> grasp
-  stage predict_full_notta 300 python -m dhagrasp_warp.dir2grasp predict "$RUNS/sem" --dir2grasp "$RES/d2g.pt" \
+  [ -d "$RUNS/t2d_pred" ] && stage predict_full_notta 300 python -m dhagrasp_warp.dir2grasp predict "$RUNS/sem" --dir2grasp "$RES/d2g.pt" \
     --out "$RUNS/d2g_full_notta" --objects $HELD --device $DEV --directions-from "$RUNS/t2d_pred" --no-tta &
   wait
 }
