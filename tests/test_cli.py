@@ -102,6 +102,10 @@ COUNTS = [  # issue 20: meaningless numbers, each refused before any work
     ("text2dir", ["train", "DATA", "--out", "x", "--steps", "0"], "--steps"),
     ("text2dir", ["train", "DATA", "--out", "x", "--batch-size", "0"], "--batch-size"),
     ("dir2grasp", ["train", "DATA", "--out", "x.pt", "--lr", "0"], "--lr"),
+    ("dir2grasp", ["train", "DATA", "--out", "x.pt", "--val-fraction", "1.5"], "--val-fraction"),
+    ("dir2grasp", ["train", "DATA", "--out", "x.pt", "--patience", "0"], "--patience"),
+    ("dir2grasp", ["train", "DATA", "--out", "x.pt", "--patience", "3"], "--patience"),   # without --val-fraction
+    ("symopt", ["--out", "x", "--refine-steps", "0"], "--refine-steps"),
     ("generate", ["--object", "demo-bottle-000", "--text", "t", "--out", "x", "-n", "0"], "-n"),
     ("render", ["--out", "x.png", "--index", "-1"], "--index"),
 ]
