@@ -132,7 +132,7 @@ def test_a_stopped_run_resumes_to_the_uninterrupted_result(tset, tmp_path):
 def test_held_out_objects_select_the_best_epoch_and_resume_with_it(tmp_path):
     """With a held-out set of other objects each epoch records its L2 there, the model returned has the weights of
     the epoch where it was lowest (re-measured here), patience stops the run, and a resumed run keeps its best."""
-    from dhagrasp_warp.dir2grasp.train import _Batches, held_out_loss, held_out_split
+    from dhagrasp_warp.dir2grasp.train import LossBatches, held_out_loss, held_out_split
 
     data = make_dataset(tmp_path / "data", codes=(CODE, "demo-bottle-001", "demo-hammer-000", "demo-hammer-001"))
     fit, held = held_out_split(data, fraction=0.5, seed=0)
@@ -143,7 +143,7 @@ def test_held_out_objects_select_the_best_epoch_and_resume_with_it(tmp_path):
     losses = [h["val_total"] for h in history]
     best = int(np.argmin(losses))
     assert model.meta["best_epoch"] == best and model.meta["best_val_total"] == losses[best]
-    again = held_out_loss(model, _Batches(val, model, "cpu"), DualHands.build(128, seed=0), LossConfig(), 2)
+    again = held_out_loss(model, LossBatches(val, model, "cpu"), DualHands.build(128, seed=0), LossConfig(), 2)
     assert again["total"] == pytest.approx(losses[best], rel=1e-6)
     plain, h_plain = train(ts, TINY, LossConfig(), cfg)   # no held-out set: the same training steps
     assert [h["total"] for h in h_plain] == [h["total"] for h in history]

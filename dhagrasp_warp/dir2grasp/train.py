@@ -160,7 +160,7 @@ class BestEpoch:
         self.epoch, self.loss, self.weights = int(state["epoch"]), float(state["loss"]), state["weights"]
 
 
-class _Batches:
+class LossBatches:
     """What an epoch over a training set needs, made once: the set, its clouds' FPS centres and object SDFs."""
 
     def __init__(self, ts: TrainingSet, model: Dir2Grasp, device):
@@ -176,7 +176,7 @@ class _Batches:
         return dir2grasp_loss(out, ts.contact[b], ts.part[b], ts.pose[b], self.sdfs, self.cloud[b_host], hands, loss_cfg)
 
 
-def held_out_loss(model: Dir2Grasp, batches: _Batches, hands: DualHands, loss_cfg: LossConfig,
+def held_out_loss(model: Dir2Grasp, batches: LossBatches, hands: DualHands, loss_cfg: LossConfig,
                   batch_size: int) -> dict:
     """Mean L_2 terms over every grasp of a held-out set, in order, without gradients (one read back)."""
     n, sums, terms = len(batches.ts), 0.0, None
@@ -205,8 +205,8 @@ def train(ts: TrainingSet, model_cfg: Dir2GraspConfig = Dir2GraspConfig(), loss_
     torch.manual_seed(cfg.seed)
     model = Dir2Grasp(model_cfg).to(device)
     hands = DualHands.build(cfg.hand_points, device=device, seed=cfg.seed)
-    data = _Batches(ts, model, device)
-    held = None if val is None else _Batches(val, model, device)
+    data = LossBatches(ts, model, device)
+    held = None if val is None else LossBatches(val, model, device)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
     g = torch.Generator().manual_seed(cfg.seed)
     settings = {"model": model_cfg.to_json(), "loss": loss_cfg.to_json(), "data": ts.meta, "grasps": len(ts),
