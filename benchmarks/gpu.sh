@@ -285,7 +285,7 @@ PY
       --device $DEV --epochs 2000 --max-minutes $m --objects $train --val-fraction ${VAL_FRACTION:-0.1} ${v#*:} &
   done
   wait
-  local heldl=$(python -c "import sys, json; from pathlib import Path; t = set(sys.argv[2].split()); print(' '.join(o['code'] for o in json.load(open(sys.argv[1]))['objects'] if o['code'] in t))" "$sem/manifest.json" "$HELD" 2>/dev/null)
+  local heldl=$(python -c "import sys, json; t = set(sys.argv[2].split()); print(' '.join(o['code'] for o in json.load(open(sys.argv[1]))['objects'] if o['code'] in t))" "$sem/manifest.json" "$HELD" 2>/dev/null)
   [ -n "$heldl" ] || { log "no labelled test object: no predictions"; return 0; }
   for v in d2g_tta:d2g: d2g_notta:d2g:--no-tta d2g_nomaps:d2g_nomaps:; do
     IFS=: read -r out ckpt flag <<<"$v"
