@@ -26,6 +26,7 @@
 #   python -m dhagrasp_warp.labels .runs/symopt .runs/sem --device cpu --quiet
 # SPLIT=DIR: `learned` trains on DIR/train.txt's objects and tests on DIR/test.txt's (default: variants 000/001, 002).
 # D2G_MIN / T2D_MIN: training minutes of each Dir2Grasp variant / of Text2Dir (default 8 / 4);
+# TTA_STEPS: test-time adaptation steps of the predict stages (default: the CLI's);
 # EVAL=0 leaves out `learned`'s evaluate runs (collect brings the predicted datasets back in preds.tgz).
 # DGN_SOURCES / DGN_GRASPS / DEMO_GRASPS / ABL_SOURCES / ABL_GRASPS / MJC_GRASPS: sizes of the `fidelity`
 # chain (see fidelity()); ABLATION=0 leaves its ablation SymOpt runs and rows out, ACT=0 the rows with
@@ -139,10 +140,10 @@ d2g_scale() {  # Dir2Grasp on SymOpt data made elsewhere: $RUNS/sem_symopt (trai
     IFS=: read -r out ckpt flag <<<"$v"
     [ -e "$RES/$ckpt.pt" ] || continue
     stage "predict_$out" 300 python -m dhagrasp_warp.dir2grasp predict "$RUNS/sem" --dir2grasp "$RES/$ckpt.pt" \
-      --out "$RUNS/$out" --objects $HELD --device $DEV $flag &
+      --out "$RUNS/$out" --objects $HELD --device $DEV $flag ${TTA_STEPS:+--tta-steps $TTA_STEPS} &
   done
   [ -d "$RUNS/t2d_pred" ] && stage predict_full 300 python -m dhagrasp_warp.dir2grasp predict "$RUNS/sem" --dir2grasp "$RES/d2g.pt" \
-    --out "$RUNS/full" --objects $HELD --device $DEV --directions-from "$RUNS/t2d_pred" &   # text -> grasp
+    --out "$RUNS/full" --objects $HELD --device $DEV --directions-from "$RUNS/t2d_pred" ${TTA_STEPS:+--tta-steps $TTA_STEPS} &   # text -> grasp
   [ -d "$RUNS/t2d_pred" ] && stage predict_full_notta 300 python -m dhagrasp_warp.dir2grasp predict "$RUNS/sem" --dir2grasp "$RES/d2g.pt" \
     --out "$RUNS/d2g_full_notta" --objects $HELD --device $DEV --directions-from "$RUNS/t2d_pred" --no-tta &
   wait
@@ -291,7 +292,7 @@ PY
     IFS=: read -r out ckpt flag <<<"$v"
     [ -e "$RES/$ckpt.pt" ] || continue
     stage "predict_$out" 300 python -m dhagrasp_warp.dir2grasp predict "$sem" --dir2grasp "$RES/$ckpt.pt" \
-      --out "$RUNS/$out" --objects $heldl --device $DEV $flag &
+      --out "$RUNS/$out" --objects $heldl --device $DEV $flag ${TTA_STEPS:+--tta-steps $TTA_STEPS} &
   done
   wait
 }
