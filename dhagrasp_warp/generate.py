@@ -24,7 +24,7 @@ import numpy as np
 import torch
 
 from .dir2grasp.model import Dir2Grasp, object_diameter
-from .dir2grasp.tta import TTAConfig, TTAEnergy, adapt
+from .dir2grasp.tta import TTAConfig, TTAEnergy, adapt, add_cli_arguments, config_from_cli
 from .dual_hands import DualHands
 from .store.layout import mesh_relpath
 from .store.writer import DatasetWriter
@@ -153,8 +153,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scale", type=cli.positive_float, help="object size factor (default: the mesh's own scale)")
     cli.add_any_size(p)
     cli.add_device(p)
-    p.add_argument("--no-tta", action="store_true", help="skip test-time adaptation")
-    p.add_argument("--tta-steps", type=cli.positive_int, default=TTAConfig.steps, help="test-time adaptation steps")
+    add_cli_arguments(p)
     p.add_argument("--renders", type=cli.non_negative_int, default=4,
                    help="PNGs to draw, of the first grasps (default: %(default)s; 0: none)")
     p.add_argument("--seed", type=int, default=0, help="seed of the direction samples and the generator")
@@ -174,7 +173,7 @@ def _main(argv=None) -> int:
     args = parse_args(argv)
     cli.start(args, args.device)
     cli.check_out_dir(args.out)
-    tta = None if args.no_tta else TTAConfig(steps=args.tta_steps)
+    tta = config_from_cli(args)
     meta = {"text": args.text, "text2dir": args.text2dir, "dir2grasp": args.dir2grasp,
             "tta": None if tta is None else tta.to_json(), "seed": args.seed, "device": args.device}
     settings = {**{k: v for k, v in meta.items() if k != "device"}, "object": args.object, "scale": args.scale,

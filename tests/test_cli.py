@@ -106,6 +106,9 @@ COUNTS = [  # issue 20: meaningless numbers, each refused before any work
     ("dir2grasp", ["train", "DATA", "--out", "x.pt", "--patience", "0"], "--patience"),
     ("dir2grasp", ["train", "DATA", "--out", "x.pt", "--patience", "3"], "--patience"),   # without --val-fraction
     ("symopt", ["--out", "x", "--refine-steps", "0"], "--refine-steps"),
+    ("dir2grasp", ["predict", "DATA", "--dir2grasp", "x.pt", "--out", "x", "--tta-lr", "0"], "--tta-lr"),
+    ("dir2grasp", ["predict", "DATA", "--dir2grasp", "x.pt", "--out", "x", "--tta-steps", "0"], "--tta-steps"),
+    ("generate", ["--object", "demo-bottle-000", "--text", "t", "--out", "x", "--tta-lr", "-1"], "--tta-lr"),
     ("generate", ["--object", "demo-bottle-000", "--text", "t", "--out", "x", "-n", "0"], "-n"),
     ("render", ["--out", "x.png", "--index", "-1"], "--index"),
 ]

@@ -147,13 +147,14 @@ def test_predict_regenerates_a_dataset(checkpoints, tmp_path):
     _, d2g = checkpoints
     data = make_dataset(tmp_path / "data", k=2)
     out = tmp_path / "pred"
-    assert dir2grasp_main(["predict", str(data), "--dir2grasp", str(d2g), "--out", str(out), "--tta-steps", "3"]) == 0
+    assert dir2grasp_main(["predict", str(data), "--dir2grasp", str(d2g), "--out", str(out), "--tta-steps", "3",
+                           "--tta-lr", "0.004"]) == 0
     g = Dataset(out).grasps(CODE)
     assert g["left_pose"].shape == (2, 31) and bool((g["e_t"] <= g["e_t_init"]).all())
     np.testing.assert_allclose(g["scale"], Dataset(data).grasps(CODE)["scale"], rtol=1e-6)
     made = json.loads((out / "manifest.json").read_text())  # the output says which model made it, and how
     assert made["model"]["config"]["scale_translation"] is True and made["model"]["epochs_run"] >= 1
-    assert made["tta"]["steps"] == 3
+    assert made["tta"]["steps"] == 3 and made["tta"]["lr"] == 0.004
 
 
 def test_predict_passes_over_an_object_without_grasps(checkpoints, tmp_path):

@@ -29,7 +29,7 @@ def build_parser() -> argparse.ArgumentParser:
     from .. import cli
     from .model import Dir2GraspConfig
     from .train import TrainConfig
-    from .tta import TTAConfig
+    from .tta import add_cli_arguments
 
     p = cli.ArgumentParser(prog=PROG, description=__doc__)
     sub = p.add_subparsers(dest="command", required=True)
@@ -61,8 +61,7 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("data", help="dual-hand dataset folder")
     q.add_argument("--dir2grasp", required=True, help="checkpoint")
     q.add_argument("--out", required=True, help="dataset folder to write")
-    q.add_argument("--no-tta", action="store_true", help="skip test-time adaptation")
-    q.add_argument("--tta-steps", type=cli.positive_int, default=TTAConfig.steps, help="test-time adaptation steps")
+    add_cli_arguments(q)
     q.add_argument("--directions-from", metavar="DATASET",
                    help="take each grasp's affordance directions from this dataset (e.g. text2dir predict's "
                         "output of the same labelled data) instead of its contact labels")
@@ -177,7 +176,7 @@ def _main(argv=None) -> int:
     args = parse_args(argv)
     _check(args)
     from .model import Dir2Grasp, Dir2GraspConfig
-    from .tta import TTAConfig
+    from .tta import config_from_cli
 
     if args.command == "train":
         from ..resume import write_loss_history
@@ -205,7 +204,7 @@ def _main(argv=None) -> int:
         print(f"trained on {len(ts)} grasps of {len(set(ts.codes))} objects; {kept}: "
               f"{json.dumps({k: round(v, 5) for k, v in model.meta['history'][-1].items()})}; wrote {args.out}")
     else:
-        tta = None if args.no_tta else TTAConfig(steps=args.tta_steps)
+        tta = config_from_cli(args)
         settings = {"checkpoint": args.dir2grasp, "seed": args.seed, "tta": None if tta is None else tta.to_json(),
                     "codes": args.objects}
         writer = predict_writer(args.data, args.out, settings, args.directions_from, args.force,

@@ -81,6 +81,22 @@ class TTAEnergy:
         return terms
 
 
+def add_cli_arguments(parser) -> None:
+    """``--no-tta``, ``--tta-steps`` and ``--tta-lr`` on an argparse parser (the CLIs that generate grasps)."""
+    from .. import cli
+
+    parser.add_argument("--no-tta", action="store_true", help="skip test-time adaptation")
+    parser.add_argument("--tta-steps", type=cli.positive_int, default=TTAConfig.steps,
+                        help=f"test-time adaptation: Adam steps (default {TTAConfig.steps})")
+    parser.add_argument("--tta-lr", type=cli.positive_float, default=TTAConfig.lr,
+                        help=f"test-time adaptation: Adam step size (default {TTAConfig.lr:g})")
+
+
+def config_from_cli(args) -> TTAConfig | None:
+    """The :class:`TTAConfig` of parsed :func:`add_cli_arguments` options; None with ``--no-tta``."""
+    return None if args.no_tta else TTAConfig(steps=args.tta_steps, lr=args.tta_lr)
+
+
 def _project(x: torch.Tensor, hands: DualHands) -> None:
     """Clamp both hands' joints of (B, 2, 31) poses onto their limits, in place."""
     x[..., JOINTS].clamp_(hands.right.joint_lower, hands.right.joint_upper)
