@@ -172,13 +172,16 @@ def balance_frictions(contacts: list, min_share: float = 0.2, upper: float = BAL
                       workers: int | None = None) -> list[float]:
     """:func:`balance_friction` of every (points, normals) of ``contacts``, over ``workers`` processes
     (default: every core; :mod:`dhagrasp_warp.pool`) once there are at least :data:`PARALLEL_BALANCE` sets a
-    worker, else here. Each set is its own linear programs, so the values do not depend on ``workers``."""
+    worker, else here. Each set is its own linear programs, so the values do not depend on ``workers``.
+    The pool is the one of ``workers`` processes whatever the share count, so that a run whose objects give
+    different counts spawns its processes once (spawning one imports numpy, scipy and torch: seconds)."""
     from .pool import contiguous_shares, process_pool, usable_cores
 
-    k = min(workers or usable_cores(), len(contacts) // PARALLEL_BALANCE)
+    cap = workers or usable_cores()
+    k = min(cap, len(contacts) // PARALLEL_BALANCE)
     if k <= 1:
         return _balance_share(contacts, min_share, upper)
-    pool = process_pool(k)
+    pool = process_pool(cap)
     jobs = [pool.submit(_balance_share, contacts[a:b], min_share, upper) for a, b in contiguous_shares(len(contacts), k)]
     return [mu for j in jobs for mu in j.result()]
 

@@ -333,3 +333,22 @@ def test_balance_frictions_over_processes_equal_the_serial_values():
     assert metrics.balance_frictions(sets, 0.35, 0.5, workers=2) == serial
     assert serial == [metrics.balance_friction(p, n, 0.35, upper=0.5) for p, n in sets]
     assert metrics.balance_frictions([], 0.35, 0.5, workers=2) == []
+
+
+def test_balance_frictions_use_one_pool_whatever_the_share_count(monkeypatch):
+    """Objects with different numbers of contact sets (two shares, then three) reuse the one pool of
+    ``workers`` processes: spawning a pool costs seconds (each process imports numpy, scipy, torch)."""
+    from dhagrasp_warp import metrics, pool
+
+    asked = []
+    made = pool.process_pool
+    monkeypatch.setattr(pool, "process_pool", lambda n: asked.append(n) or made(n))
+    rng = np.random.default_rng(5)
+    sets = []
+    for k in range(3 * metrics.PARALLEL_BALANCE):
+        p = rng.normal(size=(4, 3))
+        sets.append((p, -p / np.linalg.norm(p, axis=1, keepdims=True)))
+    two = metrics.balance_frictions(sets[:2 * metrics.PARALLEL_BALANCE], 0.35, 0.5, workers=3)
+    three = metrics.balance_frictions(sets, 0.35, 0.5, workers=3)
+    assert asked == [3, 3]
+    assert three[:len(two)] == two == metrics.balance_frictions(sets[:len(two)], 0.35, 0.5, workers=1)
