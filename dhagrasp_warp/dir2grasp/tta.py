@@ -31,8 +31,8 @@ from ..terms import e_con, e_d, e_pho_phh
 class TTAConfig:
     """Adam steps and the weights of E_T (lengths in metres)."""
 
-    steps: int = 50
-    lr: float = 1e-3
+    steps: int = 400   # chosen on held-out objects of the training side (docs/results.md, "Test-time adaptation")
+    lr: float = 4e-3
     lambda_pen: float = 1.0
     lambda_con: float = 1.0
     lambda_D: float = 1.0
