@@ -109,6 +109,7 @@ COUNTS = [  # issue 20: meaningless numbers, each refused before any work
     ("dir2grasp", ["predict", "DATA", "--dir2grasp", "x.pt", "--out", "x", "--tta-lr", "0"], "--tta-lr"),
     ("dir2grasp", ["predict", "DATA", "--dir2grasp", "x.pt", "--out", "x", "--tta-steps", "0"], "--tta-steps"),
     ("generate", ["--object", "demo-bottle-000", "--text", "t", "--out", "x", "--tta-lr", "-1"], "--tta-lr"),
+    ("generate", ["--object", "demo-bottle-000", "--text", "t", "--out", "x", "--guidance", "-1"], "--guidance"),
     ("generate", ["--object", "demo-bottle-000", "--text", "t", "--out", "x", "-n", "0"], "-n"),
     ("render", ["--out", "x.png", "--index", "-1"], "--index"),
 ]

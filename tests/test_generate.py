@@ -84,6 +84,11 @@ def test_generate_end_to_end(checkpoints, tmp_path, capsys):
     again = tmp_path / "again"
     assert generate_main([*argv[:7], str(again), *argv[8:], "--renders", "0"]) == 0
     np.testing.assert_array_equal(Dataset(again).grasps(CODE)["left_pose"], g["left_pose"])
+    # --guidance: Text2Dir's weight, recorded; unguided samples differ from the checkpoint's default
+    plain = tmp_path / "unguided"
+    assert generate_main([*argv[:7], str(plain), *argv[8:], "--renders", "0", "--guidance", "0"]) == 0
+    assert Dataset(plain).manifest["guidance"] == 0 and ds.manifest["guidance"] is None
+    assert not np.array_equal(Dataset(plain).grasps(CODE)["right_directions"], g["right_directions"])
 
 
 def test_generate_from_given_directions_with_and_without_tta(checkpoints):

@@ -56,7 +56,8 @@ class Text2DirConfig:
     steps: int = 100  # diffusion steps T (cosine schedule)
     lambda_mask: float = 1.0
     p_uncond: float = 0.1
-    guidance: float = 2.0  # default classifier-free guidance weight w at sampling
+    guidance: float = 5.0  # default classifier-free guidance weight w at sampling (chosen on held-out objects,
+    # docs/results.md "Test-time adaptation, longer"; checkpoints trained before 2026-12-22 keep their 2.0)
 
     def __post_init__(self):
         if self.width % self.heads:
