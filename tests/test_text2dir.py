@@ -146,7 +146,10 @@ def write_labelled(folder, seed=0):
     return folder
 
 
-TINY = Text2DirConfig(text_encoder="hash", width=64, heads=4, layers=1, n_points=128, point_groups=8, point_k=16, steps=50)
+# guidance 2: this tiny model's condition is learned from 8 grasps; a larger weight (the default 5, chosen on a
+# real run's held-out objects) extrapolates its still-rough conditional estimate too far
+TINY = Text2DirConfig(text_encoder="hash", width=64, heads=4, layers=1, n_points=128, point_groups=8, point_k=16, steps=50,
+                      guidance=2.0)
 
 
 
