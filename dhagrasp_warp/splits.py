@@ -6,6 +6,7 @@ where the category has two or more) goes to the test side, so every category is 
 
     python -m dhagrasp_warp.splits DATA --out SPLIT [--test-fraction 0.2] [--seed 0]
     python -m dhagrasp_warp.splits --demo-variants 30 --out SPLIT     # demo codes, no data needed
+    python -m dhagrasp_warp.splits DATA --objects $(cat SPLIT/train.txt) --out VAL   # a validation split of the training side
 
 writes ``SPLIT/train.txt`` and ``SPLIT/test.txt`` (one object code a line, sorted) and
 ``SPLIT/split.json`` (the settings and counts); the training commands then take
@@ -20,6 +21,7 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
+from . import cli
 from .store.atomic import atomic_write_text
 from .store.reader import Dataset
 
@@ -83,6 +85,7 @@ def main(argv=None) -> int:
     p.add_argument("--out", required=True, help="folder for train.txt, test.txt and split.json")
     p.add_argument("--test-fraction", type=float, default=0.2, help="share of each category's objects held out (default: %(default)s)")
     p.add_argument("--seed", type=int, default=0)
+    cli.add_objects(p, "split only these of the dataset's objects (e.g. a split's train.txt, for a validation split)")
     args = p.parse_args(argv)
     try:
         if (args.data is None) == (args.demo_variants is None):
@@ -100,6 +103,13 @@ def main(argv=None) -> int:
                 raise ValueError(f"{args.data}: the manifest lists no objects")
             categories = {c: e["category"] for c, e in ds.objects.items() if e.get("category")}
             source = {"dataset": str(args.data)}
+            if args.objects:
+                unknown = sorted(set(args.objects) - set(codes))
+                if unknown:
+                    raise ValueError(f"{args.data}: --objects not in the dataset: {', '.join(unknown[:5])}")
+                codes, source["objects"] = sorted(set(args.objects)), len(set(args.objects))
+        if args.objects and args.data is None:
+            raise ValueError("--objects needs a dataset folder")
         train, test = split_objects(codes, categories, args.test_fraction, args.seed)
         write_split(args.out, train, test, {**source, "test_fraction": args.test_fraction, "seed": args.seed})
     except ValueError as e:  # DatasetError is a ValueError

@@ -110,6 +110,21 @@ def test_splits_are_by_object_and_cover_every_category(tmp_path):
         split_objects(["a", "a"])
 
 
+def test_a_validation_split_of_the_training_side(tmp_path, capsys):
+    from dhagrasp_warp.dataset import write_manifest
+
+    codes = demo_codes(6)
+    write_manifest(tmp_path / "d", {"objects": [{"code": c, "mesh": f"objects/{c}.obj", "category": c.split("-")[1]}
+                                                for c in codes]})
+    assert splits_main([str(tmp_path / "d"), "--out", str(tmp_path / "s")]) == 0
+    train = read_codes(tmp_path / "s" / "train.txt")
+    assert splits_main([str(tmp_path / "d"), "--objects", *train, "--test-fraction", "0.25", "--out", str(tmp_path / "v")]) == 0
+    fit, val = read_codes(tmp_path / "v" / "train.txt"), read_codes(tmp_path / "v" / "test.txt")
+    assert sorted(fit + val) == train and len(val) == 9 and not set(val) & set(read_codes(tmp_path / "s" / "test.txt"))
+    assert splits_main([str(tmp_path / "d"), "--objects", "demo-cup-000", "--out", str(tmp_path / "w")]) == 2
+    assert "--objects not in the dataset: demo-cup-000" in capsys.readouterr().err
+
+
 def test_seed_takes_any_demo_variant_and_rejects_unknown_codes(tmp_path, capsys):
     from dhagrasp_warp.seed import main as seed_main
 

@@ -18,7 +18,7 @@ from dhagrasp_warp.text2dir.__main__ import main
 from dhagrasp_warp.text2dir.encoders import HashEncoder, make_text_encoder
 from dhagrasp_warp.text2dir.model import cosine_alpha_bar, reverse_step
 from dhagrasp_warp.text2dir.points import PatchPointNet, farthest_points
-from dhagrasp_warp.text2dir.train import TrainConfig, load_labelled, train
+from dhagrasp_warp.text2dir.train import TrainConfig, load_labelled, stretch_batch, train
 
 PHRASINGS = [
     ("right bottle lid, left bottle body", "right bottle lid, left bottle body"),
@@ -245,6 +245,55 @@ def test_a_stopped_run_resumes_to_the_uninterrupted_result(trained, tmp_path):
     (tmp_path / "cut" / "resume.pt").write_bytes(b"not a state")
     with pytest.raises(ValueError, match="resume.pt: unreadable training state"):
         train(data, tmp_path / "cut", TINY, cfg, progress=False, resume=True)
+
+
+def test_stretch_maps_directions_as_the_surface_and_keeps_the_frame():
+    """stretch_batch against a float64 numpy reference: a surface point's direction from the cloud's mean
+    goes where the stretched point's direction goes; the radius about the bounding-box centre and the
+    physical size along it are kept (log_scale moves by the rescaling)."""
+    obj = demo_object("demo-hammer-000")
+    pts = torch.as_tensor(np.stack([obj.sample_surface(256, seed=s)[0] for s in range(3)]), dtype=torch.float32)
+    mean = pts.mean(dim=1, keepdim=True)
+    d = torch.nn.functional.normalize(pts[:, :12] - mean, dim=-1).reshape(3, 2, 6, 3)
+    d[:, 1, 4:] = 0.0  # rows a mask leaves off
+    log_scale = torch.tensor([-1.0, -2.0, -1.5])
+    g = torch.Generator().manual_seed(0)
+    new_pts, new_log, new_d = stretch_batch(pts, log_scale, d, 0.2, g)
+    a = np.exp((2 * torch.rand(3, 1, 3, generator=torch.Generator().manual_seed(0)).double().numpy() - 1) * 0.2)
+    p64, m64 = pts.double().numpy(), mean.double().numpy()
+    ref = m64 + (p64 - m64) * a
+    radius = lambda q: np.linalg.norm(q - 0.5 * (q.max(1, keepdims=True) + q.min(1, keepdims=True)), axis=-1).max(1)
+    k = radius(p64) / radius(ref)
+    ref = m64 + (ref - m64) * k[:, None, None]
+    np.testing.assert_allclose(new_pts.double().numpy(), ref, atol=1e-5)
+    np.testing.assert_allclose(new_log.double().numpy(), log_scale.double().numpy() - np.log(k), atol=1e-5)
+    np.testing.assert_allclose(radius(new_pts.double().numpy()), radius(p64), atol=1e-5)
+    want = ref[:, :12] - ref.mean(1, keepdims=True)
+    want = (want / np.linalg.norm(want, axis=-1, keepdims=True)).reshape(3, 2, 6, 3)
+    on = d.norm(dim=-1).numpy() > 0
+    np.testing.assert_allclose(new_d.double().numpy()[on], want[on], atol=1e-4)
+    assert torch.all(new_d[:, 1, 4:] == 0)
+
+
+def test_weight_average_resumes_and_is_the_saved_model(trained, tmp_path):
+    data = trained[0]
+    cfg = TrainConfig(epochs=4, batch_size=4, lr=3e-3, ema=0.9, stretch=0.1)
+    whole, h_whole = train(data, tmp_path / "whole", TINY, cfg, progress=False)
+    plain, _ = train(data, tmp_path / "plain", TINY, TrainConfig(epochs=4, batch_size=4, lr=3e-3, stretch=0.1),
+                     progress=False)
+    _, h_first = train(data, tmp_path / "cut", TINY, TrainConfig(epochs=4, batch_size=4, lr=3e-3, ema=0.9, stretch=0.1,
+                                                                 max_minutes=1e-9), progress=False)
+    resumed, h_resumed = train(data, tmp_path / "cut", TINY, cfg, progress=False, resume=True)
+    assert h_resumed == h_whole
+    saved = Text2Dir.load(tmp_path / "whole").state_dict()
+    for k, v in whole.state_dict().items():
+        assert torch.equal(v, resumed.state_dict()[k]) and torch.equal(v, saved[k])
+    # the average lags the raw weights: the same losses (the average never feeds back), other weights
+    assert h_whole == train(data, tmp_path / "plain2", TINY, TrainConfig(epochs=4, batch_size=4, lr=3e-3, stretch=0.1),
+                            progress=False)[1]
+    assert not torch.equal(whole.slot, plain.slot)
+    with pytest.raises(ValueError, match="stretch <= 1 and 0 <= ema < 1"):
+        TrainConfig(ema=1.0)
 
 
 def test_command_line_train_and_sample(trained, tmp_path, capsys):

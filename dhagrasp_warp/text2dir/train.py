@@ -43,10 +43,14 @@ class TrainConfig:
     seed: int = 0
     max_minutes: float | None = None  # stop after the epoch that passes this wall time (None: run all epochs)
     checkpoint_minutes: float = 5.0  # how often OUT/resume.pt is rewritten
+    stretch: float = 0.0  # augmentation: each sample's object stretched by exp(U(-a, a)) along each axis (0: off)
+    ema: float = 0.0  # decay of an exponential moving average of the weights, saved as the model (0: off)
 
     def __post_init__(self):
         if self.epochs < 1 or self.batch_size < 1 or self.lr <= 0 or self.n_surface < 1:
             raise ValueError(f"TrainConfig: epochs, batch_size, n_surface must be >= 1 and lr > 0, got {self}")
+        if not 0.0 <= self.stretch <= 1.0 or not 0.0 <= self.ema < 1.0:
+            raise ValueError(f"TrainConfig: need 0 <= stretch <= 1 and 0 <= ema < 1, got {self.stretch}, {self.ema}")
         if self.max_minutes is not None and not self.max_minutes > 0:
             raise ValueError(f"TrainConfig: max_minutes must be > 0 (or None), got {self.max_minutes}")
 
@@ -100,6 +104,56 @@ def load_labelled(folder: str | Path, n_surface: int = 2048, seed: int = 0, code
                         Vocabulary(parts), codes)
 
 
+def _radius(points: torch.Tensor) -> torch.Tensor:
+    """(B,) largest distance of each cloud's points (B, N, 3) from its bounding-box centre."""
+    centre = 0.5 * (points.amax(dim=1) + points.amin(dim=1))
+    return (points - centre[:, None]).norm(dim=-1).amax(dim=1)
+
+
+def stretch_batch(points: torch.Tensor, log_scale: torch.Tensor, D: torch.Tensor, amount: float,
+                  generator: torch.Generator) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Each sample's object stretched about its point mean by exp(U(-amount, amount)) along each axis,
+    then scaled back to its radius (the normalised frame), log_scale moved by that scaling: the
+    object is another of plausible proportions, physically as large along its longest extent.
+    Affordance directions (from the point mean, as the labels measure them) map as the surface does:
+    d -> normalise(a * d) (zero rows stay zero)."""
+    B, dev = len(points), points.device
+    a = torch.exp((2 * torch.rand(B, 1, 3, device=dev, generator=generator) - 1) * amount)
+    centre = points.mean(dim=1, keepdim=True)
+    stretched = centre + (points - centre) * a
+    k = _radius(points) / _radius(stretched)
+    stretched = centre + (stretched - centre) * k[:, None, None]
+    return stretched, log_scale - torch.log(k), torch.nn.functional.normalize(D * a[:, None], dim=-1)
+
+
+class WeightAverage:
+    """Exponential moving average of a model's trainable weights (``decay`` a step); what is saved
+    as the trained model when on. ``state_dict`` / ``load_state_dict`` let a resumed run keep it."""
+
+    def __init__(self, model: torch.nn.Module, decay: float):
+        self.decay = decay
+        self.shadow = {n: p.detach().clone() for n, p in model.named_parameters() if p.requires_grad}
+
+    @torch.no_grad()
+    def update(self, model: torch.nn.Module) -> None:
+        for n, p in model.named_parameters():
+            if n in self.shadow:
+                self.shadow[n].lerp_(p, 1.0 - self.decay)
+
+    def state_dict(self) -> dict[str, torch.Tensor]:
+        return dict(self.shadow)
+
+    def load_state_dict(self, state: dict[str, torch.Tensor]) -> None:
+        for n, v in self.shadow.items():
+            v.copy_(state[n])
+
+    @torch.no_grad()
+    def copy_to(self, model: torch.nn.Module) -> None:
+        for n, p in model.named_parameters():
+            if n in self.shadow:
+                p.copy_(self.shadow[n])
+
+
 def train(data: LabelledData, out: str | Path, model_cfg: Text2DirConfig = Text2DirConfig(),
           cfg: TrainConfig = TrainConfig(), progress: bool = True, resume: bool = False) -> tuple[Text2Dir, list[dict]]:
     """Train a Text2Dir model on ``data``; writes the checkpoint, config, loss log and plot to ``out``.
@@ -116,8 +170,9 @@ def train(data: LabelledData, out: str | Path, model_cfg: Text2DirConfig = Text2
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, cfg.epochs * steps_per_epoch)
     settings = {"model": asdict(model_cfg), "train": {**asdict(cfg), "max_minutes": None, "checkpoint_minutes": None},
                 "codes": data.codes, "grasps": len(data)}
+    average = WeightAverage(model, cfg.ema) if cfg.ema > 0 else None
     saver = TrainingState(Path(out) / "resume.pt", settings, g, cfg.checkpoint_minutes,
-                          model=model, optimiser=opt, scheduler=sched)
+                          model=model, optimiser=opt, scheduler=sched, **({"average": average} if average else {}))
     history = saver.load() if resume and saver.path.exists() else []
     start = time.perf_counter()
     bar = tqdm(range(len(history), cfg.epochs), desc="text2dir", unit="epoch", disable=not progress,
@@ -128,13 +183,16 @@ def train(data: LabelledData, out: str | Path, model_cfg: Text2DirConfig = Text2
         for b in range(steps_per_epoch):
             idx = order[b * cfg.batch_size:(b + 1) * cfg.batch_size]
             pick = torch.randint(0, data.surface.shape[1], (len(idx), model_cfg.n_points), device=dev, generator=g)
-            points = data.surface[data.obj[idx][:, None], pick]
-            losses = model.loss(points, data.log_scale[idx], [data.texts[i] for i in idx.tolist()],
-                                data.D[idx], data.M[idx], generator=g)
+            points, log_scale, D = data.surface[data.obj[idx][:, None], pick], data.log_scale[idx], data.D[idx]
+            if cfg.stretch > 0:
+                points, log_scale, D = stretch_batch(points, log_scale, D, cfg.stretch, g)
+            losses = model.loss(points, log_scale, [data.texts[i] for i in idx.tolist()], D, data.M[idx], generator=g)
             opt.zero_grad(set_to_none=True)
             losses["loss"].backward()
             opt.step()
             sched.step()
+            if average is not None:
+                average.update(model)
             for k in sums:
                 sums[k] += losses[k].item() * len(idx) / len(data)
         history.append({"epoch": epoch, **sums})
@@ -143,6 +201,8 @@ def train(data: LabelledData, out: str | Path, model_cfg: Text2DirConfig = Text2
             break
         saver.save_if_due(history)
     saver.save(history)
+    if average is not None:
+        average.copy_to(model)
     write_run(model, out, model_cfg, cfg, data, history)
     return model, history
 
