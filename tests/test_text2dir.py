@@ -16,7 +16,7 @@ from dhagrasp_warp.objects import write_object
 from dhagrasp_warp.text2dir import ParseError, Text2Dir, Text2DirConfig, Vocabulary, parse_text
 from dhagrasp_warp.text2dir.__main__ import main
 from dhagrasp_warp.text2dir.encoders import HashEncoder, make_text_encoder
-from dhagrasp_warp.text2dir.model import cosine_alpha_bar, reverse_step
+from dhagrasp_warp.text2dir.model import consensus, cosine_alpha_bar, reverse_step
 from dhagrasp_warp.text2dir.points import PatchPointNet, farthest_points
 from dhagrasp_warp.text2dir.train import TrainConfig, load_labelled, stretch_batch, train
 
@@ -294,6 +294,31 @@ def test_weight_average_resumes_and_is_the_saved_model(trained, tmp_path):
     assert not torch.equal(whole.slot, plain.slot)
     with pytest.raises(ValueError, match="stretch <= 1 and 0 <= ema < 1"):
         TrainConfig(ema=1.0)
+
+
+def test_consensus_matches_numpy_and_keeps_the_central_draws(trained):
+    rng = np.random.default_rng(3)
+    on = rng.random((7, 2, 6)) < 0.5
+    d = rng.normal(size=(7, 2, 6, 3))
+    d = np.where(on[..., None], d / np.linalg.norm(d, axis=-1, keepdims=True), 0.0)
+    flat_on, flat_d = on.reshape(7, 12), d.reshape(7, 12, 3)
+
+    def slot(i, j, k):                              # float64 loop reference of one slot's agreement
+        if flat_on[i, k] and flat_on[j, k]:
+            return 0.5 * (1 + flat_d[i, k] @ flat_d[j, k])
+        return float(not flat_on[i, k] and not flat_on[j, k])
+
+    ref = [np.mean([np.mean([slot(i, j, k) for k in range(12)]) for j in range(7) if j != i]) for i in range(7)]
+    got = consensus(torch.tensor(d, dtype=torch.float32), torch.tensor(on))
+    np.testing.assert_allclose(got.numpy(), ref, atol=1e-6)
+    data, model, *_ = trained
+    args = (data.surface[0], float(data.log_scale[0]), data.texts[0])
+    D_all, M_all = model.sample(*args, n=12, seed=5)
+    D, M = model.sample(*args, n=3, seed=5, candidates=4)
+    score = consensus(D_all, M_all >= 0.5)
+    best = torch.sort(score.argsort(descending=True, stable=True)[:3]).values
+    assert torch.equal(D, D_all[best]) and torch.equal(M, M_all[best])
+    assert float(score[best].min()) >= float(score.sort().values[-3])  # the three highest scores
 
 
 def test_command_line_train_and_sample(trained, tmp_path, capsys):

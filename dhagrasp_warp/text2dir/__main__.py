@@ -78,6 +78,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--guidance", type=cli.non_negative_float,
                    help="classifier-free guidance weight (default: the checkpoint's)")
     r.add_argument("--seed", type=int, default=0, help="seed of the noise")
+    r.add_argument("--candidates", type=cli.positive_int, default=1,
+                   help="draw K times as many samples and keep the most central (default: %(default)s, plain draws)")
     cli.add_device(r)
     r.add_argument("--force", action="store_true", help="replace an --out predicted with other settings")
     return p
@@ -139,11 +141,13 @@ def main(argv=None) -> int:
         from .model import Text2Dir
         from .train import predict_dataset, predict_writer
 
-        settings = {"checkpoint": args.checkpoint, "guidance": args.guidance, "seed": args.seed, "codes": args.objects}
+        settings = {"checkpoint": args.checkpoint, "guidance": args.guidance, "seed": args.seed, "codes": args.objects,
+                    "candidates": args.candidates}
         writer = predict_writer(args.data, args.out, settings, args.force, args.checkpoint)   # output rule first
         cli.check_in_path(args.checkpoint, "--checkpoint")
         model = Text2Dir.load(args.checkpoint, args.device)
-        manifest = predict_dataset(model, args.data, args.out, args.objects, args.guidance, args.seed, writer=writer)
+        manifest = predict_dataset(model, args.data, args.out, args.objects, args.guidance, args.seed, writer=writer,
+                                  candidates=args.candidates)
         print(f"sampled directions for {len(manifest['objects'])} objects -> {args.out}")
     else:
         from .model import Text2Dir

@@ -40,6 +40,20 @@ def normalisation(physical_vertices: np.ndarray) -> tuple[np.ndarray, float]:
     return centre, 1.03 * float(np.linalg.norm(v - centre, axis=1).max())
 
 
+def consensus(D: torch.Tensor, on: torch.Tensor) -> torch.Tensor:
+    """(K,) mean agreement of each of K samples (D (K, 2, 6, 3) unit rows, ``on`` (K, 2, 6) bool)
+    with the other K - 1: a (hand, part) slot agrees 1 when both are off, (1 + cos) / 2 when both
+    are on, 0 otherwise, averaged over the 12 slots. The most central samples score highest."""
+    K = len(D)
+    if K < 2:
+        return torch.ones(K, device=D.device)
+    d, m = D.reshape(K, -1, 3).float(), on.reshape(K, -1)
+    cos = torch.einsum("iks,jks->ijk", d, d)
+    both_on, both_off = m[:, None] & m[None], ~m[:, None] & ~m[None]
+    agree = torch.where(both_on, 0.5 * (1 + cos), both_off.float()).mean(-1)
+    return (agree.sum(1) - agree.diagonal()) / (K - 1)
+
+
 @dataclass(frozen=True)
 class Text2DirConfig:
     """Model and diffusion settings (stored in every checkpoint)."""
@@ -214,12 +228,18 @@ class Text2Dir(nn.Module):
 
     @torch.no_grad()
     def sample(self, points, log_scale: float, text: str, n: int = 1, guidance: float | None = None,
-               seed: int = 0) -> tuple[torch.Tensor, torch.Tensor]:
+               seed: int = 0, candidates: int = 1) -> tuple[torch.Tensor, torch.Tensor]:
         """Sample n (D (n, 2, 6, 3), M (n, 2, 6)) for normalised object points (N, 3) of physical
         size exp(log_scale) and text of any wording (through :meth:`instruction`). Rows of D are
-        unit where M >= 0.5 and zero elsewhere; M is clamped to [0, 1]."""
-        if n < 1 or not math.isfinite(float(log_scale)):
-            raise ValueError(f"Text2Dir.sample: need n >= 1 and a finite log_scale, got {n}, {log_scale}")
+        unit where M >= 0.5 and zero elsewhere; M is clamped to [0, 1]. With ``candidates`` k > 1,
+        k n draws are made and the n that agree most with the others are kept (:func:`consensus`)."""
+        if n < 1 or candidates < 1 or not math.isfinite(float(log_scale)):
+            raise ValueError(f"Text2Dir.sample: need n >= 1, candidates >= 1 and a finite log_scale, "
+                             f"got {n}, {candidates}, {log_scale}")
+        if candidates > 1:
+            D, M = self.sample(points, log_scale, text, n * candidates, guidance, seed)
+            keep = torch.sort(consensus(D, M >= 0.5).argsort(descending=True, stable=True)[:n]).values
+            return D[keep], M[keep]
         template = self.instruction(text).text
         dev = self.slot.device
         g = torch.Generator(device=dev).manual_seed(seed)

@@ -227,11 +227,13 @@ def predict_writer(src: str | Path, dst: str | Path, settings: dict, force: bool
 
 def predict_dataset(model: Text2Dir, src: str | Path, dst: str | Path, codes: list[str] | None = None,
                     guidance: float | None = None, seed: int = 0, force: bool = False,
-                    writer: DatasetWriter | None = None) -> dict:
+                    writer: DatasetWriter | None = None, candidates: int = 1) -> dict:
     """Copy the labelled dataset ``src`` to ``dst`` with ``right/left_directions`` and ``_mask``
     replaced by Text2Dir samples for each grasp's label (one draw per grasp, at the median log scale
-    of the grasps sharing that label), so ``python -m dhagrasp_warp.evaluate DST`` reports dir_s / dir_d."""
-    writer = writer or predict_writer(src, dst, {"guidance": guidance, "seed": seed, "codes": codes}, force)
+    of the grasps sharing that label; ``candidates``: :meth:`Text2Dir.sample`'s), so
+    ``python -m dhagrasp_warp.evaluate DST`` reports dir_s / dir_d."""
+    writer = writer or predict_writer(src, dst, {"guidance": guidance, "seed": seed, "codes": codes,
+                                                 "candidates": candidates}, force)
     ds = Dataset(src)
     entries = []
     for code in codes or ds.codes:
@@ -243,7 +245,8 @@ def predict_dataset(model: Text2Dir, src: str | Path, dst: str | Path, codes: li
         arrays = dict(g)
         for label in sorted(set(g["label"].tolist()) - {""}):
             rows = np.flatnonzero(g["label"] == label)
-            D, M = model.sample(points, float(np.median(np.log(g["scale"][rows]))), label, len(rows), guidance, seed)
+            D, M = model.sample(points, float(np.median(np.log(g["scale"][rows]))), label, len(rows), guidance, seed,
+                                candidates)
             for h, side in enumerate(("right", "left")):
                 arrays[f"{side}_directions"][rows] = D[:, h].cpu().numpy()
                 arrays[f"{side}_mask"][rows] = M[:, h].cpu().numpy() >= 0.5
