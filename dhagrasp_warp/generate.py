@@ -153,6 +153,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scale", type=cli.positive_float, help="object size factor (default: the mesh's own scale)")
     p.add_argument("--guidance", type=cli.non_negative_float,
                    help="Text2Dir's classifier-free guidance weight (default: the checkpoint's)")
+    cli.add_candidates(p)
     cli.add_any_size(p)
     cli.add_device(p)
     add_cli_arguments(p)
@@ -177,8 +178,8 @@ def _main(argv=None) -> int:
     cli.check_out_dir(args.out)
     tta = config_from_cli(args)
     meta = {"text": args.text, "text2dir": args.text2dir, "dir2grasp": args.dir2grasp,
-            "tta": None if tta is None else tta.to_json(), "guidance": args.guidance, "seed": args.seed,
-            "device": args.device}
+            "tta": None if tta is None else tta.to_json(), "guidance": args.guidance, "candidates": args.candidates,
+            "seed": args.seed, "device": args.device}
     settings = {**{k: v for k, v in meta.items() if k != "device"}, "object": args.object, "scale": args.scale,
                 "n": args.n}
     writer = generation_writer(args.out, settings, args.force)   # the output rule, before any work
@@ -190,7 +191,7 @@ def _main(argv=None) -> int:
     text2dir = Text2Dir.load(t2d_path, args.device)
     template = meta["template"] = text2dir.instruction(args.text).text  # free wording with a sentence encoder
     dir2grasp = Dir2Grasp.load(d2g_path, args.device)
-    D, M = text2dir.sample_object(obj, args.text, args.n, args.guidance, seed=args.seed)
+    D, M = text2dir.sample_object(obj, args.text, args.n, args.guidance, seed=args.seed, candidates=args.candidates)
     gen = generate(obj, D, M, dir2grasp, tta, args.device, args.seed)
     paths = write_generation(writer, obj, gen, meta, args.renders)
     print(f"{args.n} grasps of {obj.code} for {template!r}: E_T {gen.e_t_init.mean():.4g} -> {gen.e_t.mean():.4g}")

@@ -334,6 +334,13 @@ def test_command_line_train_and_sample(trained, tmp_path, capsys):
     assert "'right hammer handle, left hammer handle'" in capsys.readouterr().out
     with np.load(npz) as z:
         assert z["right_directions"].shape == (2, 6, 3) and z["left_mask"].dtype == bool
+    assert main(["sample", "--object", "demo-hammer-000", "--checkpoint", str(out), "--text", "both hands on the hammer handle",
+                 "-n", "2", "--candidates", "3", "--out", str(tmp_path / "central.npz")]) == 0
+    with np.load(tmp_path / "central.npz") as z:
+        assert z["right_directions"].shape == (2, 6, 3)
+    capsys.readouterr()
+    assert main(["sample", "--object", "demo-hammer-000", "--checkpoint", str(out), "--text", "x", "--candidates", "0"]) == 2
+    assert "--candidates" in capsys.readouterr().err
     pred = tmp_path / "pred"
     assert main(["predict", str(folder), "--out", str(pred), "--checkpoint", str(out), "--codes", "demo-bottle-000"]) == 0
     p = load_labelled(pred, n_surface=64)

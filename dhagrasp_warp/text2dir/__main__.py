@@ -67,6 +67,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--guidance", type=cli.non_negative_float,
                    help="classifier-free guidance weight (default: the checkpoint's)")
     s.add_argument("--seed", type=int, default=0, help="seed of the surface samples and the noise")
+    cli.add_candidates(s)
     cli.add_device(s)
     s.add_argument("--out", help="write right/left_directions and _mask to this .npz (default: print only)")
     s.add_argument("--force", action="store_true", help="overwrite the --out file")
@@ -78,8 +79,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--guidance", type=cli.non_negative_float,
                    help="classifier-free guidance weight (default: the checkpoint's)")
     r.add_argument("--seed", type=int, default=0, help="seed of the noise")
-    r.add_argument("--candidates", type=cli.positive_int, default=1,
-                   help="draw K times as many samples and keep the most central (default: %(default)s, plain draws)")
+    cli.add_candidates(r)
     cli.add_device(r)
     r.add_argument("--force", action="store_true", help="replace an --out predicted with other settings")
     return p
@@ -158,7 +158,8 @@ def main(argv=None) -> int:
         obj = _object(args.object)
         instruction = model.instruction(args.text)
         template = instruction.text
-        D, M = model.sample_object(obj, args.text, args.n, args.guidance, args.seed, scale=args.scale)
+        D, M = model.sample_object(obj, args.text, args.n, args.guidance, args.seed, scale=args.scale,
+                                  candidates=args.candidates)
         print(f"{obj.code}: {template!r}" + ("" if instruction.parsed else " (free wording)"))
         for k in range(args.n):
             for h, side in enumerate(("right", "left")):

@@ -268,14 +268,15 @@ class Text2Dir(nn.Module):
         return D, M
 
     def sample_object(self, obj, text: str, n: int = 1, guidance: float | None = None, seed: int = 0,
-                      scale: float | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+                      scale: float | None = None, candidates: int = 1) -> tuple[torch.Tensor, torch.Tensor]:
         """:meth:`sample` for an :class:`~dhagrasp_warp.objects.ObjectMesh` of any frame and units: its
         surface at physical size (``scale``, default ``obj.scale``) put in the frame Text2Dir was trained in
-        (:func:`normalisation`). D is in the object's own axes (normalising moves and scales, never turns)."""
+        (:func:`normalisation`). D is in the object's own axes (normalising moves and scales, never turns).
+        ``candidates``: as in :meth:`sample`."""
         s = obj.scale if scale is None else float(scale)
         centre, size = normalisation(obj.vertices * s)
         points = obj.sample_surface(4 * self.cfg.n_points, seed=seed)[0]
-        return self.sample((points * s - centre) / size, float(np.log(size)), text, n, guidance, seed)
+        return self.sample((points * s - centre) / size, float(np.log(size)), text, n, guidance, seed, candidates)
 
     # ------------------------------------------------------------------ checkpoints
     def save(self, path: str | Path, extra: dict | None = None) -> Path:
