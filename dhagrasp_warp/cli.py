@@ -249,9 +249,9 @@ def add_max_grasps(p: argparse.ArgumentParser, help: str, **kw) -> None:
     p.add_argument("--limit", type=positive_int, dest="max_grasps", help=argparse.SUPPRESS)
 
 
-def add_candidates(p: argparse.ArgumentParser, default: int = 1) -> None:
+def add_candidates(p: argparse.ArgumentParser) -> None:
     """``--candidates K`` (Text2Dir sampling): draw K times as many direction samples, keep the most central."""
-    p.add_argument("--candidates", type=positive_int, default=default, metavar="K",
+    p.add_argument("--candidates", type=positive_int, default=1, metavar="K",
                    help="Text2Dir draws K times as many direction samples and keeps the most central "
                         "(text2dir.model.consensus; default: %(default)s, plain draws)")
 
