@@ -9,6 +9,7 @@
 #   setsid nohup bash benchmarks/gpu.sh throughput_only >/dev/null 2>&1 </dev/null &   # SymOpt on the sample, then throughput()
 #   ... gpu.sh symopt_only              # SymOpt alone: the sample, the demo set, bench_symopt --job
 #   ... gpu.sh scale                    # symopt_only's stages and seed_scale (many objects seeded in one batch)
+#   ... gpu.sh profile                  # cProfile of the sample's and the 27 demo objects' SymOpt (SYMOPT_ARGS: more options)
 #   ... gpu.sh quick                    # bench_step and the sample's SymOpt alone (a short device budget)
 #   ... gpu.sh short                    # no Newton: bench_step, the sample's SymOpt, batched seeding, the seeds
 #   ... gpu.sh measure                  # the sample's SymOpt and batched seeding (Newton compiling beside), the
@@ -204,6 +205,25 @@ fidelity() {  # Table II of the fidelity work: the contact rule, agreement, base
   for d in dgn demo abl_paper abl_full abl_dis abl_rule abl_bal abl_hold; do cp "$RUNS/$d/manifest.json" "$RES/manifest_$d.json" 2>/dev/null; done
 }
 
+profile_symopt() {  # where SymOpt's wall time goes on this card: a short warm-up (kernels compiled), then the
+  # sample's SymOpt (DGN_SOURCES) and the 27 demo objects under cProfile, each profile summarised by profile_summary.py
+  stage import_dgn 300 python -m dhagrasp_warp.dataset import "$DGN/dataset" --meshes "$DGN/meshdata" \
+    --format dexgraspnet --trust-pickle --out "$RUNS/dgn_import"
+  stage warm_dgn 400 python -m dhagrasp_warp.symopt --grasps "$RUNS/dgn_import" --device $DEV --batch-size 4096 \
+    --max-sources $(pick 12 4) --out "$RUNS/dgn_warm" --no-progress --stream-objects 4
+  stage profile_dgn 600 python -m cProfile -o "$RES/profile_dgn.prof" -m dhagrasp_warp.symopt --grasps "$RUNS/dgn_import" \
+    --device $DEV --batch-size 4096 --max-sources $(pick ${DGN_SOURCES:-130} 6) --out "$RUNS/dgn" --no-progress \
+    --stream-objects 4 ${SYMOPT_ARGS:-}
+  python benchmarks/profile_summary.py "$RES/profile_dgn.prof" >"$RES/profile_dgn_summary.txt" 2>&1
+  cp "$RUNS/dgn/manifest.json" "$RES/profile_dgn_manifest.json" 2>/dev/null
+  [ "${DEMO:-1}" = 1 ] || return 0
+  stage profile_demo 600 python -m cProfile -o "$RES/profile_demo.prof" -m dhagrasp_warp.symopt --device $DEV \
+    --batch-size 4096 --out "$RUNS/demo" --no-progress --stream-objects 27 --max-sources $(pick 10 5) \
+    $(pick "" "--objects demo-bottle-000") ${SYMOPT_ARGS:-}
+  python benchmarks/profile_summary.py "$RES/profile_demo.prof" >"$RES/profile_demo_summary.txt" 2>&1
+  cp "$RUNS/demo/manifest.json" "$RES/profile_demo_manifest.json" 2>/dev/null
+}
+
 symopt_real() { symopt_sample; symopt_demo_set; }   # the throughput issue's job: the real sample, then the 27 demo objects
 
 symopt_sample() {  # SymOpt on the real sample, its 4 objects in one stream
@@ -357,6 +377,11 @@ case "$1" in
     seed_all
     seed_scale_symopt
     log "measure done"; touch "$RES/DONE" ;;
+  profile)   # profile_symopt: where SymOpt's wall time goes (cProfile of the sample's and the demo set's runs)
+    begin warp
+    if [ -d "$DGN" ]; then rm -rf /tmp/dgn && cp -r "$DGN" /tmp/dgn && DGN=/tmp/dgn; fi
+    profile_symopt
+    log "profile done"; touch "$RES/DONE" ;;
   quick)   # the least that says where SymOpt's GPU time goes: the step (bench_step), then the sample's SymOpt
     begin warp
     if [ -d "$DGN" ]; then rm -rf /tmp/dgn && cp -r "$DGN" /tmp/dgn && DGN=/tmp/dgn; fi

@@ -57,6 +57,22 @@ def test_surface_grid_has_every_vertex_and_no_edge_gap_over_the_spacing():
     assert gap.max() <= 2.0e-3 / np.sqrt(3) + 1e-9 and len(faces) > len(pts)
 
 
+def test_surface_grid_keeps_each_point_once_at_its_first_occurrence():
+    """The merge of shared vertices and edge samples against numpy's row unique (first indices, in order), on an
+    icosahedron (every edge as long, so every triangle gets the same n subdivisions)."""
+    ico = trimesh.creation.icosahedron()
+    v, f = np.asarray(ico.vertices, np.float64), np.asarray(ico.faces)
+    edge = np.linalg.norm(v[f[0, 0]] - v[f[0, 1]])
+    for n in (1, 3):
+        w = np.stack(np.meshgrid(np.arange(n + 1), np.arange(n + 1), indexing="ij"), -1).reshape(-1, 2)
+        w = np.concatenate((w, n - w.sum(1, keepdims=True)), 1)
+        w = w[w[:, 2] >= 0] / n
+        raw = np.concatenate((v, np.einsum("kc,fcj->fkj", w, v[f]).reshape(-1, 3)))
+        _, first = np.unique(np.round(raw / 1e-7).astype(np.int64), axis=0, return_index=True)
+        got = surface_grid(v, f, edge / n * (1 + 1e-9))
+        assert len(got) == 10 * n * n + 2 and np.array_equal(got, raw[np.sort(first)])
+
+
 def _sphere_in_palms(hands):
     """A unit icosphere at scales 4 and 3 cm with its centre at a palm point of two right hands and their
     mirrors: (sphere, scale (2,), right (2, 31), left (2, 31)), every depth of the full check real."""
