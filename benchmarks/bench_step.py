@@ -7,6 +7,7 @@ process. The pairs are SymOpt's own (sources filtered, mirrored, paired and scor
     python benchmarks/bench_step.py --device cuda --pairs 4096
     python benchmarks/bench_step.py --device cpu                   # 64 pairs, the demo objects' variant 000
     python benchmarks/bench_step.py --dexgraspnet DATASET MESHDATA  # a DexGraspNet folder's objects instead
+    python benchmarks/bench_step.py --device cuda --sync-check      # where a step waits for the GPU (torch's syncs)
 
 Prints ms a step, object-mesh queries a step with the box tests (the share of points that reach a mesh
 query), the ratio, and whether E and its gradient are bit-identical between the two.
@@ -69,6 +70,33 @@ def timed(fn, device: str, repeat: int) -> float:
     return (time.perf_counter() - t0) / repeat
 
 
+def sync_sites(fn) -> dict:
+    """{source line in this project: count} of the synchronizing CUDA calls torch sees while ``fn()`` runs
+    (``torch.cuda.set_sync_debug_mode``; Warp's own copies to the host are not seen)."""
+    import traceback
+    import warnings
+
+    sites: dict = {}
+
+    def show(message, category, filename, lineno, file=None, line=None):
+        ours = [f for f in traceback.extract_stack()[:-1] if "dhagrasp_warp" in f.filename or "kernels" in f.filename]
+        key = f"{ours[-1].filename.split('site-packages/')[-1]}:{ours[-1].lineno} {ours[-1].line}" if ours else filename
+        sites[key] = sites.get(key, 0) + 1
+
+    torch.cuda.set_sync_debug_mode("warn")
+    old = warnings.showwarning
+    warnings.showwarning = show
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("always")
+            warnings.showwarning = show
+            fn()
+    finally:
+        warnings.showwarning = old
+        torch.cuda.set_sync_debug_mode("default")
+    return sites
+
+
 def queried(sdf: MeshSDFSet, points: torch.Tensor, scale, obj, cap: float) -> tuple[int, int]:
     """(points in their object's box, points within the cap of it) of the hand points: the queries of
     E_pho's depth and of E_dis' capped distance with the box tests."""
@@ -88,6 +116,7 @@ def main():
     p.add_argument("--warm-steps", type=int, default=20, help="stream steps before the second timing")
     p.add_argument("--repeat", type=int, help="timed steps (default: 20 on cuda, 3 on the cpu)")
     p.add_argument("--threads", type=int, default=1, help="torch threads on the cpu (default: %(default)s)")
+    p.add_argument("--sync-check", action="store_true", help="cuda: list where 3 steps wait for the GPU, then stop")
     a = p.parse_args()
     torch.set_num_threads(a.threads)
     cuda = a.device.startswith("cuda")
@@ -106,6 +135,15 @@ def main():
                                                   cull=False) for w in works], check_finite=False), cfg)
     x = torch.cat((rp, lp), 1)
     name = torch.cuda.get_device_name() if cuda else "cpu"
+    if a.sync_check:
+        if not cuda:
+            p.error("--sync-check needs --device cuda")
+        step(culled, x, scale, obj)
+        sites = sync_sites(lambda: [step(culled, x, scale, obj) for _ in range(3)])
+        print(f"synchronizing calls in 3 steps on {name}: {sum(sites.values())}")
+        for key, n in sorted(sites.items(), key=lambda kv: -kv[1]):
+            print(f"{n:5d}  {key}")
+        return
     print(f"SymOpt step on {name}: {len(x)} pairs of {len(works)} objects, {cfg.hand_points} points a hand")
     print(f"{'poses':22} {'culled ms':>10} {'all ms':>9} {'ratio':>6} {'in box %':>9} {'in cap %':>9} {'same':>5}")
     for label in ("start", f"after {a.warm_steps} steps"):

@@ -183,6 +183,8 @@ class ShadowHand:
                                        dtype=torch.long, device=self.device)
         tips = np.array([n in FINGERTIP_LINKS for n in self.link_names])
         self.fingertip_mask = torch.tensor(tips[plink], dtype=torch.bool, device=self.device)
+        # the same points as indices: gathering by index needs no host sync (a mask's count does)
+        self.fingertip_index = torch.tensor(np.flatnonzero(tips[plink]), dtype=torch.long, device=self.device)
         counts = np.bincount(plink, minlength=L)
         ends = np.cumsum(counts)
         self._point_slices = [(int(e - c), int(e)) for c, e in zip(counts, ends)]

@@ -161,7 +161,8 @@ def balance_friction(points, normals, min_share: float = 0.2, tolerance: float =
     return hi
 
 
-PARALLEL_BALANCE = 64   # balance_frictions: at least this many contact sets a worker before a pool is used
+PARALLEL_BALANCE = 64   # balance_frictions: at least this many contact sets a worker before a pool is made
+WARM_BALANCE = 8        # ... and before a pool already made is used (sending a share costs about a millisecond)
 
 
 def _balance_share(contacts: list, min_share: float, upper: float) -> list[float]:
@@ -172,13 +173,14 @@ def balance_frictions(contacts: list, min_share: float = 0.2, upper: float = BAL
                       workers: int | None = None) -> list[float]:
     """:func:`balance_friction` of every (points, normals) of ``contacts``, over ``workers`` processes
     (default: every core; :mod:`dhagrasp_warp.pool`) once there are at least :data:`PARALLEL_BALANCE` sets a
-    worker, else here. Each set is its own linear programs, so the values do not depend on ``workers``.
+    worker (:data:`WARM_BALANCE` once the pool is made, e.g. by :func:`~dhagrasp_warp.pool.warm_pool`), else here.
+    Each set is its own linear programs, so the values do not depend on ``workers``.
     The pool is the one of ``workers`` processes whatever the share count, so that a run whose objects give
     different counts spawns its processes once (spawning one imports numpy, scipy and torch: seconds)."""
-    from .pool import contiguous_shares, process_pool, usable_cores
+    from .pool import contiguous_shares, pool_ready, process_pool, usable_cores
 
     cap = workers or usable_cores()
-    k = min(cap, len(contacts) // PARALLEL_BALANCE)
+    k = min(cap, len(contacts) // (WARM_BALANCE if pool_ready(cap) else PARALLEL_BALANCE))
     if k <= 1:
         return _balance_share(contacts, min_share, upper)
     pool = process_pool(cap)

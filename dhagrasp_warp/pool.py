@@ -24,6 +24,20 @@ def process_pool(workers: int):
     return _POOLS[workers]
 
 
+def pool_ready(workers: int) -> bool:
+    """Whether the pool of ``workers`` processes was made (its processes started or starting)."""
+    return workers in _POOLS
+
+
+def warm_pool(workers: int) -> None:
+    """Start the pool of ``workers`` processes now and return at once: each spawned process imports its
+    modules (seconds) while the caller goes on (e.g. SymOpt's GPU steps, which leave the other cores idle),
+    so that the first real use does not wait for them."""
+    pool = process_pool(workers)
+    for _ in range(workers):   # a task for each: the executor spawns a process per task while none is idle
+        pool.submit(os.getpid)
+
+
 def contiguous_shares(n: int, workers: int) -> list[tuple[int, int]]:
     """``workers`` contiguous, about equal, non-empty ranges [a, b) covering range(n)."""
     import numpy as np

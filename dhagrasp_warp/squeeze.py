@@ -86,12 +86,12 @@ def point_jacobians(hand: ShadowHand, pose, point: torch.Tensor) -> torch.Tensor
     theta = pose[:, JOINTS].clone().requires_grad_(True)
     R, t = hand.link_frames(torch.cat((pose[:, PALM], theta), 1).to(hand.dtype))
     x = (R.double() @ local[..., None])[..., 0] + t.double()                        # (N, L, 3)
-    J = torch.zeros(*x.shape, N_JOINTS, dtype=torch.float64, device=hand.device)
-    for li in range(x.shape[1]):
-        for k in range(3):
-            (g,) = torch.autograd.grad(x[:, li, k].sum(), theta, retain_graph=True)  # grasps are independent
-            J[:, li, k] = g
-    return J
+    n, L = x.shape[:2]
+    # one backward pass for all 3L coordinates at once (a vmapped cotangent each; grasps are independent,
+    # so the cotangent of coordinate (l, k) is 1 at (l, k) of every grasp): the same numbers as 3L passes
+    eye = torch.eye(3 * L, dtype=x.dtype, device=x.device).reshape(3 * L, 1, L, 3).expand(-1, n, -1, -1)
+    (g,) = torch.autograd.grad(x, theta, eye, is_grads_batched=True)                # (3L, N, 22)
+    return g.reshape(L, 3, n, N_JOINTS).permute(2, 0, 1, 3)
 
 
 def squeeze_hand(hand: ShadowHand, obj_sdf: MeshSDF, pose, scale, depth: float = DEPTH,

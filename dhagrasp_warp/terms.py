@@ -122,8 +122,9 @@ def e_pho_phh(hands: DualHands, sdfs: list[MeshSDF], cloud: torch.Tensor, poses:
 
 def e_con(sdf: MeshSDF, both: torch.Tensor, tips: torch.Tensor) -> torch.Tensor:
     """E_con (DHAGrasp Eq. 6: AD(V_r^t, V_o) + AD(V_l^t, V_o)): sum over hands of the mean unsigned
-    distance of the fingertip points ``tips`` (Nh,) bool of both hands' points (B, 2, Nh, 3) to the object -> (B,)."""
-    return sdf.unsigned(both[:, :, tips]).mean(-1).sum(-1)
+    distance of the fingertip points ``tips`` (T,) int64 (indices, e.g. ``ShadowHand.fingertip_index``) of both
+    hands' points (B, 2, Nh, 3) to the object -> (B,)."""
+    return sdf.unsigned(both.index_select(2, tips)).mean(-1).sum(-1)
 
 
 def e_d(hit: torch.Tensor, valid: torch.Tensor, both: torch.Tensor, part_of_point: torch.Tensor) -> torch.Tensor:
@@ -146,7 +147,7 @@ def e_dis(hands: DualHands, sdf: MeshSDF | MeshSDFSet, pr: torch.Tensor, pl: tor
     distance outside the object, each point counted only while that distance is below ``cap`` (m); 0
     inside (E_pho's side), so it pulls hands back to contact and never through -> (B,).
     ``object_index``: each row's object of a :class:`MeshSDFSet` (see :func:`object_sdf`)."""
-    pts = torch.cat((pr[:, hands.right.fingertip_mask], pl[:, hands.left.fingertip_mask]), 1)
+    pts = torch.cat((pr.index_select(1, hands.right.fingertip_index), pl.index_select(1, hands.left.fingertip_index)), 1)
     d = object_sdf(sdf, pts, scale, object_index, within=cap).clamp_min(0)   # points beyond the cap: unqueried
     return torch.where(d < cap, d, torch.zeros_like(d)).sum(-1)
 
@@ -167,8 +168,8 @@ def fingertip_gap(hands: DualHands, sdf: MeshSDF | MeshSDFSet, pr: torch.Tensor,
     energy: SymOpt stores its mean as ``tip_gap``. ``object_index``: as in :func:`object_sdf`."""
     gaps = []
     for hand, pts in ((hands.right, pr), (hands.left, pl)):
-        tips = hand.fingertip_mask
-        d = object_sdf(sdf, pts[:, tips], scale, object_index).clamp_min(0)
+        tips = hand.fingertip_index
+        d = object_sdf(sdf, pts.index_select(1, tips), scale, object_index).clamp_min(0)
         link = hand.point_link[tips]
         gaps += [d[:, link == k].amin(-1) for k in torch.unique(link).tolist()]
     return torch.stack(gaps, -1)

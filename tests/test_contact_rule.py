@@ -193,3 +193,30 @@ def test_balance_keeps_the_pairs_whose_contacts_balance_at_the_friction():
         pts.append(c[0][d[0] <= off.contact_tolerance]); nrm.append(nn[0][d[0] <= off.contact_tolerance])
     mu = balance_friction(torch.cat(pts).numpy(), torch.cat(nrm).numpy(), tight.balance_share, upper=tight.balance_friction)
     assert mu == pytest.approx(kept["mu_balance"][0], abs=1e-6)
+
+
+def test_balance_of_several_objects_in_one_call_equals_object_by_object():
+    """accept_balance_many (SymOpt's finish of a stream: every object's linear programs together) against
+    accept_balance one object at a time, on contact sets of inward normals (one object without pairs)."""
+    from dhagrasp_warp.symopt import core
+
+    rng = np.random.default_rng(7)
+    cfg = core.SymOptConfig(balance_friction=0.4)
+
+    def contacts(n):
+        p = rng.normal(size=(n, 6, 3)) * 0.03
+        d = np.where(rng.random((n, 6)) < 0.7, 0.0, np.inf).astype(np.float32)
+        return core.PrimitiveContacts(d, p.astype(np.float32), (-p / np.linalg.norm(p, axis=-1, keepdims=True)
+                                                              + 0.3 * rng.normal(size=p.shape)).astype(np.float32))
+
+    items = []
+    for n in (9, 0, 5):
+        arrays = {"right_pose": rng.normal(size=(n, 31)).astype(np.float32), "steps": np.arange(n)}
+        items.append((arrays, {}, contacts(n)))
+    alone = [core.accept_balance(None, a, cfg, counts, c) for a, counts, c in items]
+    together_counts = [{} for _ in items]
+    together = core.accept_balance_many([(a, k, c) for (a, _, c), k in zip(items, together_counts)], cfg)
+    for x, y in zip(alone, together):
+        assert x.keys() == y.keys() and all(np.array_equal(x[k], y[k]) for k in x)
+    assert [c for _, c, _ in items] == together_counts
+    assert 0 < sum(len(a["steps"]) for a in together) < 14 and sum(c["failed_balance"] for c in together_counts) > 0

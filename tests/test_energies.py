@@ -154,8 +154,10 @@ def test_near_distance_culls_only_points_beyond_the_radius(ellipsoid):
     both = MeshSDFSet([sdf, plain])
     assert not both.cull and torch.equal(both.near(p, torch.tensor([0]), radius), full)
     # E_dis (capped at 1 cm) through the culled distances, against the formula on plain distances
-    hands = SimpleNamespace(right=SimpleNamespace(fingertip_mask=torch.arange(600) % 3 == 0),
-                            left=SimpleNamespace(fingertip_mask=torch.arange(600) % 5 == 0))
+    hands = SimpleNamespace(right=SimpleNamespace(fingertip_mask=torch.arange(600) % 3 == 0,
+                                                  fingertip_index=torch.arange(0, 600, 3)),
+                            left=SimpleNamespace(fingertip_mask=torch.arange(600) % 5 == 0,
+                                                 fingertip_index=torch.arange(0, 600, 5)))
     pts = torch.cat([p, p.flip(1)])
     scale = torch.tensor([0.8, 1.25], dtype=torch.float64)
     tips = torch.cat((pts[:, hands.right.fingertip_mask], pts[:, hands.left.fingertip_mask]), 1)
@@ -378,7 +380,7 @@ def test_terms_capped_e_dis_fingertip_gap_and_e_con(ellipsoid):
     tips = torch.zeros(n, dtype=torch.bool)
     tips[::2] = True
     link = torch.arange(n) % 4                                         # fingertip points on links 0 and 2
-    side = SimpleNamespace(fingertip_mask=tips, point_link=link)
+    side = SimpleNamespace(fingertip_mask=tips, fingertip_index=torch.nonzero(tips)[:, 0], point_link=link)
     hands = SimpleNamespace(right=side, left=side)
     pr, pl = (torch.stack([near_points(rng, v, f, n) for _ in range(2)]) for _ in range(2))
     scale, cap = torch.ones(2, dtype=torch.float64), 5e-3
@@ -392,7 +394,7 @@ def test_terms_capped_e_dis_fingertip_gap_and_e_con(ellipsoid):
     torch.testing.assert_close(gap, torch.tensor(np.stack(per_link, -1)), atol=TOL, rtol=0)
     both = torch.stack((pr, pl), 1)
     dist = np.abs(np.stack([[reference_sdf(x, v, f)[0] for x in b] for b in both[:, :, tips].numpy()]))
-    torch.testing.assert_close(e_con(sdf, both, tips), torch.tensor(dist.mean(-1).sum(-1)), atol=TOL, rtol=0)
+    torch.testing.assert_close(e_con(sdf, both, side.fingertip_index), torch.tensor(dist.mean(-1).sum(-1)), atol=TOL, rtol=0)
 
 
 def test_terms_e_d_brute_force():

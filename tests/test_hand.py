@@ -96,6 +96,7 @@ def test_api_basics(right):
     assert right.local_points.shape == (N, 3) and right.point_link.shape == (N,)
     assert right.point_part.dtype == torch.int64 and right.point_link.dtype == torch.int64
     assert right.fingertip_mask.dtype == torch.bool
+    assert torch.equal(right.fingertip_index, torch.nonzero(right.fingertip_mask)[:, 0])
     assert set(right.point_part.tolist()) == {int(p) for p in HandPart}
     tip_links = {right.link_names[i] for i in right.point_link[right.fingertip_mask].tolist()}
     assert tip_links == {f"robot0:{f}distal" for f in ("ff", "mf", "rf", "lf", "th")}

@@ -352,3 +352,22 @@ def test_balance_frictions_use_one_pool_whatever_the_share_count(monkeypatch):
     three = metrics.balance_frictions(sets, 0.35, 0.5, workers=3)
     assert asked == [3, 3]
     assert three[:len(two)] == two == metrics.balance_frictions(sets[:len(two)], 0.35, 0.5, workers=1)
+
+
+def test_a_warm_pool_takes_smaller_shares_with_the_same_values(monkeypatch):
+    """After ``warm_pool`` (SymOpt on a GPU starts it beside the steps) a share of WARM_BALANCE sets a worker goes to
+    the pool (one made cold needs PARALLEL_BALANCE); the values are the serial ones."""
+    from dhagrasp_warp import metrics, pool
+
+    pool.warm_pool(2)
+    assert pool.pool_ready(2) and not pool.pool_ready(5)
+    asked = []
+    made = pool.process_pool
+    monkeypatch.setattr(pool, "process_pool", lambda n: asked.append(n) or made(n))
+    rng = np.random.default_rng(6)
+    sets = []
+    for k in range(2 * metrics.WARM_BALANCE):
+        p = rng.normal(size=(4, 3))
+        sets.append((p, -p / np.linalg.norm(p, axis=1, keepdims=True)))
+    assert metrics.balance_frictions(sets, 0.35, 0.5, workers=2) == metrics.balance_frictions(sets, 0.35, 0.5, workers=1)
+    assert asked == [2]

@@ -59,7 +59,7 @@ class TTAEnergy:
     def __init__(self, hands: DualHands, sdf: MeshSDF, centre: torch.Tensor, cfg: TTAConfig = TTAConfig()):
         self.hands, self.sdf, self.cfg = hands, sdf, cfg
         self.centre = centre.to(sdf.device, torch.float32).reshape(3)
-        self.tips = hands.right.fingertip_mask  # the same points on both hands
+        self.tips = hands.right.fingertip_index  # the same points on both hands
         self.part_of_point = hands.right.point_part  # (Nh,)
 
     def targets(self, directions: torch.Tensor, mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

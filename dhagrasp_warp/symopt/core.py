@@ -418,8 +418,9 @@ def finish_object(work: ObjectWork, arrays: dict, cfg: SymOptConfig, stage=None,
 def finish_works(works: list[ObjectWork], arrays: list[dict], cfg: SymOptConfig, stage=None, workers: int = 1,
                  refine=None) -> list[dict]:
     """:func:`finish_object` of several objects: the full check's refinement rounds optimise the failing pairs of
-    all of them together (``refine``, see :func:`accept_full_many`; its time shared by the pairs checked), every
-    other step runs object by object. The same arrays and counts as :func:`finish_object` on each."""
+    all of them together (``refine``, see :func:`accept_full_many`; its time shared by the pairs checked), the
+    balance's linear programs of all of them in one call (:func:`accept_balance_many`), every other step runs
+    object by object. The same arrays and counts as :func:`finish_object` on each."""
     out, contacts, clocks = list(arrays), [], [StageClock(w.seconds, stage) for w in works]
     for k, (w, clock) in enumerate(zip(works, clocks)):
         w.counts["kept_sampled"] = int(len(out[k]["right_pose"]))
@@ -441,14 +442,20 @@ def finish_works(works: list[ObjectWork], arrays: list[dict], cfg: SymOptConfig,
             out[k] = a
         share_seconds([works[k] for k in full], "full check", time.perf_counter() - t0, sizes)
     for k, (w, clock) in enumerate(zip(works, clocks)):
-        energy, counts = w.energy, w.counts
         if cfg.full_check:   # the full check's refinement moved some poses: the rule again, on the final ones
             if k not in full:
                 out[k] = dict(out[k], **{key: np.zeros(0, np.float32) for key in FULL_KEYS})
             clock("full check" if k in full else "contact rule")
-            out[k], contacts[k] = accept_contact(energy, out[k], cfg, counts, "failed_contact")
-        clock("balance")   # the last rule's contacts: of the final poses
-        out[k] = accept_balance(energy, out[k], cfg, counts, contacts[k], workers)
+            out[k], contacts[k] = accept_contact(w.energy, out[k], cfg, w.counts, "failed_contact")
+            clock.stop()
+    t0 = time.perf_counter()   # the balance of all objects' pairs at once (the last rule's contacts: final poses)
+    if stage is not None:
+        stage("balance")
+    sizes = [len(a["right_pose"]) for a in out]
+    out = accept_balance_many([(a, w.counts, c) for a, w, c in zip(out, works, contacts)], cfg, workers)
+    share_seconds(works, "balance", time.perf_counter() - t0, sizes)
+    for k, (w, clock) in enumerate(zip(works, clocks)):
+        energy, counts = w.energy, w.counts
         clock("measure")
         out[k] = measure_kept(energy, out[k], cfg)
         if cfg.squeeze_depth > 0:
@@ -560,7 +567,7 @@ def full_geometry_check(hands: DualHands, obj, max_scale: float, spacing: float 
                              object_points)
 
 
-def full_depths(check: FullGeometryCheck, hands: DualHands, right_pose, left_pose, scale, batch: int = 64) -> dict:
+def full_depths(check: FullGeometryCheck, hands: DualHands, right_pose, left_pose, scale, batch: int = 1024) -> dict:
     """The full-geometry depths (dict of (B,) numpy) of pose pairs (B, 31) at object scales (B,)."""
     dev = hands.right.device
     rp, lp = (torch.as_tensor(np.asarray(x), dtype=torch.float32, device=dev) for x in (right_pose, left_pose))
@@ -736,18 +743,29 @@ def accept_balance(energy: PairEnergy, arrays: dict, cfg: SymOptConfig, counts: 
     whose ``mu_balance`` is at most it (``counts["failed_balance"]`` the others). A squeeze presses every
     contact link into the object: contacts that cannot balance each other at the friction they meet
     push the object out. Measures, never moves, a pose. ``workers`` > 1: the pairs' linear programs over
-    that many processes (:func:`~dhagrasp_warp.metrics.balance_frictions`)."""
+    that many processes (:func:`~dhagrasp_warp.metrics.balance_frictions`). Several objects' pairs in one
+    call of the linear programs: :func:`accept_balance_many`."""
     c = primitive_contacts(energy, arrays, cfg) if contacts is None else contacts
+    return accept_balance_many([(arrays, counts, c)], cfg, workers)[0]
+
+
+def accept_balance_many(items: list[tuple], cfg: SymOptConfig, workers: int = 1) -> list[dict]:
+    """:func:`accept_balance` of several objects' pairs, ``items`` [(arrays, counts, contacts)], their linear
+    programs shared out over the ``workers`` together (the same values as object by object)."""
     upper = cfg.balance_friction if cfg.balance_friction > 0 else BALANCE_MAX_MU   # a failing pair: one LP
-    touch = c.distance <= cfg.contact_tolerance
-    mu = balance_frictions([(p[t], n[t]) for t, p, n in zip(touch, c.point, c.normal)], cfg.balance_share, upper,
-                           workers)
-    arrays = dict(arrays, mu_balance=np.asarray(mu, np.float32).reshape(-1))
-    if cfg.balance_friction <= 0:
-        return arrays
-    keep = arrays["mu_balance"] <= cfg.balance_friction
-    counts["failed_balance"] = int((~keep).sum())
-    return {k: v[keep] for k, v in arrays.items()}
+    sets = [[(p[t], n[t]) for t, p, n in zip(c.distance <= cfg.contact_tolerance, c.point, c.normal)]
+            for _, _, c in items]
+    mu = balance_frictions([x for s in sets for x in s], cfg.balance_share, upper, workers)
+    out, start = [], 0
+    for (arrays, counts, _), s in zip(items, sets):
+        arrays = dict(arrays, mu_balance=np.asarray(mu[start:start + len(s)], np.float32).reshape(-1))
+        start += len(s)
+        if cfg.balance_friction > 0:
+            keep = arrays["mu_balance"] <= cfg.balance_friction
+            counts["failed_balance"] = int((~keep).sum())
+            arrays = {k: v[keep] for k, v in arrays.items()}
+        out.append(arrays)
+    return out
 
 
 def _stored_batches(energy: PairEnergy, arrays: dict, cfg: SymOptConfig):

@@ -21,6 +21,7 @@ from tqdm import tqdm
 from ..demo import demo_objects
 from ..dual_hands import DualHands
 from ..objects import load_object
+from ..pool import warm_pool
 from ..store.layout import TRAJECTORIES
 from ..runner import BAD_INPUT, run_groups, run_objects
 from ..seed import load_demo_seeds
@@ -64,6 +65,8 @@ class SymOptJob:
     workers: int = 1                   # processes for the balance's linear programs (the same results)
 
     def setup(self, device: str) -> DualHands:
+        if self.workers > 1 and str(device).startswith("cuda"):
+            warm_pool(self.workers)   # the balance's processes start beside the GPU work, not when first needed
         return DualHands.build(self.cfg.hand_points, device, self.cfg.seed)
 
     def load(self, src: Source) -> tuple:
