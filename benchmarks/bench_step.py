@@ -8,6 +8,7 @@ process. The pairs are SymOpt's own (sources filtered, mirrored, paired and scor
     python benchmarks/bench_step.py --device cpu                   # 64 pairs, the demo objects' variant 000
     python benchmarks/bench_step.py --dexgraspnet DATASET MESHDATA  # a DexGraspNet folder's objects instead
     python benchmarks/bench_step.py --device cuda --sync-check      # where a step waits for the GPU (torch's syncs)
+    python benchmarks/bench_step.py --device cuda --profile         # a step's GPU time against its wall time
 
 Prints ms a step, object-mesh queries a step with the box tests (the share of points that reach a mesh
 query), the ratio, and whether E and its gradient are bit-identical between the two.
@@ -97,6 +98,28 @@ def sync_sites(fn) -> dict:
     return sites
 
 
+def profile_steps(fn, n: int) -> None:
+    """Print the wall time of ``n`` calls of ``fn`` against the GPU's kernel time in them (torch.profiler: torch's
+    and Warp's kernels alike) and the ops of most GPU and most CPU time."""
+    from torch.profiler import ProfilerActivity, profile
+
+    fn()
+    torch.cuda.synchronize()
+    with profile(activities=[ProfilerActivity.CPU, ProfilerActivity.CUDA]) as prof:
+        t0 = time.perf_counter()
+        for _ in range(n):
+            fn()
+        torch.cuda.synchronize()
+        wall = time.perf_counter() - t0
+    events = prof.key_averages()
+    gpu = sum(e.self_device_time_total for e in events) / 1e6
+    kernels = sum(e.count for e in events if e.self_device_time_total > 0)
+    print(f"{n} steps: wall {1e3 * wall / n:.1f} ms a step, GPU kernels {1e3 * gpu / n:.1f} ms a step "
+          f"({100 * gpu / wall:.0f} % busy), {kernels / n:.0f} kernel launches a step (profiler overhead included)")
+    print(events.table(sort_by="self_device_time_total", row_limit=15))
+    print(events.table(sort_by="self_cpu_time_total", row_limit=15))
+
+
 def queried(sdf: MeshSDFSet, points: torch.Tensor, scale, obj, cap: float) -> tuple[int, int]:
     """(points in their object's box, points within the cap of it) of the hand points: the queries of
     E_pho's depth and of E_dis' capped distance with the box tests."""
@@ -117,6 +140,8 @@ def main():
     p.add_argument("--repeat", type=int, help="timed steps (default: 20 on cuda, 3 on the cpu)")
     p.add_argument("--threads", type=int, default=1, help="torch threads on the cpu (default: %(default)s)")
     p.add_argument("--sync-check", action="store_true", help="cuda: list where 3 steps wait for the GPU, then stop")
+    p.add_argument("--profile", action="store_true",
+                   help="cuda: 5 steps under torch.profiler (GPU busy time against wall time, top kernels), then stop")
     a = p.parse_args()
     torch.set_num_threads(a.threads)
     cuda = a.device.startswith("cuda")
@@ -143,6 +168,11 @@ def main():
         print(f"synchronizing calls in 3 steps on {name}: {sum(sites.values())}")
         for key, n in sorted(sites.items(), key=lambda kv: -kv[1]):
             print(f"{n:5d}  {key}")
+        return
+    if a.profile:
+        if not cuda:
+            p.error("--profile needs --device cuda")
+        profile_steps(lambda: step(culled, x, scale, obj), 5)
         return
     print(f"SymOpt step on {name}: {len(x)} pairs of {len(works)} objects, {cfg.hand_points} points a hand")
     print(f"{'poses':22} {'culled ms':>10} {'all ms':>9} {'ratio':>6} {'in box %':>9} {'in cap %':>9} {'same':>5}")

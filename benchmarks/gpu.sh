@@ -9,6 +9,7 @@
 #   setsid nohup bash benchmarks/gpu.sh throughput_only >/dev/null 2>&1 </dev/null &   # SymOpt on the sample, then throughput()
 #   ... gpu.sh symopt_only              # SymOpt alone: the sample, the demo set, bench_symopt --job
 #   ... gpu.sh scale                    # symopt_only's stages and seed_scale (many objects seeded in one batch)
+#   ... gpu.sh ab                       # BASE_SITE=DIR: an earlier version's SymOpt against this one's (AB_ROUNDS)
 #   ... gpu.sh profile                  # cProfile of the sample's and the 27 demo objects' SymOpt (SYMOPT_ARGS: more options)
 #   ... gpu.sh quick                    # bench_step and the sample's SymOpt alone (a short device budget)
 #   ... gpu.sh short                    # no Newton: bench_step, the sample's SymOpt, batched seeding, the seeds
@@ -224,6 +225,36 @@ profile_symopt() {  # where SymOpt's wall time goes on this card: a short warm-u
   cp "$RUNS/demo/manifest.json" "$RES/profile_demo_manifest.json" 2>/dev/null
 }
 
+ab_symopt() {  # the sample's (DGN_SOURCES) and the demo set's SymOpt by an earlier version of the package (BASE_SITE: a
+  # folder it is installed in, `pip install --no-deps --target DIR OLD_CHECKOUT`) and by this one, one after the other
+  # on this machine, AB_ROUNDS times; compare_datasets.py on each pair of outputs; bench_step's sync check and profile
+  [ -n "${BASE_SITE:-}" ] || { log "ab_symopt needs BASE_SITE"; return; }
+  local SY="python -m dhagrasp_warp.symopt --device $DEV --batch-size 4096 --no-progress" B="env PYTHONPATH=$BASE_SITE:${PYTHONPATH:-}"
+  stage import_dgn 300 python -m dhagrasp_warp.dataset import "$DGN/dataset" --meshes "$DGN/meshdata" \
+    --format dexgraspnet --trust-pickle --out "$RUNS/dgn_import"
+  stage warm_dgn 400 $SY --grasps "$RUNS/dgn_import" --max-sources $(pick 12 4) --out "$RUNS/dgn_warm" --stream-objects 4
+  for r in $(seq 1 "${AB_ROUNDS:-1}"); do
+    for v in base new; do
+      local run=$SY; [ $v = base ] && run="$B $SY"
+      stage ab_dgn_${v}_$r 600 $run --grasps "$RUNS/dgn_import" --max-sources $(pick ${DGN_SOURCES:-130} 6) \
+        --out "$RUNS/ab_dgn_${v}_$r" --stream-objects 4
+      cp "$RUNS/ab_dgn_${v}_$r/manifest.json" "$RES/ab_dgn_${v}_${r}_manifest.json" 2>/dev/null
+    done
+    python benchmarks/compare_datasets.py "$RUNS/ab_dgn_base_$r" "$RUNS/ab_dgn_new_$r" >"$RES/ab_dgn_compare_$r.txt" 2>&1
+    [ "${DEMO:-1}" = 1 ] || continue
+    for v in base new; do
+      local run=$SY; [ $v = base ] && run="$B $SY"
+      stage ab_demo_${v}_$r 600 $run --out "$RUNS/ab_demo_${v}_$r" --stream-objects 27 --max-sources $(pick 10 5) \
+        $(pick "" "--objects demo-bottle-000")
+      cp "$RUNS/ab_demo_${v}_$r/manifest.json" "$RES/ab_demo_${v}_${r}_manifest.json" 2>/dev/null
+    done
+    python benchmarks/compare_datasets.py "$RUNS/ab_demo_base_$r" "$RUNS/ab_demo_new_$r" >"$RES/ab_demo_compare_$r.txt" 2>&1
+  done
+  [ "$S" = 1 ] && return 0   # (SMOKE: no CUDA for the two below)
+  stage sync_check 300 python benchmarks/bench_step.py --device $DEV --dexgraspnet "$DGN/dataset" "$DGN/meshdata" --sync-check
+  stage step_profile 300 python benchmarks/bench_step.py --device $DEV --dexgraspnet "$DGN/dataset" "$DGN/meshdata" --profile
+}
+
 symopt_real() { symopt_sample; symopt_demo_set; }   # the throughput issue's job: the real sample, then the 27 demo objects
 
 symopt_sample() {  # SymOpt on the real sample, its 4 objects in one stream
@@ -377,6 +408,11 @@ case "$1" in
     seed_all
     seed_scale_symopt
     log "measure done"; touch "$RES/DONE" ;;
+  ab)   # ab_symopt: an earlier version (BASE_SITE) against this one on the sample's and the demo set's SymOpt
+    begin warp
+    if [ -d "$DGN" ]; then rm -rf /tmp/dgn && cp -r "$DGN" /tmp/dgn && DGN=/tmp/dgn; fi
+    ab_symopt
+    log "ab done"; touch "$RES/DONE" ;;
   profile)   # profile_symopt: where SymOpt's wall time goes (cProfile of the sample's and the demo set's runs)
     begin warp
     if [ -d "$DGN" ]; then rm -rf /tmp/dgn && cp -r "$DGN" /tmp/dgn && DGN=/tmp/dgn; fi
