@@ -29,7 +29,7 @@ from dataclasses import dataclass
 
 import torch
 
-from .energies import MeshSDF
+from .energies import CULL_SLACK, MeshSDF
 from .hand import ShadowHand
 from .pose import JOINTS, N_JOINTS, PALM, POSE_DIM
 
@@ -45,7 +45,9 @@ class ContactLinks:
     contact: torch.Tensor  # (N, L) bool: the link's closest point is within ``reach`` of the object
     point: torch.Tensor  # (N, L, 3) float64, the link's vertex of smallest signed distance
     inward: torch.Tensor  # (N, L, 3) float64, minus the unit normal of the object's closest face
-    distance: torch.Tensor  # (N, L) float64 signed distance of ``point`` (negative inside)
+    distance: torch.Tensor  # (N, L) float64 signed distance of ``point`` (negative inside); of a link beyond
+    #                         ``reach``, at least ``reach`` (1e6 m times the scale where the object's box or grid
+    #                         proves all its vertices farther: MeshSDF.near), its point one of its vertices
 
 
 def _poses(hand: ShadowHand, pose, scale):
@@ -64,7 +66,9 @@ def contact_links(hand: ShadowHand, obj_sdf: MeshSDF, pose, scale, reach: float 
     pose, s = _poses(hand, pose, scale)
     n, L = pose.shape[0], hand.n_links
     verts, _ = hand.mesh(pose.to(hand.dtype))                                     # (N, V, 3)
-    sd = s[:, None] * obj_sdf((verts.double() / s[:, None, None]).to(hand.dtype)).double()  # (N, V)
+    # only distances below ``reach`` matter: the vertices the object's box or grid proves farther are not queried
+    radius = (reach * (1.0 + CULL_SLACK) / s).to(hand.dtype)
+    sd = s[:, None] * obj_sdf.near((verts.double() / s[:, None, None]).to(hand.dtype), radius).double()  # (N, V)
     link = hand.vertex_link.expand(n, -1)
     best = torch.full((n, L), float("inf"), dtype=torch.float64, device=hand.device)
     best = best.scatter_reduce(1, link, sd, reduce="amin")                          # (N, L)

@@ -140,6 +140,7 @@ def point_depth(
         if cull == 0 or in_box(q, lower[l], upper[l]):
             known = float(0.0)  # -1: the grid proves q inside, so the closest point alone suffices
             skip = False
+            radius = max_dist[l]
             if cull != 0:
                 s_n, r_n = nearest_node(grid, grid_offset[l], grid_dims[l], grid_spacing, lower[l], q)
                 if s_n > NO_BOUND:  # not near a hole
@@ -147,8 +148,11 @@ def point_depth(
                         skip = True
                     if s_n + r_n < -GRID_TOL:
                         known = -1.0
+                    # |s(q)| <= |s_n| + r_n: the closest point lies within that radius, and the BVH search starts
+                    # from it instead of the box's diagonal (the same point: see mesh_sdf.closest_with_sign)
+                    radius = wp.min(radius, wp.abs(s_n) + r_n + GRID_TOL)
             if not skip:
-                found, sign, face, u, v = closest_with_sign(ids[l], q, max_dist[l], known)
+                found, sign, face, u, v = closest_with_sign(ids[l], q, radius, known)
                 if found and sign < 0.0:
                     d, outward = distance_and_gradient(ids[l], q, face, u, v, -1.0)
                     if d > best:

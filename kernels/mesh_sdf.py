@@ -181,7 +181,12 @@ def closest_with_sign(mesh: wp.uint64, p: wp.vec3, max_dist: float, known: float
     """(found, sign, face, u, v): p's closest surface point within ``max_dist`` and the sign of its signed
     distance (-1 inside). ``known`` = +1 / -1 where the sign is already proven (a grid's bound): only the closest
     point is queried (Warp's winding-number query finds the same one first, then adds the winding number, so
-    the bits are the same); 0: the winding number decides."""
+    the bits are the same); 0: the winding number decides.
+
+    Any ``max_dist`` above p's distance gives the same point, bit for bit: Warp's search visits the BVH
+    depth first, nearer child first, and prunes a box only when it is farther than the best so far (or than
+    ``max_dist``), so a smaller bound drops only boxes that hold no closer face, and the first closest face
+    found is the same; a tight bound (a grid's) saves the visits of the far boxes."""
     if known != 0.0:
         c = wp.mesh_query_point_no_sign(mesh, p, max_dist)
         return c.result, known, c.face, c.u, c.v
@@ -201,12 +206,13 @@ def known_sign(lo: float, hi: float):
 
 
 @wp.func
-def signed_distance_known(mesh: wp.uint64, p: wp.vec3, known: float):
+def signed_distance_known(mesh: wp.uint64, p: wp.vec3, known: float, radius: float):
     """Signed distance of p (negative inside; MAX_DIST, kept only beyond the search radius) and its gradient,
-    the sign ``known`` or, for 0, from the winding number (:func:`closest_with_sign`)."""
+    the sign ``known`` or, for 0, from the winding number (:func:`closest_with_sign`), searched within ``radius``
+    (at least |s(p)|, e.g. a grid's bound, else MAX_DIST)."""
     d = float(MAX_DIST)
     g = wp.vec3(0.0)
-    found, s, face, u, v = closest_with_sign(mesh, p, MAX_DIST, known)
+    found, s, face, u, v = closest_with_sign(mesh, p, radius, known)
     if found:
         d, g = distance_and_gradient(mesh, p, face, u, v, s)
         d = s * d
@@ -224,7 +230,7 @@ def signed_distance_kernel(
     grad: wp.array(dtype=wp.vec3),
 ):
     i = order[wp.tid()]
-    d, g = signed_distance_known(mesh_of_point(meshes, rows, per_row, i), points[i], 0.0)
+    d, g = signed_distance_known(mesh_of_point(meshes, rows, per_row, i), points[i], 0.0, MAX_DIST)
     dist[i] = d
     grad[i] = g
 
@@ -259,7 +265,7 @@ def near_signed_distance_kernel(
     if box_distance(p, lowers[m], uppers[m]) <= r:
         lo, hi = distance_bounds(grid, grid_offset, grid_dims, grid_spacing, lowers, m, p)
         if lo <= r:
-            d, g = signed_distance_known(meshes[m], p, known_sign(lo, hi))
+            d, g = signed_distance_known(meshes[m], p, known_sign(lo, hi), wp.max(-lo, hi))
     dist[i] = d
     grad[i] = g
 
@@ -292,7 +298,7 @@ def depth_kernel(
     if in_box(p, lowers[m], uppers[m]):
         lo, hi = distance_bounds(grid, grid_offset, grid_dims, grid_spacing, lowers, m, p)
         if lo <= 0.0:
-            s, ds = signed_distance_known(meshes[m], p, known_sign(lo, hi))
+            s, ds = signed_distance_known(meshes[m], p, known_sign(lo, hi), wp.max(-lo, hi))
             if s < 0.0:
                 d = -s
                 g = -ds

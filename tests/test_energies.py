@@ -452,3 +452,28 @@ def test_terms_seeding_terms_against_numpy(ellipsoid):
     p = torch.tensor(rng.normal(size=(2, 7, 3)), requires_grad=True)
     torch.testing.assert_close(contact_distance(p, closest), (p - closest).norm(dim=-1), atol=1e-9, rtol=0)
     assert torch.autograd.gradcheck(contact_distance, (p, closest))
+
+
+def test_hand_depth_with_grid_bounds_is_bit_identical_to_without():
+    """The link grids skip queries and shrink the closest-point search radius to |s_n| + r_n: depths and
+    gradients the same bits as with no grid (every link in its box queried from its box's diagonal), on the
+    ShadowHand's own links with points deep inside, near the surface and outside."""
+    from dhagrasp_warp.hand import ShadowHand
+
+    hand = ShadowHand("right")
+    pose = hand.canonical_pose(3)
+    pose[:, 9:] = 0.5 * (hand.joint_lower + hand.joint_upper)
+    T = hand.link_transforms(pose).double()
+    rng = np.random.default_rng(18)
+    pts = hand.surface_points(pose).double()                              # (3, N, 3): on the surface, then moved
+    p = (pts[:, rng.choice(pts.shape[1], 300)] + torch.tensor(rng.normal(0, 4e-3, (3, 300, 3)))).requires_grad_()
+    gridded, plain = (HandSDF(hand.link_meshes, grid_spacing=g) for g in (2.0e-3, None))
+    out = []
+    for sdf in (gridded, plain):
+        Tg = T.clone().requires_grad_()
+        d = sdf.depth(p, Tg)
+        gp, gT = torch.autograd.grad(d.square().sum(), (p, Tg))
+        out.append((d.detach(), gp, gT))
+    assert (out[0][0] > 2e-3).sum() > 20 and ((out[0][0] > 0) & (out[0][0] < 5e-4)).sum() > 5
+    for a, b in zip(*out):
+        assert torch.equal(a, b)
