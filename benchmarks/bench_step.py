@@ -23,7 +23,7 @@ from dataclasses import replace
 import numpy as np
 import torch
 
-from dhagrasp_warp.dual_hands import DualHands
+from dhagrasp_warp.dual_hands import DualHands, hand_grid_spacing
 from dhagrasp_warp.energies import MeshSDF, MeshSDFSet
 from dhagrasp_warp.pose import LEFT, RIGHT
 from dhagrasp_warp.symopt import SymOptConfig
@@ -139,6 +139,9 @@ def main():
     p.add_argument("--warm-steps", type=int, default=20, help="stream steps before the second timing")
     p.add_argument("--repeat", type=int, help="timed steps (default: 20 on cuda, 3 on the cpu)")
     p.add_argument("--threads", type=int, default=1, help="torch threads on the cpu (default: %(default)s)")
+    p.add_argument("--hand-grid", type=float,
+                   help="step (m) of the hand links' distance grids (default: the device's, dual_hands.hand_grid_spacing; "
+                        "the same results for any)")
     p.add_argument("--sync-check", action="store_true", help="cuda: list where 3 steps wait for the GPU, then stop")
     p.add_argument("--profile", action="store_true",
                    help="cuda: 5 steps under torch.profiler (GPU busy time against wall time, top kernels), then stop")
@@ -147,7 +150,8 @@ def main():
     cuda = a.device.startswith("cuda")
     n, repeat = a.pairs or (4096 if cuda else 64), a.repeat or (20 if cuda else 3)
     cfg = SymOptConfig()
-    hands = DualHands.build(cfg.hand_points, a.device, cfg.seed)
+    a.hand_grid = a.hand_grid or hand_grid_spacing(a.device)
+    hands = DualHands.build(cfg.hand_points, a.device, cfg.seed, grid_spacing=a.hand_grid)
     works = []
     for src in sources(a):
         obj, pose, scale = src.load()
@@ -174,7 +178,8 @@ def main():
             p.error("--profile needs --device cuda")
         profile_steps(lambda: step(culled, x, scale, obj), 5)
         return
-    print(f"SymOpt step on {name}: {len(x)} pairs of {len(works)} objects, {cfg.hand_points} points a hand")
+    print(f"SymOpt step on {name}: {len(x)} pairs of {len(works)} objects, {cfg.hand_points} points a hand, "
+          f"hand grids of {1e3 * a.hand_grid:g} mm")
     print(f"{'poses':22} {'culled ms':>10} {'all ms':>9} {'ratio':>6} {'in box %':>9} {'in cap %':>9} {'same':>5}")
     for label in ("start", f"after {a.warm_steps} steps"):
         if label != "start":                    # Adam on E for warm_steps steps, with the library's step size

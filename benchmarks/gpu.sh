@@ -233,6 +233,13 @@ ab_symopt() {  # the sample's (DGN_SOURCES) and the demo set's SymOpt by an earl
   stage import_dgn 300 python -m dhagrasp_warp.dataset import "$DGN/dataset" --meshes "$DGN/meshdata" \
     --format dexgraspnet --trust-pickle --out "$RUNS/dgn_import"
   stage warm_dgn 400 $SY --grasps "$RUNS/dgn_import" --max-sources $(pick 12 4) --out "$RUNS/dgn_warm" --stream-objects 4
+  [ "${WARM_BASE:-1}" = 1 ] && stage warm_dgn_base 400 $B $SY --grasps "$RUNS/dgn_import" --max-sources $(pick 12 4) --out "$RUNS/dgn_warm_base" \
+    --stream-objects 4   # the earlier version's kernels compiled too, if they differ (WARM_BASE=0: they do not)
+  for v in base new; do   # SymOpt's step on the sample's pairs (bench_step) by each version
+    local run=""; [ $v = base ] && run=$B
+    stage ab_step_$v 300 $run python benchmarks/bench_step.py --device $DEV --dexgraspnet "$DGN/dataset" "$DGN/meshdata" \
+      --pairs $(pick 4096 16) --repeat $(pick 20 1) --warm-steps $(pick 20 2)
+  done
   for r in $(seq 1 "${AB_ROUNDS:-1}"); do
     for v in base new; do
       local run=$SY; [ $v = base ] && run="$B $SY"
@@ -250,7 +257,7 @@ ab_symopt() {  # the sample's (DGN_SOURCES) and the demo set's SymOpt by an earl
     done
     python benchmarks/compare_datasets.py "$RUNS/ab_demo_base_$r" "$RUNS/ab_demo_new_$r" >"$RES/ab_demo_compare_$r.txt" 2>&1
   done
-  [ "$S" = 1 ] && return 0   # (SMOKE: no CUDA for the two below)
+  [ "$S" = 1 ] || [ "${PROFILE:-1}" = 0 ] && return 0   # (SMOKE: no CUDA for the two below; PROFILE=0: not wanted)
   stage sync_check 300 python benchmarks/bench_step.py --device $DEV --dexgraspnet "$DGN/dataset" "$DGN/meshdata" --sync-check
   stage step_profile 300 python benchmarks/bench_step.py --device $DEV --dexgraspnet "$DGN/dataset" "$DGN/meshdata" --profile
 }

@@ -14,6 +14,17 @@ from .hand import ShadowHand
 from .kernels.hand_sdf import GRID_SPACING
 
 
+GRID_SPACING_CUDA = 1.0e-3   # the hand links' grid step on a GPU (GRID_SPACING, 2 mm, on the CPU)
+
+
+def hand_grid_spacing(device) -> float:
+    """The step of the hand links' distance grids for ``device``: 1 mm on CUDA, where the grids (887,000 nodes a
+    hand) build in about a second and prove more points' signs (fewer winding-number queries: SymOpt's step
+    faster, docs/performance.md), 2 mm on the CPU, where a 1 mm grid would take 25 s to build. The results are
+    the same for any step (``kernels.hand_sdf``)."""
+    return GRID_SPACING_CUDA if str(device).startswith("cuda") else GRID_SPACING
+
+
 @dataclass
 class DualHands:
     """Right hand, its mirrored left hand (same surface points index by index) and both hands' SDFs.
@@ -29,7 +40,10 @@ class DualHands:
 
     @classmethod
     def build(cls, n_points: int = 1024, device="cpu", seed: int = 0,
-              grid_spacing: float | None = GRID_SPACING) -> "DualHands":
+              grid_spacing: float | None | str = "auto") -> "DualHands":
+        """``grid_spacing`` "auto": :func:`hand_grid_spacing` of ``device``."""
+        if grid_spacing == "auto":
+            grid_spacing = hand_grid_spacing(device)
         return cls(ShadowHand("right", device=device, n_surface_points=n_points, seed=seed),
                    ShadowHand("left", device=device, n_surface_points=n_points, seed=seed), grid_spacing)
 

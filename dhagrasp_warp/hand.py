@@ -122,6 +122,8 @@ class ShadowHand:
         self.joint_names = list(JOINT_NAMES)
         model = kinematic_tree()
         mirror = side == "left"
+        # the mirror's diagonal on the device once (made from numpy at each call it would be a host copy, a sync)
+        self._mirror_diag = torch.tensor(MIRROR_M.diagonal().copy(), dtype=torch.float64, device=self.device)
 
         # ---- kinematic tree (all bodies under the palm, placeholders included) ----
         t = joint_tables(model)
@@ -291,7 +293,7 @@ class ShadowHand:
         R = R[:, rows]
         p = p[:, rows]
         if self.side == "left":
-            m = torch.as_tensor(MIRROR_M.diagonal().copy(), dtype=pose.dtype, device=pose.device)
+            m = self._mirror_diag.to(device=pose.device, dtype=pose.dtype)
             R = R * m[:, None] * m[None, :]  # M R M
             p = p * m  # M p
         Rw = Rroot[:, None] @ R

@@ -457,7 +457,8 @@ def test_terms_seeding_terms_against_numpy(ellipsoid):
 def test_hand_depth_with_grid_bounds_is_bit_identical_to_without():
     """The link grids skip queries and shrink the closest-point search radius to |s_n| + r_n: depths and
     gradients the same bits as with no grid (every link in its box queried from its box's diagonal), on the
-    ShadowHand's own links with points deep inside, near the surface and outside."""
+    ShadowHand's own links with points deep inside, near the surface and outside; the 2 mm grids of the CPU on
+    every link, the 1 mm grids of CUDA (dual_hands.hand_grid_spacing) on the fingers' middle and distal links."""
     from dhagrasp_warp.hand import ShadowHand
 
     hand = ShadowHand("right")
@@ -467,13 +468,15 @@ def test_hand_depth_with_grid_bounds_is_bit_identical_to_without():
     rng = np.random.default_rng(18)
     pts = hand.surface_points(pose).double()                              # (3, N, 3): on the surface, then moved
     p = (pts[:, rng.choice(pts.shape[1], 300)] + torch.tensor(rng.normal(0, 4e-3, (3, 300, 3)))).requires_grad_()
-    gridded, plain = (HandSDF(hand.link_meshes, grid_spacing=g) for g in (2.0e-3, None))
-    out = []
-    for sdf in (gridded, plain):
-        Tg = T.clone().requires_grad_()
-        d = sdf.depth(p, Tg)
-        gp, gT = torch.autograd.grad(d.square().sum(), (p, Tg))
-        out.append((d.detach(), gp, gT))
-    assert (out[0][0] > 2e-3).sum() > 20 and ((out[0][0] > 0) & (out[0][0] < 5e-4)).sum() > 5
-    for a, b in zip(*out):
-        assert torch.equal(a, b)
+    fingers = [k for k, n in enumerate(hand.link_names) if n.endswith(("middle", "distal"))]
+    for links, spacing in ((list(range(hand.n_links)), 2.0e-3), (fingers, 1.0e-3)):
+        meshes = [hand.link_meshes[k] for k in links]
+        out = []
+        for sdf in (HandSDF(meshes, grid_spacing=spacing), HandSDF(meshes, grid_spacing=None)):
+            Tg = T[:, links].clone().requires_grad_()
+            d = sdf.depth(p, Tg)
+            gp, gT = torch.autograd.grad(d.square().sum(), (p, Tg))
+            out.append((d.detach(), gp, gT))
+        assert (out[0][0] > 2e-3).sum() > 10 and ((out[0][0] > 0) & (out[0][0] < 5e-4)).sum() > 3
+        for a, b in zip(*out):
+            assert torch.equal(a, b)
