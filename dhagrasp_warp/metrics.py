@@ -165,6 +165,18 @@ PARALLEL_BALANCE = 64   # balance_frictions: at least this many contact sets a w
 WARM_BALANCE = 8        # ... and before a pool already made is used (sending a share costs about a millisecond)
 
 
+def _balance_ready() -> None:
+    from scipy.optimize import linprog  # noqa: F401  (a worker's first program would import it)
+
+
+def warm_balance_pool(workers: int) -> None:
+    """Start the processes of :func:`balance_frictions` over ``workers`` now (:func:`~dhagrasp_warp.pool.warm_pool`),
+    each importing the linear programs' solver, so that they are ready when the first contact sets come."""
+    from .pool import warm_pool
+
+    warm_pool(workers, _balance_ready)
+
+
 def _balance_share(contacts: list, min_share: float, upper: float) -> list[float]:
     return [balance_friction(p, n, min_share, upper=upper) for p, n in contacts]
 

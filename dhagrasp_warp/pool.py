@@ -29,13 +29,14 @@ def pool_ready(workers: int) -> bool:
     return workers in _POOLS
 
 
-def warm_pool(workers: int) -> None:
+def warm_pool(workers: int, ready=os.getpid) -> None:
     """Start the pool of ``workers`` processes now and return at once: each spawned process imports its
-    modules (seconds) while the caller goes on (e.g. SymOpt's GPU steps, which leave the other cores idle),
-    so that the first real use does not wait for them."""
+    modules (seconds), then runs ``ready()`` (a module-level function: e.g. the imports its later tasks need),
+    while the caller goes on (e.g. SymOpt's GPU steps, which leave the other cores idle), so that the first real
+    use does not wait for them."""
     pool = process_pool(workers)
     for _ in range(workers):   # a task for each: the executor spawns a process per task while none is idle
-        pool.submit(os.getpid)
+        pool.submit(ready)
 
 
 def contiguous_shares(n: int, workers: int) -> list[tuple[int, int]]:

@@ -21,7 +21,7 @@ from tqdm import tqdm
 from ..demo import demo_objects
 from ..dual_hands import DualHands
 from ..objects import load_object
-from ..pool import warm_pool
+from ..metrics import warm_balance_pool
 from ..store.layout import TRAJECTORIES
 from ..runner import BAD_INPUT, run_groups, run_objects
 from ..seed import load_demo_seeds
@@ -66,7 +66,7 @@ class SymOptJob:
 
     def setup(self, device: str) -> DualHands:
         if self.workers > 1 and str(device).startswith("cuda"):
-            warm_pool(self.workers)   # the balance's processes start beside the GPU work, not when first needed
+            warm_balance_pool(self.workers)   # the balance's processes start beside the GPU work, not when first needed
         return DualHands.build(self.cfg.hand_points, device, self.cfg.seed)
 
     def load(self, src: Source) -> tuple:
