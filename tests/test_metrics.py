@@ -321,33 +321,43 @@ def test_balance_friction_of_simple_grips():
     assert balance_friction(pinch, np.array([[0, 0, 1.0], [0, 0, -1.0]])) == 0.0
 
 
+def _contact_sets(seed: int, n: int, vary: bool = False) -> list:
+    """n contact sets (points, inward normals toward their centre) of 4 contacts (4 to 6 with ``vary``)."""
+    rng = np.random.default_rng(seed)
+    sets = []
+    for k in range(n):
+        p = rng.normal(size=(4 + (k % 3 if vary else 0), 3))
+        sets.append((p, -p / np.linalg.norm(p, axis=1, keepdims=True)))
+    return sets
+
+
 def test_balance_frictions_over_processes_equal_the_serial_values():
     from dhagrasp_warp import metrics
 
-    rng = np.random.default_rng(4)
-    sets = []
-    for k in range(2 * metrics.PARALLEL_BALANCE):   # enough for two workers
-        p = rng.normal(size=(4 + k % 3, 3))
-        sets.append((p, -p / np.linalg.norm(p, axis=1, keepdims=True)))   # inward normals toward the centre
+    sets = _contact_sets(4, 2 * metrics.PARALLEL_BALANCE, vary=True)   # enough for two workers
     serial = metrics.balance_frictions(sets, 0.35, 0.5, workers=1)
     assert metrics.balance_frictions(sets, 0.35, 0.5, workers=2) == serial
     assert serial == [metrics.balance_friction(p, n, 0.35, upper=0.5) for p, n in sets]
     assert metrics.balance_frictions([], 0.35, 0.5, workers=2) == []
 
 
-def test_balance_frictions_use_one_pool_whatever_the_share_count(monkeypatch):
-    """Objects with different numbers of contact sets (two shares, then three) reuse the one pool of
-    ``workers`` processes: spawning a pool costs seconds (each process imports numpy, scipy, torch)."""
-    from dhagrasp_warp import metrics, pool
+def _count_pools(monkeypatch) -> list:
+    """The worker counts of the pools asked for from here on."""
+    from dhagrasp_warp import pool
 
     asked = []
     made = pool.process_pool
     monkeypatch.setattr(pool, "process_pool", lambda n: asked.append(n) or made(n))
-    rng = np.random.default_rng(5)
-    sets = []
-    for k in range(3 * metrics.PARALLEL_BALANCE):
-        p = rng.normal(size=(4, 3))
-        sets.append((p, -p / np.linalg.norm(p, axis=1, keepdims=True)))
+    return asked
+
+
+def test_balance_frictions_use_one_pool_whatever_the_share_count(monkeypatch):
+    """Objects with different numbers of contact sets (two shares, then three) reuse the one pool of
+    ``workers`` processes: spawning a pool costs seconds (each process imports numpy, scipy, torch)."""
+    from dhagrasp_warp import metrics
+
+    asked = _count_pools(monkeypatch)
+    sets = _contact_sets(5, 3 * metrics.PARALLEL_BALANCE)
     two = metrics.balance_frictions(sets[:2 * metrics.PARALLEL_BALANCE], 0.35, 0.5, workers=3)
     three = metrics.balance_frictions(sets, 0.35, 0.5, workers=3)
     assert asked == [3, 3]
@@ -355,19 +365,13 @@ def test_balance_frictions_use_one_pool_whatever_the_share_count(monkeypatch):
 
 
 def test_a_warm_pool_takes_smaller_shares_with_the_same_values(monkeypatch):
-    """After ``warm_pool`` (SymOpt on a GPU starts it beside the steps) a share of WARM_BALANCE sets a worker goes to
-    the pool (one made cold needs PARALLEL_BALANCE); the values are the serial ones."""
+    """After ``warm_balance_pool`` (SymOpt on a GPU starts it beside the steps) a share of WARM_BALANCE sets a worker
+    goes to the pool (one made cold needs PARALLEL_BALANCE); the values are the serial ones."""
     from dhagrasp_warp import metrics, pool
 
-    pool.warm_pool(2)
+    metrics.warm_balance_pool(2)
     assert pool.pool_ready(2) and not pool.pool_ready(5)
-    asked = []
-    made = pool.process_pool
-    monkeypatch.setattr(pool, "process_pool", lambda n: asked.append(n) or made(n))
-    rng = np.random.default_rng(6)
-    sets = []
-    for k in range(2 * metrics.WARM_BALANCE):
-        p = rng.normal(size=(4, 3))
-        sets.append((p, -p / np.linalg.norm(p, axis=1, keepdims=True)))
+    asked = _count_pools(monkeypatch)
+    sets = _contact_sets(6, 2 * metrics.WARM_BALANCE)
     assert metrics.balance_frictions(sets, 0.35, 0.5, workers=2) == metrics.balance_frictions(sets, 0.35, 0.5, workers=1)
     assert asked == [2]
