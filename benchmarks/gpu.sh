@@ -208,15 +208,17 @@ fidelity() {  # Table II of the fidelity work: the contact rule, agreement, base
 
 profile_symopt() {  # where SymOpt's wall time goes on this card: a short warm-up (kernels compiled), then the
   # sample's SymOpt (DGN_SOURCES) and the 27 demo objects under cProfile, each profile summarised by profile_summary.py
-  stage import_dgn 300 python -m dhagrasp_warp.dataset import "$DGN/dataset" --meshes "$DGN/meshdata" \
-    --format dexgraspnet --trust-pickle --out "$RUNS/dgn_import"
-  stage warm_dgn 400 python -m dhagrasp_warp.symopt --grasps "$RUNS/dgn_import" --device $DEV --batch-size 4096 \
-    --max-sources $(pick 12 4) --out "$RUNS/dgn_warm" --no-progress --stream-objects 4
-  stage profile_dgn 600 python -m cProfile -o "$RES/profile_dgn.prof" -m dhagrasp_warp.symopt --grasps "$RUNS/dgn_import" \
-    --device $DEV --batch-size 4096 --max-sources $(pick ${DGN_SOURCES:-130} 6) --out "$RUNS/dgn" --no-progress \
-    --stream-objects 4 ${SYMOPT_ARGS:-}
-  python benchmarks/profile_summary.py "$RES/profile_dgn.prof" >"$RES/profile_dgn_summary.txt" 2>&1
-  cp "$RUNS/dgn/manifest.json" "$RES/profile_dgn_manifest.json" 2>/dev/null
+  if [ "${PROFILE_DGN:-1}" = 1 ]; then   # PROFILE_DGN=0: the demo set's profile alone (its kernels compiled in it)
+    stage import_dgn 300 python -m dhagrasp_warp.dataset import "$DGN/dataset" --meshes "$DGN/meshdata" \
+      --format dexgraspnet --trust-pickle --out "$RUNS/dgn_import"
+    stage warm_dgn 400 python -m dhagrasp_warp.symopt --grasps "$RUNS/dgn_import" --device $DEV --batch-size 4096 \
+      --max-sources $(pick 12 4) --out "$RUNS/dgn_warm" --no-progress --stream-objects 4
+    stage profile_dgn 600 python -m cProfile -o "$RES/profile_dgn.prof" -m dhagrasp_warp.symopt --grasps "$RUNS/dgn_import" \
+      --device $DEV --batch-size 4096 --max-sources $(pick ${DGN_SOURCES:-130} 6) --out "$RUNS/dgn" --no-progress \
+      --stream-objects 4 ${SYMOPT_ARGS:-}
+    python benchmarks/profile_summary.py "$RES/profile_dgn.prof" >"$RES/profile_dgn_summary.txt" 2>&1
+    cp "$RUNS/dgn/manifest.json" "$RES/profile_dgn_manifest.json" 2>/dev/null
+  fi
   [ "${DEMO:-1}" = 1 ] || return 0
   stage profile_demo 600 python -m cProfile -o "$RES/profile_demo.prof" -m dhagrasp_warp.symopt --device $DEV \
     --batch-size 4096 --out "$RUNS/demo" --no-progress --stream-objects 27 --max-sources $(pick 10 5) \
