@@ -158,6 +158,24 @@ class ShadowHand:
         self.link_parts = [int(_part_of(n)) for n in self.link_names]
         self._link_body_t = torch.tensor([t.row[b] for b in links.body], **long)  # link -> row of the FK
         self._body_row_t = torch.tensor([t.row[b] for b in range(len(model.bodies))], **long)  # body -> row
+        # point_jacobians, in the FK's rows (palm, then each level's bodies): each row's body, which rows' hinges
+        # move each link (its chain from the palm), and each row's joint
+        row_body = np.concatenate([[0]] + [np.asarray(ks) for ks, _ in t.levels])
+        parent = np.full(len(row_body), -1)
+        for ks, parents in t.levels:
+            parent[[t.row[int(k)] for k in ks]] = parents
+        moves = t.hinge[row_body] & (t.jidx[row_body] >= 0)
+        chains = np.zeros((L, len(row_body)))
+        for li, b in enumerate(links.body):
+            r = t.row[b]
+            while r >= 0:
+                chains[li, r] = float(moves[r])
+                r = parent[r]
+        self._chains = torch.tensor(chains, **f)
+        self._row_body = torch.tensor(row_body, **long)
+        joint_of_row = np.zeros((len(row_body), len(JOINT_NAMES)))
+        joint_of_row[np.flatnonzero(moves), t.jidx[row_body][moves]] = 1.0
+        self._joint_of_row = torch.tensor(joint_of_row, **f)
 
         # ---- whole-hand mesh (link frames), vertex -> link ----
         vl, fl, off = [], [], 0
@@ -300,6 +318,27 @@ class ShadowHand:
         pw = (Rroot[:, None] @ p[..., None])[..., 0] + troot[:, None]
         L = Rw.shape[1]
         return Rw.reshape(*lead, L, 3, 3), pw.reshape(*lead, L, 3)
+
+    def point_jacobians(self, pose: torch.Tensor, point: torch.Tensor) -> torch.Tensor:
+        """d x / d theta (N, L, 3, 22): how the world point ``point[:, l]`` (N, L, 3), fixed to link l, moves with the
+        22 joint angles at ``pose`` (N, 31), wrist fixed, in the pose's dtype. Each hinge b on link l's chain from the
+        palm contributes its axis times the lever arm, (R_b a_b) x (y - o_b), with o_b = t_b + R_b jpos_b a point of
+        its axis (palm frame, the right hand's tree; the left hand's points are mirrored into it and back)."""
+        if self._any_slide:
+            raise NotImplementedError("point_jacobians: slide joints")
+        pose = self._check_pose(pose).reshape(-1, POSE_DIM)
+        dt = pose.dtype
+        Rroot = rot6d_to_matrix(pose[:, ROT6D])
+        m = self._mirror_diag.to(device=pose.device, dtype=dt) if self.side == "left" else torch.ones(
+            3, dtype=dt, device=pose.device)
+        y = ((point.to(dt) - pose[:, None, TRANSLATION]) @ Rroot) * m             # palm frame, right-hand tree
+        R, p = self._palm_frame_fk(pose[:, JOINTS])                                # (N, nb, 3, 3), (N, nb, 3)
+        axis = (R @ self._axis.to(dt)[self._row_body, :, None])[..., 0]            # hinge axes, palm frame
+        anchor = p + (R @ self._jpos.to(dt)[self._row_body, :, None])[..., 0]
+        chain = self._chains.to(dt)                                                # (L, nb): hinge b moves link l
+        lever = torch.linalg.cross(axis[:, None], y[:, :, None] - anchor[:, None], dim=-1) * chain[None, :, :, None]
+        J = torch.einsum("nlbc,bj->nlcj", lever, self._joint_of_row.to(dt))        # (N, L, 3, 22)
+        return torch.einsum("nic,nlcj->nlij", Rroot * m, J)                        # back to the world: Rroot M
 
     def link_transforms(self, pose: torch.Tensor) -> torch.Tensor:
         """pose (..., 31) -> (..., L, 4, 4) world transform of each link's body frame."""

@@ -11,7 +11,7 @@ pregrasp, a grasp and a squeeze joint target per grasp. For each hand of a grasp
 - its closest point ``x_l`` should move ``depth`` along ``-n_l``, the inward normal of the object's
   closest surface point (:meth:`MeshSDF.closest`); motion along the surface is free, so each contact
   link gives one row ``-n_l^T J_l dq = depth`` with ``J_l = d x_l / d theta`` the point Jacobian of the
-  22 joints (torch autograd of the forward kinematics);
+  22 joints (:meth:`ShadowHand.point_jacobians`: each hinge's axis times its lever arm, float64);
 - ``dq`` is the minimum-norm least-squares solution of those rows (pseudo-inverse, one linear step),
   and the squeezed joints ``theta + dq`` are clipped to the joint limits. Directions of joint motion
   that move the contact points less than ``min_lever`` (5 mm) per radian (singular values of the rows
@@ -31,7 +31,7 @@ import torch
 
 from .energies import CULL_SLACK, MeshSDF
 from .hand import ShadowHand
-from .pose import JOINTS, N_JOINTS, PALM, POSE_DIM
+from .pose import JOINTS, POSE_DIM
 
 DEPTH = 1e-3  # DexGraspNet's squeeze depth [m]
 REACH = 1e-2  # links closer to the object than this are contact links [m]
@@ -82,20 +82,10 @@ def contact_links(hand: ShadowHand, obj_sdf: MeshSDF, pose, scale, reach: float 
 
 def point_jacobians(hand: ShadowHand, pose, point: torch.Tensor) -> torch.Tensor:
     """d x / d theta (N, L, 3, 22): how world point ``point[:, l]``, fixed to link l, moves with the
-    22 joint angles at ``pose`` (N, 31); torch autograd of the forward kinematics, wrist fixed."""
+    22 joint angles at ``pose`` (N, 31), wrist fixed, in float64 (:meth:`ShadowHand.point_jacobians`: each hinge's
+    axis times its lever arm; the same numbers as torch autograd of the forward kinematics, to rounding)."""
     pose = torch.as_tensor(pose, device=hand.device).to(torch.float64)
-    with torch.no_grad():
-        R0, t0 = (a.double() for a in hand.link_frames(pose.to(hand.dtype)))
-        local = ((point - t0)[..., None, :] @ R0)[..., 0, :]                       # in the link frames
-    theta = pose[:, JOINTS].clone().requires_grad_(True)
-    R, t = hand.link_frames(torch.cat((pose[:, PALM], theta), 1).to(hand.dtype))
-    x = (R.double() @ local[..., None])[..., 0] + t.double()                        # (N, L, 3)
-    n, L = x.shape[:2]
-    # one backward pass for all 3L coordinates at once (a vmapped cotangent each; grasps are independent,
-    # so the cotangent of coordinate (l, k) is 1 at (l, k) of every grasp): the same numbers as 3L passes
-    eye = torch.eye(3 * L, dtype=x.dtype, device=x.device).reshape(3 * L, 1, L, 3).expand(-1, n, -1, -1)
-    (g,) = torch.autograd.grad(x, theta, eye, is_grads_batched=True)                # (3L, N, 22)
-    return g.reshape(L, 3, n, N_JOINTS).permute(2, 0, 1, 3)
+    return hand.point_jacobians(pose, point.to(torch.float64))
 
 
 def squeeze_hand(hand: ShadowHand, obj_sdf: MeshSDF, pose, scale, depth: float = DEPTH,

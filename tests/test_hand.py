@@ -539,3 +539,31 @@ def test_mjcf_reader_against_mujoco(tmp_path):
             np.testing.assert_allclose(g.pos, mg.pos, atol=1e-12, err_msg=g.name)
             np.testing.assert_allclose(quat_to_mat(g.quat), quat_to_mat(mg.quat), atol=1e-9, err_msg=g.name)
             np.testing.assert_allclose(g.size, mg.size[: len(g.size)], atol=1e-12, err_msg=g.name)
+
+
+@pytest.mark.parametrize("side", ["right", "left"])
+def test_point_jacobians_equal_autograd_of_the_link_frames(side):
+    """The hinges' axis-times-lever Jacobian (the squeeze's) against torch autograd of the float64 forward
+    kinematics, coordinate by coordinate, for world points fixed to each link (the left hand's mirrored tree too)."""
+    from dhagrasp_warp.pose import JOINTS, N_JOINTS, PALM
+
+    hand = ShadowHand(side, dtype=torch.float64)
+    g = torch.Generator().manual_seed(3)
+    pose = hand.canonical_pose(4)
+    pose[:, :3] += 0.05 * torch.randn(4, 3, generator=g, dtype=torch.float64)
+    pose[:, 3:9] += 0.3 * torch.randn(4, 6, generator=g, dtype=torch.float64)
+    pose[:, JOINTS] = hand.joint_lower + torch.rand(4, N_JOINTS, generator=g, dtype=torch.float64) * (
+        hand.joint_upper - hand.joint_lower)
+    R0, t0 = hand.link_frames(pose)
+    point = t0 + 0.01 * torch.randn(t0.shape, generator=g, dtype=torch.float64)
+    local = ((point - t0)[..., None, :] @ R0)[..., 0, :]
+    theta = pose[:, JOINTS].clone().requires_grad_(True)
+    R, t = hand.link_frames(torch.cat((pose[:, PALM], theta), 1))
+    x = (R @ local[..., None])[..., 0] + t
+    ref = torch.zeros(*x.shape, N_JOINTS, dtype=torch.float64)
+    for li in range(x.shape[1]):
+        for k in range(3):
+            ref[:, li, k] = torch.autograd.grad(x[:, li, k].sum(), theta, retain_graph=True)[0]
+    J = hand.point_jacobians(pose, point)
+    assert J.shape == ref.shape and ref.abs().max() > 0.05
+    torch.testing.assert_close(J, ref, atol=1e-12, rtol=0)
