@@ -494,11 +494,13 @@ class FullGeometryCheck:
     (vertices and edge samples). One call returns, per pair,
     the deepest hand point in the object (``depth_ho_full``), the deepest point of either hand in
     the other (``depth_hh_full``) and the deepest object point in either hand (``depth_oh_full``).
+    ``prune=False`` queries every point that the grids do not prove outside, also those that cannot be
+    deeper than the pair's deepest found so far (the same depths, more queries; a benchmark's baseline).
     """
 
     def __init__(self, right: HandSDF, left: HandSDF, right_points, left_points, object_vertices, object_faces,
-                 object_points, object_grid: float | None = None):
-        self.right, self.left = right, left
+                 object_points, object_grid: float | None = None, prune: bool = True):
+        self.right, self.left, self.prune = right, left, prune
         self.device, dev = right.device, right.wp_device
         v = _host_array(object_vertices)
         spacing = object_grid or float(np.linalg.norm(v.max(0) - v.min(0))) / 64
@@ -525,7 +527,10 @@ class FullGeometryCheck:
         hands = ((self.right, wTr, self._hand_points[0], self.left, wTl),
                  (self.left, wTl, self._hand_points[1], self.right, wTr))
         for me, T, (local, link), other, other_T in hands:
-            full_check.hand_in_object(self.object, ws, me.links, local, link, T, _wp(out["depth_ho_full"]), stream)
-            full_check.hand_in_hand(other.links, other_T, me.links, local, link, T, _wp(out["depth_hh_full"]), stream)
-            full_check.object_in_hand(me.links, T, self._object_points, ws, _wp(out["depth_oh_full"]), stream)
+            full_check.hand_in_object(self.object, ws, me.links, local, link, T, _wp(out["depth_ho_full"]), stream,
+                                      self.prune)
+            full_check.hand_in_hand(other.links, other_T, me.links, local, link, T, _wp(out["depth_hh_full"]), stream,
+                                    self.prune)
+            full_check.object_in_hand(me.links, T, self._object_points, ws, _wp(out["depth_oh_full"]), stream,
+                                      self.prune)
         return out

@@ -7,7 +7,10 @@ poses them with ``link_T[b]``. A first kernel marks the (pair, link) boxes that 
 target (the object's box or the other hand's world box); points of the other links cost one read.
 Object points are given once for the unit-scale object; pair b's object is that mesh times
 ``scale[b]`` (sdf_s(p) = s sdf_1(p / s)). Depths are >= 0 and reduced with ``atomic_max`` into
-``depth`` (B,), which the caller zeroes.
+``depth`` (B,), which the caller zeroes. With ``prune``, a point's link queries are skipped where its
+grid bound cannot beat the pair's deepest point found so far (``depth[b]``, read as it grows, a hair
+below it so that the rounding of a scaled depth cannot matter): the maxima are the same, fewer points
+are queried.
 """
 
 from __future__ import annotations
@@ -16,6 +19,17 @@ import warp as wp
 
 from .hand_sdf import LinkMeshes, hand_bounds_kernel, point_depth, rotation, translation
 from .mesh_sdf import in_box
+
+PRUNE_SLACK = 1.0 - 1.0e-6  # the floor a pruned query must beat: a hair below the pair's depth so far
+
+
+@wp.func
+def depth_floor(prune: int, depth: wp.array(dtype=float), b: int, unit: float):
+    """The depth (in the queried mesh's units: the world's divided by ``unit``) a point must beat to matter."""
+    f = float(0.0)
+    if prune != 0:
+        f = depth[b] * PRUNE_SLACK / unit
+    return f
 
 
 @wp.func
@@ -76,6 +90,7 @@ def hand_points_in_object_kernel(
     point_link: wp.array(dtype=wp.int32),
     link_T: wp.array2d(dtype=wp.mat44),
     reach: wp.array2d(dtype=wp.int32),
+    prune: int,
     depth: wp.array(dtype=float),
 ):
     """depth[b] = max(depth[b], depth of hand point n posed by pair b in pair b's scaled object).
@@ -88,8 +103,9 @@ def hand_points_in_object_kernel(
         return
     T = link_T[b, l]
     p = rotation(T) @ local[n] + translation(T)
-    d, k, g = point_depth(ids, lower, upper, max_dist, grid, grid_offset, grid_dims, grid_spacing, 1, frame, b, p)
-    if d > 0.0:
+    d, k, g = point_depth(ids, lower, upper, max_dist, grid, grid_offset, grid_dims, grid_spacing, 1, frame, b, p,
+                          depth_floor(prune, depth, b, scale[b]))
+    if k >= 0:
         wp.atomic_max(depth, b, d * scale[b])
 
 
@@ -110,6 +126,7 @@ def hand_points_in_hand_kernel(
     point_link: wp.array(dtype=wp.int32),
     link_T: wp.array2d(dtype=wp.mat44),
     reach: wp.array2d(dtype=wp.int32),
+    prune: int,
     depth: wp.array(dtype=float),
 ):
     """depth[b] = max(depth[b], depth of hand point n (posed by link_T[b]) in the other hand (other_T[b]))."""
@@ -121,8 +138,8 @@ def hand_points_in_hand_kernel(
     p = rotation(T) @ local[n] + translation(T)
     if in_box(p, other_lower[b], other_upper[b]):
         d, k, g = point_depth(ids, lower, upper, max_dist, grid, grid_offset, grid_dims, grid_spacing, 1,
-                              other_T, b, p)
-        if d > 0.0:
+                              other_T, b, p, depth_floor(prune, depth, b, 1.0))
+        if k >= 0:
             wp.atomic_max(depth, b, d)
 
 
@@ -141,6 +158,7 @@ def object_points_in_hand_kernel(
     hand_upper: wp.array(dtype=wp.vec3),
     points: wp.array(dtype=wp.vec3),
     scale: wp.array(dtype=float),
+    prune: int,
     depth: wp.array(dtype=float),
 ):
     """depth[b] = max(depth[b], depth of unit-object point m, scaled by scale[b], in hand b)."""
@@ -148,8 +166,8 @@ def object_points_in_hand_kernel(
     p = scale[b] * points[m]
     if in_box(p, hand_lower[b], hand_upper[b]):
         d, k, g = point_depth(ids, lower, upper, max_dist, grid, grid_offset, grid_dims, grid_spacing, 1,
-                              link_T, b, p)
-        if d > 0.0:
+                              link_T, b, p, depth_floor(prune, depth, b, 1.0))
+        if k >= 0:
             wp.atomic_max(depth, b, d)
 
 
@@ -177,7 +195,8 @@ def _reach(links: LinkMeshes, link_T, target_lower, target_upper, stream):
     return reach
 
 
-def hand_in_object(obj: LinkMeshes, scale, links: LinkMeshes, local, point_link, link_T, depth, stream=None):
+def hand_in_object(obj: LinkMeshes, scale, links: LinkMeshes, local, point_link, link_T, depth, stream=None,
+                   prune: bool = True):
     """depth (B,) = max(depth, deepest of the hand's points (posed by link_T (B, L)) in the object at scale (B,)).
 
     ``obj``: the unit-scale object as a one-link ``LinkMeshes`` (``hand_sdf.build_link_meshes``)."""
@@ -191,22 +210,23 @@ def hand_in_object(obj: LinkMeshes, scale, links: LinkMeshes, local, point_link,
               outputs=[lo, hi, frame], device=device, stream=stream)
     reach = _reach(links, link_T, lo, hi, stream)
     wp.launch(hand_points_in_object_kernel, dim=(B, local.shape[0]),
-              inputs=_links_inputs(obj) + [frame, scale, local, point_link, link_T, reach],
+              inputs=_links_inputs(obj) + [frame, scale, local, point_link, link_T, reach, int(prune)],
               outputs=[depth], device=device, stream=stream)
 
 
-def hand_in_hand(other: LinkMeshes, other_T, links: LinkMeshes, local, point_link, link_T, depth, stream=None):
+def hand_in_hand(other: LinkMeshes, other_T, links: LinkMeshes, local, point_link, link_T, depth, stream=None,
+                 prune: bool = True):
     """depth (B,) = max(depth, deepest of the hand's points (posed by link_T) in the other hand (other_T))."""
     lo, hi = hand_box(other, other_T, stream)
     reach = _reach(links, link_T, lo, hi, stream)
     wp.launch(hand_points_in_hand_kernel, dim=(link_T.shape[0], local.shape[0]),
-              inputs=_links_inputs(other) + [other_T, lo, hi, local, point_link, link_T, reach],
+              inputs=_links_inputs(other) + [other_T, lo, hi, local, point_link, link_T, reach, int(prune)],
               outputs=[depth], device=links.ids.device, stream=stream)
 
 
-def object_in_hand(links: LinkMeshes, link_T, points, scale, depth, stream=None):
+def object_in_hand(links: LinkMeshes, link_T, points, scale, depth, stream=None, prune: bool = True):
     """depth (B,) = max(depth, deepest of the unit object's points (M,) times scale (B,) in the hand (link_T))."""
     lo, hi = hand_box(links, link_T, stream)
     wp.launch(object_points_in_hand_kernel, dim=(link_T.shape[0], points.shape[0]),
-              inputs=_links_inputs(links) + [link_T, lo, hi, points, scale], outputs=[depth],
+              inputs=_links_inputs(links) + [link_T, lo, hi, points, scale, int(prune)], outputs=[depth],
               device=links.ids.device, stream=stream)

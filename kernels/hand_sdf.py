@@ -127,11 +127,14 @@ def point_depth(
     link_T: wp.array2d(dtype=wp.mat44),
     b: int,
     p: wp.vec3,
+    floor: float,
 ):
-    """(depth, deepest link or -1, d depth / dq in that link's frame) of world point p in hand b.
+    """(depth, deepest link or -1, d depth / dq in that link's frame) of world point p in hand b, counted only
+    where deeper than ``floor`` (>= 0; else (floor, -1, 0)): a link whose grid bound cannot beat the floor is not
+    queried, so a caller after the largest depth of many points may pass the largest found so far.
 
     The per-point body of ``hand_depth_kernel`` (the caller does the whole-hand box cull)."""
-    best = float(0.0)
+    best = float(floor)
     best_link = int(-1)
     best_grad = wp.vec3(0.0)
     for l in range(ids.shape[0]):
@@ -198,7 +201,7 @@ def hand_depth_kernel(
     best_grad = wp.vec3(0.0)
     if cull == 0 or in_box(p, hand_lower[b], hand_upper[b]):
         best, best_link, best_grad = point_depth(ids, lower, upper, max_dist, grid, grid_offset, grid_dims,
-                                                 grid_spacing, cull, link_T, b, p)
+                                                 grid_spacing, cull, link_T, b, p, 0.0)
     depth[b, n] = best
     link[b, n] = best_link
     grad_local[b, n] = best_grad

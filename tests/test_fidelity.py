@@ -114,6 +114,21 @@ def test_full_check_matches_float64_reference_on_real_hand_points(hands):
         assert (got[key] > 1e-3).all()
 
 
+def test_pruned_full_check_gives_the_unpruned_depths_bit_for_bit(hands):
+    """Pruning by the pair's deepest point so far skips only queries that cannot raise the maxima."""
+    local = [hand.dense_surface_points(2.0e-3, 4.0e-3) for hand in (hands.right, hands.left)]
+    sphere, scale, right, left = _sphere_in_palms(hands)
+    Tr, Tl = hands.right.link_transforms(right), hands.left.link_transforms(left)
+    got = {}
+    for prune in (True, False):
+        check = FullGeometryCheck(hands.right_sdf, hands.left_sdf, local[0], local[1], sphere.vertices, sphere.faces,
+                                  sphere.vertices, prune=prune)
+        got[prune] = {k: v.numpy() for k, v in check(Tr, Tl, scale).items()}
+    for key, v in got[True].items():
+        assert (v > 1e-3).all()
+        np.testing.assert_array_equal(v, got[False][key])
+
+
 def test_e_poh_matches_float64_reference_and_padding_adds_nothing(hands):
     """E_poh (terms.e_poh_both: the object's points in either hand, the refinement's term) against the float64
     winding-number reference, with padded rows (core.padded_points) giving the same sums and depths, and its
