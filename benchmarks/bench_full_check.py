@@ -1,4 +1,4 @@
-"""Cost of the full-geometry acceptance test (kernels/full_check.py), with and without pruning by the pair's
+"""Cost of the full-geometry acceptance test (dhagrasp_warp/kernels/full_check.py), with and without pruning by the pair's
 deepest point so far (``FullGeometryCheck(prune=...)``, the baseline in the same process).
 
 python benchmarks/bench_full_check.py [--pairs 16] [--device cpu] [--dataset DIR [--object CODE]]
@@ -24,21 +24,24 @@ from dhagrasp_warp.symopt.run import demo_sources
 
 
 def demo_pairs(n: int):
-    """The demo bottle and n mirrored pairs of its shipped seeds (right i with left n-1-i)."""
+    """The demo bottle and n pairs of its k shipped seeds: pair i is right seed i % k with the mirror of seed
+    (k - 1 - i % k + i // k) % k (all k * k pairs once before any repeats)."""
     obj, right_pose, scale = demo_sources(["demo-bottle-000"])[0].load()
     surface, _, _ = obj.sample_surface(2000, seed=0)
     plane = find_mirror_plane(surface, center=surface_centroid(obj.vertices, obj.faces))
-    rp = torch.as_tensor(right_pose[:n], dtype=torch.float32)
-    lp = mirror_pose(torch.as_tensor(right_pose[np.arange(n)[::-1].copy()], dtype=torch.float32),
+    k, i = len(right_pose), np.arange(n)
+    r, left = i % k, (k - 1 - i % k + i // k) % k
+    rp = torch.as_tensor(right_pose[r], dtype=torch.float32)
+    lp = mirror_pose(torch.as_tensor(right_pose[left], dtype=torch.float32),
                      torch.as_tensor(plane.normal, dtype=torch.float32),
                      torch.as_tensor(plane.center * scale[0], dtype=torch.float32))
-    return obj, rp.numpy(), lp.numpy(), np.asarray(scale[:n], np.float32)
+    return obj, rp.numpy(), lp.numpy(), np.asarray(scale[r], np.float32)
 
 
 def dataset_pairs(folder: str, code: str | None, n: int):
     """One object of a SymOpt dataset and its first n stored pairs."""
     data = Dataset(folder)
-    code = code or next(c for c in data.codes() if data.entry(c).get("kept", 0) > 0)
+    code = code or next(c for c in data.codes if data.entry(c).get("kept", 0) > 0)
     g = data.grasps(code, ("right_pose", "left_pose", "scale"))
     return data.load_object(code), g["right_pose"][:n], g["left_pose"][:n], g["scale"][:n].astype(np.float32)
 

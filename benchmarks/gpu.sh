@@ -259,6 +259,10 @@ ab_symopt() {  # the sample's (DGN_SOURCES) and the demo set's SymOpt by an earl
     done
     python benchmarks/compare_datasets.py "$RUNS/ab_demo_base_$r" "$RUNS/ab_demo_new_$r" >"$RES/ab_demo_compare_$r.txt" 2>&1
   done
+  # the full check with and without pruning by the pair's deepest so far: the demo's deep start pairs, then kept pairs
+  stage full_check_start 300 python benchmarks/bench_full_check.py --device $DEV --pairs $(pick 1024 4)
+  stage full_check_kept 300 python benchmarks/bench_full_check.py --device $DEV --pairs $(pick 1024 4) \
+    --dataset "$RUNS/ab_dgn_new_1"
   [ "$S" = 1 ] || [ "${PROFILE:-1}" = 0 ] && return 0   # (SMOKE: no CUDA for the two below; PROFILE=0: not wanted)
   stage sync_check 300 python benchmarks/bench_step.py --device $DEV --dexgraspnet "$DGN/dataset" "$DGN/meshdata" --sync-check
   stage step_profile 300 python benchmarks/bench_step.py --device $DEV --dexgraspnet "$DGN/dataset" "$DGN/meshdata" --profile

@@ -63,33 +63,6 @@ class HashEncoder:
         return torch.stack([self._vector(t) for t in texts]).float()
 
 
-def _import_sentence_transformer():
-    """``sentence_transformers.SentenceTransformer``, imported with the sys.path entries that are
-    checkouts of this project left out: a checkout's top-level ``kernels/`` folder (the project's
-    Warp kernels, on the path when commands run from the checkout) would otherwise stand in for the
-    PyPI package ``kernels`` that transformers imports when it is installed. Once imported, the
-    right module stays in ``sys.modules``."""
-    import sys
-
-    def checkout(entry: str) -> bool:
-        d = os.path.abspath(entry or os.getcwd())
-        return os.path.isdir(os.path.join(d, "kernels")) and os.path.isdir(os.path.join(d, "dhagrasp_warp"))
-
-    saved = list(sys.path)
-    try:
-        if "kernels" not in sys.modules:
-            sys.path[:] = [e for e in sys.path if not checkout(e)]
-        from sentence_transformers import SentenceTransformer
-
-        try:
-            import transformers.integrations.hub_kernels  # noqa: F401  (its module-level import kernels)
-        except ImportError:
-            pass
-    finally:
-        sys.path[:] = saved
-    return SentenceTransformer
-
-
 class SentenceTransformerEncoder:
     """A sentence-transformers model from a local folder, offline (normalised embeddings)."""
 
@@ -97,7 +70,7 @@ class SentenceTransformerEncoder:
         os.environ.setdefault("HF_HUB_OFFLINE", "1")
         os.environ.setdefault("TRANSFORMERS_OFFLINE", "1")
         try:
-            SentenceTransformer = _import_sentence_transformer()
+            from sentence_transformers import SentenceTransformer
         except ImportError as e:
             raise ValueError(f"text encoder {spec!r} needs the sentence-transformers package: "
                              f"{INSTALL_TEXT}") from e
