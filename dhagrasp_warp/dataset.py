@@ -13,7 +13,8 @@ frame. A single-hand dataset (the seeds SymOpt starts from) has ``right_pose`` o
 Every file is written atomically (temporary file + rename), so a killed run never leaves a
 truncated file and a rerun can trust whatever it finds.
 
-``python -m dhagrasp_warp.dataset export|import`` converts to and from the anchors' .npy formats.
+``python -m dhagrasp_warp.dataset export|import`` converts to and from the anchors' .npy formats;
+``merge`` joins dataset folders of one kind (different objects) into one.
 """
 
 from __future__ import annotations
@@ -44,7 +45,8 @@ def build_parser():
     p = cli.ArgumentParser(prog=PROG,
                            description="Convert grasp datasets between this project's folder format and the "
                                        "anchors' pickled .npy lists (DexGraspNet: right hands; BimanGrasp: both "
-                                       "hands, left hand converted to BimanGrasp's convention, see docs/symopt.md).")
+                                       "hands, left hand converted to BimanGrasp's convention, see docs/symopt.md), "
+                                       "or merge dataset folders of one kind.")
     sub = p.add_subparsers(dest="command", required=True)
     ex = sub.add_parser("export", help="write <out>/<code>.npy for every object of a dataset folder")
     ex.add_argument("dataset", help="dataset folder (manifest.json)")
@@ -62,6 +64,11 @@ def build_parser():
     im.add_argument("--trust-pickle", action="store_true", help="allow reading pickles (they can run code)")
     im.add_argument("--force", action="store_true", help="redo an import made with other settings in --out")
     cli.add_any_size(im)
+    mg = sub.add_parser("merge", help="merge dataset folders of one kind (different objects) into one")
+    mg.add_argument("datasets", nargs="+", help="two or more dataset folders (manifest.json) of one kind")
+    mg.add_argument("--out", required=True, help="dataset folder to write (resumed if it exists)")
+    mg.add_argument("--force", action="store_true", help="redo a merge of other inputs in --out")
+    mg.add_argument("--quiet", action="store_true", help="no progress bar")
     return p
 
 
@@ -95,6 +102,8 @@ def _main(argv=None) -> int:
     p = build_parser()
     args = p.parse_args(argv)
     cli.start(args)
+    if args.command == "merge":
+        return _merge(args)
     if args.command == "import" and args.format not in STORE_FORMATS and args.meshes is None:
         p.error(f"--meshes is required for --format {args.format}")
     if args.format in STORE_FORMATS:  # dhagrasp_warp.store.<format>: export_command / import_command
@@ -124,8 +133,26 @@ def _main(argv=None) -> int:
     return 0
 
 
+def _merge(args) -> int:
+    from tqdm import tqdm
+
+    from . import cli
+    from .store.merge import merge_datasets
+
+    if len(args.datasets) < 2:
+        raise DatasetError("merge needs at least two dataset folders")
+    for folder in args.datasets:
+        cli.check_dataset(folder)
+    cli.check_out_dir(args.out)
+    bar = None if args.quiet else (lambda items: tqdm(items, desc="merge", unit="obj"))
+    manifest = merge_datasets(args.datasets, args.out, force=args.force, progress=bar)
+    print(f"merged {len(args.datasets)} datasets, {len(manifest['objects'])} objects -> {args.out}")
+    return 0
+
+
 def main(argv=None) -> int:
-    """``python -m dhagrasp_warp.dataset export|import``: convert to and from the anchors' .npy formats;
+    """``python -m dhagrasp_warp.dataset export|import|merge``: convert to and from the anchors' .npy formats,
+    or merge dataset folders;
     bad input: one line, exit code 2 (dhagrasp_warp.cli)."""
     from . import cli
 

@@ -395,3 +395,46 @@ def test_prediction_import_and_generate_clis_apply_the_output_rule(tmp_path, see
     assert dataset_main(["export", str(tmp_path / "ds"), "--format", "dexgraspnet", "--out", str(tmp_path / "npy")]) == 2
     assert "--force" in capsys.readouterr().err
     assert _snapshot(tmp_path / "ds") == before
+
+
+# --------------------------------------------------------------------------- merge
+
+def test_merge_keeps_every_file_and_refuses_what_cannot_merge(tmp_path, seeds, capsys):
+    from dhagrasp_warp.dataset import main
+
+    obj, pose, scale = seeds
+    for name, code, k in (("a", CODE, 4), ("b", "demo-hammer-000", 2)):
+        w = _writer(tmp_path / name, {"lr": float(k)})
+        w.write(code, obj if code == CODE else demo_object(code), {"right_pose": pose[:k], "scale": scale[:k]},
+                {"code": code, "mesh": f"objects/{code}.obj", "kept": k})
+        w.finish(totals={"kept": k, "note": "x"}, skipped=[{"code": f"skip-{name}"}])
+    assert main(["merge", str(tmp_path / "a"), str(tmp_path / "b"), "--out", str(tmp_path / "m"), "--quiet"]) == 0
+    m = Dataset(tmp_path / "m")
+    assert m.codes == [CODE, "demo-hammer-000"] and m.manifest["kind"] == "single-hand"
+    assert m.manifest["totals"] == {"kept": 6, "objects": 2}
+    assert m.manifest["skipped"] == [{"code": "skip-a"}, {"code": "skip-b"}]
+    assert [d["config"] for d in m.manifest["config"]] == [{"lr": 4.0}, {"lr": 2.0}]
+    for name, code in (("a", CODE), ("b", "demo-hammer-000")):   # every object's files byte for byte
+        for rel in (f"grasps/{code}.npz", f"grasps/{code}.json", f"objects/{code}.obj", f"objects/{code}.parts.json"):
+            assert (tmp_path / "m" / rel).read_bytes() == (tmp_path / name / rel).read_bytes(), rel
+    # resume: a merge killed after its first object redoes only the rest, to the same files
+    before = _snapshot(tmp_path / "m")
+    (tmp_path / "m" / "grasps" / "demo-hammer-000.json").unlink()
+    assert main(["merge", str(tmp_path / "a"), str(tmp_path / "b"), "--out", str(tmp_path / "m"), "--quiet"]) == 0
+    assert _snapshot(tmp_path / "m") == before
+    capsys.readouterr()
+    # refused, one line each, exit code 2: one input, an object twice, another kind, over its own input, other
+    # inputs, an output that is a file
+    (tmp_path / "file").write_text("")
+    DatasetWriter(tmp_path / "c", "dual-hand", "test", config={}).finish(objects=[])
+    cases = [(["merge", str(tmp_path / "a"), "--out", str(tmp_path / "x")], "at least two"),
+             (["merge", str(tmp_path / "a"), str(tmp_path / "a"), "--out", str(tmp_path / "x")], "also in"),
+             (["merge", str(tmp_path / "a"), str(tmp_path / "c"), "--out", str(tmp_path / "x")], "one kind"),
+             (["merge", str(tmp_path / "a"), str(tmp_path / "b"), "--out", str(tmp_path / "a")], "is the input"),
+             (["merge", str(tmp_path / "b"), str(tmp_path / "a"), "--out", str(tmp_path / "m")], "other settings"),
+             (["merge", str(tmp_path / "a"), str(tmp_path / "b"), "--out", str(tmp_path / "file")], "is a file")]
+    for argv, words in cases:
+        assert main(argv) == 2, argv
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1 and words in err, err
+    assert _snapshot(tmp_path / "m") == before

@@ -6,6 +6,7 @@ the anchors' formats (DexGraspNet, BimanGrasp) as a reader/writer pair each.
 - :mod:`.reader`: :class:`Dataset`, :func:`load_grasps`, :func:`read_npz`, :func:`check_poses`
 - :mod:`.writer`: :class:`DatasetWriter` (layout, resume, "kept 0", manifest, the output rule)
 - :mod:`.npy`, :mod:`.dexgraspnet`, :mod:`.bimangrasp`, :mod:`.convert`: the anchors' formats
+- :mod:`.merge`: :func:`merge_datasets` (dataset folders of one kind into one)
 
 Names are loaded on first use, so ``import dhagrasp_warp.store`` stays light.
 """
@@ -28,7 +29,7 @@ _NAMES = {
     "read_npy_list": "npy", "write_npy_list": "npy",
     "read_dexgraspnet": "dexgraspnet", "write_dexgraspnet": "dexgraspnet", "dexgraspnet_entries": "dexgraspnet",
     "read_bimangrasp": "bimangrasp", "write_bimangrasp": "bimangrasp", "bimangrasp_entries": "bimangrasp",
-    "export_dataset": "convert", "import_files": "convert",
+    "export_dataset": "convert", "import_files": "convert", "merge_datasets": "merge",
 }
 
 __all__ = sorted(_NAMES)
