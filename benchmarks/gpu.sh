@@ -22,6 +22,7 @@
 #                                       # split, and Dir2Grasp trained (D2G_MIN) and predicted on them (learn_scale)
 #   ... gpu.sh d2g_only                 # bench_step (STEP=0: not; SAMPLE=1: and the sample's SymOpt), then
 #                                       # Dir2Grasp (3 variants) on data made elsewhere (see d2g_scale)
+#   ... gpu.sh pairs_only               # SymOpt and the part labels of seeds made elsewhere (SEEDS_IN=DIR)
 #   ... gpu.sh learned_only                 # Text2Dir / Dir2Grasp alone, on SymOpt data in .runs/symopt
 #                                           # (and .runs/sem, labels), e.g. made on the CPU:
 #   python -m dhagrasp_warp.symopt --device cpu --batch-size 4096 --out .runs/symopt --no-progress
@@ -326,6 +327,15 @@ throughput() {  # the throughput issue's benchmarks on the real job, each with i
   symopt_job
 }
 
+pairs_labels() {  # #24's labelled data from seeds made elsewhere (SEEDS_IN, default .runs/seeds, copied to $RUNS first):
+  # SymOpt with the settings of docs/results.md's Text2Dir runs (SEED_SOURCES sources an object), then the part labels
+  local d=$RUNS/sem_symopt
+  stage symopt_seeds ${SEEDS_SYMOPT_S:-480} python -m dhagrasp_warp.symopt --grasps "$RUNS/seeds_in" --device $DEV \
+    --batch-size 4096 --max-sources $(pick ${SEED_SOURCES:-6} 3) --out "$d" --no-progress --stream-objects $(pick 30 9) --skip-bad
+  cp "$d/manifest.json" "$RES/manifest_sem_symopt.json" 2>/dev/null
+  stage labels 300 python -m dhagrasp_warp.labels "$d" "$RUNS/sem" --device $DEV --quiet
+}
+
 learn_scale() {  # #24's data and Dir2Grasp on one GPU: the 270 demo variants seeded and paired by SymOpt,
   # labelled, split by object (demo variant codes), Dir2Grasp (full size, with and without the maps) trained on
   # every kept object of the train side (10 % of them held out to pick the epoch), predicted on the test side's
@@ -464,6 +474,12 @@ case "$1" in
     [ "${SAMPLE:-0}" = 1 ] && symopt_sample   # SAMPLE=1: the sample's SymOpt (timed) before the training
     d2g_scale
     log "d2g done"; touch "$RES/DONE" ;;
+  pairs_only)   # pairs_labels: SymOpt and the part labels of seeds made elsewhere (SEEDS_IN); collect brings back
+    # runs_sem_symopt.tgz and runs_sem.tgz
+    begin warp,trimesh
+    rm -rf "$RUNS/seeds_in" && cp -r "${SEEDS_IN:-.runs/seeds}" "$RUNS/seeds_in"   # before the call ends (see `all`)
+    pairs_labels
+    log "pairs_only done"; touch "$RES/DONE" ;;
   learn)   # the sample's SymOpt (#22's figure, DGN_SOURCES), then learn_scale (#24's data and Dir2Grasp)
     begin warp,trimesh
     if [ -d "$DGN" ]; then rm -rf /tmp/dgn && cp -r "$DGN" /tmp/dgn && DGN=/tmp/dgn; fi
