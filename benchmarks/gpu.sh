@@ -260,6 +260,14 @@ ab_symopt() {  # the sample's (DGN_SOURCES) and the demo set's SymOpt by an earl
     done
     python benchmarks/compare_datasets.py "$RUNS/ab_demo_base_$r" "$RUNS/ab_demo_new_$r" >"$RES/ab_demo_compare_$r.txt" 2>&1
   done
+  if [ "${AB_ROUNDS:-1}" -ge 2 ]; then   # run to run, each version against itself (the same bits where deterministic)
+    for v in base new; do
+      python benchmarks/compare_datasets.py "$RUNS/ab_dgn_${v}_1" "$RUNS/ab_dgn_${v}_2" >"$RES/ab_dgn_${v}_rerun.txt" 2>&1
+      [ "${DEMO:-1}" = 1 ] && python benchmarks/compare_datasets.py "$RUNS/ab_demo_${v}_1" "$RUNS/ab_demo_${v}_2" \
+        >"$RES/ab_demo_${v}_rerun.txt" 2>&1
+    done
+  fi
+  [ "${DET:-0}" = 1 ] && determinism
   # the full check with and without pruning by the pair's deepest so far: the demo's deep start pairs, then kept pairs
   stage full_check_start 300 python benchmarks/bench_full_check.py --device $DEV --pairs $(pick 1024 4)
   stage full_check_kept 300 python benchmarks/bench_full_check.py --device $DEV --pairs $(pick 1024 4) \
@@ -267,6 +275,19 @@ ab_symopt() {  # the sample's (DGN_SOURCES) and the demo set's SymOpt by an earl
   [ "$S" = 1 ] || [ "${PROFILE:-1}" = 0 ] && return 0   # (SMOKE: no CUDA for the two below; PROFILE=0: not wanted)
   stage sync_check 300 python benchmarks/bench_step.py --device $DEV --dexgraspnet "$DGN/dataset" "$DGN/meshdata" --sync-check
   stage step_profile 300 python benchmarks/bench_step.py --device $DEV --dexgraspnet "$DGN/dataset" "$DGN/meshdata" --profile
+}
+
+determinism() {  # DET=1: the sample's SymOpt twice more with torch's deterministic algorithms (warn_only: the warnings
+  # name the ops that have none; CUBLAS_WORKSPACE_CONFIG as torch asks), each run against the other
+  local run="import sys, runpy, torch; torch.use_deterministic_algorithms(True, warn_only=True); \
+sys.argv[0] = 'symopt'; runpy.run_module('dhagrasp_warp.symopt', run_name='__main__')"
+  for r in 1 2; do
+    stage det_dgn_$r 600 env CUBLAS_WORKSPACE_CONFIG=:4096:8 python -W once -c "$run" --device $DEV --batch-size 4096 \
+      --no-progress --grasps "$RUNS/dgn_import" --max-sources $(pick ${DGN_SOURCES:-130} 6) --out "$RUNS/det_dgn_$r" \
+      --stream-objects 4
+    cp "$RUNS/det_dgn_$r/manifest.json" "$RES/det_dgn_${r}_manifest.json" 2>/dev/null
+  done
+  python benchmarks/compare_datasets.py "$RUNS/det_dgn_1" "$RUNS/det_dgn_2" >"$RES/det_dgn_rerun.txt" 2>&1
 }
 
 symopt_real() { symopt_sample; symopt_demo_set; }   # the throughput issue's job: the real sample, then the 27 demo objects

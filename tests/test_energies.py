@@ -480,3 +480,39 @@ def test_hand_depth_with_grid_bounds_is_bit_identical_to_without():
         assert (out[0][0] > 2e-3).sum() > 10 and ((out[0][0] > 0) & (out[0][0] < 5e-4)).sum() > 3
         for a, b in zip(*out):
             assert torch.equal(a, b)
+
+
+def test_link_gradient_sums_are_the_same_bits_per_pair_and_per_link_and_match_float64(hand):
+    """E_phh's backward sums each link's point gradients in point order, without atomics: one thread a pair (the
+    CPU's launch) and one a (pair, link) (the GPU's) give the same bits; both match a float64 sum."""
+    from dhagrasp_warp.kernels import hand_sdf
+
+    links, T, hsdf = hand
+    rng = np.random.default_rng(18)
+    p = torch.tensor(rng.uniform(-0.05, 0.05, (T.shape[0], 300, 3)), dtype=torch.float32)
+    Tf = T.float().contiguous()
+    B, N = p.shape[:2]
+    depth, link = torch.empty(B, N), torch.empty(B, N, dtype=torch.int32)
+    grad_local = torch.empty_like(p)
+    order = torch.arange(B * N, dtype=torch.int32)
+    w = lambda x, dtype=None: wp.from_torch(x, dtype=dtype) if dtype else wp.from_torch(x)   # noqa: E731
+    hand_sdf.hand_depth(hsdf.links, w(p, wp.vec3), w(order), w(Tf, wp.mat44), w(depth), w(link),
+                        w(grad_local, wp.vec3))
+    assert (link >= 0).sum() > 60 and len(set(link[link >= 0].tolist())) == Tf.shape[1]   # every link has points
+    g = torch.tensor(rng.uniform(0.5, 2.0, (B, N)), dtype=torch.float32)
+    out = {}
+    for kernel, dim in ((hand_sdf.hand_depth_pair_gradient_kernel, B),
+                        (hand_sdf.hand_depth_link_gradient_kernel, (B, Tf.shape[1]))):
+        grad_T = torch.zeros_like(Tf)
+        wp.launch(kernel, dim=dim, inputs=[w(p, wp.vec3), w(Tf, wp.mat44), w(link), w(grad_local, wp.vec3), w(g)],
+                  outputs=[w(grad_T, wp.mat44)], device="cpu")
+        out[kernel.key] = grad_T
+    a, b = out.values()
+    assert torch.equal(a, b) and a.abs().sum() > 0
+    ref = np.zeros((B, Tf.shape[1], 4, 4))
+    for bb, n in zip(*np.nonzero(link.numpy() >= 0)):
+        l, Tn = int(link[bb, n]), Tf[bb, int(link[bb, n])].double().numpy()
+        q = grad_local[bb, n].double().numpy() * float(g[bb, n])
+        ref[bb, l, :3, :3] += np.outer(p[bb, n].double().numpy() - Tn[:3, 3], q)
+        ref[bb, l, :3, 3] -= Tn[:3, :3] @ q
+    np.testing.assert_allclose(a.double().numpy(), ref, atol=1e-5, rtol=1e-5)

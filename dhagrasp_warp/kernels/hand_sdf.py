@@ -207,31 +207,11 @@ def hand_depth_kernel(
     grad_local[b, n] = best_grad
 
 
-@wp.kernel
-def hand_depth_backward_kernel(
-    points: wp.array2d(dtype=wp.vec3),
-    link_T: wp.array2d(dtype=wp.mat44),
-    link: wp.array2d(dtype=wp.int32),
-    grad_local: wp.array2d(dtype=wp.vec3),
-    grad_depth: wp.array2d(dtype=float),
-    grad_points: wp.array2d(dtype=wp.vec3),
-    grad_T: wp.array2d(dtype=wp.mat44),
-):
-    """Chain rule through q = R^T (p - t): dp = R g, dR = (p - t) g^T, dt = -R g (g = grad_local * dL).
-
-    ``grad_T`` must be zeroed; contributions of all points of a link are summed atomically.
-    """
-    b, n = wp.tid()
-    l = link[b, n]
-    if l < 0:
-        grad_points[b, n] = wp.vec3(0.0)
-        return
-    T = link_T[b, l]
-    R = rotation(T)
-    g = grad_local[b, n] * grad_depth[b, n]
-    gp = R @ g
-    grad_points[b, n] = gp
-    dR = wp.outer(points[b, n] - translation(T), g)
+@wp.func
+def link_gradient(p: wp.vec3, T: wp.mat44, g: wp.vec3):
+    """(dp, dT) of q = R^T (p - t) for d loss / dq = g: dp = R g, dR = (p - t) g^T, dt = -R g."""
+    gp = rotation(T) @ g
+    dR = wp.outer(p - translation(T), g)
     # fmt: off
     dT = wp.mat44(
         dR[0, 0], dR[0, 1], dR[0, 2], -gp[0],
@@ -240,7 +220,65 @@ def hand_depth_backward_kernel(
         0.0, 0.0, 0.0, 0.0,
     )
     # fmt: on
-    wp.atomic_add(grad_T, b, l, dT)
+    return gp, dT
+
+
+@wp.kernel
+def hand_depth_backward_kernel(
+    points: wp.array2d(dtype=wp.vec3),
+    link_T: wp.array2d(dtype=wp.mat44),
+    link: wp.array2d(dtype=wp.int32),
+    grad_local: wp.array2d(dtype=wp.vec3),
+    grad_depth: wp.array2d(dtype=float),
+    grad_points: wp.array2d(dtype=wp.vec3),
+):
+    """grad_points[b, n]: the chain rule through q = R^T (p - t) (``link_gradient``; 0 for a point in no link)."""
+    b, n = wp.tid()
+    l = link[b, n]
+    gp = wp.vec3(0.0)
+    if l >= 0:
+        gp, dT = link_gradient(points[b, n], link_T[b, l], grad_local[b, n] * grad_depth[b, n])
+    grad_points[b, n] = gp
+
+
+@wp.kernel
+def hand_depth_link_gradient_kernel(
+    points: wp.array2d(dtype=wp.vec3),
+    link_T: wp.array2d(dtype=wp.mat44),
+    link: wp.array2d(dtype=wp.int32),
+    grad_local: wp.array2d(dtype=wp.vec3),
+    grad_depth: wp.array2d(dtype=float),
+    grad_T: wp.array2d(dtype=wp.mat44),
+):
+    """grad_T[b, l] += the sum over pair b's points in link l of their dT, added in point order by one thread per
+    (pair, link): no atomics, so the same bits on every run (the GPU's launch)."""
+    b, l = wp.tid()
+    T = link_T[b, l]
+    acc = grad_T[b, l]
+    for n in range(points.shape[1]):
+        if link[b, n] == l:
+            gp, dT = link_gradient(points[b, n], T, grad_local[b, n] * grad_depth[b, n])
+            acc = acc + dT
+    grad_T[b, l] = acc
+
+
+@wp.kernel
+def hand_depth_pair_gradient_kernel(
+    points: wp.array2d(dtype=wp.vec3),
+    link_T: wp.array2d(dtype=wp.mat44),
+    link: wp.array2d(dtype=wp.int32),
+    grad_local: wp.array2d(dtype=wp.vec3),
+    grad_depth: wp.array2d(dtype=float),
+    grad_T: wp.array2d(dtype=wp.mat44),
+):
+    """The sums of ``hand_depth_link_gradient_kernel``, one thread per pair visiting its points once (the CPU's
+    launch: no pass over the points per link); each link's sum in the same order, so the same bits."""
+    b = wp.tid()
+    for n in range(points.shape[1]):
+        l = link[b, n]
+        if l >= 0:
+            gp, dT = link_gradient(points[b, n], link_T[b, l], grad_local[b, n] * grad_depth[b, n])
+            grad_T[b, l] = grad_T[b, l] + dT
 
 
 def hand_depth(links: LinkMeshes, points, order, link_T, depth, link, grad_local, cull: bool = True, stream=None):
@@ -264,12 +302,22 @@ def hand_depth(links: LinkMeshes, points, order, link_T, depth, link, grad_local
 
 def hand_depth_backward(links: LinkMeshes, points, link_T, link, grad_local, grad_depth, grad_points, grad_T,
                         stream=None):
-    """Gradients of sum(grad_depth * depth) w.r.t. points and link_T (``grad_T`` zeroed by the caller)."""
+    """Gradients of sum(grad_depth * depth) w.r.t. points and link_T (added to ``grad_T``, zeroed by the caller).
+    Deterministic: no float atomics (each link's sum runs in point order, ``hand_depth_link_gradient_kernel``)."""
     wp.launch(
         hand_depth_backward_kernel,
         dim=points.shape,
         inputs=[points, link_T, link, grad_local, grad_depth],
-        outputs=[grad_points, grad_T],
+        outputs=[grad_points],
+        device=links.ids.device,
+        stream=stream,
+    )
+    cpu = links.ids.device.is_cpu   # one thread a pair there; one a (pair, link) on a GPU: the same sums
+    wp.launch(
+        hand_depth_pair_gradient_kernel if cpu else hand_depth_link_gradient_kernel,
+        dim=link_T.shape[0] if cpu else link_T.shape,
+        inputs=[points, link_T, link, grad_local, grad_depth],
+        outputs=[grad_T],
         device=links.ids.device,
         stream=stream,
     )
