@@ -10,6 +10,7 @@
 #   ... gpu.sh symopt_only              # SymOpt alone: the sample, the demo set, bench_symopt --job
 #   ... gpu.sh scale                    # symopt_only's stages and seed_scale (many objects seeded in one batch)
 #   ... gpu.sh ab                       # BASE_SITE=DIR: an earlier version's SymOpt against this one's (AB_ROUNDS)
+#   ... gpu.sh stream_vs                # the sample's SymOpt as one stream and object by object, pair by pair
 #   ... gpu.sh profile                  # cProfile of the sample's and the 27 demo objects' SymOpt (SYMOPT_ARGS: more options)
 #   ... gpu.sh quick                    # bench_step and the sample's SymOpt alone (a short device budget)
 #   ... gpu.sh short                    # no Newton: bench_step, the sample's SymOpt, batched seeding, the seeds
@@ -290,6 +291,19 @@ sys.argv[0] = 'symopt'; runpy.run_module('dhagrasp_warp.symopt', run_name='__mai
   python benchmarks/compare_datasets.py "$RUNS/det_dgn_1" "$RUNS/det_dgn_2" >"$RES/det_dgn_rerun.txt" 2>&1
 }
 
+stream_vs_objects() {  # the sample's SymOpt as one stream of its 4 objects and object by object (--stream-objects 1),
+  # compared pair by pair (the issue's "same kept pairs" between the batched and the per-object path)
+  local SY="python -m dhagrasp_warp.symopt --device $DEV --batch-size 4096 --no-progress --grasps $RUNS/dgn_import"
+  stage import_dgn 300 python -m dhagrasp_warp.dataset import "$DGN/dataset" --meshes "$DGN/meshdata" \
+    --format dexgraspnet --trust-pickle --out "$RUNS/dgn_import"
+  stage warm_dgn 400 $SY --max-sources $(pick 12 4) --out "$RUNS/dgn_warm" --stream-objects 4
+  for k in 4 1; do
+    stage sv_dgn_$k 600 $SY --max-sources $(pick ${DGN_SOURCES:-130} 6) --out "$RUNS/sv_dgn_$k" --stream-objects $k
+    cp "$RUNS/sv_dgn_$k/manifest.json" "$RES/sv_dgn_${k}_manifest.json" 2>/dev/null
+  done
+  python benchmarks/compare_datasets.py "$RUNS/sv_dgn_4" "$RUNS/sv_dgn_1" >"$RES/sv_dgn_compare.txt" 2>&1
+}
+
 symopt_real() { symopt_sample; symopt_demo_set; }   # the throughput issue's job: the real sample, then the 27 demo objects
 
 symopt_sample() {  # SymOpt on the real sample, its 4 objects in one stream
@@ -457,6 +471,11 @@ case "$1" in
     if [ -d "$DGN" ]; then rm -rf /tmp/dgn && cp -r "$DGN" /tmp/dgn && DGN=/tmp/dgn; fi
     ab_symopt
     log "ab done"; touch "$RES/DONE" ;;
+  stream_vs)   # stream_vs_objects: the sample's SymOpt as one stream and object by object, compared
+    begin warp
+    if [ -d "$DGN" ]; then rm -rf /tmp/dgn && cp -r "$DGN" /tmp/dgn && DGN=/tmp/dgn; fi
+    stream_vs_objects
+    log "stream_vs done"; touch "$RES/DONE" ;;
   profile)   # profile_symopt: where SymOpt's wall time goes (cProfile of the sample's and the demo set's runs)
     begin warp
     if [ -d "$DGN" ]; then rm -rf /tmp/dgn && cp -r "$DGN" /tmp/dgn && DGN=/tmp/dgn; fi
