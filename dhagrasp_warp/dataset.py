@@ -139,8 +139,6 @@ def _merge(args) -> int:
     from . import cli
     from .store.merge import merge_datasets
 
-    if len(args.datasets) < 2:
-        raise DatasetError("merge needs at least two dataset folders")
     for folder in args.datasets:
         cli.check_dataset(folder)
     cli.check_out_dir(args.out)

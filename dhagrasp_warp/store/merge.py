@@ -4,7 +4,7 @@ and entry as they are, through :class:`~.writer.DatasetWriter` (atomic writes, r
 The inputs must hold the same kind of dataset from the same generator and no object twice; the merged
 manifest records each input's folder, settings and totals (``inputs.datasets``), and its ``config`` is the
 list of the inputs' settings, so a rerun over other inputs is refused unless forced. Totals that every input
-reports as a number are summed; lists the inputs report under the same key (``skipped``) are joined.
+reports as a number are summed; the inputs' ``skipped`` lists are joined.
 """
 
 from __future__ import annotations
@@ -66,10 +66,8 @@ def merge_datasets(inputs: list[str | Path], out: str | Path, force: bool = Fals
             if path.is_file():
                 extra[folder] = read_npz(path)
         writer.write(code, ds.load_object(code), ds.grasps(code), ds.entry(code), extra)
-    fields = {}
-    for key in ("skipped",):
-        lists = [ds.manifest.get(key) for ds in datasets]
-        if all(isinstance(v, list) for v in lists):
-            fields[key] = [x for v in lists for x in v]
+    fields, skipped = {}, [ds.manifest.get("skipped") for ds in datasets]
+    if all(isinstance(v, list) for v in skipped):
+        fields["skipped"] = [x for v in skipped for x in v]
     entries = writer.entries([code for _, code in items])
     return writer.finish(objects=entries, totals=_totals(datasets, len(entries)), versions=versions(), **fields)
