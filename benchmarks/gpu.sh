@@ -11,6 +11,7 @@
 #   ... gpu.sh scale                    # symopt_only's stages and seed_scale (many objects seeded in one batch)
 #   ... gpu.sh ab                       # BASE_SITE=DIR: an earlier version's SymOpt against this one's (AB_ROUNDS)
 #   ... gpu.sh stream_vs                # the sample's SymOpt as one stream and object by object, pair by pair
+#   ... gpu.sh invariance               # bench_invariance (BASE_SITE: both versions), stream_vs, then ab
 #   ... gpu.sh profile                  # cProfile of the sample's and the 27 demo objects' SymOpt (SYMOPT_ARGS: more options)
 #   ... gpu.sh quick                    # bench_step and the sample's SymOpt alone (a short device budget)
 #   ... gpu.sh short                    # no Newton: bench_step, the sample's SymOpt, batched seeding, the seeds
@@ -304,6 +305,15 @@ stream_vs_objects() {  # the sample's SymOpt as one stream of its 4 objects and 
   python benchmarks/compare_datasets.py "$RUNS/sv_dgn_4" "$RUNS/sv_dgn_1" >"$RES/sv_dgn_compare.txt" 2>&1
 }
 
+invariance_bench() {  # bench_invariance (a pair's step alone, in 32, 256 and 4,096 pairs of the sample) by each version
+  # (BASE_SITE: the earlier one, where given)
+  for v in base new; do
+    local run=""; [ $v = base ] && { [ -n "${BASE_SITE:-}" ] || continue; run="env PYTHONPATH=$BASE_SITE:${PYTHONPATH:-}"; }
+    stage inv_$v 300 $run python benchmarks/bench_invariance.py --device $DEV --dexgraspnet "$DGN/dataset" "$DGN/meshdata" \
+      --pairs $(pick 4096 16)
+  done
+}
+
 symopt_real() { symopt_sample; symopt_demo_set; }   # the throughput issue's job: the real sample, then the 27 demo objects
 
 symopt_sample() {  # SymOpt on the real sample, its 4 objects in one stream
@@ -476,6 +486,14 @@ case "$1" in
     if [ -d "$DGN" ]; then rm -rf /tmp/dgn && cp -r "$DGN" /tmp/dgn && DGN=/tmp/dgn; fi
     stream_vs_objects
     log "stream_vs done"; touch "$RES/DONE" ;;
+  invariance)   # a pair's step in any batch (invariance_bench, both versions), the stream against the per-object path
+    # (stream_vs_objects), then ab_symopt (BASE_SITE) when there is time
+    begin warp
+    if [ -d "$DGN" ]; then rm -rf /tmp/dgn && cp -r "$DGN" /tmp/dgn && DGN=/tmp/dgn; fi
+    invariance_bench
+    stream_vs_objects
+    ab_symopt
+    log "invariance done"; touch "$RES/DONE" ;;
   profile)   # profile_symopt: where SymOpt's wall time goes (cProfile of the sample's and the demo set's runs)
     begin warp
     if [ -d "$DGN" ]; then rm -rf /tmp/dgn && cp -r "$DGN" /tmp/dgn && DGN=/tmp/dgn; fi

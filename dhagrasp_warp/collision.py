@@ -124,7 +124,9 @@ def _sample_points(samples, link_T: torch.Tensor) -> torch.Tensor:
     """World positions (B, P, 3) of :meth:`HandCollision.contact_samples` under link transforms (B, L, 4, 4)."""
     local, link, _ = samples
     T = link_T[:, link]
-    return (T[..., :3, :3] @ local[:, :, None])[..., 0] + T[..., :3, 3]
+    # R q + t written out element-wise (a batched matrix product's bits depend on the batch's shape on a GPU)
+    return T[..., :3, 0] * local[:, 0, None] + T[..., :3, 1] * local[:, 1, None] + T[..., :3, 2] * local[:, 2, None] \
+        + T[..., :3, 3]
 
 
 def link_contact_distance(collision: HandCollision, samples, object_sdf, link_T: torch.Tensor) -> torch.Tensor:

@@ -15,7 +15,7 @@ import numpy as np
 import torch
 import warp as wp
 
-from dhagrasp_warp.kernels import full_check, hand_sdf, mesh_sdf, morton, posed_points
+from dhagrasp_warp.kernels import full_check, hand_sdf, mesh_sdf, morton, posed_points, reduce
 
 CHAMFER_CHUNK = 1 << 24  # pairwise distances held at once by chamfer_distance
 #: Relative slack on a cull radius (:meth:`MeshSDF.near`): a point is skipped only when surely beyond it.
@@ -63,6 +63,31 @@ def _order(points: torch.Tensor, sort: bool, group_size: int | None = None) -> t
     morton.spatial_order(_wp(points, wp.vec3), _wp(bounds, wp.vec3), group_size or n, _wp(keys), _wp(order),
                          stream=_stream(points.device))
     return order[:n]
+
+
+class _RowSum(torch.autograd.Function):
+    @staticmethod
+    def forward(ctx, x):
+        out = torch.empty(x.shape[0], dtype=torch.float32, device=x.device)
+        if x.shape[0]:
+            reduce.row_sum(_wp(x), _wp(out), stream=_stream(x.device))
+        ctx.shape = x.shape
+        return out
+
+    @staticmethod
+    @torch.autograd.function.once_differentiable
+    def backward(ctx, grad):
+        return grad[:, None].expand(ctx.shape)
+
+
+def row_sum(x: torch.Tensor) -> torch.Tensor:
+    """(B, N) -> (B,) sum over the last dimension, differentiable, each row's sum the same bits in any batch:
+    on a CUDA device one thread a row adds it in order (``kernels.reduce``; torch's CUDA sums split a row by
+    the tensor's shape, so a pair's energy would depend on how many pairs share its batch); elsewhere
+    ``x.sum(-1)`` (torch's CPU sum of a row does not depend on the other rows)."""
+    if x.device.type != "cuda" or x.dim() != 2:
+        return x.sum(-1)
+    return _RowSum.apply(x.to(torch.float32).contiguous()).to(x.dtype)
 
 
 class _KernelGradient(torch.autograd.Function):
@@ -453,7 +478,7 @@ def e_phh(hsdf: HandSDF, points: torch.Tensor, link_T: torch.Tensor) -> torch.Te
 
     ``hsdf`` and ``link_T`` (B, L, 4, 4) describe the right hand; differentiable w.r.t. both inputs.
     """
-    return hsdf.depth(points, link_T).sum(dim=-1)
+    return row_sum(hsdf.depth(points, link_T))
 
 
 def chamfer_distance(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:

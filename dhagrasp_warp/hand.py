@@ -157,6 +157,9 @@ class ShadowHand:
         L = len(self.link_names)
         self.link_parts = [int(_part_of(n)) for n in self.link_names]
         self._link_body_t = torch.tensor([t.row[b] for b in links.body], **long)  # link -> row of the FK
+        # the Warp kinematics of float32 poses (link_transforms), built per device when first used
+        self._fk_spec = (t, np.array([t.row[b] for b in links.body]), MIRROR_M.diagonal().copy() if mirror else None)
+        self._fk = {}
         self._body_row_t = torch.tensor([t.row[b] for b in range(len(model.bodies))], **long)  # body -> row
         # point_jacobians, in the FK's rows (palm, then each level's bodies): each row's body, which rows' hinges
         # move each link (its chain from the palm), and each row's joint
@@ -341,7 +344,17 @@ class ShadowHand:
         return torch.einsum("nic,nlcj->nlij", Rroot * m, J)                        # back to the world: Rroot M
 
     def link_transforms(self, pose: torch.Tensor) -> torch.Tensor:
-        """pose (..., 31) -> (..., L, 4, 4) world transform of each link's body frame."""
+        """pose (..., 31) -> (..., L, 4, 4) world transform of each link's body frame. float32 poses go through
+        the Warp kinematics (:class:`~dhagrasp_warp.kinematics.HandKinematics`: one thread a pose, so a pose's
+        transforms and gradient do not depend on its batch), others through the torch kinematics (``link_frames``)."""
+        pose = self._check_pose(pose)
+        if pose.dtype == torch.float32:
+            if pose.device not in self._fk:
+                from .kinematics import HandKinematics
+
+                self._fk[pose.device] = HandKinematics.build(*self._fk_spec, pose.device)
+            T = self._fk[pose.device](pose.reshape(-1, POSE_DIM))
+            return T.reshape(*pose.shape[:-1], *T.shape[1:])
         R, p = self.link_frames(pose)
         top = torch.cat((R, p[..., None]), dim=-1)
         bottom = torch.zeros(*top.shape[:-2], 1, 4, dtype=top.dtype, device=top.device)

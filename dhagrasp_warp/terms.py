@@ -38,7 +38,7 @@ import torch
 
 from .collision import HandCollision, e_pen
 from .contact import NUM_PARTS
-from .energies import CULL_SLACK, MeshSDF, MeshSDFSet, e_phh, e_pho
+from .energies import CULL_SLACK, MeshSDF, MeshSDFSet, e_phh, e_pho, row_sum
 
 if TYPE_CHECKING:
     from .dual_hands import DualHands
@@ -58,7 +58,7 @@ def e_phh_both(hands: DualHands, Tr, Tl, pr, pl):
     either hand in the other: ((B,), (B,)). SymOpt's, so its depth threshold holds for either hand."""
     d_lr = hands.right_sdf.depth(pl, Tr)
     d_rl = hands.left_sdf.depth(pr, Tl)
-    e = d_lr.sum(-1) + d_rl.sum(-1)
+    e = row_sum(d_lr) + row_sum(d_rl)
     return e, torch.maximum(d_lr.amax(-1), d_rl.amax(-1))
 
 
@@ -71,7 +71,7 @@ def e_poh_both(hands: DualHands, Tr, Tl, object_points: torch.Tensor):
     hands (padding, say) cost only the hands' box tests and add nothing."""
     d_r = hands.right_sdf.depth(object_points, Tr)
     d_l = hands.left_sdf.depth(object_points, Tl)
-    return d_r.sum(-1) + d_l.sum(-1), torch.maximum(d_r.amax(-1), d_l.amax(-1))
+    return row_sum(d_r) + row_sum(d_l), torch.maximum(d_r.amax(-1), d_l.amax(-1))
 
 
 def object_sdf(sdf: MeshSDF | MeshSDFSet, points: torch.Tensor, scale: torch.Tensor,
@@ -149,7 +149,7 @@ def e_dis(hands: DualHands, sdf: MeshSDF | MeshSDFSet, pr: torch.Tensor, pl: tor
     ``object_index``: each row's object of a :class:`MeshSDFSet` (see :func:`object_sdf`)."""
     pts = torch.cat((pr.index_select(1, hands.right.fingertip_index), pl.index_select(1, hands.left.fingertip_index)), 1)
     d = object_sdf(sdf, pts, scale, object_index, within=cap).clamp_min(0)   # points beyond the cap: unqueried
-    return torch.where(d < cap, d, torch.zeros_like(d)).sum(-1)
+    return row_sum(torch.where(d < cap, d, torch.zeros_like(d)))
 
 
 def e_dis_links(link_distance: torch.Tensor, gap: float, cap: float) -> torch.Tensor:
@@ -158,7 +158,7 @@ def e_dis_links(link_distance: torch.Tensor, gap: float, cap: float) -> torch.Te
     ``gap`` of each link closer than ``cap`` to the object, so links that touch stay touching where the
     simulator holds the object; 0 inside ``gap`` (E_pho's side) -> (B,)."""
     d = link_distance - gap
-    return torch.where((d > 0) & (link_distance < cap), d, torch.zeros_like(d)).sum(-1)
+    return row_sum(torch.where((d > 0) & (link_distance < cap), d, torch.zeros_like(d)))
 
 
 def fingertip_gap(hands: DualHands, sdf: MeshSDF | MeshSDFSet, pr: torch.Tensor, pl: torch.Tensor,

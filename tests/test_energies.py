@@ -516,3 +516,22 @@ def test_link_gradient_sums_are_the_same_bits_per_pair_and_per_link_and_match_fl
         ref[bb, l, :3, :3] += np.outer(p[bb, n].double().numpy() - Tn[:3, 3], q)
         ref[bb, l, :3, 3] -= Tn[:3, :3] @ q
     np.testing.assert_allclose(a.double().numpy(), ref, atol=1e-5, rtol=1e-5)
+
+
+def test_row_sum_kernel_adds_each_row_in_order():
+    """kernels.reduce.row_sum (energies.row_sum's CUDA path, here on the CPU device): each row's values added in
+    index order, the float32 sum a sequential loop gives, whatever the number of rows."""
+    import warp as wp
+
+    from dhagrasp_warp.kernels import reduce
+
+    x = np.random.default_rng(0).standard_normal((7, 1000)).astype(np.float32)
+    out = wp.zeros(7, dtype=float, device="cpu")
+    reduce.row_sum(wp.array(x, dtype=float, device="cpu"), out)
+    want = np.zeros(7, np.float32)
+    for n in range(x.shape[1]):
+        want += x[:, n]
+    assert np.array_equal(out.numpy(), want)
+    one = wp.zeros(1, dtype=float, device="cpu")
+    reduce.row_sum(wp.array(x[3:4], dtype=float, device="cpu"), one)
+    assert one.numpy()[0] == out.numpy()[3]

@@ -567,3 +567,30 @@ def test_point_jacobians_equal_autograd_of_the_link_frames(side):
     J = hand.point_jacobians(pose, point)
     assert J.shape == ref.shape and ref.abs().max() > 0.05
     torch.testing.assert_close(J, ref, atol=1e-12, rtol=0)
+
+
+@pytest.mark.parametrize("side", ["right", "left"])
+def test_warp_kinematics_equal_the_torch_kinematics_in_any_batch(side):
+    """float32 poses take the Warp kinematics (one thread a pose, its backward written by hand): transforms and
+    their gradient against the torch kinematics in float64 (autograd), and each pose's bits the same alone as in
+    a batch of 48 (what torch's batched products do not promise on a GPU)."""
+    hand = ShadowHand(side, n_surface_points=64)
+    pose, *_ = random_poses(hand, 48, seed=5, margin=0.1)
+    pose[:, 3:9] *= torch.linspace(0.5, 2.0, 48, dtype=D)[:, None]   # unnormalised 6D columns: the Gram-Schmidt's gradient
+    ref_pose = pose.clone().requires_grad_(True)
+    ref = hand.link_transforms(ref_pose)                  # float64: the torch kinematics
+    x = pose.float().requires_grad_(True)
+    T = hand.link_transforms(x)
+    assert T.dtype == torch.float32 and T.shape == ref.shape
+    torch.testing.assert_close(T.double(), ref.detach(), atol=2e-6, rtol=0)
+    w = torch.randn(ref.shape, generator=torch.Generator().manual_seed(1), dtype=D)
+    (ref * w).sum().backward()
+    (T * w.float()).sum().backward()
+    scale = ref_pose.grad.abs().amax(0)
+    assert bool((scale[9:] > 1e-3).all())                  # every joint moves some link
+    torch.testing.assert_close(x.grad.double(), ref_pose.grad, atol=1e-5 * float(scale.max()), rtol=0)
+    for i in (0, 17, 47):
+        xi = pose[i:i + 1].float().requires_grad_(True)
+        Ti = hand.link_transforms(xi)
+        (Ti * w[i:i + 1].float()).sum().backward()
+        assert torch.equal(Ti[0], T[i].detach()) and torch.equal(xi.grad[0], x.grad[i])

@@ -332,13 +332,13 @@ def _contact_sets(seed: int, n: int, vary: bool = False) -> list:
 
 
 def test_balance_frictions_over_processes_equal_the_serial_values():
-    from dhagrasp_warp import metrics
+    from dhagrasp_warp import balance
 
-    sets = _contact_sets(4, 2 * metrics.PARALLEL_BALANCE, vary=True)   # enough for two workers
-    serial = metrics.balance_frictions(sets, 0.35, 0.5, workers=1)
-    assert metrics.balance_frictions(sets, 0.35, 0.5, workers=2) == serial
-    assert serial == [metrics.balance_friction(p, n, 0.35, upper=0.5) for p, n in sets]
-    assert metrics.balance_frictions([], 0.35, 0.5, workers=2) == []
+    sets = _contact_sets(4, 2 * balance.PARALLEL_BALANCE, vary=True)   # enough for two workers
+    serial = balance.balance_frictions(sets, 0.35, 0.5, workers=1)
+    assert balance.balance_frictions(sets, 0.35, 0.5, workers=2) == serial
+    assert serial == [balance.balance_friction(p, n, 0.35, upper=0.5) for p, n in sets]
+    assert balance.balance_frictions([], 0.35, 0.5, workers=2) == []
 
 
 def _count_pools(monkeypatch) -> list:
@@ -353,25 +353,25 @@ def _count_pools(monkeypatch) -> list:
 
 def test_balance_frictions_use_one_pool_whatever_the_share_count(monkeypatch):
     """Objects with different numbers of contact sets (two shares, then three) reuse the one pool of
-    ``workers`` processes: spawning a pool costs seconds (each process imports numpy, scipy, torch)."""
-    from dhagrasp_warp import metrics
+    ``workers`` processes: spawning a pool costs seconds (each process imports numpy and scipy)."""
+    from dhagrasp_warp import balance
 
     asked = _count_pools(monkeypatch)
-    sets = _contact_sets(5, 3 * metrics.PARALLEL_BALANCE)
-    two = metrics.balance_frictions(sets[:2 * metrics.PARALLEL_BALANCE], 0.35, 0.5, workers=3)
-    three = metrics.balance_frictions(sets, 0.35, 0.5, workers=3)
+    sets = _contact_sets(5, 3 * balance.PARALLEL_BALANCE)
+    two = balance.balance_frictions(sets[:2 * balance.PARALLEL_BALANCE], 0.35, 0.5, workers=3)
+    three = balance.balance_frictions(sets, 0.35, 0.5, workers=3)
     assert asked == [3, 3]
-    assert three[:len(two)] == two == metrics.balance_frictions(sets[:len(two)], 0.35, 0.5, workers=1)
+    assert three[:len(two)] == two == balance.balance_frictions(sets[:len(two)], 0.35, 0.5, workers=1)
 
 
 def test_a_warm_pool_takes_smaller_shares_with_the_same_values(monkeypatch):
     """After ``warm_balance_pool`` (SymOpt on a GPU starts it beside the steps) a share of WARM_BALANCE sets a worker
     goes to the pool (one made cold needs PARALLEL_BALANCE); the values are the serial ones."""
-    from dhagrasp_warp import metrics, pool
+    from dhagrasp_warp import balance, pool
 
-    metrics.warm_balance_pool(2)
+    balance.warm_balance_pool(2)
     assert pool.pool_ready(2) and not pool.pool_ready(5)
     asked = _count_pools(monkeypatch)
-    sets = _contact_sets(6, 2 * metrics.WARM_BALANCE)
-    assert metrics.balance_frictions(sets, 0.35, 0.5, workers=2) == metrics.balance_frictions(sets, 0.35, 0.5, workers=1)
+    sets = _contact_sets(6, 2 * balance.WARM_BALANCE)
+    assert balance.balance_frictions(sets, 0.35, 0.5, workers=2) == balance.balance_frictions(sets, 0.35, 0.5, workers=1)
     assert asked == [2]

@@ -14,12 +14,14 @@ CODE = "demo-bottle-000"
 
 def test_symopt_trajectories_are_read_by_scenes_and_the_viewer(tmp_path):
     cfg = SymOptConfig(max_sources=3, hand_points=128, max_steps=30, full_check=False, squeeze_depth=0.0)
-    run_symopt(demo_sources([CODE]), tmp_path / "ds", cfg, progress=False, record=(5, 4))
+    # record all 9 (right, left) pairs of the 3 sources: which of the few kept ones comes first is a tie
+    # broken by float32 rounding (the demo bottle is mirror-symmetric: pairs (i, j) and (j, i) are twins)
+    run_symopt(demo_sources([CODE]), tmp_path / "ds", cfg, progress=False, record=(5, 9))
     ds = Dataset(tmp_path / "ds")
     grasps = ds.grasps(CODE)
     t = load_trajectory(tmp_path / "ds" / "trajectories" / f"{CODE}.npz")
     T, K, _ = t["right_pose"].shape
-    assert 1 <= K <= 4 and T >= 2
+    assert 1 <= K <= 9 and T >= 2
     # the last frame of each recorded pair is its stored pose: the trajectory ends where the dataset starts
     for k, row in enumerate(t["pair_index"]):
         np.testing.assert_allclose(t["right_pose"][-1, k], grasps["right_pose"][row], atol=1e-6)

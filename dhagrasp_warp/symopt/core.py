@@ -40,9 +40,9 @@ import torch
 from ..collision import link_contact_distance, link_contacts, opposed_contact
 from ..dual_hands import DualHands
 from ..dense_points import surface_grid
-from ..energies import FullGeometryCheck, MeshSDF, MeshSDFSet
+from ..energies import FullGeometryCheck, MeshSDF, MeshSDFSet, row_sum
 from ..hand import ShadowHand, mirror_pose
-from ..metrics import BALANCE_MAX_MU, balance_frictions
+from ..balance import BALANCE_MAX_MU, balance_frictions
 from ..mirror import MirrorPlane, find_mirror_plane, surface_centroid
 from ..pose import JOINTS, LEFT, LEFT_JOINTS, POSE_DIM, RIGHT, RIGHT_JOINTS, ROT6D, TRANSLATION
 from ..rotation import matrix_to_rot6d, rot6d_to_matrix
@@ -143,7 +143,7 @@ class PairEnergy:
         pr, pl = self.hands.posed_points(Tr, Tl)
         e_phh, depth_hh = e_phh_both(self.hands, Tr, Tl, pr, pl)
         d_o = object_depth(self.sdf, torch.cat((pr, pl), 1), scale, object_index)
-        e_pho, depth_ho = d_o.sum(-1), d_o.amax(-1)
+        e_pho, depth_ho = row_sum(d_o), d_o.amax(-1)
         energy = cfg.lambda_phh * e_phh + cfg.lambda_pho * e_pho
         if cfg.energy == "contact" and cfg.lambda_dis:
             energy = energy + cfg.lambda_dis * e_dis(self.hands, self.sdf, pr, pl, scale, cfg.contact_cap, object_index)
@@ -739,11 +739,11 @@ def accept_balance(energy: PairEnergy, arrays: dict, cfg: SymOptConfig, counts: 
     """Store each pair's ``mu_balance`` (to 0.01), the least friction at which the contacts of both hands (the links
     within ``contact_tolerance`` of the object, on their collision primitives, at the stored poses: ``contacts``,
     else measured here) can push on the object in equilibrium, each normal force at least ``balance_share`` of
-    their mean (:func:`~dhagrasp_warp.metrics.balance_friction`); with ``balance_friction`` > 0 keep only the pairs
+    their mean (:func:`~dhagrasp_warp.balance.balance_friction`); with ``balance_friction`` > 0 keep only the pairs
     whose ``mu_balance`` is at most it (``counts["failed_balance"]`` the others). A squeeze presses every
     contact link into the object: contacts that cannot balance each other at the friction they meet
     push the object out. Measures, never moves, a pose. ``workers`` > 1: the pairs' linear programs over
-    that many processes (:func:`~dhagrasp_warp.metrics.balance_frictions`). Several objects' pairs in one
+    that many processes (:func:`~dhagrasp_warp.balance.balance_frictions`). Several objects' pairs in one
     call of the linear programs: :func:`accept_balance_many`."""
     c = primitive_contacts(energy, arrays, cfg) if contacts is None else contacts
     return accept_balance_many([(arrays, counts, c)], cfg, workers)[0]

@@ -21,7 +21,7 @@ from tqdm import tqdm
 from ..demo import demo_objects
 from ..dual_hands import DualHands
 from ..objects import load_object
-from ..metrics import warm_balance_pool
+from ..balance import warm_balance_pool
 from ..store.layout import TRAJECTORIES
 from ..runner import BAD_INPUT, run_groups, run_objects
 from ..seed import load_demo_seeds

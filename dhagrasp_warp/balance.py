@@ -1,0 +1,120 @@
+"""SymOpt's balance test (its acceptance after the contact rule): the least friction at which a grasp's contacts
+can hold each other in equilibrium (:func:`balance_friction`, linear programs), over the machine's cores
+(:func:`balance_frictions`).
+
+numpy and scipy only, no torch: the pool's spawned processes import this module (and what it imports) to run
+their shares; with torch (through :mod:`dhagrasp_warp.metrics`, where these lived) a process took 7-10 s to be
+ready on the 2-core development machine under load, with this module and scipy 2 s (2026-12-24), and SymOpt
+starts one a core beside its GPU work. Re-exported by :mod:`dhagrasp_warp.metrics`, with the paper's metrics.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def tangent_basis(normals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Unit tangents u, v (K, 3) with (u, v, n) right-handed: u = n x a / |n x a| where a is e_x,
+    or e_y when |n_x| > 0.9."""
+    n = np.asarray(normals, dtype=np.float64)
+    a = np.zeros_like(n)
+    a[np.abs(n[:, 0]) <= 0.9, 0] = 1.0
+    a[np.abs(n[:, 0]) > 0.9, 1] = 1.0
+    u = np.cross(n, a)
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    return u, np.cross(n, u)
+
+
+BALANCE_MAX_MU = 3.0   # balance_friction searches [0, BALANCE_MAX_MU]: the validation sweep's highest friction
+
+
+def _balanced(points: np.ndarray, normals: np.ndarray, u: np.ndarray, v: np.ndarray, mu: float,
+              min_share: float) -> bool:
+    """Whether contact forces f_k = w_k n_k + a_k u_k + b_k v_k exist with sum f_k = 0, sum p_k x f_k = 0,
+    w_k >= min_share, sum w_k = K, and (a_k, b_k) in the 8-sided polygon inscribed in the circle of radius
+    mu w_k (friction pyramid, as :func:`friction_cone_wrenches`' edges)."""
+    from scipy.optimize import linprog
+
+    K = len(points)
+    basis = np.stack((normals, u, v), 1)                       # (K, 3 [w, a, b], 3)
+    eq = np.zeros((7, 3 * K))
+    eq[:3] = basis.reshape(-1, 3).T                            # net force
+    eq[3:6] = np.cross(np.repeat(points, 3, 0), basis.reshape(-1, 3)).T   # net torque (any reference: no net force)
+    eq[6, 0::3] = 1.0                                          # sum w = K fixes the scale
+    t = 2.0 * np.pi * np.arange(8) / 8
+    ub = np.zeros((8 * K, 3 * K))                              # a cos t + b sin t <= mu cos(pi / 8) w
+    for k in range(K):
+        ub[8 * k:8 * k + 8, 3 * k] = -mu * np.cos(np.pi / 8)
+        ub[8 * k:8 * k + 8, 3 * k + 1] = np.cos(t)
+        ub[8 * k:8 * k + 8, 3 * k + 2] = np.sin(t)
+    bounds = [(min_share, None) if j % 3 == 0 else (None, None) for j in range(3 * K)]
+    res = linprog(np.zeros(3 * K), A_ub=ub, b_ub=np.zeros(8 * K), A_eq=eq, b_eq=np.r_[np.zeros(6), K],
+                  bounds=bounds, method="highs")
+    return res.status == 0
+
+
+def balance_friction(points, normals, min_share: float = 0.2, tolerance: float = 1e-2,
+                     upper: float = BALANCE_MAX_MU) -> float:
+    """The least friction coefficient mu at which contacts at ``points`` (K, 3) with unit inward ``normals``
+    (K, 3) can push on the object in equilibrium with no external load: every contact pushes (normal force
+    at least ``min_share`` of their mean) and each force stays in its friction pyramid of coefficient mu.
+    A squeeze presses every contact link into the object, so a grasp whose contacts cannot balance each
+    other at the friction it meets squeezes the object out. Bisection to ``tolerance`` over [0, ``upper``]
+    (one linear program a step); ``inf`` when fewer than two contacts or no balance even at ``upper``, so
+    a test against a threshold costs one program when it fails (``upper`` = the threshold)."""
+    p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    n = np.asarray(normals, dtype=np.float64).reshape(-1, 3)
+    if len(p) < 2:
+        return float("inf")
+    n = n / np.linalg.norm(n, axis=1, keepdims=True)
+    p = p - p.mean(0)
+    p = p / max(float(np.abs(p).max()), 1e-12)                 # torque rows of the force rows' size
+    u, v = tangent_basis(n)
+    if not _balanced(p, n, u, v, upper, min_share):
+        return float("inf")
+    lo, hi = 0.0, upper
+    if _balanced(p, n, u, v, 0.0, min_share):
+        return 0.0
+    while hi - lo > tolerance:
+        mid = 0.5 * (lo + hi)
+        lo, hi = (lo, mid) if _balanced(p, n, u, v, mid, min_share) else (mid, hi)
+    return hi
+
+
+PARALLEL_BALANCE = 64   # balance_frictions: at least this many contact sets a worker before a pool is made
+WARM_BALANCE = 8        # ... and before a pool already made is used (sending a share costs about a millisecond)
+
+
+def _balance_ready() -> None:
+    from scipy.optimize import linprog  # noqa: F401  (a worker's first program would import it)
+
+
+def warm_balance_pool(workers: int) -> None:
+    """Start the processes of :func:`balance_frictions` over ``workers`` now (:func:`~dhagrasp_warp.pool.warm_pool`),
+    each importing the linear programs' solver, so that they are ready when the first contact sets come."""
+    from .pool import warm_pool
+
+    warm_pool(workers, _balance_ready)
+
+
+def _balance_share(contacts: list, min_share: float, upper: float) -> list[float]:
+    return [balance_friction(p, n, min_share, upper=upper) for p, n in contacts]
+
+
+def balance_frictions(contacts: list, min_share: float = 0.2, upper: float = BALANCE_MAX_MU,
+                      workers: int | None = None) -> list[float]:
+    """:func:`balance_friction` of every (points, normals) of ``contacts``, over ``workers`` processes
+    (default: every core; :mod:`dhagrasp_warp.pool`) once there are at least :data:`PARALLEL_BALANCE` sets a
+    worker (:data:`WARM_BALANCE` once the pool is made, e.g. by :func:`~dhagrasp_warp.pool.warm_pool`), else here.
+    Each set is its own linear programs, so the values do not depend on ``workers``.
+    The pool is the one of ``workers`` processes whatever the share count, so that a run whose objects give
+    different counts spawns its processes once (spawning one imports numpy, scipy and torch: seconds)."""
+    from .pool import contiguous_shares, pool_ready, process_pool, usable_cores
+
+    cap = workers or usable_cores()
+    k = min(cap, len(contacts) // (WARM_BALANCE if pool_ready(cap) else PARALLEL_BALANCE))
+    if k <= 1:
+        return _balance_share(contacts, min_share, upper)
+    pool = process_pool(cap)
+    jobs = [pool.submit(_balance_share, contacts[a:b], min_share, upper) for a, b in contiguous_shares(len(contacts), k)]
+    return [mu for j in jobs for mu in j.result()]
