@@ -12,6 +12,7 @@
 #   ... gpu.sh ab                       # BASE_SITE=DIR: an earlier version's SymOpt against this one's (AB_ROUNDS)
 #   ... gpu.sh stream_vs                # the sample's SymOpt as one stream and object by object, pair by pair
 #   ... gpu.sh invariance               # bench_invariance (BASE_SITE: both versions), stream_vs, then ab
+#   ... gpu.sh step_sizes               # SymOpt's step at 64 to 4,096 pairs and two profiles (latency against work)
 #   ... gpu.sh profile                  # cProfile of the sample's and the 27 demo objects' SymOpt (SYMOPT_ARGS: more options)
 #   ... gpu.sh quick                    # bench_step and the sample's SymOpt alone (a short device budget)
 #   ... gpu.sh short                    # no Newton: bench_step, the sample's SymOpt, batched seeding, the seeds
@@ -328,6 +329,19 @@ step_bench() {  # SymOpt's step on real pairs, with and without the box tests be
     --objects 9 --repeat $(pick 20 1) --warm-steps $(pick 20 2)
   [ -d "$DGN" ] && stage bench_step_dgn "$(pick 200 200)" python benchmarks/bench_step.py --device $DEV \
     --pairs $(pick 4096 16) --dexgraspnet "$DGN/dataset" "$DGN/meshdata" --repeat $(pick 20 1) --warm-steps $(pick 20 2)
+}
+
+step_sizes() {  # SymOpt's step at batches of 64 to 4,096 of the sample's pairs: where a step stops being latency
+  # (wall against pairs), and a profile (GPU busy share, kernel launches a step) of a small batch and a full one
+  for n in $(pick "64 256 1024 4096" "4 16"); do
+    stage step_$n 200 python benchmarks/bench_step.py --device $DEV --pairs $n --dexgraspnet "$DGN/dataset" \
+      "$DGN/meshdata" --repeat $(pick 20 1) --warm-steps $(pick 20 2)
+  done
+  [ "$S" = 1 ] && return 0   # (SMOKE: the profile needs CUDA)
+  for n in 256 4096; do
+    stage step_profile_$n 200 python benchmarks/bench_step.py --device $DEV --pairs $n --dexgraspnet "$DGN/dataset" \
+      "$DGN/meshdata" --profile
+  done
 }
 
 symopt_demo_set() {  # SymOpt on the 27 demo objects in one stream
