@@ -2,6 +2,11 @@
 deepest point so far (``FullGeometryCheck(prune=...)``, the baseline in the same process).
 
 python benchmarks/bench_full_check.py [--pairs 16] [--device cpu] [--dataset DIR [--object CODE]]
+python benchmarks/bench_full_check.py --object-grids 64,128,256 [...]
+
+With --object-grids: the pruned check with the object's distance grid at each step (its box diagonal / each
+number; the first is the baseline), build seconds and seconds per pair of each, and whether their depths are
+bit-identical to the baseline's (the grid only skips queries, so they should be).
 
 Without --dataset: the demo bottle's mirrored start poses (deep pairs, as SymOpt's first check sees many).
 With --dataset: a SymOpt dataset's stored pairs of one object (kept pairs: all within the threshold).
@@ -16,6 +21,7 @@ import numpy as np
 import torch
 
 from dhagrasp_warp.dual_hands import DualHands
+from dhagrasp_warp.energies import OBJECT_GRID_DIVISIONS
 from dhagrasp_warp.hand import mirror_pose
 from dhagrasp_warp.mirror import find_mirror_plane, surface_centroid
 from dhagrasp_warp.store import Dataset
@@ -53,12 +59,16 @@ def main():
     p.add_argument("--dataset", help="a SymOpt dataset folder: check its stored pairs instead of the demo's")
     p.add_argument("--object", help="the dataset's object (default: its first with kept pairs)")
     p.add_argument("--rounds", type=int, default=2, help="timed rounds of each way, alternating (default: 2)")
+    p.add_argument("--object-grids", help="comma-separated divisions of the object's box diagonal: compare the "
+                                          "object's distance grid at these steps instead of pruning on and off")
     args = p.parse_args()
     torch.set_num_threads(1)
     obj, rp, lp, scale = (dataset_pairs(args.dataset, args.object, args.pairs) if args.dataset
                           else demo_pairs(args.pairs))
     n = len(scale)
     hands = DualHands.build(1024, args.device)
+    if args.object_grids:
+        return compare_grids(hands, obj, rp, lp, scale, [int(d) for d in args.object_grids.split(",")], args)
     t = time.perf_counter()
     check = core.full_geometry_check(hands, obj, float(scale.max()))
     build = time.perf_counter() - t
@@ -83,6 +93,30 @@ def main():
     print(f"ratio {min(times[False]) / min(times[True]):.2f}x; depths bit-identical: {same}; "
           f"deepest (mm) ho {1e3 * depths[True]['depth_ho_full'].max():.2f}, "
           f"hh {1e3 * depths[True]['depth_hh_full'].max():.2f}, oh {1e3 * depths[True]['depth_oh_full'].max():.2f}")
+
+
+def compare_grids(hands, obj, rp, lp, scale, divisions, args):
+    """The pruned check with the object's grid at each of ``divisions``, the first as the baseline."""
+    diag = float(np.linalg.norm(obj.vertices.max(0) - obj.vertices.min(0)))
+    checks, depths, times = {}, {}, {d: [] for d in divisions}
+    for d in divisions:
+        t = time.perf_counter()
+        checks[d] = core.full_geometry_check(hands, obj, float(scale.max()), object_grid=diag / d)
+        print(f"grid diag/{d}{' (default)' if d == OBJECT_GRID_DIVISIONS else ''}: "
+              f"build {time.perf_counter() - t:.2f} s")
+        core.full_depths(checks[d], hands, rp[:1], lp[:1], scale[:1])   # compile / warm up
+    for _ in range(args.rounds):
+        for d in divisions:
+            if args.device != "cpu":
+                torch.cuda.synchronize()
+            t = time.perf_counter()
+            depths[d] = core.full_depths(checks[d], hands, rp, lp, scale)
+            times[d].append((time.perf_counter() - t) / len(scale))
+    base = divisions[0]
+    for d in divisions:
+        same = all(np.array_equal(depths[d][k], depths[base][k]) for k in depths[base])
+        print(f"grid diag/{d}: {min(times[d]) * 1e3:.1f} ms per pair, {min(times[base]) / min(times[d]):.2f}x "
+              f"diag/{base}; depths bit-identical to diag/{base}: {same}")
 
 
 if __name__ == "__main__":

@@ -20,6 +20,7 @@ from dhagrasp_warp.kernels import full_check, hand_sdf, mesh_sdf, morton, posed_
 CHAMFER_CHUNK = 1 << 24  # pairwise distances held at once by chamfer_distance
 #: Relative slack on a cull radius (:meth:`MeshSDF.near`): a point is skipped only when surely beyond it.
 CULL_SLACK = 1.0e-3
+OBJECT_GRID_DIVISIONS = 64  # FullGeometryCheck: the object's distance grid step is its box diagonal / this
 
 
 def _wp(t: torch.Tensor, dtype=None):
@@ -514,8 +515,8 @@ class FullGeometryCheck:
     ``right``/``left``: the hands' :class:`HandSDF`; ``right_points``/``left_points``: each hand's dense
     surface points ``(local (N, 3), link (N,))`` in its links' frames (e.g.
     ``ShadowHand.dense_surface_points``); ``object_vertices``/``object_faces``: the unit-scale object
-    (with a distance grid of step ``object_grid``, default 1/64 of its box diagonal, that skips
-    points surely outside); ``object_points`` (M, 3): dense points of the unit-scale object
+    (with a distance grid of step ``object_grid``, default its box diagonal / :data:`OBJECT_GRID_DIVISIONS`, that
+    skips points surely outside; the step changes only how many points are queried, never a depth); ``object_points`` (M, 3): dense points of the unit-scale object
     (vertices and edge samples). One call returns, per pair,
     the deepest hand point in the object (``depth_ho_full``), the deepest point of either hand in
     the other (``depth_hh_full``) and the deepest object point in either hand (``depth_oh_full``).
@@ -528,7 +529,7 @@ class FullGeometryCheck:
         self.right, self.left, self.prune = right, left, prune
         self.device, dev = right.device, right.wp_device
         v = _host_array(object_vertices)
-        spacing = object_grid or float(np.linalg.norm(v.max(0) - v.min(0))) / 64
+        spacing = object_grid or float(np.linalg.norm(v.max(0) - v.min(0))) / OBJECT_GRID_DIVISIONS
         self.object = hand_sdf.build_link_meshes([(v, _host_array(object_faces))], dev, "object", grid_spacing=spacing)
         self._hand_points = [(wp.array(_host_array(p).astype("float32"), dtype=wp.vec3, device=dev),
                               wp.array(_host_array(k).astype("int32"), dtype=wp.int32, device=dev))

@@ -15,7 +15,7 @@ import trimesh
 from dhagrasp_warp.demo import demo_object
 from dhagrasp_warp.dense_points import surface_grid
 from dhagrasp_warp.dual_hands import DualHands
-from dhagrasp_warp.energies import FullGeometryCheck, MeshSDF
+from dhagrasp_warp.energies import OBJECT_GRID_DIVISIONS, FullGeometryCheck, MeshSDF
 from dhagrasp_warp.hand import mirror_pose
 from dhagrasp_warp.symopt import core
 from test_kernels import closest_on_triangles, winding_number
@@ -127,6 +127,23 @@ def test_pruned_full_check_gives_the_unpruned_depths_bit_for_bit(hands):
     for key, v in got[True].items():
         assert (v > 1e-3).all()
         np.testing.assert_array_equal(v, got[False][key])
+
+
+def test_object_grid_step_changes_no_depth(hands):
+    """The object's distance grid only proves points outside (or bounds them); any step gives the same depths,
+    bit for bit, as the coarsest here."""
+    local = [hand.dense_surface_points(2.0e-3, 4.0e-3) for hand in (hands.right, hands.left)]
+    sphere, scale, right, left = _sphere_in_palms(hands)
+    Tr, Tl = hands.right.link_transforms(right), hands.left.link_transforms(left)
+    diag = float(np.linalg.norm(sphere.vertices.max(0) - sphere.vertices.min(0)))
+    got = [{k: v.numpy() for k, v in FullGeometryCheck(hands.right_sdf, hands.left_sdf, local[0], local[1],
+                                                       sphere.vertices, sphere.faces, sphere.vertices,
+                                                       object_grid=diag / d)(Tr, Tl, scale).items()}
+           for d in (16, OBJECT_GRID_DIVISIONS, 256)]
+    for other in got[1:]:
+        for key, v in got[0].items():
+            assert (v > 1e-3).all()
+            np.testing.assert_array_equal(other[key], v)
 
 
 def test_e_poh_matches_float64_reference_and_padding_adds_nothing(hands):

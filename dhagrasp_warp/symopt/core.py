@@ -557,14 +557,15 @@ def project_sources(hand: ShadowHand, right_pose: np.ndarray) -> tuple[np.ndarra
 
 
 def full_geometry_check(hands: DualHands, obj, max_scale: float, spacing: float = 5.0e-4,
-                        face_spacing: float = 2.0e-3) -> FullGeometryCheck:
+                        face_spacing: float = 2.0e-3, object_grid: float | None = None) -> FullGeometryCheck:
     """The full-geometry acceptance test of one object: every hand's dense visual-mesh points (edges
     ``spacing`` apart, faces on a grid of ``face_spacing``) and the object's vertices and edge
-    samples ``spacing`` (m) apart at its largest scale."""
+    samples ``spacing`` (m) apart at its largest scale (``object_grid``: the step of the object's
+    distance grid at unit scale, see :class:`FullGeometryCheck`)."""
     object_points = surface_grid(obj.vertices, obj.faces, spacing / max_scale, interior=False)
     return FullGeometryCheck(hands.right_sdf, hands.left_sdf, hands.right.dense_surface_points(spacing, face_spacing),
                              hands.left.dense_surface_points(spacing, face_spacing), obj.vertices, obj.faces,
-                             object_points)
+                             object_points, object_grid=object_grid)
 
 
 def full_depths(check: FullGeometryCheck, hands: DualHands, right_pose, left_pose, scale, batch: int = 1024) -> dict:
