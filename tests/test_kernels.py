@@ -332,6 +332,31 @@ def test_link_meshes_with_holes_keep_exact_depths():
     np.testing.assert_allclose(out[0][0], reference_hand_depth(p[0], [open_box, union], T[0]), atol=TOL)
 
 
+def test_grid_built_coarse_first_equals_every_node_queried():
+    """distance_grid's coarse-first build (signs proven by the grid of every other node, no winding number
+    there) gives the values of querying every node, bit for bit: a real hand link with holes, an open box,
+    a union of boxes, and odd and even node counts (the coarse grid's last node past or on the fine one's)."""
+    from dhagrasp_warp.hand import ShadowHand
+
+    rng = np.random.default_rng(13)
+    box = trimesh.creation.box((0.03, 0.02, 0.02))
+    meshes = [ShadowHand("right").link_meshes[2], (np.asarray(box.vertices), np.asarray(box.faces)[2:]),
+              box_union(rng)]
+    signs = []
+    for v, f in meshes:
+        tri = mesh_sdf.build_mesh(v, f, DEVICE)
+        lower = np.asarray(v, np.float32).min(0) - 1e-3
+        for spacing in (1.0e-3, 1.3e-3):
+            dims = (np.floor((np.asarray(v).max(0) + 1e-3 - lower) / spacing) + 2).astype(np.int32)
+            assert dims.min() >= 2 * mesh_sdf.COARSE_MIN_NODES - 1   # two coarse levels at least
+            got = mesh_sdf.distance_grid(tri, v, f, lower, dims, spacing, DEVICE)
+            ref = mesh_sdf.distance_grid(tri, v, f, lower, dims, spacing, DEVICE, coarse_first=False)
+            np.testing.assert_array_equal(got.view(np.int32), ref.view(np.int32))
+            b = ref[ref > hand_sdf.NO_BOUND]
+            signs.append((b < 0).any() and (b > 0).any())
+    assert signs == [True, True, False, False, True, True]   # (the open box's nodes are all near its hole)
+
+
 def test_build_link_meshes_names_the_bad_link():
     box = trimesh.creation.box()
     with pytest.raises(ValueError, match=r"link_meshes\[1\]"):

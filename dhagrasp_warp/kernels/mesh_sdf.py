@@ -105,15 +105,33 @@ def _grids(values: list, dims: list, spacing: list, device) -> MeshGrids:
                      wp.array(np.array(spacing, np.float32), dtype=float, device=device))
 
 
-def distance_grid(tri: TriMesh, vertices, faces, lower, dims, spacing: float, device) -> np.ndarray:
+COARSE_MIN_NODES = 9  # distance_grid: grids with fewer nodes on an axis are computed directly, node by node
+
+
+def distance_grid(tri: TriMesh, vertices, faces, lower, dims, spacing: float, device,
+                  coarse_first: bool = True) -> np.ndarray:
     """Signed distance (negative inside) at the (i, j, k) nodes lower + spacing * (i, j, k), k fastest, of the
-    mesh ``tri`` (its ``vertices`` and ``faces``); nodes near a hole carry no bound (``grids.unbound_near_holes``)."""
+    mesh ``tri`` (its ``vertices`` and ``faces``); nodes near a hole carry no bound (``grids.unbound_near_holes``).
+
+    ``coarse_first``: the grid of every other node (step 2 * spacing, itself built so) is computed first; a node
+    whose sign that grid's bound proves gets only its closest point, searched within the bound (no winding
+    number), the others the full query: the same values, bit for bit, as ``coarse_first=False``'s query of every
+    node (``closest_with_sign``), for a fraction of the winding-number queries."""
     nodes = grid_nodes(lower, dims, spacing)
     count = len(nodes)
     dist = wp.empty(count, dtype=float, device=device)
-    signed_distance(tri, wp.array(nodes, dtype=wp.vec3, device=device),
-                    wp.array(np.arange(count, dtype=np.int32), device=device), dist,
-                    wp.empty(count, dtype=wp.vec3, device=device))
+    points = wp.array(nodes, dtype=wp.vec3, device=device)
+    dims = np.asarray(dims, np.int32)
+    if coarse_first and dims.min() >= COARSE_MIN_NODES:
+        coarse_dims = (dims + 1) // 2   # node 2i of this grid is node i of the coarse one
+        coarse = distance_grid(tri, vertices, faces, lower, coarse_dims, 2.0 * spacing, device)
+        wp.launch(refined_grid_kernel, dim=count, device=device,
+                  inputs=[tri.mesh.id, wp.array(coarse, dtype=float, device=device), wp.vec3i(*coarse_dims.tolist()),
+                          float(2.0 * spacing), wp.vec3(*np.asarray(lower, np.float32).tolist()), points],
+                  outputs=[dist])
+    else:
+        signed_distance(tri, points, wp.array(np.arange(count, dtype=np.int32), device=device), dist,
+                        wp.empty(count, dtype=wp.vec3, device=device))
     return unbound_near_holes(dist.numpy(), nodes, vertices, faces, spacing)
 
 
@@ -233,6 +251,33 @@ def signed_distance_kernel(
     d, g = signed_distance_known(mesh_of_point(meshes, rows, per_row, i), points[i], 0.0, MAX_DIST)
     dist[i] = d
     grad[i] = g
+
+
+@wp.kernel
+def refined_grid_kernel(
+    mesh: wp.uint64,
+    coarse: wp.array(dtype=float),
+    coarse_dims: wp.vec3i,
+    coarse_spacing: float,
+    lower: wp.vec3,
+    nodes: wp.array(dtype=wp.vec3),
+    dist: wp.array(dtype=float),
+):
+    """dist[i] = signed distance at node i, its sign and search radius from the coarse grid's bound where it proves
+    them (``distance_bounds``), else from the winding number: ``signed_distance_kernel``'s value, bit for bit."""
+    i = wp.tid()
+    p = nodes[i]
+    s_n, r_n = nearest_node(coarse, 0, coarse_dims, coarse_spacing, lower, p)
+    known = float(0.0)
+    radius = float(MAX_DIST)
+    if s_n > NO_BOUND:
+        known = known_sign(s_n - r_n - GRID_TOL, s_n + r_n + GRID_TOL)
+        if known != 0.0:
+            radius = wp.abs(s_n) + r_n + 2.0 * GRID_TOL
+    d, g = signed_distance_known(mesh, p, known, radius)
+    if d == MAX_DIST and known != 0.0:   # (a bound too tight by rounding: the full query)
+        d, g = signed_distance_known(mesh, p, 0.0, MAX_DIST)
+    dist[i] = d
 
 
 @wp.kernel
