@@ -22,13 +22,13 @@ from pathlib import Path
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_step import batch, sources  # noqa: E402
+from bench_step import batch, prepared  # noqa: E402
 
 from dhagrasp_warp.dual_hands import DualHands, hand_grid_spacing  # noqa: E402
 from dhagrasp_warp.energies import MeshSDFSet  # noqa: E402
 from dhagrasp_warp.pose import LEFT, RIGHT  # noqa: E402
 from dhagrasp_warp.symopt import SymOptConfig  # noqa: E402
-from dhagrasp_warp.symopt.core import PairEnergy, prepare_object, score_works  # noqa: E402
+from dhagrasp_warp.symopt.core import PairEnergy  # noqa: E402
 
 STAGES = ("right link_T", "left link_T", "E", "E_phh", "E_pho", "depth_hh", "depth_ho", "dE/dpose")
 
@@ -58,12 +58,7 @@ def main():
     n = a.pairs or (4096 if cuda else 64)
     cfg = SymOptConfig()
     hands = DualHands.build(cfg.hand_points, a.device, cfg.seed, grid_spacing=hand_grid_spacing(a.device))
-    works = []
-    for src in sources(a):
-        obj, pose, scale = src.load()
-        works.append(prepare_object(obj, pose, scale, hands, cfg, a.device, score=False))
-    score_works(works, cfg)
-    works = [w for w in works if w.pairs.shape[1]]
+    works = prepared(a, hands, cfg)
     rp, lp, scale, obj = batch(works, n, a.device)
     energy = PairEnergy(hands, MeshSDFSet([w.energy.sdf for w in works], check_finite=False), cfg)
     x = torch.cat((rp, lp), 1)

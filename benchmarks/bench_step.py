@@ -39,6 +39,17 @@ def sources(a) -> list:
     return [s for s in demo_sources() if s.code.endswith("-000")][:a.objects]
 
 
+def prepared(a, hands: DualHands, cfg: SymOptConfig) -> list:
+    """The sources' objects prepared and their pairs scored, as SymOpt does before its first step (objects
+    without pairs left out)."""
+    works = []
+    for src in sources(a):
+        obj, pose, scale = src.load()
+        works.append(prepare_object(obj, pose, scale, hands, cfg, a.device, score=False))
+    score_works(works, cfg)
+    return [w for w in works if w.pairs.shape[1]]
+
+
 def batch(works, n: int, device: str):
     """The first pairs of each object, round robin (as the stream interleaves them), up to ``n``."""
     per = [w.pairs.shape[1] for w in works]
@@ -152,12 +163,7 @@ def main():
     cfg = SymOptConfig()
     a.hand_grid = a.hand_grid or hand_grid_spacing(a.device)
     hands = DualHands.build(cfg.hand_points, a.device, cfg.seed, grid_spacing=a.hand_grid)
-    works = []
-    for src in sources(a):
-        obj, pose, scale = src.load()
-        works.append(prepare_object(obj, pose, scale, hands, cfg, a.device, score=False))
-    score_works(works, cfg)
-    works = [w for w in works if w.pairs.shape[1]]
+    works = prepared(a, hands, cfg)
     rp, lp, scale, obj = batch(works, n, a.device)
     culled = PairEnergy(hands, MeshSDFSet([w.energy.sdf for w in works], check_finite=False), cfg)
     plain = PairEnergy(hands, MeshSDFSet([MeshSDF(w.obj.vertices, w.obj.faces, a.device, check_finite=False,
