@@ -522,11 +522,15 @@ class FullGeometryCheck:
     the other (``depth_hh_full``) and the deepest object point in either hand (``depth_oh_full``).
     ``prune=False`` queries every point that the grids do not prove outside, also those that cannot be
     deeper than the pair's deepest found so far (the same depths, more queries; a benchmark's baseline).
+    ``stop_above`` (m; with ``prune``): a depth that has passed it stops its pair's queries, so each depth is exact
+    where it is at most ``stop_above`` and otherwise a lower bound above it (the test ``depth <= stop_above``
+    the same as with exact depths, for fewer queries of the pairs that fail it).
     """
 
     def __init__(self, right: HandSDF, left: HandSDF, right_points, left_points, object_vertices, object_faces,
-                 object_points, object_grid: float | None = None, prune: bool = True):
-        self.right, self.left, self.prune = right, left, prune
+                 object_points, object_grid: float | None = None, prune: bool = True,
+                 stop_above: float | None = None):
+        self.right, self.left, self.prune, self.stop_above = right, left, prune, stop_above
         self.device, dev = right.device, right.wp_device
         v = _host_array(object_vertices)
         spacing = object_grid or float(np.linalg.norm(v.max(0) - v.min(0))) / OBJECT_GRID_DIVISIONS
@@ -554,9 +558,9 @@ class FullGeometryCheck:
                  (self.left, wTl, self._hand_points[1], self.right, wTr))
         for me, T, (local, link), other, other_T in hands:
             full_check.hand_in_object(self.object, ws, me.links, local, link, T, _wp(out["depth_ho_full"]), stream,
-                                      self.prune)
+                                      self.prune, self.stop_above)
             full_check.hand_in_hand(other.links, other_T, me.links, local, link, T, _wp(out["depth_hh_full"]), stream,
-                                    self.prune)
+                                    self.prune, self.stop_above)
             full_check.object_in_hand(me.links, T, self._object_points, ws, _wp(out["depth_oh_full"]), stream,
-                                      self.prune)
+                                      self.prune, self.stop_above)
         return out

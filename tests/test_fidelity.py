@@ -146,6 +146,31 @@ def test_object_grid_step_changes_no_depth(hands):
             np.testing.assert_array_equal(other[key], v)
 
 
+def test_stop_above_keeps_depths_up_to_it_and_every_verdict(hands):
+    """With ``stop_above`` a pair stops querying once a depth passes it: depths at most the stop are the exact
+    ones, bit for bit, and those above it are lower bounds above it, so ``depth <= stop`` never changes."""
+    local = [hand.dense_surface_points(2.0e-3, 4.0e-3) for hand in (hands.right, hands.left)]
+    sphere, scale, right, left = _sphere_in_palms(hands)
+    Tr, Tl = hands.right.link_transforms(right), hands.left.link_transforms(left)
+
+    def depths(stop):
+        return {k: v.numpy() for k, v in FullGeometryCheck(hands.right_sdf, hands.left_sdf, local[0], local[1],
+                                                           sphere.vertices, sphere.faces, sphere.vertices,
+                                                           stop_above=stop)(Tr, Tl, scale).items()}
+
+    exact = depths(None)
+    values = np.concatenate(list(exact.values()))
+    assert values.min() > 1e-3
+    for stop in (0.5 * values.min(), float(np.median(values)), 2.0 * values.max()):
+        got = depths(stop)
+        for key, v in exact.items():
+            within = v <= stop
+            np.testing.assert_array_equal(got[key][within], v[within])
+            np.testing.assert_array_equal(got[key] <= stop, within)
+            assert (got[key] <= v).all()
+    assert any((depths(0.5 * values.min())[k] < v).any() for k, v in exact.items())   # some pair did stop early
+
+
 def test_e_poh_matches_float64_reference_and_padding_adds_nothing(hands):
     """E_poh (terms.e_poh_both: the object's points in either hand, the refinement's term) against the float64
     winding-number reference, with padded rows (core.padded_points) giving the same sums and depths, and its

@@ -10,7 +10,9 @@ Object points are given once for the unit-scale object; pair b's object is that 
 ``depth`` (B,), which the caller zeroes. With ``prune``, a point's link queries are skipped where its
 grid bound cannot beat the pair's deepest point found so far (``depth[b]``, read as it grows, a hair
 below it so that the rounding of a scaled depth cannot matter): the maxima are the same, fewer points
-are queried.
+are queried. With ``stop`` as well, a pair whose depth already exceeds ``stop`` queries no more points: a
+depth up to ``stop`` is the same maximum, one above it a lower bound of it (still above ``stop``), so
+the verdict depth <= stop is the same.
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ from .hand_sdf import LinkMeshes, hand_bounds_kernel, point_depth, rotation, tra
 from .mesh_sdf import in_box
 
 PRUNE_SLACK = 1.0 - 1.0e-6  # the floor a pruned query must beat: a hair below the pair's depth so far
+NO_STOP = 1.0e30  # ``stop`` when every depth is wanted exactly
 
 
 @wp.func
@@ -30,6 +33,12 @@ def depth_floor(prune: int, depth: wp.array(dtype=float), b: int, unit: float):
     if prune != 0:
         f = depth[b] * PRUNE_SLACK / unit
     return f
+
+
+@wp.func
+def stopped(prune: int, stop: float, depth: wp.array(dtype=float), b: int):
+    """Whether pair b's depth is already above ``stop`` (world units), so that no more of its points matter."""
+    return prune != 0 and depth[b] > stop
 
 
 @wp.func
@@ -91,6 +100,7 @@ def hand_points_in_object_kernel(
     link_T: wp.array2d(dtype=wp.mat44),
     reach: wp.array2d(dtype=wp.int32),
     prune: int,
+    stop: float,
     depth: wp.array(dtype=float),
 ):
     """depth[b] = max(depth[b], depth of hand point n posed by pair b in pair b's scaled object).
@@ -99,7 +109,7 @@ def hand_points_in_object_kernel(
     are surely outside); ``frame[b, 0]`` = diag(1/s) maps the world to it, depths scale back by s."""
     b, n = wp.tid()
     l = point_link[n]
-    if reach[b, l] == 0:
+    if reach[b, l] == 0 or stopped(prune, stop, depth, b):
         return
     T = link_T[b, l]
     p = rotation(T) @ local[n] + translation(T)
@@ -127,12 +137,13 @@ def hand_points_in_hand_kernel(
     link_T: wp.array2d(dtype=wp.mat44),
     reach: wp.array2d(dtype=wp.int32),
     prune: int,
+    stop: float,
     depth: wp.array(dtype=float),
 ):
     """depth[b] = max(depth[b], depth of hand point n (posed by link_T[b]) in the other hand (other_T[b]))."""
     b, n = wp.tid()
     l = point_link[n]
-    if reach[b, l] == 0:
+    if reach[b, l] == 0 or stopped(prune, stop, depth, b):
         return
     T = link_T[b, l]
     p = rotation(T) @ local[n] + translation(T)
@@ -159,12 +170,13 @@ def object_points_in_hand_kernel(
     points: wp.array(dtype=wp.vec3),
     scale: wp.array(dtype=float),
     prune: int,
+    stop: float,
     depth: wp.array(dtype=float),
 ):
     """depth[b] = max(depth[b], depth of unit-object point m, scaled by scale[b], in hand b)."""
     b, m = wp.tid()
     p = scale[b] * points[m]
-    if in_box(p, hand_lower[b], hand_upper[b]):
+    if in_box(p, hand_lower[b], hand_upper[b]) and not stopped(prune, stop, depth, b):
         d, k, g = point_depth(ids, lower, upper, max_dist, grid, grid_offset, grid_dims, grid_spacing, 1,
                               link_T, b, p, depth_floor(prune, depth, b, 1.0))
         if k >= 0:
@@ -195,8 +207,12 @@ def _reach(links: LinkMeshes, link_T, target_lower, target_upper, stream):
     return reach
 
 
+def _stop(stop: float | None) -> float:
+    return NO_STOP if stop is None else float(stop)
+
+
 def hand_in_object(obj: LinkMeshes, scale, links: LinkMeshes, local, point_link, link_T, depth, stream=None,
-                   prune: bool = True):
+                   prune: bool = True, stop: float | None = None):
     """depth (B,) = max(depth, deepest of the hand's points (posed by link_T (B, L)) in the object at scale (B,)).
 
     ``obj``: the unit-scale object as a one-link ``LinkMeshes`` (``hand_sdf.build_link_meshes``)."""
@@ -210,23 +226,25 @@ def hand_in_object(obj: LinkMeshes, scale, links: LinkMeshes, local, point_link,
               outputs=[lo, hi, frame], device=device, stream=stream)
     reach = _reach(links, link_T, lo, hi, stream)
     wp.launch(hand_points_in_object_kernel, dim=(B, local.shape[0]),
-              inputs=_links_inputs(obj) + [frame, scale, local, point_link, link_T, reach, int(prune)],
+              inputs=_links_inputs(obj) + [frame, scale, local, point_link, link_T, reach, int(prune), _stop(stop)],
               outputs=[depth], device=device, stream=stream)
 
 
 def hand_in_hand(other: LinkMeshes, other_T, links: LinkMeshes, local, point_link, link_T, depth, stream=None,
-                 prune: bool = True):
+                 prune: bool = True, stop: float | None = None):
     """depth (B,) = max(depth, deepest of the hand's points (posed by link_T) in the other hand (other_T))."""
     lo, hi = hand_box(other, other_T, stream)
     reach = _reach(links, link_T, lo, hi, stream)
     wp.launch(hand_points_in_hand_kernel, dim=(link_T.shape[0], local.shape[0]),
-              inputs=_links_inputs(other) + [other_T, lo, hi, local, point_link, link_T, reach, int(prune)],
+              inputs=_links_inputs(other) + [other_T, lo, hi, local, point_link, link_T, reach, int(prune),
+                                             _stop(stop)],
               outputs=[depth], device=links.ids.device, stream=stream)
 
 
-def object_in_hand(links: LinkMeshes, link_T, points, scale, depth, stream=None, prune: bool = True):
+def object_in_hand(links: LinkMeshes, link_T, points, scale, depth, stream=None, prune: bool = True,
+                   stop: float | None = None):
     """depth (B,) = max(depth, deepest of the unit object's points (M,) times scale (B,) in the hand (link_T))."""
     lo, hi = hand_box(links, link_T, stream)
     wp.launch(object_points_in_hand_kernel, dim=(link_T.shape[0], points.shape[0]),
-              inputs=_links_inputs(links) + [link_T, lo, hi, points, scale, int(prune)], outputs=[depth],
+              inputs=_links_inputs(links) + [link_T, lo, hi, points, scale, int(prune), _stop(stop)], outputs=[depth],
               device=links.ids.device, stream=stream)

@@ -434,7 +434,8 @@ def finish_works(works: list[ObjectWork], arrays: list[dict], cfg: SymOptConfig,
         if stage is not None:
             stage("full check")
         items = [(works[k].energy, full_geometry_check(works[k].energy.hands, works[k].obj, float(works[k].scale.max()),
-                                                       cfg.full_spacing, cfg.full_face_spacing), out[k],
+                                                       cfg.full_spacing, cfg.full_face_spacing,
+                                                       stop_above=cfg.depth_threshold), out[k],
                   works[k].counts, partial(refine_object_points, works[k].obj, float(works[k].scale.max()), cfg))
                  for k in full]
         sizes = [len(out[k]["right_pose"]) for k in full]
@@ -557,15 +558,17 @@ def project_sources(hand: ShadowHand, right_pose: np.ndarray) -> tuple[np.ndarra
 
 
 def full_geometry_check(hands: DualHands, obj, max_scale: float, spacing: float = 5.0e-4,
-                        face_spacing: float = 2.0e-3, object_grid: float | None = None) -> FullGeometryCheck:
+                        face_spacing: float = 2.0e-3, object_grid: float | None = None,
+                        stop_above: float | None = None) -> FullGeometryCheck:
     """The full-geometry acceptance test of one object: every hand's dense visual-mesh points (edges
     ``spacing`` apart, faces on a grid of ``face_spacing``) and the object's vertices and edge
     samples ``spacing`` (m) apart at its largest scale (``object_grid``: the step of the object's
-    distance grid at unit scale, see :class:`FullGeometryCheck`)."""
+    distance grid at unit scale; ``stop_above``: the depth past which a pair's depths are only lower
+    bounds; see :class:`FullGeometryCheck`)."""
     object_points = surface_grid(obj.vertices, obj.faces, spacing / max_scale, interior=False)
     return FullGeometryCheck(hands.right_sdf, hands.left_sdf, hands.right.dense_surface_points(spacing, face_spacing),
                              hands.left.dense_surface_points(spacing, face_spacing), obj.vertices, obj.faces,
-                             object_points, object_grid=object_grid)
+                             object_points, object_grid=object_grid, stop_above=stop_above)
 
 
 def full_depths(check: FullGeometryCheck, hands: DualHands, right_pose, left_pose, scale, batch: int = 1024) -> dict:
