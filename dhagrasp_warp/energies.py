@@ -20,7 +20,7 @@ from dhagrasp_warp.kernels import full_check, hand_sdf, mesh_sdf, morton, posed_
 CHAMFER_CHUNK = 1 << 24  # pairwise distances held at once by chamfer_distance
 #: Relative slack on a cull radius (:meth:`MeshSDF.near`): a point is skipped only when surely beyond it.
 CULL_SLACK = 1.0e-3
-OBJECT_GRID_DIVISIONS = 64  # FullGeometryCheck: the object's distance grid step is its box diagonal / this
+OBJECT_GRID_DIVISIONS = 128  # FullGeometryCheck: the object's distance grid step is its box diagonal / this
 
 
 def _wp(t: torch.Tensor, dtype=None):
