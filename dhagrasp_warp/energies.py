@@ -516,9 +516,9 @@ class FullGeometryCheck:
     surface points ``(local (N, 3), link (N,))`` in its links' frames (e.g.
     ``ShadowHand.dense_surface_points``); ``object_vertices``/``object_faces``: the unit-scale object
     (with a distance grid of step ``object_grid``, default its box diagonal / :data:`OBJECT_GRID_DIVISIONS`, that
-    skips points surely outside; the step changes only how many points are queried, never a depth); ``object_points`` (M, 3): dense points of the unit-scale object
-    (vertices and edge samples). One call returns, per pair,
-    the deepest hand point in the object (``depth_ho_full``), the deepest point of either hand in
+    skips points surely outside; the step changes only how many points are queried, never a depth);
+    ``object_points`` (M, 3): dense points of the unit-scale object (vertices and edge samples). One call
+    returns, per pair, the deepest hand point in the object (``depth_ho_full``), the deepest point of either hand in
     the other (``depth_hh_full``) and the deepest object point in either hand (``depth_oh_full``).
     ``prune=False`` queries every point that the grids do not prove outside, also those that cannot be
     deeper than the pair's deepest found so far (the same depths, more queries; a benchmark's baseline).
