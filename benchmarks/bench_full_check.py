@@ -3,10 +3,13 @@ deepest point so far (``FullGeometryCheck(prune=...)``, the baseline in the same
 
 python benchmarks/bench_full_check.py [--pairs 16] [--device cpu] [--dataset DIR [--object CODE]]
 python benchmarks/bench_full_check.py --object-grids 64,128,256 [...]
+python benchmarks/bench_full_check.py --stop-above 1.5 [...]
 
 With --object-grids: the pruned check with the object's distance grid at each step (its box diagonal / each
 number; the first is the baseline), build seconds and seconds per pair of each, and whether their depths are
 bit-identical to the baseline's (the grid only skips queries, so they should be).
+With --stop-above MM: every depth exact (the baseline) against stopping a pair at MM millimetres (SymOpt's check
+stops at its threshold), and whether the depths up to MM and the verdicts depth <= MM are the same.
 
 Without --dataset: the demo bottle's mirrored start poses (deep pairs, as SymOpt's first check sees many).
 With --dataset: a SymOpt dataset's stored pairs of one object (kept pairs: all within the threshold).
@@ -61,11 +64,12 @@ def main():
     p.add_argument("--rounds", type=int, default=2, help="timed rounds of each way, alternating (default: 2)")
     p.add_argument("--object-grids", help="comma-separated divisions of the object's box diagonal: compare the "
                                           "object's distance grid at these steps instead of pruning on and off")
+    p.add_argument("--stop-above", type=float, metavar="MM",
+                   help="compare exact depths with stopping each pair at MM millimetres instead")
     args = p.parse_args()
     torch.set_num_threads(1)
     obj, rp, lp, scale = (dataset_pairs(args.dataset, args.object, args.pairs) if args.dataset
                           else demo_pairs(args.pairs))
-    n = len(scale)
     hands = DualHands.build(1024, args.device)
     if args.object_grids:
         return compare_grids(hands, obj, rp, lp, scale, [int(d) for d in args.object_grids.split(",")], args)
@@ -73,49 +77,74 @@ def main():
     check = core.full_geometry_check(hands, obj, float(scale.max()))
     build = time.perf_counter() - t
     points = sum(2 * k for k in check.n_hand_points) + 2 * check.n_object_points
-    print(f"{n} pairs; hand points {check.n_hand_points}, object points {check.n_object_points}, build {build:.1f} s")
-    times, depths = {True: [], False: []}, {}
-    for prune in (True, False):   # compile / warm up
-        check.prune = prune
-        core.full_depths(check, hands, rp[:1], lp[:1], scale[:1])
+    print(f"{len(scale)} pairs; hand points {check.n_hand_points}, object points {check.n_object_points}, "
+          f"build {build:.1f} s")
+    if args.stop_above:
+        stop = args.stop_above * 1e-3
+        ways = {"every depth exact (baseline)": (check, {"stop_above": None}),
+                f"stopped above {args.stop_above:g} mm": (check, {"stop_above": stop})}
+        depths, dt = timed(ways, hands, rp, lp, scale, args)
+        exact, got = depths.values()
+        same = all(np.array_equal(exact[k] <= stop, got[k] <= stop)
+                   and np.array_equal(exact[k][exact[k] <= stop], got[k][exact[k] <= stop]) for k in exact)
+        report(dt, points)
+        passing = np.logical_and.reduce([v <= stop for v in exact.values()])
+        print(f"ratio {list(dt.values())[0] / list(dt.values())[1]:.2f}x; pairs passing {int(passing.sum())} of "
+              f"{len(scale)}; "
+              f"verdicts and depths up to {args.stop_above:g} mm the same: {same}")
+        return
+    ways = {"every point queried (baseline)": (check, {"prune": False}),
+            "pruned by the pair's deepest": (check, {"prune": True})}
+    depths, dt = timed(ways, hands, rp, lp, scale, args)
+    report(dt, points)
+    base, pruned = depths.values()
+    same = all(np.array_equal(pruned[k], base[k]) for k in pruned)
+    print(f"ratio {list(dt.values())[0] / list(dt.values())[1]:.2f}x; depths bit-identical: {same}; "
+          f"deepest (mm) ho {1e3 * pruned['depth_ho_full'].max():.2f}, "
+          f"hh {1e3 * pruned['depth_hh_full'].max():.2f}, oh {1e3 * pruned['depth_oh_full'].max():.2f}")
+
+
+def timed(ways: dict, hands, rp, lp, scale, args) -> tuple[dict, dict]:
+    """Each way {label: (check, attributes set on it first)} run once to warm up, then ``args.rounds`` times in
+    turn: (depths, best seconds per pair) by label."""
+    def run(label, pairs):
+        check, attrs = ways[label]
+        for key, value in attrs.items():
+            setattr(check, key, value)
+        return core.full_depths(check, hands, rp[pairs], lp[pairs], scale[pairs])
+
+    for label in ways:   # compile / warm up
+        run(label, slice(0, 1))
+    depths, times = {}, {label: [] for label in ways}
     for _ in range(args.rounds):
-        for prune in (False, True):
-            check.prune = prune
+        for label in ways:
             if args.device != "cpu":
                 torch.cuda.synchronize()
             t = time.perf_counter()
-            depths[prune] = core.full_depths(check, hands, rp, lp, scale)
-            times[prune].append((time.perf_counter() - t) / n)
-    for prune, label in ((False, "every point queried (baseline)"), (True, "pruned by the pair's deepest")):
-        dt = min(times[prune])
-        print(f"{label}: {dt * 1e3:.1f} ms per pair, {points / dt / 1e6:.2f} M points/s")
-    same = all(np.array_equal(depths[True][k], depths[False][k]) for k in depths[True])
-    print(f"ratio {min(times[False]) / min(times[True]):.2f}x; depths bit-identical: {same}; "
-          f"deepest (mm) ho {1e3 * depths[True]['depth_ho_full'].max():.2f}, "
-          f"hh {1e3 * depths[True]['depth_hh_full'].max():.2f}, oh {1e3 * depths[True]['depth_oh_full'].max():.2f}")
+            depths[label] = run(label, slice(None))
+            times[label].append((time.perf_counter() - t) / len(scale))
+    return depths, {label: min(t) for label, t in times.items()}
+
+
+def report(dt: dict, points: int) -> None:
+    for label, t in dt.items():
+        print(f"{label}: {t * 1e3:.1f} ms per pair, {points / t / 1e6:.2f} M points/s")
 
 
 def compare_grids(hands, obj, rp, lp, scale, divisions, args):
     """The pruned check with the object's grid at each of ``divisions``, the first as the baseline."""
     diag = float(np.linalg.norm(obj.vertices.max(0) - obj.vertices.min(0)))
-    checks, depths, times = {}, {}, {d: [] for d in divisions}
+    ways = {}
     for d in divisions:
         t = time.perf_counter()
-        checks[d] = core.full_geometry_check(hands, obj, float(scale.max()), object_grid=diag / d)
+        ways[d] = (core.full_geometry_check(hands, obj, float(scale.max()), object_grid=diag / d), {})
         print(f"grid diag/{d}{' (default)' if d == OBJECT_GRID_DIVISIONS else ''}: "
               f"build {time.perf_counter() - t:.2f} s")
-        core.full_depths(checks[d], hands, rp[:1], lp[:1], scale[:1])   # compile / warm up
-    for _ in range(args.rounds):
-        for d in divisions:
-            if args.device != "cpu":
-                torch.cuda.synchronize()
-            t = time.perf_counter()
-            depths[d] = core.full_depths(checks[d], hands, rp, lp, scale)
-            times[d].append((time.perf_counter() - t) / len(scale))
+    depths, dt = timed(ways, hands, rp, lp, scale, args)
     base = divisions[0]
     for d in divisions:
         same = all(np.array_equal(depths[d][k], depths[base][k]) for k in depths[base])
-        print(f"grid diag/{d}: {min(times[d]) * 1e3:.1f} ms per pair, {min(times[base]) / min(times[d]):.2f}x "
+        print(f"grid diag/{d}: {dt[d] * 1e3:.1f} ms per pair, {dt[base] / dt[d]:.2f}x "
               f"diag/{base}; depths bit-identical to diag/{base}: {same}")
 
 

@@ -13,7 +13,8 @@
 #   ... gpu.sh stream_vs                # the sample's SymOpt as one stream and object by object, pair by pair
 #   ... gpu.sh invariance               # bench_invariance (BASE_SITE: both versions), stream_vs, then ab
 #   ... gpu.sh step_sizes               # SymOpt's step at 64 to 4,096 pairs and two profiles (latency against work)
-#   ... gpu.sh full_grids               # the full check's object grid at three steps (GRID_DATA: a dataset's kept pairs)
+#   ... gpu.sh full_grids               # the full check's object grid at three steps and its stop at the threshold
+#                                       # (GRID_DATA: a dataset's kept pairs as well)
 #   ... gpu.sh profile                  # cProfile of the sample's and the 27 demo objects' SymOpt (SYMOPT_ARGS: more options)
 #   ... gpu.sh quick                    # bench_step and the sample's SymOpt alone (a short device budget)
 #   ... gpu.sh short                    # no Newton: bench_step, the sample's SymOpt, batched seeding, the seeds
@@ -349,6 +350,7 @@ full_grids() {  # the full check's object grid at 1/64, 1/128 and 1/256 of the b
   # the demo bottle's start pairs and on the kept pairs of each object of a dataset (GRID_DATA, default .runs/grids)
   stage full_grids_demo 200 python benchmarks/bench_full_check.py --device $DEV --pairs $(pick 1024 4) \
     --object-grids 64,128,256
+  stage full_stop_demo 200 python benchmarks/bench_full_check.py --device $DEV --pairs $(pick 1024 4) --stop-above 1.5
   local data=${GRID_DATA:-.runs/grids} code
   [ -d "$data" ] || return 0
   for code in $(python -c "import sys; from dhagrasp_warp.store import Dataset; d = Dataset(sys.argv[1]); \
