@@ -20,8 +20,8 @@ GRID_SPACING_CUDA = 1.0e-3   # the hand links' grid step on a GPU (GRID_SPACING,
 def hand_grid_spacing(device) -> float:
     """The step of the hand links' distance grids for ``device``: 1 mm on CUDA, where the grids (887,000 nodes a
     hand) build in about a second and prove more points' signs (fewer winding-number queries: SymOpt's step
-    faster, docs/performance.md), 2 mm on the CPU, where a 1 mm grid would take 25 s to build. The results are
-    the same for any step (``kernels.hand_sdf``)."""
+    faster, docs/performance.md), 2 mm on the CPU, where a 1 mm grid takes about 5 s more to build (coarse first),
+    more than a short run's faster steps give back. The results are the same for any step (``kernels.hand_sdf``)."""
     return GRID_SPACING_CUDA if str(device).startswith("cuda") else GRID_SPACING
 
 
