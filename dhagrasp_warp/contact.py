@@ -28,6 +28,7 @@ import warp as wp
 from .energies import HandSDF
 from .pose import POSE_DIM
 from .kernels.hand_nearest import nearest_hand_point_kernel
+from .warp_torch import warp_stream
 
 NUM_PARTS = 6  # HandPart: thumb, index, middle, ring, little, palm
 NO_PART = NUM_PARTS  # the part map's seventh class: no contact
@@ -70,10 +71,6 @@ class HandContact:
     def part_map(self) -> torch.Tensor:
         """P as (B, N, 7) one-hot float (last class: no contact)."""
         return torch.nn.functional.one_hot(self.part, NUM_PARTS + 1).to(self.contact.dtype)
-
-
-def _stream(device: torch.device):
-    return wp.stream_from_torch(device) if device.type == "cuda" else None
 
 
 def _check(x, name: str, shape: tuple, device: torch.device) -> torch.Tensor:
@@ -139,7 +136,7 @@ class ContactModel:
                       inputs=[links.ids, links.lower, links.upper, float(self.cfg.reach),
                               wp.from_torch(p, dtype=wp.vec3), wp.from_torch(T, dtype=wp.mat44)],
                       outputs=[wp.from_torch(closest, dtype=wp.vec3), wp.from_torch(dist), wp.from_torch(link)],
-                      device=self.hsdf.wp_device, stream=_stream(self.device))
+                      device=self.hsdf.wp_device, stream=warp_stream(self.device))
         link = link.long()
         dist = torch.where(link >= 0, dist, torch.full_like(dist, float("inf")))
         return closest, dist, link

@@ -16,16 +16,13 @@ import torch
 import warp as wp
 
 from dhagrasp_warp.kernels import full_check, hand_sdf, mesh_sdf, morton, posed_points, reduce
+from dhagrasp_warp.warp_torch import warp_stream as _stream
+from dhagrasp_warp.warp_torch import warp_view as _wp
 
 CHAMFER_CHUNK = 1 << 24  # pairwise distances held at once by chamfer_distance
 #: Relative slack on a cull radius (:meth:`MeshSDF.near`): a point is skipped only when surely beyond it.
 CULL_SLACK = 1.0e-3
 OBJECT_GRID_DIVISIONS = 128  # FullGeometryCheck: the object's distance grid step is its box diagonal / this
-
-
-def _wp(t: torch.Tensor, dtype=None):
-    """Warp view of a contiguous tensor (same memory, no autograd tracking on the Warp side)."""
-    return wp.from_torch(t, dtype=dtype, requires_grad=False)
 
 
 def _host_array(x):
@@ -46,10 +43,6 @@ def _query(x, name: str, device: torch.device, check_finite: bool, ndim: int | N
     if check_finite and not bool(torch.isfinite(x).all()):
         raise ValueError(f"{name}: contains NaN or inf")
     return x.to(torch.float32).contiguous()
-
-
-def _stream(device: torch.device):
-    return wp.stream_from_torch(device) if device.type == "cuda" else None
 
 
 def _order(points: torch.Tensor, sort: bool, group_size: int | None = None) -> torch.Tensor:

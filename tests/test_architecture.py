@@ -24,7 +24,7 @@ LAYERS = {
                        "dhagrasp_warp.hand", "dhagrasp_warp.collision", "dhagrasp_warp.energies",
                        "dhagrasp_warp.dual_hands", "dhagrasp_warp.contact", "dhagrasp_warp.mirror",
                        "dhagrasp_warp.metrics", "dhagrasp_warp.squeeze", "dhagrasp_warp.dense_points",
-                       "dhagrasp_warp.kinematics", "dhagrasp_warp.balance"],
+                       "dhagrasp_warp.kinematics", "dhagrasp_warp.balance", "dhagrasp_warp.warp_torch"],
     "energy terms": ["dhagrasp_warp.terms", "dhagrasp_warp.seed_energy"],
     "store and runner": ["dhagrasp_warp.store", "dhagrasp_warp.objects", "dhagrasp_warp.demo",
                          "dhagrasp_warp.resume", "dhagrasp_warp.splits", "dhagrasp_warp.dataset",
