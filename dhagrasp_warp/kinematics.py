@@ -18,28 +18,15 @@ import warp as wp
 
 from .kernels import kinematics as _k
 from .pose import POSE_DIM
+from .warp_torch import warp_stream as _stream
+from .warp_torch import warp_view as _wp
 
 
 @dataclass
 class HandKinematics:
-    """A hand's kinematic tree on one device, as the kernels read it: per FK row (the palm, then each depth
-    level's bodies) its body and parent row, per body its rest frame and joint, per link its row."""
+    """A hand's kinematic tree on one device (``kernels.kinematics.HandTree``) and that device."""
 
-    row_body: wp.array
-    parent_row: wp.array
-    jidx: wp.array
-    jref: wp.array
-    hinge: wp.array
-    slide: wp.array
-    rot0: wp.array
-    pos0: wp.array
-    axis: wp.array
-    jpos: wp.array
-    K: wp.array
-    K2: wp.array
-    link_row: wp.array
-    mirror: wp.vec3
-    mirror_on: int
+    tree: _k.HandTree
     device: torch.device
 
     @classmethod
@@ -56,22 +43,29 @@ class HandKinematics:
         K[:, 0, 1], K[:, 0, 2], K[:, 1, 0] = -u[:, 2], u[:, 1], u[:, 2]
         K[:, 1, 2], K[:, 2, 0], K[:, 2, 1] = -u[:, 0], -u[:, 1], u[:, 0]
         K[~np.asarray(tables.hinge)] = 0.0
-        arr = lambda x, t: wp.array(np.asarray(x).astype(np.float32 if t in (float, wp.vec3, wp.mat33) else np.int32),  # noqa: E731
-                                    dtype=t, device=d)
-        return cls(arr(row_body, wp.int32), arr(parent_row, wp.int32), arr(tables.jidx, wp.int32),
-                   arr(tables.jref, float), arr(tables.hinge, wp.int32), arr(tables.slide, wp.int32),
-                   arr(tables.rot0, wp.mat33), arr(tables.pos0, wp.vec3), arr(tables.axis, wp.vec3),
-                   arr(tables.jpos, wp.vec3), arr(K, wp.mat33), arr(K @ K, wp.mat33),
-                   arr(link_row, wp.int32), wp.vec3(*(np.ones(3) if mirror is None else np.asarray(mirror, float))),
-                   int(mirror is not None), torch.device(wp.device_to_torch(d)))
+        def arr(x, t):
+            return wp.array(np.asarray(x).astype(np.float32 if t in (float, wp.vec3, wp.mat33) else np.int32),
+                            dtype=t, device=d)
+
+        tree = _k.HandTree()
+        tree.row_body, tree.parent_row = arr(row_body, wp.int32), arr(parent_row, wp.int32)
+        tree.jidx, tree.jref = arr(tables.jidx, wp.int32), arr(tables.jref, float)
+        tree.hinge, tree.slide = arr(tables.hinge, wp.int32), arr(tables.slide, wp.int32)
+        tree.rot0, tree.pos0 = arr(tables.rot0, wp.mat33), arr(tables.pos0, wp.vec3)
+        tree.axis, tree.jpos = arr(tables.axis, wp.vec3), arr(tables.jpos, wp.vec3)
+        tree.K, tree.K2 = arr(K, wp.mat33), arr(K @ K, wp.mat33)
+        tree.link_row = arr(link_row, wp.int32)
+        tree.mirror = wp.vec3(*(np.ones(3) if mirror is None else np.asarray(mirror, float)))
+        tree.mirror_on = int(mirror is not None)
+        return cls(tree, torch.device(wp.device_to_torch(d)))
 
     @property
     def rows(self) -> int:
-        return int(self.row_body.shape[0])
+        return int(self.tree.row_body.shape[0])
 
     @property
     def links(self) -> int:
-        return int(self.link_row.shape[0])
+        return int(self.tree.link_row.shape[0])
 
     def __call__(self, pose: torch.Tensor) -> torch.Tensor:
         """pose (B, 31) float32 on this device -> (B, L, 4, 4) float32 world transform of each link."""
@@ -79,14 +73,6 @@ class HandKinematics:
             raise ValueError(f"HandKinematics: expected float32 poses (B, {POSE_DIM}) on {self.device}, got "
                              f"{tuple(pose.shape)} {pose.dtype} on {pose.device}")
         return _LinkTransforms.apply(pose.contiguous(), self)
-
-
-def _stream(device: torch.device):
-    return wp.stream_from_torch(device) if device.type == "cuda" else None
-
-
-def _wp(t: torch.Tensor, dtype=None):
-    return wp.from_torch(t, dtype=dtype, requires_grad=False)
 
 
 class _LinkTransforms(torch.autograd.Function):
@@ -97,7 +83,7 @@ class _LinkTransforms(torch.autograd.Function):
         p_rows = torch.empty(B, fk.rows, 3, dtype=torch.float32, device=dev)
         T = torch.empty(B, fk.links, 4, 4, dtype=torch.float32, device=dev)
         if B:
-            _k.link_transforms(fk, _wp(pose), _wp(R_rows, wp.mat33), _wp(p_rows, wp.vec3), _wp(T, wp.mat44),
+            _k.link_transforms(fk.tree, _wp(pose), _wp(R_rows, wp.mat33), _wp(p_rows, wp.vec3), _wp(T, wp.mat44),
                                stream=_stream(dev))
         ctx.fk = fk
         ctx.save_for_backward(pose, R_rows, p_rows)
@@ -112,7 +98,7 @@ class _LinkTransforms(torch.autograd.Function):
         if B:
             dR = torch.zeros_like(R_rows)
             dp = torch.zeros_like(p_rows)
-            _k.link_transforms_backward(fk, _wp(pose), _wp(R_rows, wp.mat33), _wp(p_rows, wp.vec3),
+            _k.link_transforms_backward(fk.tree, _wp(pose), _wp(R_rows, wp.mat33), _wp(p_rows, wp.vec3),
                                         _wp(grad_T.to(torch.float32).contiguous(), wp.mat44), _wp(dR, wp.mat33),
                                         _wp(dp, wp.vec3), _wp(grad_pose), stream=_stream(dev))
         return grad_pose, None

@@ -18,6 +18,30 @@ from __future__ import annotations
 import warp as wp
 
 
+@wp.struct
+class HandTree:
+    """A hand's kinematic tree as the kernels read it: per FK row (the palm, then each depth level's bodies) its
+    body and parent row; per body its joint (index into the pose's joints, -1 for none, and reference angle),
+    hinge / slide flags, rest frame (rot0, pos0), joint axis u and a point of it, K = [u]_x and K^2; per link its
+    row; the left hand's mirror diagonal (``mirror_on`` 0: the right hand)."""
+
+    row_body: wp.array(dtype=wp.int32)
+    parent_row: wp.array(dtype=wp.int32)
+    jidx: wp.array(dtype=wp.int32)
+    jref: wp.array(dtype=float)
+    hinge: wp.array(dtype=wp.int32)
+    slide: wp.array(dtype=wp.int32)
+    rot0: wp.array(dtype=wp.mat33)
+    pos0: wp.array(dtype=wp.vec3)
+    axis: wp.array(dtype=wp.vec3)
+    jpos: wp.array(dtype=wp.vec3)
+    K: wp.array(dtype=wp.mat33)
+    K2: wp.array(dtype=wp.mat33)
+    link_row: wp.array(dtype=wp.int32)
+    mirror: wp.vec3
+    mirror_on: int
+
+
 @wp.func
 def palm_rotation(a1: wp.vec3, a2: wp.vec3):
     """The 6D rotation's matrix, columns b1 = a1 / |a1|, b2 = GS(a2 against b1), b3 = b1 x b2."""
@@ -45,6 +69,21 @@ def joint_rotation(q: float, hinge: int, K: wp.mat33, K2: wp.mat33):
 
 
 @wp.func
+def joint_motion(pose: wp.array2d(dtype=float), b: int, tree: HandTree, k: int):
+    """(q, R_j(q), A, b) of body k at pose b: its joint's angle, the joint's rotation and the body's motion
+    A = R0 R_j(q), b = t0 + R0 (a - R_j(q) a) (+ R0 u q for a slide) in its parent's frame."""
+    q = joint_angle(pose, b, tree.jidx[k], tree.jref[k])
+    Rj = joint_rotation(q, tree.hinge[k], tree.K[k], tree.K2[k])
+    R0 = tree.rot0[k]
+    a = tree.jpos[k]
+    A = R0 @ Rj
+    bv = tree.pos0[k] + R0 @ (a - Rj @ a)
+    if tree.slide[k] != 0:
+        bv = bv + R0 @ tree.axis[k] * q
+    return q, Rj, A, bv
+
+
+@wp.func
 def mirrored(R: wp.mat33, m: wp.vec3):
     """M R M for M = diag(m)."""
     return wp.mat33(
@@ -57,21 +96,7 @@ def mirrored(R: wp.mat33, m: wp.vec3):
 @wp.kernel
 def link_transforms_kernel(
     pose: wp.array2d(dtype=float),
-    row_body: wp.array(dtype=wp.int32),
-    parent_row: wp.array(dtype=wp.int32),
-    jidx: wp.array(dtype=wp.int32),
-    jref: wp.array(dtype=float),
-    hinge: wp.array(dtype=wp.int32),
-    slide: wp.array(dtype=wp.int32),
-    rot0: wp.array(dtype=wp.mat33),
-    pos0: wp.array(dtype=wp.vec3),
-    axis: wp.array(dtype=wp.vec3),
-    jpos: wp.array(dtype=wp.vec3),
-    K: wp.array(dtype=wp.mat33),
-    K2: wp.array(dtype=wp.mat33),
-    link_row: wp.array(dtype=wp.int32),
-    mirror: wp.vec3,
-    mirror_on: int,
+    tree: HandTree,
     R_rows: wp.array2d(dtype=wp.mat33),
     p_rows: wp.array2d(dtype=wp.vec3),
     link_T: wp.array2d(dtype=wp.mat44),
@@ -81,26 +106,21 @@ def link_transforms_kernel(
     b = wp.tid()
     R_rows[b, 0] = wp.identity(n=3, dtype=float)
     p_rows[b, 0] = wp.vec3(0.0)
-    for r in range(1, row_body.shape[0]):
-        k = row_body[r]
-        P = parent_row[r]
-        q = joint_angle(pose, b, jidx[k], jref[k])
-        Rj = joint_rotation(q, hinge[k], K[k], K2[k])
-        A = rot0[k] @ Rj
-        bv = pos0[k] + rot0[k] @ (jpos[k] - Rj @ jpos[k])
-        if slide[k] != 0:
-            bv = bv + rot0[k] @ axis[k] * q
+    for r in range(1, tree.row_body.shape[0]):
+        k = tree.row_body[r]
+        P = tree.parent_row[r]
+        q, Rj, A, bv = joint_motion(pose, b, tree, k)
         Rp = R_rows[b, P]
         R_rows[b, r] = Rp @ A
         p_rows[b, r] = p_rows[b, P] + Rp @ bv
     Rroot = palm_rotation(wp.vec3(pose[b, 3], pose[b, 4], pose[b, 5]), wp.vec3(pose[b, 6], pose[b, 7], pose[b, 8]))
     t = wp.vec3(pose[b, 0], pose[b, 1], pose[b, 2])
-    for l in range(link_row.shape[0]):
-        R = R_rows[b, link_row[l]]
-        p = p_rows[b, link_row[l]]
-        if mirror_on != 0:
-            R = mirrored(R, mirror)
-            p = wp.cw_mul(p, mirror)
+    for l in range(tree.link_row.shape[0]):
+        R = R_rows[b, tree.link_row[l]]
+        p = p_rows[b, tree.link_row[l]]
+        if tree.mirror_on != 0:
+            R = mirrored(R, tree.mirror)
+            p = wp.cw_mul(p, tree.mirror)
         Rw = Rroot @ R
         pw = Rroot @ p + t
         # fmt: off
@@ -116,21 +136,7 @@ def link_transforms_kernel(
 @wp.kernel
 def link_transforms_backward_kernel(
     pose: wp.array2d(dtype=float),
-    row_body: wp.array(dtype=wp.int32),
-    parent_row: wp.array(dtype=wp.int32),
-    jidx: wp.array(dtype=wp.int32),
-    jref: wp.array(dtype=float),
-    hinge: wp.array(dtype=wp.int32),
-    slide: wp.array(dtype=wp.int32),
-    rot0: wp.array(dtype=wp.mat33),
-    pos0: wp.array(dtype=wp.vec3),
-    axis: wp.array(dtype=wp.vec3),
-    jpos: wp.array(dtype=wp.vec3),
-    K: wp.array(dtype=wp.mat33),
-    K2: wp.array(dtype=wp.mat33),
-    link_row: wp.array(dtype=wp.int32),
-    mirror: wp.vec3,
-    mirror_on: int,
+    tree: HandTree,
     R_rows: wp.array2d(dtype=wp.mat33),
     p_rows: wp.array2d(dtype=wp.vec3),
     grad_T: wp.array2d(dtype=wp.mat44),
@@ -146,36 +152,31 @@ def link_transforms_backward_kernel(
     Rroot = palm_rotation(a1, a2)
     dRroot = wp.mat33(0.0)
     dt = wp.vec3(0.0)
-    for l in range(link_row.shape[0]):
-        r = link_row[l]
+    for l in range(tree.link_row.shape[0]):
+        r = tree.link_row[l]
         G = grad_T[b, l]
         dRw = wp.mat33(G[0, 0], G[0, 1], G[0, 2], G[1, 0], G[1, 1], G[1, 2], G[2, 0], G[2, 1], G[2, 2])
         dpw = wp.vec3(G[0, 3], G[1, 3], G[2, 3])
         R = R_rows[b, r]
         p = p_rows[b, r]
-        if mirror_on != 0:
-            R = mirrored(R, mirror)
-            p = wp.cw_mul(p, mirror)
+        if tree.mirror_on != 0:
+            R = mirrored(R, tree.mirror)
+            p = wp.cw_mul(p, tree.mirror)
         dRroot = dRroot + dRw @ wp.transpose(R) + wp.outer(dpw, p)
         dt = dt + dpw
         dR = wp.transpose(Rroot) @ dRw
         dp = wp.transpose(Rroot) @ dpw
-        if mirror_on != 0:
-            dR = mirrored(dR, mirror)
-            dp = wp.cw_mul(dp, mirror)
+        if tree.mirror_on != 0:
+            dR = mirrored(dR, tree.mirror)
+            dp = wp.cw_mul(dp, tree.mirror)
         dR_rows[b, r] = dR_rows[b, r] + dR
         dp_rows[b, r] = dp_rows[b, r] + dp
-    for i in range(row_body.shape[0] - 1):
-        r = row_body.shape[0] - 1 - i
-        k = row_body[r]
-        P = parent_row[r]
-        j = jidx[k]
-        q = joint_angle(pose, b, j, jref[k])
-        Rj = joint_rotation(q, hinge[k], K[k], K2[k])
-        A = rot0[k] @ Rj
-        bv = pos0[k] + rot0[k] @ (jpos[k] - Rj @ jpos[k])
-        if slide[k] != 0:
-            bv = bv + rot0[k] @ axis[k] * q
+    for i in range(tree.row_body.shape[0] - 1):
+        r = tree.row_body.shape[0] - 1 - i
+        k = tree.row_body[r]
+        P = tree.parent_row[r]
+        j = tree.jidx[k]
+        q, Rj, A, bv = joint_motion(pose, b, tree, k)
         Rp = R_rows[b, P]
         dRr = dR_rows[b, r]
         dpr = dp_rows[b, r]
@@ -183,12 +184,12 @@ def link_transforms_backward_kernel(
         dp_rows[b, P] = dp_rows[b, P] + dpr
         dA = wp.transpose(Rp) @ dRr
         dbv = wp.transpose(Rp) @ dpr
-        dRj = wp.transpose(rot0[k]) @ dA - wp.outer(wp.transpose(rot0[k]) @ dbv, jpos[k])
+        dRj = wp.transpose(tree.rot0[k]) @ dA - wp.outer(wp.transpose(tree.rot0[k]) @ dbv, tree.jpos[k])
         dq = float(0.0)
-        if slide[k] != 0:
-            dq += wp.dot(rot0[k] @ axis[k], dbv)
-        if hinge[k] != 0:
-            dRj_dq = wp.cos(q) * K[k] + wp.sin(q) * K2[k]
+        if tree.slide[k] != 0:
+            dq += wp.dot(tree.rot0[k] @ tree.axis[k], dbv)
+        if tree.hinge[k] != 0:
+            dRj_dq = wp.cos(q) * tree.K[k] + wp.sin(q) * tree.K2[k]
             for u in range(3):
                 for v in range(3):
                     dq += dRj[u, v] * dRj_dq[u, v]
@@ -217,19 +218,14 @@ def link_transforms_backward_kernel(
         grad_pose[b, 6 + c] = ga2[c]
 
 
-def _tables(t):
-    return [t.row_body, t.parent_row, t.jidx, t.jref, t.hinge, t.slide, t.rot0, t.pos0, t.axis, t.jpos, t.K, t.K2,
-            t.link_row, t.mirror, t.mirror_on]
-
-
-def link_transforms(tables, pose, R_rows, p_rows, link_T, stream=None):
-    """Link transforms (B, L) of poses (B, 31) (``tables``: a hand's tree, e.g. ``kinematics.HandKinematics``)."""
-    wp.launch(link_transforms_kernel, dim=pose.shape[0], inputs=[pose, *_tables(tables)],
+def link_transforms(tree: HandTree, pose, R_rows, p_rows, link_T, stream=None):
+    """Link transforms (B, L) of poses (B, 31) of the hand ``tree``."""
+    wp.launch(link_transforms_kernel, dim=pose.shape[0], inputs=[pose, tree],
               outputs=[R_rows, p_rows, link_T], device=pose.device, stream=stream)
 
 
-def link_transforms_backward(tables, pose, R_rows, p_rows, grad_T, dR_rows, dp_rows, grad_pose, stream=None):
+def link_transforms_backward(tree: HandTree, pose, R_rows, p_rows, grad_T, dR_rows, dp_rows, grad_pose, stream=None):
     """Gradient (B, 31) of sum(grad_T * link_T) w.r.t. the poses; ``dR_rows``, ``dp_rows`` and ``grad_pose`` zeroed."""
     wp.launch(link_transforms_backward_kernel, dim=pose.shape[0],
-              inputs=[pose, *_tables(tables), R_rows, p_rows, grad_T, dR_rows, dp_rows], outputs=[grad_pose],
+              inputs=[pose, tree, R_rows, p_rows, grad_T, dR_rows, dp_rows], outputs=[grad_pose],
               device=pose.device, stream=stream)
