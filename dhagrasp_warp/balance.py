@@ -32,7 +32,7 @@ def _balanced(points: np.ndarray, normals: np.ndarray, u: np.ndarray, v: np.ndar
               min_share: float) -> bool:
     """Whether contact forces f_k = w_k n_k + a_k u_k + b_k v_k exist with sum f_k = 0, sum p_k x f_k = 0,
     w_k >= min_share, sum w_k = K, and (a_k, b_k) in the 8-sided polygon inscribed in the circle of radius
-    mu w_k (friction pyramid, as :func:`friction_cone_wrenches`' edges)."""
+    mu w_k (friction pyramid, as :func:`~dhagrasp_warp.metrics.friction_cone_wrenches`' edges)."""
     from scipy.optimize import linprog
 
     K = len(points)

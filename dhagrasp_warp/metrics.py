@@ -58,8 +58,6 @@ class MetricsConfig:
 # ------------------------------------------------------------------------------------------ Q1
 
 
-
-
 def friction_cone_wrenches(points, normals, mu: float = 1.0, n_edges: int = 8,
                            torque_weight: float = 10.0) -> np.ndarray:
     """(K * n_edges, 6) wrenches [f; torque_weight (p x f)] of the cone edges at contacts
