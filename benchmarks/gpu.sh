@@ -13,7 +13,7 @@
 #   ... gpu.sh stream_vs                # the sample's SymOpt as one stream and object by object, pair by pair
 #   ... gpu.sh invariance               # bench_invariance (BASE_SITE: both versions), stream_vs, then ab
 #   ... gpu.sh step_sizes               # SymOpt's step at 64 to 4,096 pairs and two profiles (latency against work)
-#   ... gpu.sh checks                   # the sample's SymOpt, full_grids, then step_sizes (no Newton compile)
+#   ... gpu.sh checks                   # bench_invariance, the sample's SymOpt, full_grids, step_sizes (no Newton compile)
 #   ... gpu.sh full_grids               # the full check's object grid at three steps and its stop at the threshold
 #                                       # (GRID_DATA: a dataset's kept pairs as well)
 #   ... gpu.sh profile                  # cProfile of the sample's and the 27 demo objects' SymOpt (SYMOPT_ARGS: more options)
@@ -536,10 +536,12 @@ case "$1" in
     step_bench
     symopt_sample
     log "quick done"; touch "$RES/DONE" ;;
-  checks)  # no Newton: the sample's SymOpt with this version's full check (its stage_seconds), the full check's
-    # grid steps and its stop at the threshold (full_grids), then the step at 64 to 4,096 pairs (step_sizes)
+  checks)  # no Newton: a pair's step in any batch (invariance_bench), the sample's SymOpt with this version's full
+    # check (its stage_seconds), the full check's grid steps and its stop at the threshold (full_grids), then the
+    # step at 64 to 4,096 pairs (step_sizes)
     begin warp
     if [ -d "$DGN" ]; then rm -rf /tmp/dgn && cp -r "$DGN" /tmp/dgn && DGN=/tmp/dgn; fi
+    invariance_bench
     symopt_sample
     GRID_DATA=${GRID_DATA:-$RUNS/dgn} full_grids   # the kept pairs of the SymOpt run just made
     step_sizes
