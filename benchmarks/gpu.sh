@@ -13,7 +13,7 @@
 #   ... gpu.sh stream_vs                # the sample's SymOpt as one stream and object by object, pair by pair
 #   ... gpu.sh invariance               # bench_invariance (BASE_SITE: both versions), stream_vs, then ab
 #   ... gpu.sh step_sizes               # SymOpt's step at 64 to 4,096 pairs and two profiles (latency against work)
-#   ... gpu.sh checks                   # bench_invariance, the sample's SymOpt, full_grids, step_sizes (no Newton compile)
+#   ... gpu.sh checks                   # bench_invariance, the sample's SymOpt, sweep_packs, full_grids, step_sizes
 #   ... gpu.sh full_grids               # the full check's object grid at three steps and its stop at the threshold
 #                                       # (GRID_DATA: a dataset's kept pairs as well)
 #   ... gpu.sh profile                  # cProfile of the sample's and the 27 demo objects' SymOpt (SYMOPT_ARGS: more options)
@@ -403,6 +403,15 @@ throughput() {  # the throughput issue's benchmarks on the real job, each with i
   symopt_job
 }
 
+sweep_packs() {  # Table II's sweep of the sample's kept pairs (SWEEP_GRASPS an object): one model per object and
+  # scale against models packed across objects, scales and hull counts, at 4,096 and at 16,384 worlds a model
+  local g=$(pick ${SWEEP_GRASPS:-60} 1)
+  stage sweep_packs "$(pick 420 300)" python benchmarks/bench_validate.py --sweep "$RUNS/dgn" --device $DEV \
+    --limit $g --packs object,objects
+  stage sweep_worlds "$(pick 300 300)" python benchmarks/bench_validate.py --sweep "$RUNS/dgn" --device $DEV \
+    --limit $g --packs objects --max-worlds $(pick 16384 72)
+}
+
 pairs_labels() {  # #24's labelled data from seeds made elsewhere (SEEDS_IN, default .runs/seeds, copied to $RUNS first):
   # SymOpt with the settings of docs/results.md's Text2Dir runs (SEED_SOURCES sources an object), then the part labels
   local d=$RUNS/sem_symopt
@@ -536,13 +545,19 @@ case "$1" in
     step_bench
     symopt_sample
     log "quick done"; touch "$RES/DONE" ;;
-  checks)  # no Newton: a pair's step in any batch (invariance_bench), the sample's SymOpt with this version's full
-    # check (its stage_seconds), the full check's grid steps and its stop at the threshold (full_grids), then the
-    # step at 64 to 4,096 pairs (step_sizes)
-    begin warp
+  checks)  # a pair's step in any batch (invariance_bench), the sample's SymOpt with this version's full check (its
+    # stage_seconds), Table II's sweep of its kept pairs packed across objects against one model per object and
+    # scale (Newton compiling beside the SymOpt stages), the full check's grid steps and its stop at the
+    # threshold (full_grids), then the step at 64 to 4,096 pairs (step_sizes)
+    begin warp,newton
     if [ -d "$DGN" ]; then rm -rf /tmp/dgn && cp -r "$DGN" /tmp/dgn && DGN=/tmp/dgn; fi
+    stage warm_validate 900 python benchmarks/bench_validate.py --device $DEV --worlds 6 --duration 0.05 \
+      --mujoco-c-trials 1 &
+    warm=$!
     invariance_bench
     symopt_sample
+    wait $warm
+    sweep_packs
     GRID_DATA=${GRID_DATA:-$RUNS/dgn} full_grids   # the kept pairs of the SymOpt run just made
     step_sizes
     log "checks done"; touch "$RES/DONE" ;;

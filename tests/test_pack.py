@@ -123,10 +123,9 @@ def packed_after_kill(two_objects, tmp_path_factory):
 def test_batches_span_objects_in_dataset_order(two_objects):
     sets = read_dataset(two_objects)
     packed = plan_batches(sets, 6, 18, "objects")
-    # the two objects have different hull counts, so they never share a model (sim/pack.py says why);
-    # the second object's two scales do
+    # objects of different hull counts (1 and 2) and scales share a model
     assert [[(s.set_index, s.scale, list(s.positions), s.first_world) for s in b] for b in packed] == [
-        [(0, 1.0, [0, 1], 0)], [(1, 1.0, [0], 0), (1, 4.0 / 3.0, [1], 6)]]
+        [(0, 1.0, [0, 1], 0), (1, 1.0, [0], 12)], [(1, 4.0 / 3.0, [1], 0)]]
     same = plan_batches([sets[1], sets[1]], 6, 18, "objects")   # equal hull counts: one model spans both
     assert [[(s.set_index, list(s.positions), s.first_world) for s in b] for b in same] == [
         [(0, [0], 0), (0, [1], 6), (1, [0], 12)], [(1, [1], 0)]]
@@ -138,10 +137,10 @@ def test_batches_span_objects_in_dataset_order(two_objects):
 @pytest.mark.slow
 def test_packed_validation_equals_the_per_object_path_and_resumes_after_kill_9(two_objects, packed_after_kill):
     packed, stamps, done, out = packed_after_kill
-    assert list(stamps) == ["batch-00000000-2.npz"]  # the killed process finished the first batch only
+    assert list(stamps) == ["batch-00000000-3.npz"]  # the killed process finished the first batch only
     assert {p.name: p.stat().st_mtime_ns for p in (out / "parts").glob("batch-00000000-*.npz")} == stamps
-    assert done == [2, 2] and sorted(p.name for p in (out / "parts").glob("*.npz")) == [
-        "batch-00000000-2.npz", "batch-00000002-2.npz"]
+    assert done == [3, 1] and sorted(p.name for p in (out / "parts").glob("*.npz")) == [
+        "batch-00000000-3.npz", "batch-00000003-1.npz"]
     single = validate_dataset(two_objects, [1.0], QUICK, "cpu", max_worlds=18, pack="object")
     assert packed.codes == single.codes == ["box", "box", "cross", "cross"]
     np.testing.assert_array_equal(packed.grasp_index, single.grasp_index)
@@ -241,20 +240,36 @@ def test_the_command_takes_pack():
     assert e.value.code == 2
 
 
-def test_objects_of_many_hulls_get_a_model_per_scale():
-    """SolverMuJoCo cannot compile worlds whose meshes differ in more than MAX_PACKED_HULLS hull slots:
-    such an object is planned per scale, objects of few hulls still share a model across scales."""
-    import trimesh
-
-    from dhagrasp_warp.sim.pack import MAX_PACKED_HULLS
-    from dhagrasp_warp.sim.validate import GraspSet
-
-    def boxes(k):
-        m = trimesh.util.concatenate([trimesh.creation.box([0.1, 0.1, 0.1]).apply_translation([0.3 * i, 0, 0])
+def test_worlds_of_many_different_hulls_compile_with_the_mjcf_contact_pairs():
+    """Worlds holding different meshes in 14 hull slots (an object of 14 boxes at two scales) beside a
+    3-box object padded to 14 compile in SolverMuJoCo (with one collision group for every shape,
+    Newton 1.8's mask compiler gave up past 12 such slots), and its masks collide exactly the pairs
+    the hands' MJCF does: a hand never with itself, each hand with the other and with every hull,
+    no two hulls."""
+    def boxes(k, scale=1.0):
+        m = trimesh.util.concatenate([trimesh.creation.box([0.02, 0.02, 0.02]).apply_translation([0.03 * i, 0, 0])
                                       for i in range(k)])
-        pose = np.zeros((2, 31))
-        return GraspSet(f"boxes{k}", m.vertices, m.faces, pose, pose.copy(), np.array([1.0, 1.2]))
+        return object_geometry(m.vertices * scale, m.faces, 1000.0)
 
-    many, few = boxes(MAX_PACKED_HULLS + 2), boxes(3)
-    plan = plan_batches([many, few], 6, 60, "objects")
-    assert [[(s.set_index, s.scale) for s in b] for b in plan] == [[(0, 1.0)], [(0, 1.2)], [(1, 1.0), (1, 1.2)]]
+    many, small, few = boxes(14), boxes(14, 0.8), boxes(3)
+    r, l = pinch_poses(0.10)
+    trials = TrialBatch(np.stack([r] * 3), np.stack([l] * 3), np.array([[0, 0, -1.0]] * 3), np.ones(3),
+                        object_index=np.array([0, 1, 2]))
+    scene = BatchedScene([many, small, few], trials, SimSettings(duration=0.01), "cpu")
+    m = scene.solver.mjw_model
+    body = m.geom_bodyid.numpy()
+    contype, conaffinity = m.geom_contype.numpy(), m.geom_conaffinity.numpy()
+    obj = scene.object_body_local + 1   # MuJoCo body 0 is the world
+    hulls = np.flatnonzero(body == obj)
+    hands = np.flatnonzero((body != obj) & (body > 0))
+    assert len(hulls) == 14 and len(hands) > 0
+    collide = ((contype[:, None] & conaffinity[None, :]) | (contype[None, :] & conaffinity[:, None])) != 0
+    assert not collide[np.ix_(hulls, hulls)].any()
+    assert collide[np.ix_(hands, hulls)].all()
+    # the hands (the right one's bodies first): no pair of one hand's geoms collides, every pair across them does
+    hand_bodies = np.unique(body[hands])
+    right = hands[np.isin(body[hands], hand_bodies[: len(hand_bodies) // 2])]
+    left = np.setdiff1d(hands, right)
+    assert len(right) == len(left)
+    assert not collide[np.ix_(right, right)].any() and not collide[np.ix_(left, left)].any()
+    assert collide[np.ix_(right, left)].all()

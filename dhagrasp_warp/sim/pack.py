@@ -15,9 +15,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from .backends import get_backend
-from .scene import TrialBatch, object_geometry
+from .scene import TrialBatch
 
-MAX_PACKED_HULLS = 12  # hull slots whose meshes may differ between the worlds of one model (see plan_batches)
 PACKS = ("objects", "object")  # one model per batch of any objects and scales / per object and scale
 
 
@@ -35,15 +34,12 @@ def plan_batches(sets: list, per_grasp: int, max_worlds: int,
                  pack: str = "objects") -> list[list[BatchSegment]]:
     """The batches of a validation run, each a list of segments (one object and scale each), in
     dataset order: object, then scale (ascending), then grasp. ``pack="objects"``: the grasps are
-    cut into consecutive batches of ``max_worlds // per_grasp`` grasps across objects and scales
-    (one model per batch); ``"object"``: every (object, scale) group is split on its own into about
-    equal chunks of at most ``max_worlds`` trials (one model per chunk). Single-hand and dual-hand
-    sets never share a batch, nor do objects with different numbers of convex hulls, and an object
-    of more than :data:`MAX_PACKED_HULLS` hulls is validated per scale, as with ``"object"``:
-    SolverMuJoCo (Newton 1.8) cannot compile the collision masks of a model whose worlds hold
-    different meshes in more than 12 hull slots ("exceeds the MuJoCo mask compiler's capacity":
-    12 boxes at two scales compile, 14 do not; nor do worlds padding 4 vs 15 hulls). ``sets``:
-    :class:`~.validate.GraspSet` objects (their ``scale`` and ``left_pose`` are read)."""
+    cut into consecutive batches of ``max_worlds // per_grasp`` grasps across objects, scales and
+    hull counts (one model per batch; :func:`~.scene.padded_hulls`); ``"object"``: every (object,
+    scale) group is split on its own into about equal chunks of at most ``max_worlds`` trials (one
+    model per chunk). Single-hand and dual-hand sets never share a batch (their worlds differ in
+    structure). ``sets``: :class:`~.validate.GraspSet` objects (their ``scale`` and ``left_pose`` are
+    read)."""
     if pack not in PACKS:
         raise ValueError(f"unknown pack {pack!r}; expected one of {PACKS}")
     groups = [(i, float(scale), np.flatnonzero(gs.scale == scale))
@@ -51,19 +47,11 @@ def plan_batches(sets: list, per_grasp: int, max_worlds: int,
     if pack == "object":
         return [[BatchSegment(i, scale, chunk)] for i, scale, rows in groups
                 for chunk in _chunks(rows, per_grasp, max_worlds)]
-    hull_counts = [hull_count(gs) for gs in sets]
     cap = max_worlds // per_grasp
     batches, current, room = [], [], cap
     for i, scale, rows in groups:
-        if hull_counts[i] > MAX_PACKED_HULLS:  # its own models, one per scale, as pack="object" makes them
-            if current:
-                batches.append(current)
-                current, room = [], cap
-            batches += [[BatchSegment(i, scale, chunk)] for chunk in _chunks(rows, per_grasp, max_worlds)]
-            continue
         first = None if not current else current[0].set_index
-        if current and ((sets[i].left_pose is None) != (sets[first].left_pose is None)
-                        or hull_counts[i] != hull_counts[first]):
+        if current and (sets[i].left_pose is None) != (sets[first].left_pose is None):
             batches.append(current)  # one- and two-hand worlds differ in structure: never in one model
             current, room = [], cap
         while len(rows):
@@ -81,11 +69,6 @@ def plan_batches(sets: list, per_grasp: int, max_worlds: int,
 def _chunks(rows: np.ndarray, per_grasp: int, max_worlds: int) -> list[np.ndarray]:
     """One (object, scale) group's grasp rows in about equal chunks of at most ``max_worlds`` trials."""
     return np.array_split(rows, int(np.ceil(len(rows) * per_grasp / max_worlds)))
-
-
-def hull_count(gs) -> int:
-    """How many convex hulls the simulator makes of a grasp set's object (the same at every scale)."""
-    return len(object_geometry(gs.vertices, gs.faces, 1000.0, name=gs.code).hulls)
 
 
 def effective_pack(pack: str, backend: str) -> str:
