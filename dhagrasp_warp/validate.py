@@ -143,6 +143,10 @@ def _main(argv=None) -> int:
     print(explain(result))
     print(f"wrote {out}/")
     print(f"plot: {out}/success.png (success % per friction, both rules)")
+    if result.overflow_count:
+        print(f"{PROG}: warning: {result.overflow_count} of {result.trial_count} trials ran out of the solver's contact "
+              f"or constraint room (nconmax {settings.nconmax}, njmax {settings.njmax} a world) and dropped some: "
+              f"their outcomes are not to be trusted (trials.npz: overflow)", file=sys.stderr)
     if mu is not None:
         print(f"by SymOpt's balance test: {out}/balance.md and balance.png (success of the grasps whose mu_balance "
               "is at most each cut-off)")

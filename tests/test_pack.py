@@ -273,3 +273,17 @@ def test_worlds_of_many_different_hulls_compile_with_the_mjcf_contact_pairs():
     assert len(right) == len(left)
     assert not collide[np.ix_(right, right)].any() and not collide[np.ix_(left, left)].any()
     assert collide[np.ix_(right, left)].all()
+
+
+@pytest.mark.filterwarnings("ignore:Value for njmax is changed")
+def test_a_world_out_of_constraint_room_is_flagged(two_objects):
+    """mujoco_warp drops constraint rows past njmax without a word: every step's overflow bits are kept per
+    world, and the run's result (and trials.npz) says which trials ran out. Asked for 8 rows a world,
+    MjWarp gives this model its minimum (116), and the 4 cm box held between two palms needs more; the far
+    hands' box touches nothing and needs none."""
+    sets = read_dataset(two_objects)[:1]
+    short = SimSettings(duration=0.02)
+    roomy = validate_sets(sets, [1.0], short, "cpu")
+    tight = validate_sets(sets, [1.0], replace(short, njmax=8), "cpu")
+    assert roomy.overflow_count == 0 and roomy.overflow.shape == (2, 1, 6)
+    assert tight.overflow[0].all() and not tight.overflow[1].any() and tight.overflow_count == 6

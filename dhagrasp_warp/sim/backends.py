@@ -34,6 +34,7 @@ class SimOutput:
     contact: np.ndarray  # (W,) bool: some hand geom within contact_tolerance of the object at the end
     motion: dict = field(default_factory=dict)  # {world: (T, 7)} transforms at every frame, start included
     stats: dict = field(default_factory=dict)  # optional: build_seconds (model, solver, graph capture), device_bytes
+    overflow: np.ndarray | None = None  # (W,) bool: the solver ran out of contact / constraint room (None: not known)
 
 
 class Batch(Protocol):
@@ -83,7 +84,7 @@ class _NewtonBatch:
         import warp as wp
 
         scene = self.scene
-        out = SimOutput(*scene.outputs())
+        out = SimOutput(*scene.outputs(), overflow=scene.overflowed())
         pooled = scene.device.is_cuda and scene.device.is_mempool_enabled
         used = wp.get_mempool_used_mem_current(scene.device) if pooled else 0
         out.stats = {"build_seconds": self.build_seconds, "device_bytes": int(used)}
@@ -117,7 +118,7 @@ class NewtonBackend:
         scene = BatchedScene(geometry, trials, settings, device)
         wp.synchronize_device(scene.device)
         build = time.perf_counter() - t0
-        out = SimOutput(*scene.run_recorded(record))
+        out = SimOutput(*scene.run_recorded(record), overflow=scene.overflowed())
         out.stats = {"build_seconds": build, "device_bytes": 0}
         return out
 

@@ -26,7 +26,8 @@ def _validate_task(gs, frictions, settings, device, max_worlds: int, backend: st
     """Validate one chunk of one object's grasps (``gs.rows``); returns the per-trial arrays (file rows)."""
     r = validate_sets([gs], frictions, settings, device, max_worlds, backend)
     return {"grasp_index": r.grasp_index, "displacement": r.displacement, "rotation_deg": r.rotation_deg,
-            "contact": r.contact, "device": np.array(r.device), "seconds": np.array(r.wall_time)}
+            "contact": r.contact, "overflow": r.overflow, "device": np.array(r.device),
+            "seconds": np.array(r.wall_time)}
 
 
 def validation_parts(out, frictions, settings, backend: str, limit, chunk: int) -> Path:
@@ -78,6 +79,7 @@ def validate_ray(folder, out, frictions, settings=None, device=None, max_worlds:
     loaded = [dict(np.load(path(*k), allow_pickle=False)) for k in keys]
     codes = [code for (code, _), p in zip(keys, loaded) for _ in p["grasp_index"]]
     cat = lambda name: np.concatenate([p[name] for p in loaded])  # noqa: E731
+    overflow = np.concatenate([p.get("overflow", np.zeros(p["contact"].shape, bool)) for p in loaded])
     return ValidationResult(codes, cat("grasp_index"), frictions, cat("displacement"), cat("rotation_deg"),
                             cat("contact"), settings, float(sum(p["seconds"] for p in loaded)),
-                            f"{loaded[0]['device']} (Ray, {len(loaded)} tasks)")
+                            f"{loaded[0]['device']} (Ray, {len(loaded)} tasks)", overflow=overflow)

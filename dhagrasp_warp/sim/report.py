@@ -114,6 +114,7 @@ def save_trials(result: ValidationResult, path) -> None:
         path, codes=np.array(result.codes), grasp_index=result.grasp_index,
         frictions=result.frictions, directions=np.array(DIRECTION_NAMES), displacement=result.displacement,
         rotation_deg=result.rotation_deg, contact=result.contact, ours=result.ours, anchors=result.anchors,
+        overflow=np.zeros(result.contact.shape, bool) if result.overflow is None else result.overflow,
     )
 
 
@@ -146,6 +147,7 @@ def write_report(result: ValidationResult, folder, baseline: ValidationResult | 
         "trials_per_s": result.trial_count / result.wall_time if result.wall_time > 0 else None,
         "build_time_s": result.build_time,  # of wall_time: building models and solvers, capturing graphs
         "peak_device_mib": result.peak_device_bytes / 2**20,
+        "overflowed_trials": result.overflow_count,  # solver out of contact / constraint room (trials.npz: overflow)
         "sources_success_percent": None if baseline is None else success_rates(baseline),
         "sources_grasps": None if baseline is None else len(baseline.codes),
         "by_mu_balance": by_balance,

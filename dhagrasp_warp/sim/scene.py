@@ -138,6 +138,13 @@ class TrialBatch:
 
 
 @wp.kernel
+def sticky_overflow_kernel(step_overflow: wp.array(dtype=wp.int32), overflowed: wp.array(dtype=wp.int32)):
+    """OR a step's per-world capacity-overflow bits into the batch's (every step of the trial)."""
+    w = wp.tid()
+    overflowed[w] = overflowed[w] | step_overflow[w]
+
+
+@wp.kernel
 def hand_object_touch_kernel(
     contact_count: wp.array(dtype=wp.int32),
     shape0: wp.array(dtype=wp.int32),
@@ -343,6 +350,14 @@ class BatchedScene:
         self.control = self.model.control()
         newton.eval_fk(self.model, self.model.joint_q, self.model.joint_qd, self.state_0)
         self.solver = _make_solver(self.model, settings)
+        # mujoco_warp drops contacts and constraint rows past nconmax / njmax without a word: each world's
+        # overflow bits (SolverMuJoCo.OverflowBits) of every step are ORed into _overflowed (overflowed())
+        self._observables = None
+        if settings.solver == "mujoco":
+            from newton.solvers import SolverMuJoCo
+
+            self._observables = self.solver.observables({SolverMuJoCo.ObservableKind.OVERFLOW})
+        self._overflowed = wp.zeros(trials.world_count, dtype=wp.int32, device=self.device)
         # SolverMuJoCo finds its own contacts; the others take Newton's, refreshed every step
         self.pipeline = None if settings.solver == "mujoco" else newton.CollisionPipeline(self.model)
         self.contacts = None if self.pipeline is None else self.pipeline.contacts()
@@ -434,7 +449,13 @@ class BatchedScene:
             self.state_0.clear_forces()
             if self.pipeline is not None:
                 self.pipeline.collide(self.state_0, self.contacts)
-            self.solver.step(self.state_0, self.state_1, self.control, self.contacts, self.settings.dt)
+            if self._observables is None:
+                self.solver.step(self.state_0, self.state_1, self.control, self.contacts, self.settings.dt)
+            else:
+                self.solver.step(self.state_0, self.state_1, self.control, self.contacts, self.settings.dt,
+                                 observables=self._observables)
+                wp.launch(sticky_overflow_kernel, dim=self.trials.world_count, device=self.device,
+                          inputs=[self._observables.overflow], outputs=[self._overflowed])
             self.state_0, self.state_1 = self.state_1, self.state_0
 
     def touching(self) -> np.ndarray:
@@ -455,6 +476,11 @@ class BatchedScene:
             outputs=[self._touching],
         )
         return self._touching.numpy().astype(bool)
+
+    def overflowed(self) -> np.ndarray:
+        """(W,) whether some step of the world ran out of the solver's contact or constraint capacity
+        (``settings.nconmax`` / ``njmax``; MuJoCo's solver then dropped some): its outcome is not to be trusted."""
+        return self._overflowed.numpy() != 0
 
     def object_poses(self) -> np.ndarray:
         """(W, 7) object transforms (p, quat xyzw) in the object frame."""

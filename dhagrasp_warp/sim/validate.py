@@ -70,6 +70,12 @@ class ValidationResult:
     device: str = "cpu"
     build_time: float = 0.0  # seconds of wall_time spent building models and solvers (and capturing graphs)
     peak_device_bytes: int = 0  # most device memory in use at the end of one batch (CUDA; 0 on the CPU)
+    overflow: np.ndarray | None = None  # (N, F, 6) bool: the solver ran out of contact / constraint room
+
+    @property
+    def overflow_count(self) -> int:
+        """Trials whose solver dropped contacts or constraint rows (SimSettings.nconmax / njmax too small)."""
+        return 0 if self.overflow is None else int(np.count_nonzero(self.overflow))
 
     @property
     def ours(self) -> np.ndarray:
@@ -300,6 +306,7 @@ def validate_sets(sets: list[GraspSet], frictions=PAPER_FRICTIONS, settings: Sim
         now = time.perf_counter()
         part = {"grasp_index": rows, "codes": batch_codes, "displacement": d.reshape(shape),
                 "rotation_deg": a.reshape(shape), "contact": out.contact.reshape(shape),
+                "overflow": (np.zeros(worlds, bool) if out.overflow is None else out.overflow[:worlds]).reshape(shape),
                 "seconds": np.array(now - max(clock, start)),
                 "build_seconds": np.array(out.stats.get("build_seconds", 0.0))}
         clock = now
@@ -359,10 +366,12 @@ def validate_sets(sets: list[GraspSet], frictions=PAPER_FRICTIONS, settings: Sim
         raise ValueError("nothing to validate: no grasps")
     codes = [c for count, batch_codes, *_ in plan for c in batch_codes]
     cat = lambda key: np.concatenate([p[key] for p in done])  # noqa: E731
+    overflow = np.concatenate([p["overflow"] if "overflow" in p else np.zeros(p["contact"].shape, bool)
+                               for p in done])   # (parts saved before the check have none)
     seconds = sum(float(p["seconds"]) for p in done)   # seconds of the batches, resumed ones too
     build = sum(float(p.get("build_seconds", 0.0)) for p in done)
     return ValidationResult(codes, cat("grasp_index"), frictions, cat("displacement"), cat("rotation_deg"),
-                            cat("contact"), settings, seconds, engine.device_name(device), build, peak)
+                            cat("contact"), settings, seconds, engine.device_name(device), build, peak, overflow)
 
 
 def _batch_trials(batch, sets, poses, geometries: dict, frictions, settings: SimSettings):
