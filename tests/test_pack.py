@@ -244,8 +244,8 @@ def test_worlds_of_many_different_hulls_compile_with_the_mjcf_contact_pairs():
     """Worlds holding different meshes in 14 hull slots (an object of 14 boxes at two scales) beside a
     3-box object padded to 14 compile in SolverMuJoCo (with one collision group for every shape,
     Newton 1.8's mask compiler gave up past 12 such slots), and its masks collide exactly the pairs
-    the hands' MJCF does: a hand never with itself, each hand with the other and with every hull,
-    no two hulls."""
+    the hands' MJCF gives MuJoCo C: every hand geom with every hull, no hand with itself or the other
+    hand, no two hulls."""
     def boxes(k, scale=1.0):
         m = trimesh.util.concatenate([trimesh.creation.box([0.02, 0.02, 0.02]).apply_translation([0.03 * i, 0, 0])
                                       for i in range(k)])
@@ -266,13 +266,7 @@ def test_worlds_of_many_different_hulls_compile_with_the_mjcf_contact_pairs():
     collide = ((contype[:, None] & conaffinity[None, :]) | (contype[None, :] & conaffinity[:, None])) != 0
     assert not collide[np.ix_(hulls, hulls)].any()
     assert collide[np.ix_(hands, hulls)].all()
-    # the hands (the right one's bodies first): no pair of one hand's geoms collides, every pair across them does
-    hand_bodies = np.unique(body[hands])
-    right = hands[np.isin(body[hands], hand_bodies[: len(hand_bodies) // 2])]
-    left = np.setdiff1d(hands, right)
-    assert len(right) == len(left)
-    assert not collide[np.ix_(right, right)].any() and not collide[np.ix_(left, left)].any()
-    assert collide[np.ix_(right, left)].all()
+    assert not collide[np.ix_(hands, hands)].any()   # the hands touch neither themselves nor each other
 
 
 @pytest.mark.filterwarnings("ignore:Value for njmax is changed")

@@ -23,13 +23,13 @@ DIRECTIONS = np.array([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], 
 DIRECTION_NAMES = ("+x", "-x", "+y", "-y", "+z", "-z")
 SOLVERS = ("mujoco", "xpbd", "featherstone")
 DRIVE_LIMITS = ("none", "actuator")
-# Newton collision groups (a negative group collides with every other group, not its own; a positive one
-# with its own and the negative ones): each hand's geoms one negative group, so a hand never collides with
-# itself but with the other hand and every hull, and each hull its own positive group, so no two hulls
-# collide (MuJoCo would skip them anyway: one body). These are the pairs MuJoCo collides with the MJCF's
-# masks, stated so that Newton's mask compiler need not cover hull-hull pairs: with one group for all,
-# worlds holding different meshes in more than 12 hull slots did not compile (tests/test_pack.py).
-HAND_GROUPS = {"right": -1, "left": -2}
+# Newton collision groups (a negative group collides with every group but its own, a positive one with its own
+# and the negative ones): the hands' geoms all in HAND_GROUP, so no hand collides with itself or with the other
+# hand, and each hull of the object its own positive group, so every hand geom collides with every hull and no two
+# hulls collide. These are the pairs the MJCF's masks give MuJoCo C (hand geoms contype 1 / conaffinity 0, hulls
+# 1 / 1), stated so that Newton's mask compiler needs one bit: with one group for all it had to cover hull-hull
+# pairs, gave up for worlds of different meshes in more than 12 hull slots, and let the two hands collide.
+HAND_GROUP = -1
 MIN_FRICTION = 1.01e-5  # just above MuJoCo's mjMINMU (1e-5) in float32: friction 0 is simulated as this
 
 
@@ -264,7 +264,7 @@ def _hand_builder(side: str, settings: SimSettings):
     b.default_shape_cfg.kd = settings.contact_kd
     b.rigid_gap = settings.contact_gap
     b.add_mjcf(str(hand_mjcf(side)), floating=False, parse_visuals=False, enable_self_collisions=False)
-    b.shape_collision_group = [HAND_GROUPS[side]] * b.shape_count   # see HAND_GROUPS
+    b.shape_collision_group = [HAND_GROUP] * b.shape_count   # see HAND_GROUP
     limits = settings.drive_force_limits(side)
     names = finger_joint_names(side)
     for j in range(b.joint_count):
@@ -311,7 +311,7 @@ def _world_builder(geometry: ObjectGeometry, sides: tuple[str, ...], settings: S
     hulls = geometry.hulls if hull_count is None else padded_hulls(geometry, hull_count)
     for i, (v, f) in enumerate(hulls):
         mesh = newton.Mesh(v.astype(np.float32), f.astype(np.int32).ravel(), compute_inertia=False)
-        cfg.collision_group = i + 1   # one group a hull: hulls never collide, hands collide with each (HAND_GROUPS)
+        cfg.collision_group = i + 1   # one group a hull: hulls never collide, hands collide with each (HAND_GROUP)
         b.add_shape_convex_hull(body, mesh=mesh, cfg=cfg, label=f"object_hull{i}")
     return b, body
 
