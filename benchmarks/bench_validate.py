@@ -5,6 +5,7 @@
     python benchmarks/bench_validate.py --dataset DIR --device cuda --agreement 72
     python benchmarks/bench_validate.py --sweep DIR --device cuda     # the Table II sweep of a dataset
     python benchmarks/bench_validate.py --sweep DIR --device cpu      # small defaults
+    python benchmarks/bench_validate.py --sweep DIR --device cuda --trace   # where one step of a packed model goes
 
 Trials come from ``--dataset`` (its first object's grasps, repeated to fill the worlds) or, by
 default, from jittered two-palm pinches of a 4 cm box (some hold, some slip). Table 1: trials/s of
@@ -25,6 +26,9 @@ device memory one batch held (Warp's pool, CUDA), and the verdicts' agreement wi
 On the CPU the defaults are small (1 grasp per object, friction 1.0, 0.1 s trials). mujoco_warp
 compiles its kernels anew for every new world count (cached on disk afterwards), and that compile
 lands in the first round's build seconds; ``--repeat 2`` shows a second round with warm kernels.
+``--sweep ... --trace``: instead of the sweep, one step of its first packed model, settled into the grasps,
+broken down by mujoco_warp's stages (its event tracer, CUDA), with the solver's iterations (a step lasts
+as long as its slowest world's), constraint rows and contacts a world.
 """
 
 from __future__ import annotations
@@ -38,8 +42,8 @@ from dhagrasp_warp.sim.hand_model import MIRROR
 from dhagrasp_warp.store.errors import DatasetError
 from dhagrasp_warp.sim.scene import BatchedScene, SimSettings, TrialBatch, object_geometry
 from dhagrasp_warp.sim.pack import PACKS, plan_batches
-from dhagrasp_warp.sim.validate import (PAPER_FRICTIONS, batch_worlds, default_fill, outcomes, read_dataset,
-                                        trial_batch, validate_sets)
+from dhagrasp_warp.sim.validate import (PAPER_FRICTIONS, batch_trials, batch_worlds, default_fill, drive_targets,
+                                        outcomes, read_dataset, trial_batch, validate_sets)
 
 FRICTIONS = (0.5, 1.0, 1.5, 2.0, 2.5, 3.0)
 
@@ -123,6 +127,8 @@ def sweep(args) -> None:
     scales = sum(len(np.unique(s.scale)) for s in sets)
     print(f"{len(sets)} objects, {scales} (object, scale) groups, {grasps} grasps, {len(frictions)} frictions: "
           f"{grasps * 6 * len(frictions)} trials of {settings.steps} steps; --max-worlds {max_worlds}; {args.device}")
+    if args.trace:
+        return trace_step(args, sets, frictions, settings, max_worlds)
     warm = SimSettings(duration=settings.dt * 4, cuda_graph=settings.cuda_graph)
     few = [s.rows(slice(None, 1)) for s in sets[:2]]
     packs = args.packs.split(",")   # "objects/serial": packed, each batch built only after the last one's result
@@ -153,6 +159,74 @@ def sweep(args) -> None:
               f"{agree} | {diff} |", flush=True)
 
 
+def _merge_trace(total: dict, trace: dict) -> dict:
+    """Sum mujoco_warp event traces ({name: (times ms, sub-trace)}) of several replays, name by name."""
+    for name, (times, sub) in trace.items():
+        old, old_sub = total.get(name, ((0.0,) * len(times), {}))
+        total[name] = (tuple(a + b for a, b in zip(old, times)), _merge_trace(old_sub, sub))
+    return total
+
+
+def _print_trace(trace: dict, steps: int, whole: float, indent: int = 0) -> None:
+    for name, (times, sub) in sorted(trace.items(), key=lambda kv: -sum(kv[1][0])):
+        ms = sum(times) / steps
+        print(f"{'  ' * indent}{name}: {ms:.3f} ms ({100 * ms / whole:.0f} %)")
+        _print_trace(sub, steps, whole, indent + 1)
+
+
+def trace_step(args, sets, frictions, settings, max_worlds: int) -> None:
+    """Where one solver step of the first packed batch goes: the scene settles for ``--trace-warm`` seconds
+    of simulation, then one step is captured and replayed ``--trace-steps`` times; on CUDA mujoco_warp's
+    own event tracer times each of its stages (per step, summed over the replays), and the solver's
+    iterations, constraint rows and contacts are read. On the CPU the counts alone."""
+    from dataclasses import replace
+
+    import warp as wp
+
+    batch = plan_batches(sets, 6 * len(frictions), max_worlds, "objects")[0]
+    poses = [drive_targets(g, settings) for g in sets]
+    objects, trials = batch_trials(batch, sets, poses, {}, frictions, settings)
+    warm = replace(settings, duration=args.trace_warm)
+    scene = BatchedScene(objects if len(objects) > 1 else objects[0], trials, warm, args.device)
+    scene.run()   # settled into the grasp: the contacts of a trial's steady state
+    device, n = wp.get_device(args.device), args.trace_steps
+    d = scene.solver.mjw_data
+    niter = []
+    trace = {}
+    if device.is_cuda:
+        from mujoco_warp._src.warp_util import EventTracer   # what mujoco_warp's testspeed --event_trace uses
+
+        with EventTracer() as tracer:
+            with wp.ScopedCapture(device=device) as capture:
+                scene.advance(1)
+            t0 = time.perf_counter()
+            for _ in range(n):
+                wp.capture_launch(capture.graph)
+                wp.synchronize_device(device)
+                trace = _merge_trace(trace, tracer.trace())
+                niter.append(d.solver_niter.numpy())
+            wall = (time.perf_counter() - t0) / n * 1e3
+    else:
+        t0 = time.perf_counter()
+        for _ in range(n):
+            scene.advance(1)
+            niter.append(d.solver_niter.numpy())
+        wall = (time.perf_counter() - t0) / n * 1e3
+    niter = np.stack(niter)
+    nefc = d.nefc.numpy()
+    print(f"\none step of {trials.world_count} worlds ({len(objects)} objects) after {args.trace_warm:g} s, "
+          f"{n} steps on {device.alias}: {wall:.2f} ms a step (with a host sync each), "
+          f"{trials.world_count / wall * 1e3:,.0f} world-steps/s")
+    print(f"solver iterations a world: mean {niter.mean():.1f}, the batch's most {niter.max(axis=1).mean():.1f} "
+          f"(a step runs until its slowest world converges); constraint rows mean {nefc.mean():.0f}, "
+          f"most {nefc.max()} of njmax {d.njmax}; contacts {int(d.nacon.numpy()[0]) / trials.world_count:.1f} a "
+          f"world ({int(d.nacon.numpy()[0])} of naconmax {d.naconmax})")
+    if trace:
+        whole = sum(sum(t) for t, _ in trace.values()) / n
+        print(f"mujoco_warp's stages (event times, per step; {whole:.3f} ms in all):")
+        _print_trace(trace, n, whole)
+
+
 def main(argv=None) -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--device", default="cpu")
@@ -175,6 +249,11 @@ def main(argv=None) -> None:
     p.add_argument("--frictions", default=None, help="--sweep: comma-separated (default: Table II's; 1.0 on cpu)")
     p.add_argument("--max-worlds", type=int, default=None,
                    help="--sweep: worlds per model (default: the command's 4096; 2 grasps' trials on cpu)")
+    p.add_argument("--trace", action="store_true",
+                   help="--sweep: where a solver step of the first packed batch goes (mujoco_warp's event tracer on "
+                        "CUDA; iterations, rows and contacts anywhere), instead of the sweep")
+    p.add_argument("--trace-warm", type=float, default=0.2, help="--trace: seconds simulated first (default 0.2)")
+    p.add_argument("--trace-steps", type=int, default=20, help="--trace: steps timed (default 20)")
     args = p.parse_args(argv)
     if args.sweep is not None:
         return sweep(args)

@@ -404,12 +404,16 @@ throughput() {  # the throughput issue's benchmarks on the real job, each with i
 }
 
 sweep_packs() {  # Table II's sweep of the sample's kept pairs (SWEEP_GRASPS an object): one model per object and
-  # scale against models packed across objects, scales and hull counts, at 4,096 and at 16,384 worlds a model
+  # scale against models packed across objects, scales and hull counts, at 4,096 and at 16,384 worlds a model;
+  # then the trace of one step of the first packed model
   local g=$(pick ${SWEEP_GRASPS:-60} 1)
   stage sweep_packs "$(pick 420 300)" python benchmarks/bench_validate.py --sweep "$RUNS/dgn" --device $DEV \
     --limit $g --packs object,objects
   stage sweep_worlds "$(pick 300 300)" python benchmarks/bench_validate.py --sweep "$RUNS/dgn" --device $DEV \
     --limit $g --packs objects --max-worlds $(pick 16384 72)
+  # where a step of a full packed model goes (mujoco_warp's event tracer), its iterations, rows and contacts
+  stage trace_validate 300 python benchmarks/bench_validate.py --sweep "$RUNS/dgn" --device $DEV --limit $g --trace \
+    $(pick "" "--trace-warm 0.02 --trace-steps 2")
 }
 
 pairs_labels() {  # #24's labelled data from seeds made elsewhere (SEEDS_IN, default .runs/seeds, copied to $RUNS first):

@@ -401,9 +401,9 @@ class BatchedScene:
             frames, rest = divmod(self.settings.steps, self.settings.substeps)
             motion = [self.object_poses()[record]]
             for _ in range(frames):
-                self._steps(self.settings.substeps)
+                self.advance(self.settings.substeps)
                 motion.append(self.object_poses()[record])
-            self._steps(rest)
+            self.advance(rest)
             if rest:
                 motion.append(self.object_poses()[record])
             motion = np.stack(motion, 1)
@@ -424,7 +424,7 @@ class BatchedScene:
         if self._graph is None and self.device.is_cuda and self.settings.cuda_graph and self.settings.steps >= 2:
             t0 = time.perf_counter()
             with wp.ScopedCapture(device=self.device) as capture:
-                self._steps(2)
+                self.advance(2)
             self._graph = capture.graph
             self.capture_seconds = time.perf_counter() - t0
 
@@ -437,14 +437,15 @@ class BatchedScene:
             for _ in range(pairs):
                 wp.capture_launch(self._graph)
         else:
-            self._steps(2 * pairs)
-        self._steps(odd)
+            self.advance(2 * pairs)
+        self.advance(odd)
 
     def outputs(self) -> tuple[np.ndarray, np.ndarray]:
         """(W, 7) final object transforms and (W,) contact flags, once the launched simulation is done."""
         return self.object_poses(), self.touching()
 
-    def _steps(self, n: int) -> None:
+    def advance(self, n: int) -> None:
+        """Queue ``n`` solver steps (eagerly; :meth:`launch` replays them as a CUDA graph)."""
         for _ in range(n):
             self.state_0.clear_forces()
             if self.pipeline is not None:

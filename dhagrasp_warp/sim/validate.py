@@ -341,7 +341,7 @@ def validate_sets(sets: list[GraspSet], frictions=PAPER_FRICTIONS, settings: Sim
                 progress(count)
             continue
         start = time.perf_counter()
-        objects, trials = _batch_trials(batch, sets, poses, geometries, frictions, settings)
+        objects, trials = batch_trials(batch, sets, poses, geometries, frictions, settings)
         worlds = trials.world_count
         if worlds < target:
             trials = trials.take(np.minimum(np.arange(target), worlds - 1))
@@ -374,7 +374,7 @@ def validate_sets(sets: list[GraspSet], frictions=PAPER_FRICTIONS, settings: Sim
                             cat("contact"), settings, seconds, engine.device_name(device), build, peak, overflow)
 
 
-def _batch_trials(batch, sets, poses, geometries: dict, frictions, settings: SimSettings):
+def batch_trials(batch, sets, poses, geometries: dict, frictions, settings: SimSettings):
     """The objects of a batch (one per segment; ``geometries`` caches them by (set, scale)) and its
     trials, segment after segment, each world's object in ``object_index``."""
     objects, pieces = [], []
