@@ -214,7 +214,7 @@ def trace_step(args, sets, frictions, settings, max_worlds: int) -> None:
         wall = (time.perf_counter() - t0) / n * 1e3
     niter = np.stack(niter)
     nefc = d.nefc.numpy()
-    print(f"\none step of {trials.world_count} worlds ({len(objects)} objects) after {args.trace_warm:g} s, "
+    print(f"\none step of {trials.world_count} worlds ({len(objects)} objects and scales) after {args.trace_warm:g} s, "
           f"{n} steps on {device.alias}: {wall:.2f} ms a step (with a host sync each), "
           f"{trials.world_count / wall * 1e3:,.0f} world-steps/s")
     print(f"solver iterations a world: mean {niter.mean():.1f}, the batch's most {niter.max(axis=1).mean():.1f} "
