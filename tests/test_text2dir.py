@@ -326,8 +326,14 @@ def test_command_line_train_and_sample(trained, tmp_path, capsys):
     folder = out.parent
     ck = tmp_path / "ck"
     assert main(["train", str(folder), "--out", str(ck), "--text-encoder", "hash", "--epochs", "2", "--width", "32", "--layers", "1",
-                 "--steps", "10", "--quiet"]) == 0
-    assert (ck / "loss.png").is_file() and Text2Dir.load(ck).cfg.width == 32
+                 "--steps", "10", "--quiet", "--points", "256", "--point-groups", "8", "--point-k", "16"]) == 0
+    cfg = Text2Dir.load(ck).cfg
+    assert (ck / "loss.png").is_file() and cfg.width == 32
+    assert (cfg.n_points, cfg.point_groups, cfg.point_k) == (256, 8, 16)   # the point encoder's resolution, stored
+    capsys.readouterr()
+    for bad, word in ((["--points", "4096"], "--points 4096"), (["--points", "16", "--point-k", "32"], "n_points")):
+        assert main(["train", str(folder), "--out", str(tmp_path / "no"), "--text-encoder", "hash", *bad]) == 2
+        assert word in capsys.readouterr().err and not (tmp_path / "no" / "text2dir.pt").exists()
     npz = tmp_path / "dirs.npz"
     assert main(["sample", "--object", str(folder / "objects" / "demo-hammer-000.obj"), "--checkpoint", str(out),
                  "--text", "both hands on the hammer handle", "-n", "2", "--out", str(npz)]) == 0

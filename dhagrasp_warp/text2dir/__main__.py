@@ -56,6 +56,13 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--width", type=cli.positive_int, default=Text2DirConfig.width, help="network width")
     t.add_argument("--layers", type=cli.positive_int, default=Text2DirConfig.layers, help="network layers")
     t.add_argument("--steps", type=cli.positive_int, default=Text2DirConfig.steps, help="diffusion steps T")
+    t.add_argument("--points", type=cli.positive_int, default=Text2DirConfig.n_points,
+                   help=f"object surface points the point encoder sees per sample (at most the "
+                        f"{TrainConfig.n_surface} kept per object)")
+    t.add_argument("--point-groups", type=cli.positive_int, default=Text2DirConfig.point_groups,
+                   help="patches the point encoder groups them into (its object tokens)")
+    t.add_argument("--point-k", type=cli.positive_int, default=Text2DirConfig.point_k,
+                   help="points per patch (nearest to each patch centre; at most --points)")
     t.add_argument("--quiet", action="store_true", help="no progress bars")
     t.add_argument("--force", action="store_true", help="overwrite a checkpoint in --out without --resume")
     s = sub.add_parser("sample", help="sample affordance directions for an object and a text")
@@ -101,6 +108,14 @@ def _object(name: str):
     return demo_object(name)
 
 
+def _model_config(args) -> Text2DirConfig:
+    """The model settings of ``train`` (ValueError, i.e. exit 2, on a meaningless combination)."""
+    if args.points > TrainConfig.n_surface:
+        raise ValueError(f"--points {args.points}: at most the {TrainConfig.n_surface} surface samples kept per object")
+    return Text2DirConfig(text_encoder=args.text_encoder, width=args.width, layers=args.layers, steps=args.steps,
+                          n_points=args.points, point_groups=args.point_groups, point_k=args.point_k)
+
+
 def _check(args) -> None:
     """Before any work: the rules on the output (they read nothing), then the inputs and the device."""
     cli.start(args, args.device)
@@ -108,7 +123,7 @@ def _check(args) -> None:
         from .encoders import check_text_encoder
 
         cli.check_out_dir(args.out)
-
+        _model_config(args)
         check_text_encoder(args.text_encoder)
         refuse_own_input(args.out, [args.data])
         for name in ("text2dir.pt", "resume.pt"):   # the checkpoint rule
@@ -132,8 +147,7 @@ def main(argv=None) -> int:
         cfg = TrainConfig(epochs=args.epochs, batch_size=args.batch_size, lr=args.lr, seed=args.seed,
                           max_minutes=args.max_minutes, checkpoint_minutes=args.checkpoint_minutes,
                           stretch=args.stretch, ema=args.ema)
-        model_cfg = Text2DirConfig(text_encoder=args.text_encoder, width=args.width, layers=args.layers,
-                                   steps=args.steps)
+        model_cfg = _model_config(args)
         data = load_labelled(args.data, cfg.n_surface, cfg.seed, args.objects, args.device)
         _, history = train(data, args.out, model_cfg, cfg, progress=not args.quiet, resume=args.resume)
         print(f"{len(data)} grasps on {len(data.codes)} objects, final L1 {history[-1]['loss']:.4g} -> {args.out}")
