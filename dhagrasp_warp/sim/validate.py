@@ -424,9 +424,11 @@ def write_motion(folder, code: str, rows: np.ndarray, frictions, motion: dict, s
 
 def run_key(frictions, settings: SimSettings, backend: str, max_worlds: int, limit, what: str,
             pack: str = "objects") -> dict:
-    """Everything that changes a validation run's finished batches (the resume check)."""
+    """Everything that changes a validation run's finished batches (the resume check). ``contacts`` names the
+    pairs that may touch: batches of Newton runs before 2026-12-24 let the two hands collide (no such key)."""
     return {"frictions": [float(f) for f in frictions], "settings": asdict(settings), "backend": backend,
-            "max_worlds": int(max_worlds), "limit": limit, "grasps": what, "pack": effective_pack(pack, backend)}
+            "max_worlds": int(max_worlds), "limit": limit, "grasps": what, "pack": effective_pack(pack, backend),
+            "contacts": "hand-object"}
 
 
 def _source_folder(origin: str, folder: Path) -> Path | None:
