@@ -460,6 +460,13 @@ PY
   wait
 }
 
+keep_dgn() {  # each device call refreshes the working tree and drops ignored paths it does not carry (.dgn): a copy
+  # of DGN outside it for the stages that run after the first call has ended (DGN=/tmp/dgn already: kept as it is)
+  [ -d "$DGN" ] || return 0
+  [ "$(realpath "$DGN")" = /tmp/dgn ] || { rm -rf /tmp/dgn && cp -r "$DGN" /tmp/dgn; }
+  DGN=/tmp/dgn
+}
+
 begin() {  # begin MODULES: the packages the stages need (the learned stages need no Newton)
   rm -f "$RES/DONE"
   # a machine taken back between the staging calls comes back bare: stop at once, not per stage
@@ -470,9 +477,7 @@ begin() {  # begin MODULES: the packages the stages need (the learned stages nee
 case "$1" in
   all)
     begin warp,newton
-    # each device call refreshes the working tree and drops ignored paths it does not carry (.dgn):
-    # keep a copy outside it for the stages that run after the first call has ended
-    if [ -d "$DGN" ]; then rm -rf /tmp/dgn && cp -r "$DGN" /tmp/dgn && DGN=/tmp/dgn; fi
+    keep_dgn
     # Newton / mujoco_warp kernels compile for minutes on a fresh machine: do it beside the
     # demo SymOpt run (CPU-bound compiler vs GPU-bound SymOpt), so bench_validate finds a warm cache.
     stage warm_validate 900 python benchmarks/bench_validate.py --device $DEV --worlds 6 --duration 0.05 \
@@ -488,26 +493,26 @@ case "$1" in
     log "all done"; touch "$RES/DONE" ;;
   fidelity)
     begin warp,newton
-    if [ -d "$DGN" ]; then rm -rf /tmp/dgn && cp -r "$DGN" /tmp/dgn && DGN=/tmp/dgn; fi
+    keep_dgn
     fidelity
     log "fidelity done"
     throughput
     log "throughput done"; touch "$RES/DONE" ;;
   throughput_only)   # the throughput benchmarks alone: SymOpt on the sample first (their input), then throughput()
     begin warp,newton
-    if [ -d "$DGN" ]; then rm -rf /tmp/dgn && cp -r "$DGN" /tmp/dgn && DGN=/tmp/dgn; fi
+    keep_dgn
     symopt_real
     throughput
     log "throughput done"; touch "$RES/DONE" ;;
   symopt_only)   # SymOpt's throughput alone (no Newton compile): the sample and the demo set, then bench_symopt --job
     begin warp
-    if [ -d "$DGN" ]; then rm -rf /tmp/dgn && cp -r "$DGN" /tmp/dgn && DGN=/tmp/dgn; fi
+    keep_dgn
     symopt_real
     symopt_job
     log "symopt done"; touch "$RES/DONE" ;;
   measure)   # the sample's SymOpt (stage_seconds) and seeding at scale while Newton compiles, then the sweep, then the rest
     begin warp,newton
-    if [ -d "$DGN" ]; then rm -rf /tmp/dgn && cp -r "$DGN" /tmp/dgn && DGN=/tmp/dgn; fi
+    keep_dgn
     stage warm_validate 900 python benchmarks/bench_validate.py --device $DEV --worlds 6 --duration 0.05 \
       --mujoco-c-trials 1 &
     warm=$!
@@ -522,30 +527,30 @@ case "$1" in
     log "measure done"; touch "$RES/DONE" ;;
   ab)   # ab_symopt: an earlier version (BASE_SITE) against this one on the sample's and the demo set's SymOpt
     begin warp
-    if [ -d "$DGN" ]; then rm -rf /tmp/dgn && cp -r "$DGN" /tmp/dgn && DGN=/tmp/dgn; fi
+    keep_dgn
     ab_symopt
     log "ab done"; touch "$RES/DONE" ;;
   stream_vs)   # stream_vs_objects: the sample's SymOpt as one stream and object by object, compared
     begin warp
-    if [ -d "$DGN" ]; then rm -rf /tmp/dgn && cp -r "$DGN" /tmp/dgn && DGN=/tmp/dgn; fi
+    keep_dgn
     stream_vs_objects
     log "stream_vs done"; touch "$RES/DONE" ;;
   invariance)   # a pair's step in any batch (invariance_bench, both versions), the stream against the per-object path
     # (stream_vs_objects), then ab_symopt (BASE_SITE) when there is time
     begin warp
-    if [ -d "$DGN" ]; then rm -rf /tmp/dgn && cp -r "$DGN" /tmp/dgn && DGN=/tmp/dgn; fi
+    keep_dgn
     invariance_bench
     stream_vs_objects
     ab_symopt
     log "invariance done"; touch "$RES/DONE" ;;
   profile)   # profile_symopt: where SymOpt's wall time goes (cProfile of the sample's and the demo set's runs)
     begin warp
-    if [ -d "$DGN" ]; then rm -rf /tmp/dgn && cp -r "$DGN" /tmp/dgn && DGN=/tmp/dgn; fi
+    keep_dgn
     profile_symopt
     log "profile done"; touch "$RES/DONE" ;;
   quick)   # the least that says where SymOpt's GPU time goes: the step (bench_step), then the sample's SymOpt
     begin warp
-    if [ -d "$DGN" ]; then rm -rf /tmp/dgn && cp -r "$DGN" /tmp/dgn && DGN=/tmp/dgn; fi
+    keep_dgn
     step_bench
     symopt_sample
     log "quick done"; touch "$RES/DONE" ;;
@@ -554,7 +559,7 @@ case "$1" in
     # scale (Newton compiling beside the SymOpt stages), the full check's grid steps and its stop at the
     # threshold (full_grids), then the step at 64 to 4,096 pairs (step_sizes)
     begin warp,newton
-    if [ -d "$DGN" ]; then rm -rf /tmp/dgn && cp -r "$DGN" /tmp/dgn && DGN=/tmp/dgn; fi
+    keep_dgn
     stage warm_validate 900 python benchmarks/bench_validate.py --device $DEV --worlds 6 --duration 0.05 \
       --mujoco-c-trials 1 &
     warm=$!
@@ -567,7 +572,7 @@ case "$1" in
     log "checks done"; touch "$RES/DONE" ;;
   short)   # no Newton (no compile): the SymOpt step, the sample's SymOpt, batched seeding, then the seeds at scale
     begin warp
-    if [ -d "$DGN" ]; then rm -rf /tmp/dgn && cp -r "$DGN" /tmp/dgn && DGN=/tmp/dgn; fi
+    keep_dgn
     step_bench
     symopt_sample
     seed_batched_bench
@@ -576,7 +581,7 @@ case "$1" in
     log "short done"; touch "$RES/DONE" ;;
   scale)   # SymOpt on the real job (stage_seconds), seeding many objects in one batch, SymOpt on those seeds, bench_symopt --job
     begin warp
-    if [ -d "$DGN" ]; then rm -rf /tmp/dgn && cp -r "$DGN" /tmp/dgn && DGN=/tmp/dgn; fi
+    keep_dgn
     symopt_sample
     seed_scale
     symopt_demo_set
@@ -584,7 +589,7 @@ case "$1" in
     log "scale done"; touch "$RES/DONE" ;;
   d2g_only)   # bench_step alone on the GPU, then d2g_scale on .runs/learn_data.tgz (sem_symopt, sem, t2d_pred, split/, d2g_train.txt)
     begin warp,trimesh
-    if [ -d "$DGN" ]; then rm -rf /tmp/dgn && cp -r "$DGN" /tmp/dgn && DGN=/tmp/dgn; fi
+    keep_dgn
     tar xzf .runs/learn_data.tgz -C "$RUNS" || { log ".runs/learn_data.tgz missing"; touch "$RES/DONE"; exit 1; }
     TRAIN=$(tr '\n' ' ' <"$RUNS/split/train.txt"); HELD=$(tr '\n' ' ' <"$RUNS/split/test.txt")
     D2G_TRAIN=${D2G_TRAIN:-$RUNS/d2g_train.txt}
@@ -600,7 +605,7 @@ case "$1" in
     log "pairs_only done"; touch "$RES/DONE" ;;
   learn)   # the sample's SymOpt (#22's figure, DGN_SOURCES), then learn_scale (#24's data and Dir2Grasp)
     begin warp,trimesh
-    if [ -d "$DGN" ]; then rm -rf /tmp/dgn && cp -r "$DGN" /tmp/dgn && DGN=/tmp/dgn; fi
+    keep_dgn
     [ "${SAMPLE:-1}" = 1 ] && symopt_sample
     learn_scale
     log "learn done"; touch "$RES/DONE" ;;
