@@ -460,6 +460,13 @@ PY
   wait
 }
 
+warm_validate() {  # Newton's and mujoco_warp's kernels compiled in the background (minutes on a fresh machine), so
+  # that the timed validation stages find a warm cache; its pid in $warm (wait $warm before them)
+  stage warm_validate 900 python benchmarks/bench_validate.py --device $DEV --worlds 6 --duration 0.05 \
+    --mujoco-c-trials 1 &
+  warm=$!
+}
+
 keep_dgn() {  # each device call refreshes the working tree and drops ignored paths it does not carry (.dgn): a copy
   # of DGN outside it for the stages that run after the first call has ended (DGN=/tmp/dgn already: kept as it is)
   [ -d "$DGN" ] || return 0
@@ -480,9 +487,7 @@ case "$1" in
     keep_dgn
     # Newton / mujoco_warp kernels compile for minutes on a fresh machine: do it beside the
     # demo SymOpt run (CPU-bound compiler vs GPU-bound SymOpt), so bench_validate finds a warm cache.
-    stage warm_validate 900 python benchmarks/bench_validate.py --device $DEV --worlds 6 --duration 0.05 \
-      --mujoco-c-trials 1 &
-    warm=$!
+    warm_validate   # in the background: $warm
     stage_symopt_demo   # the training data of `learned`
     wait $warm
     validate_bench
@@ -513,9 +518,7 @@ case "$1" in
   measure)   # the sample's SymOpt (stage_seconds) and seeding at scale while Newton compiles, then the sweep, then the rest
     begin warp,newton
     keep_dgn
-    stage warm_validate 900 python benchmarks/bench_validate.py --device $DEV --worlds 6 --duration 0.05 \
-      --mujoco-c-trials 1 &
-    warm=$!
+    warm_validate   # in the background: $warm
     step_bench
     symopt_sample
     seed_batched_bench
@@ -560,9 +563,7 @@ case "$1" in
     # threshold (full_grids), then the step at 64 to 4,096 pairs (step_sizes)
     begin warp,newton
     keep_dgn
-    stage warm_validate 900 python benchmarks/bench_validate.py --device $DEV --worlds 6 --duration 0.05 \
-      --mujoco-c-trials 1 &
-    warm=$!
+    warm_validate   # in the background: $warm
     invariance_bench
     symopt_sample
     wait $warm
