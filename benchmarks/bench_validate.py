@@ -26,6 +26,8 @@ device memory one batch held (Warp's pool, CUDA), and the verdicts' agreement wi
 On the CPU the defaults are small (1 grasp per object, friction 1.0, 0.1 s trials). mujoco_warp
 compiles its kernels anew for every new world count (cached on disk afterwards), and that compile
 lands in the first round's build seconds; ``--repeat 2`` shows a second round with warm kernels.
+A ``--packs`` entry ``objects@256:64`` runs the packed path with 256 constraint rows and 64 contacts a world
+(the defaults: 1,024 and 256); the overflowed-trials column counts the trials that ran out of them.
 ``--sweep ... --trace``: instead of the sweep, one step of its first packed model, settled into the grasps,
 broken down by mujoco_warp's stages (its event tracer, CUDA), with the solver's iterations (a step lasts
 as long as its slowest world's), constraint rows and contacts a world.
@@ -131,23 +133,22 @@ def sweep(args) -> None:
         return trace_step(args, sets, frictions, settings, max_worlds)
     warm = SimSettings(duration=settings.dt * 4, cuda_graph=settings.cuda_graph)
     few = [s.rows(slice(None, 1)) for s in sets[:2]]
-    packs = args.packs.split(",")   # "objects/serial": packed, each batch built only after the last one's result
-    for pack in dict.fromkeys(p.split("/")[0] for p in packs):  # compile every kernel the paths use, untimed
+    variants = [_variant(v, settings) for v in args.packs.split(",")]
+    for pack in dict.fromkeys(v[1] for v in variants):  # compile every kernel the paths use, untimed
         validate_sets(few, frictions[:1], warm, args.device, 6 * len(few), pack=pack)
     print("\n| packing | models | trials | worlds simulated | end-to-end s | build s | rest s | trials/s end to end "
-          "| trials/s without build | peak device MiB | verdicts equal to per-object % "
+          f"| trials/s without build | peak device MiB | overflowed trials | verdicts equal to {variants[0][0]} % "
           "| max abs. displacement diff. m |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
-    results = {}
-    for name in [p for _ in range(args.repeat) for p in packs]:
-        pack, serial = name.split("/")[0], name.endswith("/serial")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+    base = None
+    for name, pack, serial, s in [v for _ in range(args.repeat) for v in variants]:
         t0 = time.perf_counter()
-        r = validate_sets(sets, frictions, settings, args.device, max_worlds, pack=pack, overlap=not serial)
+        r = validate_sets(sets, frictions, s, args.device, max_worlds, pack=pack, overlap=not serial)
         total = time.perf_counter() - t0
-        results[name] = r
-        base = results.get("object")
         agree = diff = "-"
-        if base is not None and name != "object":
+        if base is None:
+            base = r
+        else:
             same = np.r_[(r.ours == base.ours).ravel(), (r.anchors == base.anchors).ravel()]
             agree = f"{100 * same.mean():.2f}"
             diff = f"{np.abs(r.displacement - base.displacement).max():.2g}"
@@ -156,7 +157,23 @@ def sweep(args) -> None:
         run = total - r.build_time
         print(f"| {name} | {len(plan)} | {r.trial_count} | {worlds} | {total:.1f} | {r.build_time:.1f} | {run:.1f} | "
               f"{r.trial_count / total:.1f} | {r.trial_count / run:.1f} | {r.peak_device_bytes / 2**20:.0f} | "
-              f"{agree} | {diff} |", flush=True)
+              f"{r.overflow_count} | {agree} | {diff} |", flush=True)
+
+
+def _variant(text: str, settings: SimSettings) -> tuple:
+    """A --packs entry PACK[/serial][@NJMAX:NCONMAX] -> (text, pack, serial, settings): "objects/serial" builds each
+    batch only after the last one's result; "@256:64" gives the solver 256 constraint rows and 64 contacts a world."""
+    from dataclasses import replace
+
+    head, _, room = text.partition("@")
+    pack, _, mode = head.partition("/")
+    if pack not in PACKS or mode not in ("", "serial"):
+        raise SystemExit(f"bench_validate: --packs entry {text!r}: expected PACK[/serial][@NJMAX:NCONMAX], PACK one of "
+                         f"{PACKS}")
+    if room:
+        njmax, _, nconmax = room.partition(":")
+        settings = replace(settings, njmax=int(njmax), nconmax=int(nconmax or settings.nconmax))
+    return text, pack, mode == "serial", settings
 
 
 def _merge_trace(total: dict, trace: dict) -> dict:
@@ -241,8 +258,9 @@ def main(argv=None) -> None:
     p.add_argument("--sweep", default=None, nargs="+", metavar="DIR",
                    help="the Table II sweep of these dataset folders together (all objects and scales), per packing")
     p.add_argument("--packs", default="object,objects",
-                   help=f"packings for --sweep, in this order (of {','.join(PACKS)}; 'object' is the baseline; "
-                        "'<pack>/serial': without building the next batch while one simulates)")
+                   help=f"packings for --sweep, in this order (of {','.join(PACKS)}; the first is the baseline the "
+                        "verdicts are compared with; '<pack>/serial': without building the next batch while one "
+                        "simulates; '<pack>@NJMAX:NCONMAX': the solver's constraint rows and contacts a world)")
     p.add_argument("--repeat", type=int, default=1,
                    help="--sweep: run the packings this many times (later rounds: every world count compiled)")
     p.add_argument("--limit", type=int, default=None, help="--sweep: grasps per object (default: all; 1 on cpu)")

@@ -404,13 +404,17 @@ throughput() {  # the throughput issue's benchmarks on the real job, each with i
 }
 
 sweep_packs() {  # Table II's sweep of the sample's kept pairs (SWEEP_GRASPS an object): one model per object and
-  # scale against models packed across objects, scales and hull counts, at 4,096 and at 16,384 worlds a model;
-  # then the trace of one step of the first packed model
+  # scale against models packed across objects, scales and hull counts, at 4,096 and at 16,384 worlds a model,
+  # packed with less solver room; then the trace of one step of the first packed model
   local g=$(pick ${SWEEP_GRASPS:-60} 1)
   stage sweep_packs "$(pick 420 300)" python benchmarks/bench_validate.py --sweep "$RUNS/dgn" --device $DEV \
     --limit $g --packs object,objects
   stage sweep_worlds "$(pick 300 300)" python benchmarks/bench_validate.py --sweep "$RUNS/dgn" --device $DEV \
     --limit $g --packs objects --max-worlds $(pick 16384 72)
+  # the solver's room: the default 1,024 constraint rows and 256 contacts a world against less (mujoco_warp's
+  # kernels span njmax rows a world), the trials that ran out counted
+  stage sweep_rooms "$(pick 400 300)" python benchmarks/bench_validate.py --sweep "$RUNS/dgn" --device $DEV \
+    --limit $g --packs objects,objects@256:64,objects@160:48
   # where a step of a full packed model goes (mujoco_warp's event tracer), its iterations, rows and contacts
   stage trace_validate 300 python benchmarks/bench_validate.py --sweep "$RUNS/dgn" --device $DEV --limit $g --trace \
     $(pick "" "--trace-warm 0.02 --trace-steps 2")
