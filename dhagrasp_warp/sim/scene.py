@@ -361,6 +361,13 @@ class BatchedScene:
         # SolverMuJoCo finds its own contacts; the others take Newton's, refreshed every step
         self.pipeline = None if settings.solver == "mujoco" else newton.CollisionPipeline(self.model)
         self.contacts = None if self.pipeline is None else self.pipeline.contacts()
+        # the anchors' end-of-trial contact test (touching()) uses Newton's contacts whatever the solver: made here,
+        # with the model, so that on CUDA it is built while the previous batch simulates
+        if self.pipeline is None:
+            self._touch_pipeline = newton.CollisionPipeline(self.model)
+            self._touch_contacts = self._touch_pipeline.contacts()
+        else:
+            self._touch_pipeline, self._touch_contacts = self.pipeline, self.contacts
         body = self.model.shape_body.numpy()
         is_object = (body >= 0) & (body % self._bodies_per_world == self.object_body_local)
         self._shape_is_object = wp.array(is_object.astype(np.int32), dtype=wp.int32, device=self.device)
@@ -461,11 +468,8 @@ class BatchedScene:
 
     def touching(self) -> np.ndarray:
         """(W,) whether some hand geom is within ``contact_tolerance`` of the object (the anchors' rule)."""
-        import newton
-
-        pipeline = newton.CollisionPipeline(self.model)
-        contacts = pipeline.contacts()
-        pipeline.collide(self.state_0, contacts)
+        contacts = self._touch_contacts
+        self._touch_pipeline.collide(self.state_0, contacts)
         self._touching.zero_()
         wp.launch(
             hand_object_touch_kernel, dim=contacts.rigid_contact_max, device=self.device,
