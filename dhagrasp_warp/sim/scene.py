@@ -27,8 +27,9 @@ DRIVE_LIMITS = ("none", "actuator")
 # and the negative ones): the hands' geoms all in HAND_GROUP, so no hand collides with itself or with the other
 # hand, and each hull of the object its own positive group, so every hand geom collides with every hull and no two
 # hulls collide. These are the pairs the MJCF's masks give MuJoCo C (hand geoms contype 1 / conaffinity 0, hulls
-# 1 / 1), stated so that Newton's mask compiler needs one bit: with one group for all it had to cover hull-hull
-# pairs, gave up for worlds of different meshes in more than 12 hull slots, and let the two hands collide.
+# 1 / 1; Newton's MJCF import does not keep those masks), stated so that Newton's mask compiler needs one bit: with
+# one group for every shape the two hands collided, and the compiler had to cover hull-hull pairs and gave up for
+# worlds of different meshes in more than 12 hull slots.
 HAND_GROUP = -1
 MIN_FRICTION = 1.01e-5  # just above MuJoCo's mjMINMU (1e-5) in float32: friction 0 is simulated as this
 
