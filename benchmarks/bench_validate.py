@@ -37,6 +37,7 @@ from __future__ import annotations
 
 import argparse
 import time
+from dataclasses import replace
 
 import numpy as np
 
@@ -163,8 +164,6 @@ def sweep(args) -> None:
 def _variant(text: str, settings: SimSettings) -> tuple:
     """A --packs entry PACK[/serial][@NJMAX:NCONMAX] -> (text, pack, serial, settings): "objects/serial" builds each
     batch only after the last one's result; "@256:64" gives the solver 256 constraint rows and 64 contacts a world."""
-    from dataclasses import replace
-
     head, _, room = text.partition("@")
     pack, _, mode = head.partition("/")
     if pack not in PACKS or mode not in ("", "serial"):
@@ -196,8 +195,6 @@ def trace_step(args, sets, frictions, settings, max_worlds: int) -> None:
     of simulation, then one step is captured and replayed ``--trace-steps`` times; on CUDA mujoco_warp's
     own event tracer times each of its stages (per step, summed over the replays), and the solver's
     iterations, constraint rows and contacts are read. On the CPU the counts alone."""
-    from dataclasses import replace
-
     import warp as wp
 
     batch = plan_batches(sets, 6 * len(frictions), max_worlds, "objects")[0]

@@ -19,7 +19,7 @@ from ..distributed import TaskFailures, stream, task_resources
 from ..store.atomic import atomic_write_npz
 from .backends import get_backend
 from .scene import SimSettings
-from .validate import ValidationResult, read_dataset, validate_sets
+from .validate import ValidationResult, part_overflow, read_dataset, validate_sets
 
 
 def _validate_task(gs, frictions, settings, device, max_worlds: int, backend: str) -> dict:
@@ -79,7 +79,7 @@ def validate_ray(folder, out, frictions, settings=None, device=None, max_worlds:
     loaded = [dict(np.load(path(*k), allow_pickle=False)) for k in keys]
     codes = [code for (code, _), p in zip(keys, loaded) for _ in p["grasp_index"]]
     cat = lambda name: np.concatenate([p[name] for p in loaded])  # noqa: E731
-    overflow = np.concatenate([p.get("overflow", np.zeros(p["contact"].shape, bool)) for p in loaded])
+    overflow = np.concatenate([part_overflow(p) for p in loaded])
     return ValidationResult(codes, cat("grasp_index"), frictions, cat("displacement"), cat("rotation_deg"),
                             cat("contact"), settings, float(sum(p["seconds"] for p in loaded)),
                             f"{loaded[0]['device']} (Ray, {len(loaded)} tasks)", overflow=overflow)

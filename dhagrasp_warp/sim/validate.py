@@ -366,12 +366,16 @@ def validate_sets(sets: list[GraspSet], frictions=PAPER_FRICTIONS, settings: Sim
         raise ValueError("nothing to validate: no grasps")
     codes = [c for count, batch_codes, *_ in plan for c in batch_codes]
     cat = lambda key: np.concatenate([p[key] for p in done])  # noqa: E731
-    overflow = np.concatenate([p["overflow"] if "overflow" in p else np.zeros(p["contact"].shape, bool)
-                               for p in done])   # (parts saved before the check have none)
+    overflow = np.concatenate([part_overflow(p) for p in done])
     seconds = sum(float(p["seconds"]) for p in done)   # seconds of the batches, resumed ones too
     build = sum(float(p.get("build_seconds", 0.0)) for p in done)
     return ValidationResult(codes, cat("grasp_index"), frictions, cat("displacement"), cat("rotation_deg"),
                             cat("contact"), settings, seconds, engine.device_name(device), build, peak, overflow)
+
+
+def part_overflow(part: dict) -> np.ndarray:
+    """A finished batch's per-trial overflow flags (all False for parts saved before they were kept)."""
+    return part["overflow"] if "overflow" in part else np.zeros(part["contact"].shape, bool)
 
 
 def batch_trials(batch, sets, poses, geometries: dict, frictions, settings: SimSettings):
