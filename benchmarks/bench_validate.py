@@ -28,6 +28,8 @@ compiles its kernels anew for every new world count (cached on disk afterwards),
 lands in the first round's build seconds; ``--repeat 2`` shows a second round with warm kernels.
 A ``--packs`` entry ``objects@256:64`` runs the packed path with 256 constraint rows and 64 contacts a world
 (the defaults: 1,024 and 256); the overflowed-trials column counts the trials that ran out of them.
+``objects+tolerance=1e-6+jacobian=sparse`` changes those SimSettings fields (solver options, substeps, ...)
+for that entry: its verdicts against the first entry's say what the change costs.
 ``--sweep ... --trace``: instead of the sweep, one step of its first packed model, settled into the grasps,
 broken down by mujoco_warp's stages (its event tracer, CUDA), with the solver's iterations (a step lasts
 as long as its slowest world's), constraint rows and contacts a world.
@@ -37,7 +39,7 @@ from __future__ import annotations
 
 import argparse
 import time
-from dataclasses import replace
+from dataclasses import fields as fields_of, replace
 
 import numpy as np
 
@@ -132,11 +134,11 @@ def sweep(args) -> None:
           f"{grasps * 6 * len(frictions)} trials of {settings.steps} steps; --max-worlds {max_worlds}; {args.device}")
     if args.trace:
         return trace_step(args, sets, frictions, settings, max_worlds)
-    warm = SimSettings(duration=settings.dt * 4, cuda_graph=settings.cuda_graph)
     few = [s.rows(slice(None, 1)) for s in sets[:2]]
     variants = [_variant(v, settings) for v in args.packs.split(",")]
-    for pack in dict.fromkeys(v[1] for v in variants):  # compile every kernel the paths use, untimed
-        validate_sets(few, frictions[:1], warm, args.device, 6 * len(few), pack=pack)
+    warm = {repr((pack, s)): (pack, replace(s, duration=s.dt * 4)) for _, pack, _, s in variants}
+    for pack, s in warm.values():  # compile every kernel the paths and settings use, untimed
+        validate_sets(few, frictions[:1], s, args.device, 6 * len(few), pack=pack)
     print("\n| packing | models | trials | worlds simulated | end-to-end s | build s | rest s | trials/s end to end "
           f"| trials/s without build | peak device MiB | overflowed trials | verdicts equal to {variants[0][0]} % "
           "| max abs. displacement diff. m |")
@@ -162,17 +164,35 @@ def sweep(args) -> None:
 
 
 def _variant(text: str, settings: SimSettings) -> tuple:
-    """A --packs entry PACK[/serial][@NJMAX:NCONMAX] -> (text, pack, serial, settings): "objects/serial" builds each
-    batch only after the last one's result; "@256:64" gives the solver 256 constraint rows and 64 contacts a world."""
-    head, _, room = text.partition("@")
+    """A --packs entry PACK[/serial][@NJMAX:NCONMAX][+FIELD=VALUE ...] -> (text, pack, serial, settings):
+    "objects/serial" builds each batch only after the last one's result; "@256:64" gives the solver 256
+    constraint rows and 64 contacts a world; "+tolerance=1e-6+substeps=12" changes those SimSettings fields."""
+    head, *fields = text.split("+")
+    head, _, room = head.partition("@")
     pack, _, mode = head.partition("/")
     if pack not in PACKS or mode not in ("", "serial"):
-        raise SystemExit(f"bench_validate: --packs entry {text!r}: expected PACK[/serial][@NJMAX:NCONMAX], PACK one of "
-                         f"{PACKS}")
+        raise SystemExit(f"bench_validate: --packs entry {text!r}: expected PACK[/serial][@NJMAX:NCONMAX][+FIELD=VALUE]"
+                         f", PACK one of {PACKS}")
+    changes = {}
     if room:
         njmax, _, nconmax = room.partition(":")
-        settings = replace(settings, njmax=int(njmax), nconmax=int(nconmax or settings.nconmax))
+        changes.update(njmax=njmax, nconmax=nconmax or settings.nconmax)
+    kinds = {f.name: type(getattr(settings, f.name)) for f in fields_of(settings)}
+    for item in fields:
+        name, _, value = item.partition("=")
+        if name not in kinds or not value:
+            raise SystemExit(f"bench_validate: --packs entry {text!r}: {item!r} is not FIELD=VALUE of a SimSettings "
+                             f"field ({', '.join(kinds)})")
+        changes[name] = value
+    try:
+        settings = replace(settings, **{k: _parse(kinds[k], v) for k, v in changes.items()})
+    except ValueError as e:
+        raise SystemExit(f"bench_validate: --packs entry {text!r}: {e}") from None
     return text, pack, mode == "serial", settings
+
+
+def _parse(kind: type, value):
+    return value.lower() in ("1", "true", "yes") if kind is bool and isinstance(value, str) else kind(value)
 
 
 def _merge_trace(total: dict, trace: dict) -> dict:
@@ -239,6 +259,32 @@ def trace_step(args, sets, frictions, settings, max_worlds: int) -> None:
         whole = sum(sum(t) for t, _ in trace.values()) / n
         print(f"mujoco_warp's stages (event times, per step; {whole:.3f} ms in all):")
         _print_trace(trace, n, whole)
+    if device.is_cuda:
+        kernel_table(lambda: scene.advance(1), n, device)
+
+
+def kernel_table(step, n: int, device, rows: int = 25) -> None:
+    """The kernels of ``n`` eager calls of ``step`` by GPU time (torch.profiler's CUDA activity: Warp's kernels
+    by name, whatever launched them)."""
+    import warp as wp
+    from torch.profiler import ProfilerActivity, profile
+
+    step()
+    wp.synchronize_device(device)
+    with profile(activities=[ProfilerActivity.CUDA]) as prof:
+        t0 = time.perf_counter()
+        for _ in range(n):
+            step()
+        wp.synchronize_device(device)
+        wall = (time.perf_counter() - t0) / n * 1e3
+    events = [e for e in prof.key_averages() if e.self_device_time_total > 0]
+    gpu = sum(e.self_device_time_total for e in events) / n / 1e3
+    print(f"\n{n} eager steps: {wall:.2f} ms a step of wall (profiler included), GPU kernels {gpu:.2f} ms a step, "
+          f"{sum(e.count for e in events) / n:.0f} launches a step")
+    print("| kernel | ms a step | % of GPU time | launches a step |\n|---|---:|---:|---:|")
+    for e in sorted(events, key=lambda e: -e.self_device_time_total)[:rows]:
+        ms = e.self_device_time_total / n / 1e3
+        print(f"| {e.key[:90]} | {ms:.3f} | {100 * ms / gpu:.1f} | {e.count / n:.1f} |")
 
 
 def main(argv=None) -> None:

@@ -14,6 +14,7 @@
 #   ... gpu.sh invariance               # bench_invariance (BASE_SITE: both versions), stream_vs, then ab
 #   ... gpu.sh step_sizes               # SymOpt's step at 64 to 4,096 pairs and two profiles (latency against work)
 #   ... gpu.sh checks                   # bench_invariance, the sample's SymOpt, sweep_packs, full_grids, step_sizes
+#   ... gpu.sh levers                   # the sample's SymOpt, trace_validate, then validate_levers (solver options, steps)
 #   ... gpu.sh full_grids               # the full check's object grid at three steps and its stop at the threshold
 #                                       # (GRID_DATA: a dataset's kept pairs as well)
 #   ... gpu.sh profile                  # cProfile of the sample's and the 27 demo objects' SymOpt (SYMOPT_ARGS: more options)
@@ -415,9 +416,22 @@ sweep_packs() {  # Table II's sweep of the sample's kept pairs (SWEEP_GRASPS an 
   # kernels span njmax rows a world), the trials that ran out counted
   stage sweep_rooms "$(pick 400 300)" python benchmarks/bench_validate.py --sweep "$RUNS/dgn" --device $DEV \
     --limit $g --packs objects,objects@256:64,objects@160:48
-  # where a step of a full packed model goes (mujoco_warp's event tracer), its iterations, rows and contacts
-  stage trace_validate 300 python benchmarks/bench_validate.py --sweep "$RUNS/dgn" --device $DEV --limit $g --trace \
-    $(pick "" "--trace-warm 0.02 --trace-steps 2")
+  trace_validate
+}
+
+trace_validate() {  # where a step of a full packed model of the sample's kept pairs goes: mujoco_warp's stages and
+  # the kernels by GPU time, its iterations, rows and contacts
+  stage trace_validate 300 python benchmarks/bench_validate.py --sweep "$RUNS/dgn" --device $DEV \
+    --limit $(pick ${SWEEP_GRASPS:-60} 1) --trace $(pick "" "--trace-warm 0.02 --trace-steps 2")
+}
+
+validate_levers() {  # the validation step's levers on Table II's sweep of the sample's kept pairs, each against the
+  # default settings in the same process (verdicts equal %): the solver's options, then the time step
+  local g=$(pick ${SWEEP_GRASPS:-60} 1)
+  stage sweep_solver "$(pick 540 300)" python benchmarks/bench_validate.py --sweep "$RUNS/dgn" --device $DEV \
+    --limit $g --packs objects,objects+tolerance=1e-6,objects+ls_iterations=10,objects+jacobian=dense,objects+ccd_iterations=12,objects+iterations=20
+  stage sweep_steps "$(pick 300 300)" python benchmarks/bench_validate.py --sweep "$RUNS/dgn" --device $DEV \
+    --limit $g --packs objects,objects+substeps=12,objects+substeps=10
 }
 
 pairs_labels() {  # #24's labelled data from seeds made elsewhere (SEEDS_IN, default .runs/seeds, copied to $RUNS first):
@@ -575,6 +589,16 @@ case "$1" in
     GRID_DATA=${GRID_DATA:-$RUNS/dgn} full_grids   # the kept pairs of the SymOpt run just made
     step_sizes
     log "checks done"; touch "$RES/DONE" ;;
+  levers)   # the sample's SymOpt (its kept pairs: the sweep's input; Newton compiling beside), where a validation
+    # step goes (trace_validate), then the step's levers against the default settings (validate_levers)
+    begin warp,newton
+    keep_dgn
+    warm_validate   # in the background: $warm
+    symopt_sample
+    wait $warm
+    trace_validate
+    validate_levers
+    log "levers done"; touch "$RES/DONE" ;;
   short)   # no Newton (no compile): the SymOpt step, the sample's SymOpt, batched seeding, then the seeds at scale
     begin warp
     keep_dgn

@@ -36,6 +36,8 @@ def scene_xml(geometry: ObjectGeometry, sides: tuple[str, ...], settings: SimSet
     option = ET.SubElement(
         doc, "option", timestep=f"{settings.dt:.9g}", cone="elliptic", impratio=f"{settings.impratio:g}",
         integrator="implicitfast", iterations=str(settings.iterations), ls_iterations=str(settings.ls_iterations),
+        tolerance=f"{settings.tolerance:.9g}", ls_tolerance=f"{settings.ls_tolerance:.9g}",
+        ccd_iterations=str(settings.ccd_iterations), jacobian=settings.jacobian,
     )
     ET.SubElement(option, "flag", multiccd="enable")
     ET.SubElement(doc, "default").append(ET.Element("geom", solref=solref))

@@ -23,6 +23,7 @@ DIRECTIONS = np.array([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], 
 DIRECTION_NAMES = ("+x", "-x", "+y", "-y", "+z", "-z")
 SOLVERS = ("mujoco", "xpbd", "featherstone")
 DRIVE_LIMITS = ("none", "actuator")
+JACOBIANS = ("auto", "dense", "sparse")  # the constraint Jacobian; "auto": sparse above 32 dofs in mujoco_warp, 60 in C
 # Newton collision groups (a negative group collides with every group but its own, a positive one with its own
 # and the negative ones): the hands' geoms all in HAND_GROUP, so no hand collides with itself or with the other
 # hand, and each hull of the object its own positive group, so every hand geom collides with every hull and no two
@@ -53,6 +54,10 @@ class SimSettings:
     impratio: float = 10.0
     iterations: int = 100  # MuJoCo's defaults: at 20 / 10 the C solver fails to converge on squeezes
     ls_iterations: int = 50
+    tolerance: float = 1e-8  # MuJoCo's defaults: the solver's and the line search's early-termination tolerances
+    ls_tolerance: float = 0.01
+    ccd_iterations: int = 35  # MuJoCo's default: GJK / EPA iterations of the convex-convex contacts
+    jacobian: str = "auto"
     nconmax: int = 256  # contacts per world (multi-point convex contacts: up to 4 per geom pair)
     njmax: int = 1024  # constraint rows per world (3 per elliptic contact, joint limits)
     solver: str = "mujoco"  # "mujoco" (mujoco_warp, MuJoCo contacts) or "xpbd" / "featherstone" (Newton contacts)
@@ -68,11 +73,17 @@ class SimSettings:
             raise ValueError(f"unknown solver {self.solver!r}; expected one of {SOLVERS}")
         if self.drive_limit not in DRIVE_LIMITS:
             raise ValueError(f"unknown drive limit {self.drive_limit!r}; expected one of {DRIVE_LIMITS}")
-        for name in ("frame_dt", "duration", "gravity", "density", "contact_ke", "contact_kd"):
+        if self.jacobian not in JACOBIANS:
+            raise ValueError(f"unknown jacobian {self.jacobian!r}; expected one of {JACOBIANS}")
+        for name in ("frame_dt", "duration", "gravity", "density", "contact_ke", "contact_kd", "tolerance",
+                     "ls_tolerance"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"SimSettings.{name} must be positive, got {getattr(self, name)}")
         if self.substeps < 1 or self.squeeze < 0:
             raise ValueError(f"SimSettings: substeps must be >= 1 and squeeze >= 0, got {self.substeps}, {self.squeeze}")
+        if min(self.iterations, self.ls_iterations, self.ccd_iterations) < 1:
+            raise ValueError("SimSettings: iterations, ls_iterations and ccd_iterations must be >= 1, got "
+                             f"{self.iterations}, {self.ls_iterations}, {self.ccd_iterations}")
 
     @property
     def dt(self) -> float:
@@ -527,6 +538,8 @@ def _make_solver(model, settings: SimSettings):
         return SolverFeatherstone(model)
     return SolverMuJoCo(  # "mujoco": mujoco_warp with MuJoCo's own (multi-point convex) contacts
         model, cone="elliptic", impratio=settings.impratio, integrator="implicitfast",
-        iterations=settings.iterations, ls_iterations=settings.ls_iterations, use_mujoco_contacts=True,
+        iterations=settings.iterations, ls_iterations=settings.ls_iterations, tolerance=settings.tolerance,
+        ls_tolerance=settings.ls_tolerance, ccd_iterations=settings.ccd_iterations, jacobian=settings.jacobian,
+        use_mujoco_contacts=True,
         nconmax=settings.nconmax, njmax=settings.njmax, enable_multiccd=True,
     )
