@@ -15,6 +15,7 @@
 #   ... gpu.sh step_sizes               # SymOpt's step at 64 to 4,096 pairs and two profiles (latency against work)
 #   ... gpu.sh checks                   # bench_invariance, the sample's SymOpt, sweep_packs, full_grids, step_sizes
 #   ... gpu.sh levers                   # the sample's SymOpt, trace_validate, then validate_levers (solver options, steps)
+#   ... gpu.sh overlap                  # OVERLAP_DATA=DIR: its sweep with batches built after and during the last one's run
 #   ... gpu.sh full_grids               # the full check's object grid at three steps and its stop at the threshold
 #                                       # (GRID_DATA: a dataset's kept pairs as well)
 #   ... gpu.sh profile                  # cProfile of the sample's and the 27 demo objects' SymOpt (SYMOPT_ARGS: more options)
@@ -434,6 +435,16 @@ validate_levers() {  # the validation step's levers on Table II's sweep of the s
     --limit $g --packs objects,objects+substeps=12,objects+substeps=10
 }
 
+overlap_sweep() {  # Table II's sweep of kept pairs (OVERLAP_DATA, default: the sample's SymOpt run) with each batch built
+  # after the last one's result (objects/serial) and while it simulates (objects); a short pass first compiles
+  # the kernels of the sweep's world counts, so that neither timed row pays for it
+  local data=${OVERLAP_DATA:-$RUNS/dgn} g=$(pick ${SWEEP_GRASPS:-100} 1)
+  stage compile_sweep 420 python benchmarks/bench_validate.py --sweep "$data" --device $DEV --limit $g \
+    --duration $(pick 0.05 0.01) --packs objects
+  stage overlap_sweep "$(pick 420 300)" python benchmarks/bench_validate.py --sweep "$data" --device $DEV --limit $g \
+    --packs objects/serial,objects
+}
+
 pairs_labels() {  # #24's labelled data from seeds made elsewhere (SEEDS_IN, default .runs/seeds, copied to $RUNS first):
   # SymOpt with the settings of docs/results.md's Text2Dir runs (SEED_SOURCES sources an object), then the part labels
   local d=$RUNS/sem_symopt
@@ -599,6 +610,11 @@ case "$1" in
     trace_validate
     validate_levers
     log "levers done"; touch "$RES/DONE" ;;
+  overlap)   # overlap_sweep on kept pairs made elsewhere (OVERLAP_DATA, e.g. .runs/dgn carried; copied first)
+    begin warp,newton
+    [ -d "${OVERLAP_DATA:-}" ] && { rm -rf "$RUNS/overlap_data" && cp -r "$OVERLAP_DATA" "$RUNS/overlap_data"; }
+    OVERLAP_DATA=$RUNS/overlap_data overlap_sweep
+    log "overlap done"; touch "$RES/DONE" ;;
   short)   # no Newton (no compile): the SymOpt step, the sample's SymOpt, batched seeding, then the seeds at scale
     begin warp
     keep_dgn

@@ -67,22 +67,50 @@ class Backend(Protocol):
 
 class _NewtonBatch:
     """A built :class:`~.scene.BatchedScene`: on CUDA its model, solver and graph were made on the backend's
-    side stream (so they overlap the simulation queued before them), and it simulates on the device's
-    current stream once that stream has waited for the side stream's work."""
+    side stream (so they overlap the simulation queued before them, which that stream does not wait for), and
+    it simulates on the device's current stream once that stream has waited for the side stream's work. The
+    captured steps are queued by a thread of their own: the driver blocks a host thread whose launch queue is
+    full, and the caller's thread is meant to build the next batch meanwhile."""
 
     def __init__(self, scene, side, build_seconds: float):
         self.scene, self.side, self.build_seconds = scene, side, build_seconds
+        self._queuer, self._error = None, None
 
     def launch(self) -> None:
+        import threading
+
         import warp as wp
 
-        if self.side is not None:
-            wp.get_stream(self.scene.device).wait_stream(self.side)
-        self.scene.launch()
+        scene = self.scene
+        if self.side is None:
+            scene.launch()
+            return
+        stream = wp.get_stream(scene.device)
+        stream.wait_stream(self.side)
+        scene.capture()
+        pairs, odd = divmod(scene.settings.steps, 2)
+        if not scene.captured:
+            scene.launch()
+            return
+        scene.advance(odd)
+        self._queuer = threading.Thread(target=self._replay, args=(pairs, stream), daemon=True)
+        self._queuer.start()
+
+    def _replay(self, pairs: int, stream) -> None:
+        try:
+            self.scene.device.make_current()   # the CUDA context is current per thread
+            self.scene.replay(pairs, stream)
+        except BaseException as e:   # re-raised by result()
+            self._error = e
 
     def result(self) -> SimOutput:
         import warp as wp
 
+        if self._queuer is not None:
+            self._queuer.join()
+            self._queuer = None
+            if self._error is not None:
+                raise self._error
         scene = self.scene
         out = SimOutput(*scene.outputs(), overflow=scene.overflowed())
         pooled = scene.device.is_cuda and scene.device.is_mempool_enabled
@@ -137,7 +165,9 @@ class NewtonBackend:
                 self._side[d.alias] = wp.Stream(d)
             side = self._side[d.alias]
         t0 = time.perf_counter()
-        with wp.ScopedStream(side) if side is not None else contextlib.nullcontext():
+        # sync_enter=False: the side stream does not wait for the simulation already queued (Warp's default
+        # makes it wait, and the build's host reads then wait for that simulation too)
+        with wp.ScopedStream(side, sync_enter=False) if side is not None else contextlib.nullcontext():
             scene = BatchedScene(geometry, trials, settings, d)
             scene.capture()
         return _NewtonBatch(scene, side, time.perf_counter() - t0)

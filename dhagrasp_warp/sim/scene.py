@@ -452,12 +452,23 @@ class BatchedScene:
         :meth:`outputs` waits for it)."""
         self.capture()
         pairs, odd = divmod(self.settings.steps, 2)
+        self.advance(odd)   # every step is the same operation: the odd one first, then the captured pairs
         if self._graph is not None:
-            for _ in range(pairs):
-                wp.capture_launch(self._graph)
+            self.replay(pairs)
         else:
             self.advance(2 * pairs)
-        self.advance(odd)
+
+    @property
+    def captured(self) -> bool:
+        """Whether :meth:`capture` recorded a CUDA graph (then :meth:`replay` queues steps)."""
+        return self._graph is not None
+
+    def replay(self, pairs: int, stream=None) -> None:
+        """Queue ``pairs`` replays of the captured two steps on ``stream`` (default: the current one). The CUDA
+        driver may block the host once its launch queue is full: a caller that goes on meanwhile replays
+        from another thread, naming the stream (the current stream is the device's, not the thread's)."""
+        for _ in range(pairs):
+            wp.capture_launch(self._graph, stream=stream)
 
     def outputs(self) -> tuple[np.ndarray, np.ndarray]:
         """(W, 7) final object transforms and (W,) contact flags, once the launched simulation is done."""
