@@ -221,7 +221,10 @@ def trace_step(args, sets, frictions, settings, max_worlds: int) -> None:
     poses = [drive_targets(g, settings) for g in sets]
     objects, trials = batch_trials(batch, sets, poses, {}, frictions, settings)
     warm = replace(settings, duration=args.trace_warm)
-    scene = BatchedScene(objects if len(objects) > 1 else objects[0], trials, warm, args.device)
+    build_profile(lambda: BatchedScene(objects if len(objects) > 1 else objects[0], trials.take(np.arange(min(36, trials.world_count))), warm,
+                                       args.device))   # compiles every kernel a build launches, untimed
+    scene = build_profile(lambda: BatchedScene(objects if len(objects) > 1 else objects[0], trials, warm, args.device),
+                          show=True)
     scene.run()   # settled into the grasp: the contacts of a trial's steady state
     device, n = wp.get_device(args.device), args.trace_steps
     d = scene.solver.mjw_data
@@ -261,6 +264,37 @@ def trace_step(args, sets, frictions, settings, max_worlds: int) -> None:
         _print_trace(trace, n, whole)
     if device.is_cuda:
         kernel_table(lambda: scene.advance(1), n, device)
+
+
+BUILD_PARTS = ("replicate", "finalize", "_write_trials", "eval_fk", "_make_solver", "CollisionPipeline.__init__",
+               "contacts")   # where a BatchedScene's host seconds go (cProfile's cumulative times)
+
+
+def build_profile(build, show: bool = False):
+    """``build()`` under cProfile; with ``show``, its wall seconds and the cumulative seconds of BUILD_PARTS."""
+    import cProfile
+    import pstats
+
+    import warp as wp
+
+    profiler = cProfile.Profile()
+    t0 = time.perf_counter()
+    profiler.enable()
+    out = build()
+    profiler.disable()
+    wp.synchronize()
+    wall = time.perf_counter() - t0
+    if show:
+        stats = pstats.Stats(profiler).stats   # {(file, line, name): (cc, nc, tt, ct, callers)}
+        parts = {name: 0.0 for name in BUILD_PARTS}
+        for (path, _, func), (_, _, _, cumulative, _) in stats.items():
+            for name in BUILD_PARTS:
+                cls, _, method = name.rpartition(".")
+                if func == method and (not cls or "collide" in path):
+                    parts[name] = max(parts[name], cumulative)
+        print(f"\nthe model's build: {wall:.2f} s (host, synchronized); cumulative seconds of its parts: "
+              + ", ".join(f"{name} {seconds:.2f}" for name, seconds in parts.items()))
+    return out
 
 
 def kernel_table(step, n: int, device, rows: int = 25) -> None:

@@ -162,6 +162,41 @@ def test_bad_datasets_raise_clear_errors(tmp_path):
         SimSettings(solver="physx")
     with pytest.raises(ValueError, match="duration"):
         SimSettings(duration=0.0)
+    with pytest.raises(ValueError, match="unknown jacobian"):
+        SimSettings(jacobian="banded")
+    with pytest.raises(ValueError, match="tolerance"):
+        SimSettings(tolerance=0.0)
+    with pytest.raises(ValueError, match="ccd_iterations"):
+        SimSettings(ccd_iterations=0)
+
+
+def test_solver_options_reach_both_simulators():
+    """The named MuJoCo options are MuJoCo's defaults, and a changed one is what MuJoCo C and mujoco_warp get."""
+    from dataclasses import replace
+
+    import mujoco
+
+    from dhagrasp_warp.sim.reference import scene_xml
+    from dhagrasp_warp.sim.scene import BatchedScene, TrialBatch, object_geometry
+
+    box = trimesh.creation.box(extents=[0.04, 0.04, 0.04])
+    box.apply_translation([0.0, -0.1, 0.1])
+    box_geometry = object_geometry(box.vertices, box.faces, 1000.0)
+
+    default = mujoco.MjModel.from_xml_string("<mujoco/>").opt
+    s = SimSettings()
+    assert (s.tolerance, s.ls_tolerance, s.ccd_iterations) == (default.tolerance, default.ls_tolerance,
+                                                                 default.ccd_iterations)
+    changed = SimSettings(tolerance=1e-6, ls_tolerance=0.02, ccd_iterations=12, jacobian="dense")
+    opt = mujoco.MjModel.from_xml_string(scene_xml(box_geometry, ("right",), changed)).opt
+    assert (opt.tolerance, opt.ls_tolerance, opt.ccd_iterations, opt.jacobian) == (1e-6, 0.02, 12,
+                                                                                  mujoco.mjtJacobian.mjJAC_DENSE)
+    pose = np.concatenate([np.zeros(3), [1.0, 0, 0, 0, 1.0, 0], np.zeros(22)])[None]
+    trials = TrialBatch(pose, None, np.array([[0.0, 0.0, -1.0]]), np.ones(1))
+    solver = BatchedScene(box_geometry, trials, replace(changed, duration=0.01), "cpu").solver
+    mjw = solver.mjw_model.opt
+    assert mjw.ccd_iterations == 12 and not solver.mjw_model.is_sparse
+    assert np.allclose(mjw.tolerance.numpy(), 1e-6) and np.allclose(mjw.ls_tolerance.numpy(), 0.02)
 
 
 def test_trial_order_verdicts_and_report(tmp_path):
