@@ -266,8 +266,8 @@ def trace_step(args, sets, frictions, settings, max_worlds: int) -> None:
         kernel_table(lambda: scene.advance(1), n, device)
 
 
-BUILD_PARTS = ("replicate", "finalize", "_write_trials", "eval_fk", "_make_solver", "CollisionPipeline.__init__",
-               "contacts")   # where a BatchedScene's host seconds go (cProfile's cumulative times)
+BUILD_PARTS = ("replicate", "finalize", "_write_trials", "_make_solver", "_convert_to_mjc", "put_data")
+# where a BatchedScene's host seconds go (cProfile's cumulative times; the last two are parts of the solver's)
 
 
 def build_profile(build, show: bool = False):
@@ -287,11 +287,9 @@ def build_profile(build, show: bool = False):
     if show:
         stats = pstats.Stats(profiler).stats   # {(file, line, name): (cc, nc, tt, ct, callers)}
         parts = {name: 0.0 for name in BUILD_PARTS}
-        for (path, _, func), (_, _, _, cumulative, _) in stats.items():
-            for name in BUILD_PARTS:
-                cls, _, method = name.rpartition(".")
-                if func == method and (not cls or "collide" in path):
-                    parts[name] = max(parts[name], cumulative)
+        for (_, _, func), (_, _, _, cumulative, _) in stats.items():
+            if func in parts:
+                parts[func] = max(parts[func], cumulative)
         print(f"\nthe model's build: {wall:.2f} s (host, synchronized); cumulative seconds of its parts: "
               + ", ".join(f"{name} {seconds:.2f}" for name, seconds in parts.items()))
     return out

@@ -192,6 +192,34 @@ def hand_object_touch_kernel(
         touching[shape_world[a]] = 1
 
 
+@wp.kernel
+def mujoco_touch_kernel(
+    contact_count: wp.array(dtype=wp.int32),
+    geom: wp.array(dtype=wp.vec2i),
+    world: wp.array(dtype=wp.int32),
+    dist: wp.array(dtype=float),
+    geom_shape: wp.array2d(dtype=wp.int32),
+    shape_is_object: wp.array(dtype=wp.int32),
+    tolerance: float,
+    touching: wp.array(dtype=wp.int32),
+):
+    """Flag the world of every MuJoCo hand-object contact (``mujoco_warp`` Data.contact, geom ids mapped to
+    Newton shapes per world) whose distance is at most ``tolerance``."""
+    i = wp.tid()
+    if i >= contact_count[0]:
+        return
+    w = world[i]
+    g = geom[i]
+    if g[0] < 0 or g[1] < 0:
+        return
+    a = geom_shape[w, g[0]]
+    b = geom_shape[w, g[1]]
+    if a < 0 or b < 0 or shape_is_object[a] == shape_is_object[b]:
+        return
+    if dist[i] <= tolerance:
+        touching[w] = 1
+
+
 def object_geometry(vertices: np.ndarray, faces: np.ndarray, density: float, name: str = "object") -> ObjectGeometry:
     """Convex hulls of the mesh's connected components, and the mass properties of their union.
 
@@ -373,13 +401,9 @@ class BatchedScene:
         # SolverMuJoCo finds its own contacts; the others take Newton's, refreshed every step
         self.pipeline = None if settings.solver == "mujoco" else newton.CollisionPipeline(self.model)
         self.contacts = None if self.pipeline is None else self.pipeline.contacts()
-        # the anchors' end-of-trial contact test (touching()) uses Newton's contacts whatever the solver: made here,
-        # with the model, so that on CUDA it is built while the previous batch simulates
-        if self.pipeline is None:
-            self._touch_pipeline = newton.CollisionPipeline(self.model)
-            self._touch_contacts = self._touch_pipeline.contacts()
-        else:
-            self._touch_pipeline, self._touch_contacts = self.pipeline, self.contacts
+        # the anchors' end-of-trial contact test (touching()): MuJoCo's own contact search of the final state
+        # (the solver's; its contacts reach settings.contact_gap past the tolerance), Newton's for the other solvers
+        self._touch_pipeline, self._touch_contacts = self.pipeline, self.contacts
         body = self.model.shape_body.numpy()
         is_object = (body >= 0) & (body % self._bodies_per_world == self.object_body_local)
         self._shape_is_object = wp.array(is_object.astype(np.int32), dtype=wp.int32, device=self.device)
@@ -491,9 +515,22 @@ class BatchedScene:
 
     def touching(self) -> np.ndarray:
         """(W,) whether some hand geom is within ``contact_tolerance`` of the object (the anchors' rule)."""
+        self._touching.zero_()
+        if self._touch_pipeline is None:
+            import mujoco_warp
+
+            m, d = self.solver.mjw_model, self.solver.mjw_data   # d holds the last step's integrated state
+            mujoco_warp.kinematics(m, d)
+            mujoco_warp.collision(m, d)
+            wp.launch(
+                mujoco_touch_kernel, dim=d.naconmax, device=self.device,
+                inputs=[d.nacon, d.contact.geom, d.contact.worldid, d.contact.dist, self.solver.mjc_geom_to_newton_shape,
+                        self._shape_is_object, self.settings.contact_tolerance],
+                outputs=[self._touching],
+            )
+            return self._touching.numpy().astype(bool)
         contacts = self._touch_contacts
         self._touch_pipeline.collide(self.state_0, contacts)
-        self._touching.zero_()
         wp.launch(
             hand_object_touch_kernel, dim=contacts.rigid_contact_max, device=self.device,
             inputs=[contacts.rigid_contact_count, contacts.rigid_contact_shape0, contacts.rigid_contact_shape1,
