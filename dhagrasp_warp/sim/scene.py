@@ -401,9 +401,6 @@ class BatchedScene:
         # SolverMuJoCo finds its own contacts; the others take Newton's, refreshed every step
         self.pipeline = None if settings.solver == "mujoco" else newton.CollisionPipeline(self.model)
         self.contacts = None if self.pipeline is None else self.pipeline.contacts()
-        # the anchors' end-of-trial contact test (touching()): MuJoCo's own contact search of the final state
-        # (the solver's; its contacts reach settings.contact_gap past the tolerance), Newton's for the other solvers
-        self._touch_pipeline, self._touch_contacts = self.pipeline, self.contacts
         body = self.model.shape_body.numpy()
         is_object = (body >= 0) & (body % self._bodies_per_world == self.object_body_local)
         self._shape_is_object = wp.array(is_object.astype(np.int32), dtype=wp.int32, device=self.device)
@@ -516,12 +513,13 @@ class BatchedScene:
     def touching(self) -> np.ndarray:
         """(W,) whether some hand geom is within ``contact_tolerance`` of the object (the anchors' rule)."""
         self._touching.zero_()
-        if self._touch_pipeline is None:
+        if self.pipeline is None:   # MuJoCo's own contact search of the final state (it reaches contact_gap)
             import mujoco_warp
 
             m, d = self.solver.mjw_model, self.solver.mjw_data   # d holds the last step's integrated state
-            mujoco_warp.kinematics(m, d)
-            mujoco_warp.collision(m, d)
+            with wp.ScopedDevice(self.device):   # mujoco_warp launches on the current device, as the solver does
+                mujoco_warp.kinematics(m, d)
+                mujoco_warp.collision(m, d)
             wp.launch(
                 mujoco_touch_kernel, dim=d.naconmax, device=self.device,
                 inputs=[d.nacon, d.contact.geom, d.contact.worldid, d.contact.dist, self.solver.mjc_geom_to_newton_shape,
@@ -529,8 +527,8 @@ class BatchedScene:
                 outputs=[self._touching],
             )
             return self._touching.numpy().astype(bool)
-        contacts = self._touch_contacts
-        self._touch_pipeline.collide(self.state_0, contacts)
+        contacts = self.contacts   # Newton's, for the other solvers
+        self.pipeline.collide(self.state_0, contacts)
         wp.launch(
             hand_object_touch_kernel, dim=contacts.rigid_contact_max, device=self.device,
             inputs=[contacts.rigid_contact_count, contacts.rigid_contact_shape0, contacts.rigid_contact_shape1,
