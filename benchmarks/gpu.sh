@@ -342,6 +342,8 @@ step_sizes() {  # SymOpt's step at batches of 64 to 4,096 of the sample's pairs:
     stage step_$n 200 python benchmarks/bench_step.py --device $DEV --pairs $n --dexgraspnet "$DGN/dataset" \
       "$DGN/meshdata" --repeat $(pick 20 1) --warm-steps $(pick 20 2)
   done
+  python benchmarks/plot_steps.py "$RES" --out "$RES/symopt-step.png" --title "$(cut -d, -f1 "$RES/gpu.txt"), $(date +%F)" \
+    >"$RES/plot_steps.txt" 2>&1
   [ "$S" = 1 ] && return 0   # (SMOKE: the profile needs CUDA)
   for n in 256 4096; do
     stage step_profile_$n 200 python benchmarks/bench_step.py --device $DEV --pairs $n --dexgraspnet "$DGN/dataset" \

@@ -1,0 +1,70 @@
+"""SymOpt's step against its batch (the curve of `bash benchmarks/gpu.sh step_sizes`): a step's milliseconds and
+its microseconds a pair-step over the number of pairs, from the bench_step logs of a results folder.
+
+    python benchmarks/plot_steps.py RES --out docs/img/symopt-step.png [--title "one H100, 2026-12-24"]
+
+RES holds ``step_<pairs>.txt`` (bench_step's output, one file a batch size); the row "after 20 steps" (the
+step with the box tests, the default) is plotted. Prints the table it plots.
+"""
+
+from __future__ import annotations
+
+import argparse
+import re
+from pathlib import Path
+
+
+def read_steps(folder) -> list[tuple[int, float]]:
+    """(pairs, ms a step) of every ``step_<pairs>.txt`` in ``folder``, by pairs."""
+    rows = []
+    for path in Path(folder).glob("step_*.txt"):
+        match = re.fullmatch(r"step_(\d+)\.txt", path.name)
+        line = next((s for s in path.read_text().splitlines() if s.startswith("after")), None) if match else None
+        if line is None:
+            continue
+        rows.append((int(match.group(1)), float(line.split()[3])))
+    return sorted(rows)
+
+
+def main(argv=None) -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("results", help="a folder of bench_step logs (step_<pairs>.txt)")
+    p.add_argument("--out", required=True, help="the PNG to write")
+    p.add_argument("--title", default="", help="the card and date, for the figure's title")
+    a = p.parse_args(argv)
+    rows = read_steps(a.results)
+    if len(rows) < 2:
+        p.error(f"{a.results}: fewer than two step_<pairs>.txt logs with an 'after' row")
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import matplotlib.ticker
+
+    pairs = [n for n, _ in rows]
+    ms = [t for _, t in rows]
+    per = [1e3 * t / n for n, t in rows]
+    print("| pairs | ms a step | us a pair-step |\n|---:|---:|---:|")
+    for n, t, u in zip(pairs, ms, per):
+        print(f"| {n} | {t:.2f} | {u:.1f} |")
+    fig, ax = plt.subplots(figsize=(5, 3.5))
+    ax.plot(pairs, ms, "o-", color="tab:blue", label="ms a step")
+    ax.set_xscale("log", base=2)
+    ax.set_xticks(pairs, [f"{n:,}" for n in pairs])
+    ax.set_xlabel("pairs in the batch")
+    ax.set_ylabel("ms a step", color="tab:blue")
+    ax.set_ylim(0, max(ms) * 1.1)
+    twin = ax.twinx()
+    twin.plot(pairs, per, "s--", color="tab:red", label="us a pair-step")
+    twin.set_yscale("log")
+    twin.yaxis.set_major_formatter(matplotlib.ticker.ScalarFormatter())
+    twin.set_ylabel("us a pair-step", color="tab:red")
+    ax.set_title(f"SymOpt's step against its batch{': ' + a.title if a.title else ''}", fontsize=9)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(a.out, dpi=150)
+    print(f"wrote {a.out}")
+
+
+if __name__ == "__main__":
+    main()
