@@ -55,8 +55,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "default: %(default)s)")
     cli.add_max_grasps(p, "at most this many grasps per object (default: all)")
     p.add_argument("--duration", type=cli.positive_float, default=SimSettings.duration, help="seconds per trial")
-    p.add_argument("--substeps", type=cli.positive_int, default=SimSettings.substeps, help="steps per 1/60 s frame (default %(default)s; 12 simulated 1.21x faster "
-                   "and changed 0.9 %% of the Table II verdicts on the DexGraspNet sample, docs/performance.md)")
+    p.add_argument("--substeps", type=cli.positive_int, default=SimSettings.substeps,
+                   help="steps per 1/60 s frame (default %(default)s; 12 simulated 1.21x faster and changed 0.9 %% of "
+                   "the Table II verdicts on the DexGraspNet sample, docs/performance.md)")
     p.add_argument("--density", type=cli.positive_float, default=SimSettings.density, help="object density (kg/m^3)")
     p.add_argument("--iterations", type=cli.positive_int, default=SimSettings.iterations,
                    help="MuJoCo solver iterations")
