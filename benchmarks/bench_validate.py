@@ -221,10 +221,10 @@ def trace_step(args, sets, frictions, settings, max_worlds: int) -> None:
     poses = [drive_targets(g, settings) for g in sets]
     objects, trials = batch_trials(batch, sets, poses, {}, frictions, settings)
     warm = replace(settings, duration=args.trace_warm)
-    build_profile(lambda: BatchedScene(objects if len(objects) > 1 else objects[0], trials.take(np.arange(min(36, trials.world_count))), warm,
-                                       args.device))   # compiles every kernel a build launches, untimed
-    scene = build_profile(lambda: BatchedScene(objects if len(objects) > 1 else objects[0], trials, warm, args.device),
-                          show=True)
+    geometry = objects if len(objects) > 1 else objects[0]
+    few = trials.take(np.arange(min(36, trials.world_count)))
+    build_profile(lambda: BatchedScene(geometry, few, warm, args.device))   # compiles what a build launches, untimed
+    scene = build_profile(lambda: BatchedScene(geometry, trials, warm, args.device), show=True)
     scene.run()   # settled into the grasp: the contacts of a trial's steady state
     device, n = wp.get_device(args.device), args.trace_steps
     d = scene.solver.mjw_data

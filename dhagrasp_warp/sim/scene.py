@@ -522,8 +522,8 @@ class BatchedScene:
                 mujoco_warp.collision(m, d)
             wp.launch(
                 mujoco_touch_kernel, dim=d.naconmax, device=self.device,
-                inputs=[d.nacon, d.contact.geom, d.contact.worldid, d.contact.dist, self.solver.mjc_geom_to_newton_shape,
-                        self._shape_is_object, self.settings.contact_tolerance],
+                inputs=[d.nacon, d.contact.geom, d.contact.worldid, d.contact.dist,
+                        self.solver.mjc_geom_to_newton_shape, self._shape_is_object, self.settings.contact_tolerance],
                 outputs=[self._touching],
             )
             return self._touching.numpy().astype(bool)
