@@ -15,7 +15,8 @@
 #   ... gpu.sh step_sizes               # SymOpt's step at 64 to 4,096 pairs and two profiles (latency against work)
 #   ... gpu.sh checks                   # bench_invariance, the sample's SymOpt, sweep_packs, full_grids, step_sizes
 #   ... gpu.sh levers                   # the sample's SymOpt, trace_validate, then validate_levers (solver options, steps)
-#   ... gpu.sh overlap                  # OVERLAP_DATA=DIR: its sweep with batches built after and during the last one's run
+#   ... gpu.sh overlap                  # OVERLAP_DATA=DIR: its sweep with batches built after and during the last one's
+#                                       # run, all its pairs (overlapped), then trace_validate
 #   ... gpu.sh full_grids               # the full check's object grid at three steps and its stop at the threshold
 #                                       # (GRID_DATA: a dataset's kept pairs as well)
 #   ... gpu.sh profile                  # cProfile of the sample's and the 27 demo objects' SymOpt (SYMOPT_ARGS: more options)
@@ -424,7 +425,7 @@ sweep_packs() {  # Table II's sweep of the sample's kept pairs (SWEEP_GRASPS an 
 
 trace_validate() {  # where a step of a full packed model of the sample's kept pairs goes: mujoco_warp's stages and
   # the kernels by GPU time, its iterations, rows and contacts
-  stage trace_validate 300 python benchmarks/bench_validate.py --sweep "$RUNS/dgn" --device $DEV \
+  stage trace_validate 300 python benchmarks/bench_validate.py --sweep "${TRACE_DATA:-$RUNS/dgn}" --device $DEV \
     --limit $(pick ${SWEEP_GRASPS:-60} 1) --trace $(pick "" "--trace-warm 0.02 --trace-steps 2")
 }
 
@@ -438,13 +439,19 @@ validate_levers() {  # the validation step's levers on Table II's sweep of the s
 }
 
 overlap_sweep() {  # Table II's sweep of kept pairs (OVERLAP_DATA, default: the sample's SymOpt run) with each batch built
-  # after the last one's result (objects/serial) and while it simulates (objects); a short pass first compiles
-  # the kernels of the sweep's world counts, so that neither timed row pays for it
-  local data=${OVERLAP_DATA:-$RUNS/dgn} g=$(pick ${SWEEP_GRASPS:-100} 1)
+  # after the last one's result (objects/serial) and while it simulates (objects), then all the kept pairs (the long
+  # job, overlapped) and the trace of a step and a build; short passes first compile the kernels of the sweeps'
+  # world counts, so that no timed row pays for it
+  local data=${OVERLAP_DATA:-$RUNS/dgn} g=$(pick ${SWEEP_GRASPS:-100} 1) all=$(pick "" "--limit 2")
   stage compile_sweep 420 python benchmarks/bench_validate.py --sweep "$data" --device $DEV --limit $g \
+    --duration $(pick 0.05 0.01) --packs objects
+  stage compile_full 300 python benchmarks/bench_validate.py --sweep "$data" --device $DEV $all \
     --duration $(pick 0.05 0.01) --packs objects
   stage overlap_sweep "$(pick 420 300)" python benchmarks/bench_validate.py --sweep "$data" --device $DEV --limit $g \
     --packs objects/serial,objects
+  stage overlap_full "$(pick 420 300)" python benchmarks/bench_validate.py --sweep "$data" --device $DEV $all \
+    --packs objects
+  TRACE_DATA=$data trace_validate
 }
 
 pairs_labels() {  # #24's labelled data from seeds made elsewhere (SEEDS_IN, default .runs/seeds, copied to $RUNS first):
