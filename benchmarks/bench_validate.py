@@ -31,8 +31,9 @@ A ``--packs`` entry ``objects@256:64`` runs the packed path with 256 constraint 
 ``objects+tolerance=1e-6+jacobian=sparse`` changes those SimSettings fields (solver options, substeps, ...)
 for that entry: its verdicts against the first entry's say what the change costs.
 ``--sweep ... --trace``: instead of the sweep, one step of its first packed model, settled into the grasps,
-broken down by mujoco_warp's stages (its event tracer, CUDA), with the solver's iterations (a step lasts
-as long as its slowest world's), constraint rows and contacts a world.
+broken down by mujoco_warp's stages (its event tracer, CUDA) and by kernel (torch.profiler, CUDA), with the
+solver's iterations (a step lasts as long as its slowest world's), constraint rows and contacts a world; and the
+model's build, its host seconds by part (Newton's replicate and finalize, the solver's conversion).
 """
 
 from __future__ import annotations
