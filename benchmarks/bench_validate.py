@@ -39,8 +39,10 @@ model's build, its host seconds by part (Newton's replicate and finalize, the so
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 from dataclasses import fields as fields_of, replace
+from pathlib import Path
 
 import numpy as np
 
@@ -263,8 +265,11 @@ def trace_step(args, sets, frictions, settings, max_worlds: int) -> None:
         whole = sum(sum(t) for t, _ in trace.values()) / n
         print(f"mujoco_warp's stages (event times, per step; {whole:.3f} ms in all):")
         _print_trace(trace, n, whole)
-    if device.is_cuda:
-        kernel_table(lambda: scene.advance(1), n, device)
+    if device.is_cuda:   # the kernels of eager steps by GPU time (torch.profiler sees Warp's kernels by name)
+        sys.path.insert(0, str(Path(__file__).resolve().parent))
+        from bench_step import profile_steps
+
+        profile_steps(lambda: scene.advance(1), n)
 
 
 BUILD_PARTS = ("replicate", "finalize", "_write_trials", "_make_solver", "_convert_to_mjc", "put_data")
@@ -294,30 +299,6 @@ def build_profile(build, show: bool = False):
         print(f"\nthe model's build: {wall:.2f} s (host, synchronized); cumulative seconds of its parts: "
               + ", ".join(f"{name} {seconds:.2f}" for name, seconds in parts.items()))
     return out
-
-
-def kernel_table(step, n: int, device, rows: int = 25) -> None:
-    """The kernels of ``n`` eager calls of ``step`` by GPU time (torch.profiler's CUDA activity: Warp's kernels
-    by name, whatever launched them)."""
-    import warp as wp
-    from torch.profiler import ProfilerActivity, profile
-
-    step()
-    wp.synchronize_device(device)
-    with profile(activities=[ProfilerActivity.CUDA]) as prof:
-        t0 = time.perf_counter()
-        for _ in range(n):
-            step()
-        wp.synchronize_device(device)
-        wall = (time.perf_counter() - t0) / n * 1e3
-    events = [e for e in prof.key_averages() if e.self_device_time_total > 0]
-    gpu = sum(e.self_device_time_total for e in events) / n / 1e3
-    print(f"\n{n} eager steps: {wall:.2f} ms a step of wall (profiler included), GPU kernels {gpu:.2f} ms a step, "
-          f"{sum(e.count for e in events) / n:.0f} launches a step")
-    print("| kernel | ms a step | % of GPU time | launches a step |\n|---|---:|---:|---:|")
-    for e in sorted(events, key=lambda e: -e.self_device_time_total)[:rows]:
-        ms = e.self_device_time_total / n / 1e3
-        print(f"| {e.key[:90]} | {ms:.3f} | {100 * ms / gpu:.1f} | {e.count / n:.1f} |")
 
 
 def main(argv=None) -> None:

@@ -81,20 +81,17 @@ class _NewtonBatch:
 
         import warp as wp
 
-        scene = self.scene
         if self.side is None:
-            scene.launch()
+            self.scene.launch()
             return
-        stream = wp.get_stream(scene.device)
+        stream = wp.get_stream(self.scene.device)
         stream.wait_stream(self.side)
-        scene.capture()
-        pairs, odd = divmod(scene.settings.steps, 2)
-        if not scene.captured:
-            scene.launch()
-            return
-        scene.advance(odd)
-        self._queuer = threading.Thread(target=self._replay, args=(pairs, stream), daemon=True)
-        self._queuer.start()
+
+        def queue(pairs: int) -> None:
+            self._queuer = threading.Thread(target=self._replay, args=(pairs, stream), daemon=True)
+            self._queuer.start()
+
+        self.scene.launch(queue)
 
     def _replay(self, pairs: int, stream) -> None:
         try:

@@ -468,21 +468,19 @@ class BatchedScene:
             self._graph = capture.graph
             self.capture_seconds = time.perf_counter() - t0
 
-    def launch(self) -> None:
+    def launch(self, queue=None) -> None:
         """Queue the whole simulation on the current stream (on CUDA it runs while the host goes on;
-        :meth:`outputs` waits for it)."""
+        :meth:`outputs` waits for it). ``queue(pairs)``, given: called instead of :meth:`replay` for the captured
+        pairs of steps (e.g. to replay them from another thread), after the odd step, if any, was queued."""
         self.capture()
         pairs, odd = divmod(self.settings.steps, 2)
         self.advance(odd)   # every step is the same operation: the odd one first, then the captured pairs
-        if self._graph is not None:
+        if self._graph is None:
+            self.advance(2 * pairs)
+        elif queue is None:
             self.replay(pairs)
         else:
-            self.advance(2 * pairs)
-
-    @property
-    def captured(self) -> bool:
-        """Whether :meth:`capture` recorded a CUDA graph (then :meth:`replay` queues steps)."""
-        return self._graph is not None
+            queue(pairs)
 
     def replay(self, pairs: int, stream=None) -> None:
         """Queue ``pairs`` replays of the captured two steps on ``stream`` (default: the current one). The CUDA
