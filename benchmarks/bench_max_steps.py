@@ -1,0 +1,114 @@
+"""SymOpt's step cap (``--max-steps``): what each cap costs in kept pairs and gains in time, the first cap the
+baseline, all in one process.
+
+A pair that has not reached the depth threshold after ``max_steps`` Adam steps is discarded. Pairs that never get
+there run to the cap, so the cap sets much of the optimisation's work (and, on a GPU, the length of a run whose
+batch never fills). Runs the real job end to end (``run_symopt``: files to dataset, full check, contact rule,
+balance, squeeze) on the DexGraspNet folder (``--dexgraspnet GRASPS MESHES``, pickled files, read as trusted)
+and the first ``--objects`` demo objects, as one stream, once per cap, after an untimed warm-up; prints per cap
+the proposals, kept pairs, wall and optimisation seconds, proposals and kept pairs a second, and the ratios to
+the first cap; ``--plot PNG`` draws kept pairs and kept pairs a second against the cap.
+
+    python benchmarks/bench_max_steps.py --dexgraspnet DATASET MESHDATA --sources 40 --caps 200,140,100,60
+    python benchmarks/bench_max_steps.py --device cuda --dexgraspnet DATASET MESHDATA --sources 130 --plot cap.png
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+import time
+from dataclasses import replace
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_symopt import job_sources  # noqa: E402
+
+from dhagrasp_warp.symopt import SymOptConfig  # noqa: E402
+
+
+def _caps(text: str) -> list[int]:
+    caps = [int(c) for c in text.split(",")]
+    if not caps or min(caps) < 1:
+        raise argparse.ArgumentTypeError(f"--caps: positive step counts, got {text!r}")
+    return caps
+
+
+def sweep(sources, cfg: SymOptConfig, caps: list[int], device: str, out: Path) -> list[dict]:
+    """The job at every cap (one stream of all objects), its figures per cap."""
+    from dhagrasp_warp.symopt import run_symopt
+
+    run_symopt(sources[:1], out / "warm", replace(cfg, max_sources=2, max_steps=2), device, progress=False)
+    rows = []
+    for cap in caps:
+        t0 = time.perf_counter()
+        report = run_symopt(sources, out / f"cap-{cap}", replace(cfg, max_steps=cap), device, progress=False,
+                            stream_objects=len(sources))
+        seconds = time.perf_counter() - t0
+        optimise = sum(o.get("stage_seconds", {}).get("optimise", 0.0) for o in report.objects)
+        t = report.totals
+        rows.append(dict(cap=cap, proposals=t["proposals"], optimised=t["optimised"], kept=t["kept"],
+                         seconds=seconds, optimise=optimise, rate=t["proposals"] / seconds,
+                         kept_rate=t["kept"] / seconds))
+    return rows
+
+
+def plot(rows: list[dict], path: str, title: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = sorted(rows, key=lambda r: r["cap"])
+    caps = [r["cap"] for r in rows]
+    fig, ax = plt.subplots(figsize=(5, 3.5))
+    ax.plot(caps, [r["kept"] for r in rows], "o-", color="tab:blue")
+    ax.set_xlabel("--max-steps (Adam steps at most a pair)")
+    ax.set_ylabel("kept pairs", color="tab:blue")
+    ax.set_ylim(0, max(r["kept"] for r in rows) * 1.15)
+    twin = ax.twinx()
+    twin.plot(caps, [r["kept_rate"] for r in rows], "s--", color="tab:red")
+    twin.set_ylabel("kept pairs a second (end to end)", color="tab:red")
+    twin.set_ylim(0, max(r["kept_rate"] for r in rows) * 1.15)
+    ax.set_title(f"SymOpt's step cap: {title}", fontsize=9)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=150)
+
+
+def main(argv=None) -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--device", default="cpu")
+    p.add_argument("--dexgraspnet", nargs=2, metavar=("GRASPS", "MESHES"), help="a DexGraspNet folder (trusted)")
+    p.add_argument("--objects", type=int, default=0, help="demo objects as well (default: %(default)s)")
+    p.add_argument("--sources", type=int, default=40, help="right-hand sources an object (default: %(default)s)")
+    p.add_argument("--caps", type=_caps, default=[200, 140, 100, 60],
+                   help="step caps, the first the baseline (default: 200,140,100,60)")
+    p.add_argument("--plot", metavar="PNG", help="draw kept pairs and kept pairs a second against the cap")
+    p.add_argument("--title", default="", help="the machine and date, for the plot's title")
+    a = p.parse_args(argv)
+    if not a.dexgraspnet and a.objects < 1:
+        p.error("nothing to run: give --dexgraspnet GRASPS MESHES and/or --objects N")
+    if a.sources < 1:
+        p.error(f"--sources must be positive, got {a.sources}")
+    sources = job_sources(a.dexgraspnet, a.objects)
+    cfg = SymOptConfig(max_sources=a.sources)
+    with tempfile.TemporaryDirectory() as tmp:
+        rows = sweep(sources, cfg, a.caps, a.device, Path(tmp))
+    base = rows[0]
+    print(f"\nSymOpt's step cap on {a.device}, {len(sources)} objects, {a.sources} sources an object, one stream "
+          f"(the real job end to end; baseline: --max-steps {base['cap']})")
+    print("| --max-steps | proposals | optimised | kept | kept vs baseline | s | optimise s | proposals/s | kept/s | "
+          "kept/s vs baseline |\n|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+    for r in rows:
+        print(f"| {r['cap']} | {r['proposals']} | {r['optimised']} | {r['kept']} | "
+              f"{100 * r['kept'] / max(base['kept'], 1):.1f} % | {r['seconds']:.1f} | {r['optimise']:.1f} | "
+              f"{r['rate']:.2f} | {r['kept_rate']:.3f} | {r['kept_rate'] / max(base['kept_rate'], 1e-12):.2f}x |")
+    if a.plot:
+        plot(rows, a.plot, a.title or a.device)
+        print(f"wrote {a.plot}")
+
+
+if __name__ == "__main__":
+    main()
