@@ -16,7 +16,7 @@
 #   ... gpu.sh checks                   # bench_invariance, the sample's SymOpt, sweep_packs, full_grids, step_sizes
 #   ... gpu.sh levers                   # the sample's SymOpt, trace_validate, then validate_levers (solver options, steps)
 #   ... gpu.sh overlap                  # OVERLAP_DATA=DIR: its sweep with batches built after and during the last one's
-#                                       # run, all its pairs (overlapped), then trace_validate
+#                                       # run, all its pairs (overlapped), trace_validate, then max_steps_bench
 #   ... gpu.sh full_grids               # the full check's object grid at three steps and its stop at the threshold
 #                                       # (GRID_DATA: a dataset's kept pairs as well)
 #   ... gpu.sh profile                  # cProfile of the sample's and the 27 demo objects' SymOpt (SYMOPT_ARGS: more options)
@@ -454,6 +454,12 @@ overlap_sweep() {  # Table II's sweep of kept pairs (OVERLAP_DATA, default: the 
   TRACE_DATA=$data trace_validate
 }
 
+max_steps_bench() {  # SymOpt's step cap on the sample (DGN_SOURCES an object): kept pairs against time, 200 the baseline
+  stage max_steps "$(pick 480 300)" python benchmarks/bench_max_steps.py --device $DEV --dexgraspnet "$DGN/dataset" \
+    "$DGN/meshdata" --sources $(pick ${DGN_SOURCES:-130} 3) --caps $(pick 200,140,100,60 20,5) \
+    --plot "$RES/symopt-step-cap.png" --title "$(cut -d, -f1 "$RES/gpu.txt"), $(date +%F)"
+}
+
 pairs_labels() {  # #24's labelled data from seeds made elsewhere (SEEDS_IN, default .runs/seeds, copied to $RUNS first):
   # SymOpt with the settings of docs/results.md's Text2Dir runs (SEED_SOURCES sources an object), then the part labels
   local d=$RUNS/sem_symopt
@@ -623,6 +629,8 @@ case "$1" in
     begin warp,newton
     [ -d "${OVERLAP_DATA:-}" ] && { rm -rf "$RUNS/overlap_data" && cp -r "$OVERLAP_DATA" "$RUNS/overlap_data"; }
     OVERLAP_DATA=$RUNS/overlap_data overlap_sweep
+    keep_dgn
+    max_steps_bench
     log "overlap done"; touch "$RES/DONE" ;;
   short)   # no Newton (no compile): the SymOpt step, the sample's SymOpt, batched seeding, then the seeds at scale
     begin warp

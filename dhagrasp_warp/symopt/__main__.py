@@ -69,7 +69,10 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--device", default="cpu", help="cpu or cuda[:N] (default: %(default)s)")
     run.add_argument("--batch-size", type=cli.positive_int, default=D.batch_size, help="pairs per batch (default: %(default)s)")
     run.add_argument("--seed", type=int, default=D.seed, help="seed of the surface samples (default: %(default)s)")
-    run.add_argument("--max-steps", type=cli.positive_int, default=D.max_steps, help="Adam steps at most per pair (default: %(default)s)")
+    run.add_argument("--max-steps", type=cli.positive_int, default=D.max_steps,
+                     help="Adam steps at most per pair; a pair not within the threshold by then is discarded (default: "
+                     "%(default)s; 60 kept 7 %% fewer pairs of the DexGraspNet sample in 0.6x the time on the 2-core "
+                     "CPU, docs/performance.md)")
     run.add_argument("--lr", type=cli.positive_float, default=D.lr, help="Adam step size (default: %(default)s)")
     run.add_argument("--lambda-phh", type=cli.non_negative_float, default=D.lambda_phh, help="weight of E_phh (default: %(default)s)")
     run.add_argument("--lambda-pho", type=cli.non_negative_float, default=D.lambda_pho, help="weight of E_pho (default: %(default)s)")
