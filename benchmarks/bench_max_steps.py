@@ -24,6 +24,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_symopt import job_sources  # noqa: E402
+from plot_steps import save_figure, two_axis_figure  # noqa: E402
 
 from dhagrasp_warp.symopt import SymOptConfig  # noqa: E402
 
@@ -55,26 +56,12 @@ def sweep(sources, cfg: SymOptConfig, caps: list[int], device: str, out: Path) -
 
 
 def plot(rows: list[dict], path: str, title: str) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     rows = sorted(rows, key=lambda r: r["cap"])
-    caps = [r["cap"] for r in rows]
-    fig, ax = plt.subplots(figsize=(5, 3.5))
-    ax.plot(caps, [r["kept"] for r in rows], "o-", color="tab:blue")
-    ax.set_xlabel("--max-steps (Adam steps at most a pair)")
-    ax.set_ylabel("kept pairs", color="tab:blue")
-    ax.set_ylim(0, max(max(r["kept"] for r in rows) * 1.15, 1))
-    twin = ax.twinx()
-    twin.plot(caps, [r["kept_rate"] for r in rows], "s--", color="tab:red")
-    twin.set_ylabel("kept pairs a second (end to end)", color="tab:red")
+    fig, _, twin = two_axis_figure([r["cap"] for r in rows], [r["kept"] for r in rows], [r["kept_rate"] for r in rows],
+                                   "--max-steps (Adam steps at most a pair)", "kept pairs",
+                                   "kept pairs a second (end to end)", f"SymOpt's step cap: {title}")
     twin.set_ylim(0, max(max(r["kept_rate"] for r in rows) * 1.15, 1e-3))
-    ax.set_title(f"SymOpt's step cap: {title}", fontsize=9)
-    ax.grid(alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(path, dpi=150)
+    save_figure(fig, path)
 
 
 def main(argv=None) -> None:

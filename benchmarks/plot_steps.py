@@ -26,6 +26,32 @@ def read_steps(folder) -> list[tuple[int, float]]:
     return sorted(rows)
 
 
+def two_axis_figure(x, left, right, xlabel: str, left_label: str, right_label: str, title: str):
+    """A figure of ``left`` (solid, blue, its axis from 0) and ``right`` (dashed, red, an axis of its own) over ``x``:
+    (figure, left axis, right axis), for the caller to set scales before :func:`save_figure`."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(5, 3.5))
+    ax.plot(x, left, "o-", color="tab:blue")
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(left_label, color="tab:blue")
+    ax.set_ylim(0, max(max(left) * 1.15, 1e-3))
+    twin = ax.twinx()
+    twin.plot(x, right, "s--", color="tab:red")
+    twin.set_ylabel(right_label, color="tab:red")
+    ax.set_title(title, fontsize=9)
+    ax.grid(alpha=0.3)
+    return fig, ax, twin
+
+
+def save_figure(fig, path) -> None:
+    fig.tight_layout()
+    fig.savefig(path, dpi=150)
+
+
 def main(argv=None) -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("results", help="a folder of bench_step logs (step_<pairs>.txt)")
@@ -35,10 +61,6 @@ def main(argv=None) -> None:
     rows = read_steps(a.results)
     if len(rows) < 2:
         p.error(f"{a.results}: fewer than two step_<pairs>.txt logs with an 'after' row")
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
     import matplotlib.ticker
 
     pairs = [n for n, _ in rows]
@@ -47,22 +69,13 @@ def main(argv=None) -> None:
     print("| pairs | ms a step | us a pair-step |\n|---:|---:|---:|")
     for n, t, u in zip(pairs, ms, per):
         print(f"| {n} | {t:.2f} | {u:.1f} |")
-    fig, ax = plt.subplots(figsize=(5, 3.5))
-    ax.plot(pairs, ms, "o-", color="tab:blue", label="ms a step")
+    fig, ax, twin = two_axis_figure(pairs, ms, per, "pairs in the batch", "ms a step", "us a pair-step",
+                                    f"SymOpt's step against its batch{': ' + a.title if a.title else ''}")
     ax.set_xscale("log", base=2)
     ax.set_xticks(pairs, [f"{n:,}" for n in pairs])
-    ax.set_xlabel("pairs in the batch")
-    ax.set_ylabel("ms a step", color="tab:blue")
-    ax.set_ylim(0, max(ms) * 1.1)
-    twin = ax.twinx()
-    twin.plot(pairs, per, "s--", color="tab:red", label="us a pair-step")
     twin.set_yscale("log")
     twin.yaxis.set_major_formatter(matplotlib.ticker.ScalarFormatter())
-    twin.set_ylabel("us a pair-step", color="tab:red")
-    ax.set_title(f"SymOpt's step against its batch{': ' + a.title if a.title else ''}", fontsize=9)
-    ax.grid(alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(a.out, dpi=150)
+    save_figure(fig, a.out)
     print(f"wrote {a.out}")
 
 
