@@ -5,9 +5,9 @@ A pair that has not reached the depth threshold after ``max_steps`` Adam steps i
 there run to the cap, so the cap sets much of the optimisation's work (and, on a GPU, the length of a run whose
 batch never fills). Runs the real job end to end (``run_symopt``: files to dataset, full check, contact rule,
 balance, squeeze) on the DexGraspNet folder (``--dexgraspnet GRASPS MESHES``, pickled files, read as trusted)
-and the first ``--objects`` demo objects, as one stream, once per cap, after an untimed warm-up; prints per cap
-the proposals, kept pairs, wall and optimisation seconds, proposals and kept pairs a second, and the ratios to
-the first cap; ``--plot PNG`` draws kept pairs and kept pairs a second against the cap.
+and the first ``--objects`` demo objects, as one stream, once per cap, after an untimed warm-up that keeps pairs
+(every stage compiled); prints per cap the proposals, kept pairs, wall and optimisation seconds, proposals and kept
+pairs a second, the ratios to the first cap, and the seconds of each pipeline stage; ``--plot PNG`` draws kept pairs and kept pairs a second against the cap.
 
     python benchmarks/bench_max_steps.py --dexgraspnet DATASET MESHDATA --sources 40 --caps 200,140,100,60
     python benchmarks/bench_max_steps.py --device cuda --dexgraspnet DATASET MESHDATA --sources 130 --plot cap.png
@@ -40,18 +40,22 @@ def sweep(sources, cfg: SymOptConfig, caps: list[int], device: str, out: Path) -
     """The job at every cap (one stream of all objects), its figures per cap."""
     from dhagrasp_warp.symopt import run_symopt
 
-    run_symopt(sources[:1], out / "warm", replace(cfg, max_sources=2, max_steps=2), device, progress=False)
+    # the warm-up keeps pairs, so that every stage's kernels (full check, balance, squeeze) compile before the timed runs
+    run_symopt(sources[:1], out / "warm", replace(cfg, max_sources=10, max_steps=caps[0]), device, progress=False)
     rows = []
     for cap in caps:
         t0 = time.perf_counter()
         report = run_symopt(sources, out / f"cap-{cap}", replace(cfg, max_steps=cap), device, progress=False,
                             stream_objects=len(sources))
         seconds = time.perf_counter() - t0
-        optimise = sum(o.get("stage_seconds", {}).get("optimise", 0.0) for o in report.objects)
+        stages = {}
+        for o in report.objects:
+            for name, s in o.get("stage_seconds", {}).items():
+                stages[name] = stages.get(name, 0.0) + s
         t = report.totals
         rows.append(dict(cap=cap, proposals=t["proposals"], optimised=t["optimised"], kept=t["kept"],
-                         seconds=seconds, optimise=optimise, rate=t["proposals"] / seconds,
-                         kept_rate=t["kept"] / seconds))
+                         seconds=seconds, optimise=stages.get("optimise", 0.0), stages=stages,
+                         rate=t["proposals"] / seconds, kept_rate=t["kept"] / seconds))
     return rows
 
 
@@ -92,6 +96,11 @@ def main(argv=None) -> None:
         print(f"| {r['cap']} | {r['proposals']} | {r['optimised']} | {r['kept']} | "
               f"{100 * r['kept'] / max(base['kept'], 1):.1f} % | {r['seconds']:.1f} | {r['optimise']:.1f} | "
               f"{r['rate']:.2f} | {r['kept_rate']:.3f} | {r['kept_rate'] / max(base['kept_rate'], 1e-12):.2f}x |")
+    names = list(dict.fromkeys(n for r in rows for n in r["stages"]))
+    print("\nseconds by stage (summed over the objects; the stream's stages of several objects may overlap)")
+    print("| --max-steps | " + " | ".join(names) + " |\n|---:|" + "---:|" * len(names))
+    for r in rows:
+        print(f"| {r['cap']} | " + " | ".join(f"{r['stages'].get(n, 0.0):.1f}" for n in names) + " |")
     if a.plot:
         plot(rows, a.plot, a.title or a.device)
         print(f"wrote {a.plot}")

@@ -33,7 +33,8 @@ for that entry: its verdicts against the first entry's say what the change costs
 ``--sweep ... --trace``: instead of the sweep, one step of its first packed model, settled into the grasps,
 broken down by mujoco_warp's stages (its event tracer, CUDA) and by kernel (torch.profiler, CUDA), with the
 solver's iterations (a step lasts as long as its slowest world's), constraint rows and contacts a world; and the
-model's build, its host seconds by part (Newton's replicate and finalize, the solver's conversion).
+model's build, its host seconds by part (Newton's replicate and finalize, the solver's conversion); on CUDA
+also the backend's build alone and while the batch simulates, per side-stream priority, and where it waits.
 """
 
 from __future__ import annotations
@@ -270,14 +271,16 @@ def trace_step(args, sets, frictions, settings, max_worlds: int) -> None:
         from bench_step import profile_steps
 
         profile_steps(lambda: scene.advance(1), n)
+        del scene
+        build_while_simulating(geometry, trials, settings, args.device)
 
 
 BUILD_PARTS = ("replicate", "finalize", "_write_trials", "_make_solver", "_convert_to_mjc", "put_data")
 # where a BatchedScene's host seconds go (cProfile's cumulative times; the last two are parts of the solver's)
 
 
-def build_profile(build, show: bool = False):
-    """``build()`` under cProfile; with ``show``, its wall seconds and the cumulative seconds of BUILD_PARTS."""
+def profiled(build):
+    """``build()`` under cProfile: (its result, wall seconds synchronized, {(file, line, name): (self s, cumulative s)})."""
     import cProfile
     import pstats
 
@@ -290,15 +293,44 @@ def build_profile(build, show: bool = False):
     profiler.disable()
     wp.synchronize()
     wall = time.perf_counter() - t0
+    return out, wall, {key: (row[2], row[3]) for key, row in pstats.Stats(profiler).stats.items()}
+
+
+def build_profile(build, show: bool = False):
+    """``build()`` under cProfile; with ``show``, its wall seconds and the cumulative seconds of BUILD_PARTS."""
+    out, wall, cumulative = profiled(build)
     if show:
-        stats = pstats.Stats(profiler).stats   # {(file, line, name): (cc, nc, tt, ct, callers)}
         parts = {name: 0.0 for name in BUILD_PARTS}
-        for (_, _, func), (_, _, _, cumulative, _) in stats.items():
+        for (_, _, func), (_, seconds) in cumulative.items():
             if func in parts:
-                parts[func] = max(parts[func], cumulative)
+                parts[func] = max(parts[func], seconds)
         print(f"\nthe model's build: {wall:.2f} s (host, synchronized); cumulative seconds of its parts: "
               + ", ".join(f"{name} {seconds:.2f}" for name, seconds in parts.items()))
     return out
+
+
+def build_while_simulating(geometry, trials, settings, device, priorities=(0, -1)) -> None:
+    """The backend's build of a batch (``prepare``: model, solver, CUDA graph, on its side stream) alone and
+    while the same batch simulates (its full duration, queued as a sweep queues it), per side-stream priority:
+    the wall seconds, and the functions whose own (self) seconds grew most, i.e. where the build waits."""
+    from dhagrasp_warp.sim.backends import NewtonBackend
+
+    for priority in priorities:
+        backend = NewtonBackend(side_priority=priority)
+        build = lambda: backend.prepare(geometry, trials, settings, device)  # noqa: E731
+        running = build()   # first: what the build compiles is compiled before the timed builds
+        _, alone, before = profiled(build)
+        running.launch()
+        _, busy, during = profiled(build)
+        t0 = time.perf_counter()
+        running.result()
+        print(f"\nbuild of {trials.world_count} worlds, side stream of priority {priority}: {alone:.2f} s alone, "
+              f"{busy:.2f} s while the batch simulates (its result {time.perf_counter() - t0:.2f} s after); grown most:")
+        grown = sorted(((during[k][0] - before.get(k, (0.0,))[0], k) for k in during), reverse=True)[:10]
+        for extra, key in grown:
+            file, line, func = key
+            print(f"  +{extra:.2f} s  {func}  ({Path(file).name}:{line}; self {before.get(key, (0.0,))[0]:.2f} s, "
+                  f"cumulative {before.get(key, (0.0, 0.0))[1]:.2f} s alone)")
 
 
 def main(argv=None) -> None:

@@ -628,8 +628,8 @@ case "$1" in
   overlap)   # overlap_sweep on kept pairs made elsewhere (OVERLAP_DATA, e.g. .runs/dgn carried; copied first)
     begin warp,newton
     [ -d "${OVERLAP_DATA:-}" ] && { rm -rf "$RUNS/overlap_data" && cp -r "$OVERLAP_DATA" "$RUNS/overlap_data"; }
+    keep_dgn   # before the first call ends: the working tree's .dgn is gone after it
     OVERLAP_DATA=$RUNS/overlap_data overlap_sweep
-    keep_dgn
     max_steps_bench
     log "overlap done"; touch "$RES/DONE" ;;
   short)   # no Newton (no compile): the SymOpt step, the sample's SymOpt, batched seeding, then the seeds at scale

@@ -125,8 +125,11 @@ class NewtonBackend:
     name = "newton"
     packs_objects = True
 
-    def __init__(self):
-        self._side = {}   # device -> the side stream batches are prepared on (CUDA)
+    def __init__(self, side_priority: int = -1):
+        # device -> the side stream batches are prepared on (CUDA), of ``side_priority`` (CUDA's: -1 high, 0 the
+        # default): a build's small kernels and copies are then scheduled before the running simulation's
+        # pending blocks, so its host reads wait less for the simulation that fills the GPU meanwhile
+        self._side, self.side_priority = {}, side_priority
 
     def simulate(self, geometry, trials, settings, device=None, record=()) -> SimOutput:
         if not len(record):
@@ -159,7 +162,7 @@ class NewtonBackend:
         side = None
         if d.is_cuda:
             if d.alias not in self._side:
-                self._side[d.alias] = wp.Stream(d)
+                self._side[d.alias] = wp.Stream(d, priority=self.side_priority)
             side = self._side[d.alias]
         t0 = time.perf_counter()
         # sync_enter=False: the side stream does not wait for the simulation already queued (Warp's default
