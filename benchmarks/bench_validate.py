@@ -34,7 +34,7 @@ for that entry: its verdicts against the first entry's say what the change costs
 broken down by mujoco_warp's stages (its event tracer, CUDA) and by kernel (torch.profiler, CUDA), with the
 solver's iterations (a step lasts as long as its slowest world's), constraint rows and contacts a world; and the
 model's build, its host seconds by part (Newton's replicate and finalize, the solver's conversion); on CUDA
-also the backend's build alone and while the batch simulates, per side-stream priority, and where it waits.
+also the backend's build alone and while the batch simulates, and where it waits.
 """
 
 from __future__ import annotations
@@ -309,28 +309,28 @@ def build_profile(build, show: bool = False):
     return out
 
 
-def build_while_simulating(geometry, trials, settings, device, priorities=(0, -1)) -> None:
+def build_while_simulating(geometry, trials, settings, device) -> None:
     """The backend's build of a batch (``prepare``: model, solver, CUDA graph, on its side stream) alone and
-    while the same batch simulates (its full duration, queued as a sweep queues it), per side-stream priority:
-    the wall seconds, and the functions whose own (self) seconds grew most, i.e. where the build waits."""
+    while the same batch simulates (its full duration, queued as a sweep queues it): the wall seconds, and the
+    functions whose own (self) seconds grew most, i.e. where the build waits (cProfile on Python 3.12 also sees
+    the thread that queues the simulation's steps, blocked in ``capture_launch`` while the launch queue is full)."""
     from dhagrasp_warp.sim.backends import NewtonBackend
 
-    for priority in priorities:
-        backend = NewtonBackend(side_priority=priority)
-        build = lambda: backend.prepare(geometry, trials, settings, device)  # noqa: E731
-        running = build()   # first: what the build compiles is compiled before the timed builds
-        _, alone, before = profiled(build)
-        running.launch()
-        _, busy, during = profiled(build)
-        t0 = time.perf_counter()
-        running.result()
-        print(f"\nbuild of {trials.world_count} worlds, side stream of priority {priority}: {alone:.2f} s alone, "
-              f"{busy:.2f} s while the batch simulates (its result {time.perf_counter() - t0:.2f} s after); grown most:")
-        grown = sorted(((during[k][0] - before.get(k, (0.0,))[0], k) for k in during), reverse=True)[:10]
-        for extra, key in grown:
-            file, line, func = key
-            print(f"  +{extra:.2f} s  {func}  ({Path(file).name}:{line}; self {before.get(key, (0.0,))[0]:.2f} s, "
-                  f"cumulative {before.get(key, (0.0, 0.0))[1]:.2f} s alone)")
+    backend = NewtonBackend()
+    build = lambda: backend.prepare(geometry, trials, settings, device)  # noqa: E731
+    running = build()   # first: what the build compiles is compiled before the timed builds
+    _, alone, before = profiled(build)
+    running.launch()
+    _, busy, during = profiled(build)
+    t0 = time.perf_counter()
+    running.result()
+    print(f"\nbuild of {trials.world_count} worlds: {alone:.2f} s alone, {busy:.2f} s while the batch simulates "
+          f"(its result {time.perf_counter() - t0:.2f} s after); grown most:")
+    grown = sorted(((during[k][0] - before.get(k, (0.0,))[0], k) for k in during), reverse=True)[:10]
+    for extra, key in grown:
+        file, line, func = key
+        print(f"  +{extra:.2f} s  {func}  ({Path(file).name}:{line}; self {before.get(key, (0.0,))[0]:.2f} s, "
+              f"cumulative {before.get(key, (0.0, 0.0))[1]:.2f} s alone)")
 
 
 def main(argv=None) -> None:

@@ -125,11 +125,10 @@ class NewtonBackend:
     name = "newton"
     packs_objects = True
 
-    def __init__(self, side_priority: int = -1):
-        # device -> the side stream batches are prepared on (CUDA), of ``side_priority`` (CUDA's: -1 high, 0 the
-        # default): a build's small kernels and copies are then scheduled before the running simulation's
-        # pending blocks, so its host reads wait less for the simulation that fills the GPU meanwhile
-        self._side, self.side_priority = {}, side_priority
+    def __init__(self):
+        # device -> the side stream batches are prepared on (CUDA); a high-priority one (-1) built no faster
+        # beside a running simulation (one H100, 2026-12-25), so it has CUDA's default priority
+        self._side = {}
 
     def simulate(self, geometry, trials, settings, device=None, record=()) -> SimOutput:
         if not len(record):
@@ -162,7 +161,7 @@ class NewtonBackend:
         side = None
         if d.is_cuda:
             if d.alias not in self._side:
-                self._side[d.alias] = wp.Stream(d, priority=self.side_priority)
+                self._side[d.alias] = wp.Stream(d)
             side = self._side[d.alias]
         t0 = time.perf_counter()
         # sync_enter=False: the side stream does not wait for the simulation already queued (Warp's default
