@@ -512,3 +512,23 @@ def test_mujoco_c_over_several_processes_equals_one(pinch_dataset):
     assert sorted(two.motion) == [0, 23]
     for w in (0, 23):
         np.testing.assert_array_equal(one.motion[w], two.motion[w])
+
+
+@pytest.mark.skipif(not __import__("warp").is_cuda_available(), reason="needs CUDA")
+def test_cuda_graph_replays_continue_the_odd_step(pinch_dataset):
+    """With an odd step count the eager step comes first and the captured pairs go on from the state it wrote:
+    the replayed run ends where stepping eagerly ends (GPU rounding aside)."""
+    from dataclasses import replace
+
+    from dhagrasp_warp.sim.backends import get_backend
+    from dhagrasp_warp.sim.scene import object_geometry
+
+    (gs,) = read_dataset(pinch_dataset)
+    settings = SimSettings(duration=0.05)   # 48 steps: one step more makes it odd
+    settings = replace(settings, duration=settings.duration + settings.dt)
+    assert settings.steps % 2 == 1
+    geometry = object_geometry(gs.vertices, gs.faces, settings.density)
+    trials = trial_batch(gs.right_pose, gs.left_pose, [1.0])
+    graph = get_backend("newton").simulate(geometry, trials, settings, "cuda:0")
+    eager = get_backend("newton").simulate(geometry, trials, replace(settings, cuda_graph=False), "cuda:0")
+    np.testing.assert_allclose(graph.poses, eager.poses, atol=1e-5)

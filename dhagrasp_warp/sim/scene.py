@@ -458,13 +458,19 @@ class BatchedScene:
 
     def capture(self) -> None:
         """On CUDA (``settings.cuda_graph``), record two steps as one CUDA graph on the current stream
-        (recorded, not run; the state swap cancels out). Called by :meth:`launch` if not before."""
+        (recorded, not run; the state swap cancels out), from the state buffer the first replay will read: with an
+        odd step count, the one :meth:`launch` writes first. Called by :meth:`launch` if not before."""
         import time
 
         if self._graph is None and self.device.is_cuda and self.settings.cuda_graph and self.settings.steps >= 2:
             t0 = time.perf_counter()
+            odd = self.settings.steps % 2   # launch() queues the odd step first: the graph starts where it ends
+            if odd:
+                self.state_0, self.state_1 = self.state_1, self.state_0
             with wp.ScopedCapture(device=self.device) as capture:
                 self.advance(2)
+            if odd:
+                self.state_0, self.state_1 = self.state_1, self.state_0
             self._graph = capture.graph
             self.capture_seconds = time.perf_counter() - t0
 
