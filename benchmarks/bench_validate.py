@@ -29,7 +29,9 @@ lands in the first round's build seconds; ``--repeat 2`` shows a second round wi
 A ``--packs`` entry ``objects@256:64`` runs the packed path with 256 constraint rows and 64 contacts a world
 (the defaults: 1,024 and 256); the overflowed-trials column counts the trials that ran out of them.
 ``objects+tolerance=1e-6+jacobian=sparse`` changes those SimSettings fields (solver options, substeps, ...)
-for that entry: its verdicts against the first entry's say what the change costs.
+for that entry: its verdicts against the first entry's say what the change costs. ``objects/fresh`` builds every
+batch anew; by default a batch of the same layout as a finished one (the next grasps of one object) takes its
+scene, rewritten (the "models built / reused" column).
 ``--sweep ... --trace``: instead of the sweep, one step of its first packed model, settled into the grasps,
 broken down by mujoco_warp's stages (its event tracer, CUDA) and by kernel (torch.profiler, CUDA), with the
 solver's iterations (a step lasts as long as its slowest world's), constraint rows and contacts a world; and the
@@ -47,6 +49,7 @@ from pathlib import Path
 
 import numpy as np
 
+from dhagrasp_warp.sim.backends import NewtonBackend
 from dhagrasp_warp.sim.hand_model import MIRROR
 from dhagrasp_warp.store.errors import DatasetError
 from dhagrasp_warp.sim.scene import BatchedScene, SimSettings, TrialBatch, object_geometry
@@ -140,17 +143,18 @@ def sweep(args) -> None:
         return trace_step(args, sets, frictions, settings, max_worlds)
     few = [s.rows(slice(None, 1)) for s in sets[:2]]
     variants = [_variant(v, settings) for v in args.packs.split(",")]
-    warm = {repr((pack, s)): (pack, replace(s, duration=s.dt * 4)) for _, pack, _, s in variants}
+    warm = {repr((pack, s)): (pack, replace(s, duration=s.dt * 4)) for _, pack, _, _, s in variants}
     for pack, s in warm.values():  # compile every kernel the paths and settings use, untimed
         validate_sets(few, frictions[:1], s, args.device, 6 * len(few), pack=pack)
-    print("\n| packing | models | trials | worlds simulated | end-to-end s | build s | rest s | trials/s end to end "
-          f"| trials/s without build | peak device MiB | overflowed trials | verdicts equal to {variants[0][0]} % "
-          "| max abs. displacement diff. m |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+    print("\n| packing | batches | models built / reused | trials | worlds simulated | end-to-end s | build s | rest s "
+          f"| trials/s end to end | trials/s without build | peak device MiB | overflowed trials | verdicts equal to "
+          f"{variants[0][0]} % | max abs. displacement diff. m |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     base = None
-    for name, pack, serial, s in [v for _ in range(args.repeat) for v in variants]:
+    for name, pack, serial, fresh, s in [v for _ in range(args.repeat) for v in variants]:
+        backend = NewtonBackend(reuse=not fresh)
         t0 = time.perf_counter()
-        r = validate_sets(sets, frictions, s, args.device, max_worlds, pack=pack, overlap=not serial)
+        r = validate_sets(sets, frictions, s, args.device, max_worlds, backend=backend, pack=pack, overlap=not serial)
         total = time.perf_counter() - t0
         agree = diff = "-"
         if base is None:
@@ -162,21 +166,23 @@ def sweep(args) -> None:
         plan = plan_batches(sets, 6 * len(frictions), max_worlds, pack)
         worlds = sum(batch_worlds(plan, 6 * len(frictions), max_worlds, pack, default_fill(pack, args.device)))
         run = total - r.build_time
-        print(f"| {name} | {len(plan)} | {r.trial_count} | {worlds} | {total:.1f} | {r.build_time:.1f} | {run:.1f} | "
+        print(f"| {name} | {len(plan)} | {backend.builds} / {backend.rewrites} | {r.trial_count} | {worlds} | "
+              f"{total:.1f} | {r.build_time:.1f} | {run:.1f} | "
               f"{r.trial_count / total:.1f} | {r.trial_count / run:.1f} | {r.peak_device_bytes / 2**20:.0f} | "
               f"{r.overflow_count} | {agree} | {diff} |", flush=True)
 
 
 def _variant(text: str, settings: SimSettings) -> tuple:
-    """A --packs entry PACK[/serial][@NJMAX:NCONMAX][+FIELD=VALUE ...] -> (text, pack, serial, settings):
-    "objects/serial" builds each batch only after the last one's result; "@256:64" gives the solver 256
-    constraint rows and 64 contacts a world; "+tolerance=1e-6+substeps=12" changes those SimSettings fields."""
+    """A --packs entry PACK[/serial][/fresh][@NJMAX:NCONMAX][+FIELD=VALUE ...] -> (text, pack, serial, fresh,
+    settings): "objects/serial" builds each batch only after the last one's result; "/fresh" builds every batch
+    anew (no scene reused for a batch of the same layout); "@256:64" gives the solver 256 constraint rows and 64
+    contacts a world; "+tolerance=1e-6+substeps=12" changes those SimSettings fields."""
     head, *fields = text.split("+")
     head, _, room = head.partition("@")
-    pack, _, mode = head.partition("/")
-    if pack not in PACKS or mode not in ("", "serial"):
-        raise SystemExit(f"bench_validate: --packs entry {text!r}: expected PACK[/serial][@NJMAX:NCONMAX][+FIELD=VALUE]"
-                         f", PACK one of {PACKS}")
+    pack, *modes = head.split("/")
+    if pack not in PACKS or not set(modes) <= {"serial", "fresh"}:
+        raise SystemExit(f"bench_validate: --packs entry {text!r}: expected PACK[/serial][/fresh][@NJMAX:NCONMAX]"
+                         f"[+FIELD=VALUE], PACK one of {PACKS}")
     changes = {}
     if room:
         njmax, _, nconmax = room.partition(":")
@@ -192,7 +198,7 @@ def _variant(text: str, settings: SimSettings) -> tuple:
         settings = replace(settings, **{k: _parse(kinds[k], v) for k, v in changes.items()})
     except ValueError as e:
         raise SystemExit(f"bench_validate: --packs entry {text!r}: {e}") from None
-    return text, pack, mode == "serial", settings
+    return text, pack, "serial" in modes, "fresh" in modes, settings
 
 
 def _parse(kind: type, value):
@@ -314,8 +320,6 @@ def build_while_simulating(geometry, trials, settings, device) -> None:
     while the same batch simulates (its full duration, queued as a sweep queues it): the wall seconds, and the
     functions whose own (self) seconds grew most, i.e. where the build waits (cProfile on Python 3.12 also sees
     the thread that queues the simulation's steps, blocked in ``capture_launch`` while the launch queue is full)."""
-    from dhagrasp_warp.sim.backends import NewtonBackend
-
     backend = NewtonBackend()
     build = lambda: backend.prepare(geometry, trials, settings, device)  # noqa: E731
     running = build()   # first: what the build compiles is compiled before the timed builds

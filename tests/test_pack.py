@@ -224,6 +224,9 @@ def test_the_next_batch_is_built_while_the_last_one_simulates(two_objects, monke
         def device_name(self, device):
             return real.device_name(device)
 
+        def clear(self):
+            real.clear()
+
     monkeypatch.setitem(backends.BACKENDS, "newton", Watched())
     result = validate_sets(read_dataset(two_objects), [1.0], short, "cpu", max_worlds=18)
     assert log == ["prepare", "launch", "prepare", "result", "launch", "result"]
@@ -281,3 +284,49 @@ def test_a_world_out_of_constraint_room_is_flagged(two_objects):
     tight = validate_sets(sets, [1.0], replace(short, njmax=8), "cpu")
     assert roomy.overflow_count == 0 and roomy.overflow.shape == (2, 1, 6)
     assert tight.overflow[0].all() and not tight.overflow[1].any() and tight.overflow_count == 6
+
+
+def test_a_scene_rewritten_for_another_batch_of_its_layout_gives_a_new_scenes_results():
+    """BatchedScene.rewrite: a scene that ran one batch, given another of the same layout (other grasps,
+    frictions and gravity, the same objects per world), gives bit for bit what a scene built for it gives
+    (CPU); a batch of another layout is refused."""
+    box = trimesh.creation.box(extents=[0.04] * 3)
+    a = object_geometry(box.vertices, box.faces, 1000.0)
+    b = object_geometry(cross().vertices, cross().faces, 500.0)
+    near, far = pinch_poses(0.0), pinch_poses(0.10)
+    down, side = np.array([[0, 0, -1.0]] * 2), np.array([[1.0, 0, 0]] * 2)
+    first = TrialBatch(np.stack([near[0], far[0]]), np.stack([near[1], far[1]]), down, np.array([1.0, 0.5]),
+                       object_index=np.array([0, 1]))
+    second = TrialBatch(np.stack([far[0], near[0]]), np.stack([far[1], near[1]]), side, np.array([0.2, 2.0]),
+                        object_index=np.array([0, 1]))
+    short = SimSettings(duration=0.05)
+    scene = BatchedScene([a, b], first, short, "cpu")
+    ran_first = scene.run()
+    scene.rewrite([a, b], second)
+    again = scene.run()
+    fresh = BatchedScene([a, b], second, short, "cpu").run()
+    for got, want in zip(again, fresh):
+        np.testing.assert_array_equal(got, want)
+    assert not np.array_equal(ran_first[0], again[0])   # another batch: other results
+    with pytest.raises(ValueError, match="layout"):
+        scene.rewrite([b, a], second)   # the objects swapped between the worlds
+
+
+def test_batches_of_one_layout_reuse_a_scene_with_the_same_results(two_objects):
+    """validate_sets: three batches of two of the box's grasps have one layout; the second is prepared while the
+    first runs (a second build), the third takes the first one's scene (rewritten, not built); the results equal
+    those of a run that builds every batch (CPU, bit for bit)."""
+    from dhagrasp_warp.sim.backends import NewtonBackend
+
+    box, _ = read_dataset(two_objects)
+    sets = [box.rows(np.array([0, 1, 1, 0, 0, 1]))]
+    short = SimSettings(duration=0.05)
+    reused, fresh = NewtonBackend(), NewtonBackend(reuse=False)
+    a = validate_sets(sets, [1.0], short, "cpu", max_worlds=12, backend=reused)
+    b = validate_sets(sets, [1.0], short, "cpu", max_worlds=12, backend=fresh)
+    assert (reused.builds, reused.rewrites) == (2, 1) and (fresh.builds, fresh.rewrites) == (3, 0)
+    np.testing.assert_array_equal(a.displacement, b.displacement)
+    np.testing.assert_array_equal(a.rotation_deg, b.rotation_deg)
+    np.testing.assert_array_equal(a.contact, b.contact)
+    validate_sets(sets, [1.0], short, "cpu", max_worlds=12, backend=reused)
+    assert reused.builds == 4   # nothing kept from the last run: its scenes went with it

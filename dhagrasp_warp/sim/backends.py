@@ -61,6 +61,9 @@ class Backend(Protocol):
     def device_name(self, device) -> str:
         """The device the trials ran on, in words, for the report."""
 
+    def clear(self) -> None:
+        """Drop what the backend keeps from one batch for the next (the end of a run)."""
+
     def task_device(self, device):
         """The device a worker task should be given (Ray): ``device``, or "cpu" for a CPU-only backend."""
 
@@ -72,8 +75,8 @@ class _NewtonBatch:
     captured steps are queued by a thread of their own: the driver blocks a host thread whose launch queue is
     full, and the caller's thread is meant to build the next batch meanwhile."""
 
-    def __init__(self, scene, side, build_seconds: float):
-        self.scene, self.side, self.build_seconds = scene, side, build_seconds
+    def __init__(self, scene, side, build_seconds: float, release=None):
+        self.scene, self.side, self.build_seconds, self.release = scene, side, build_seconds, release
         self._queuer, self._error = None, None
 
     def launch(self) -> None:
@@ -113,6 +116,8 @@ class _NewtonBatch:
         pooled = scene.device.is_cuda and scene.device.is_mempool_enabled
         used = wp.get_mempool_used_mem_current(scene.device) if pooled else 0
         out.stats = {"build_seconds": self.build_seconds, "device_bytes": int(used)}
+        if self.release is not None:   # the outputs are copies: the scene may take the next batch
+            self.release(scene)
         return out
 
 
@@ -124,17 +129,24 @@ class NewtonBackend:
 
     name = "newton"
     packs_objects = True
+    IDLE_SCENES = 2   # finished scenes kept for reuse (each holds a model, solver and graph: GPU memory)
 
-    def __init__(self):
+    def __init__(self, reuse: bool = True):
         # device -> the side stream batches are prepared on (CUDA); a high-priority one (-1) built no faster
         # beside a running simulation (one H100, 2026-12-25), so it has CUDA's default priority
         self._side = {}
+        # ``reuse``: a batch of the same layout as a finished one (scene_layout: the same objects per world, e.g. the
+        # next grasps of one object) takes that scene, rewritten (BatchedScene.rewrite), instead of a new build
+        self.reuse, self._idle = reuse, []   # idle: (device alias, scene), newest last
+        self.builds = self.rewrites = 0   # batches prepared by a new build / by a rewritten scene (for benchmarks)
 
     def simulate(self, geometry, trials, settings, device=None, record=()) -> SimOutput:
         if not len(record):
             batch = self.prepare(geometry, trials, settings, device)
             batch.launch()
-            return batch.result()
+            out = batch.result()
+            self._idle = [(a, s) for a, s in self._idle if s is not batch.scene]   # one batch: nothing kept
+            return out
         import time
 
         import warp as wp
@@ -155,7 +167,7 @@ class NewtonBackend:
 
         import warp as wp
 
-        from .scene import BatchedScene
+        from .scene import BatchedScene, scene_layout
 
         d = wp.get_device(device)
         side = None
@@ -164,12 +176,32 @@ class NewtonBackend:
                 self._side[d.alias] = wp.Stream(d)
             side = self._side[d.alias]
         t0 = time.perf_counter()
+        scene = self._take(d.alias, scene_layout(geometry, trials, settings)) if self.reuse else None
         # sync_enter=False: the side stream does not wait for the simulation already queued (Warp's default
         # makes it wait, and the build's host reads then wait for that simulation too)
         with wp.ScopedStream(side, sync_enter=False) if side is not None else contextlib.nullcontext():
-            scene = BatchedScene(geometry, trials, settings, d)
-            scene.capture()
-        return _NewtonBatch(scene, side, time.perf_counter() - t0)
+            if scene is not None:
+                scene.rewrite(geometry, trials)
+                self.rewrites += 1
+            else:
+                scene = BatchedScene(geometry, trials, settings, d)
+                scene.capture()
+                self.builds += 1
+        return _NewtonBatch(scene, side, time.perf_counter() - t0, self._give if self.reuse else None)
+
+    def clear(self) -> None:
+        self._idle = []
+
+    def _take(self, alias: str, layout):
+        """An idle scene of ``layout`` on the device, taken out of the pool (None: none)."""
+        for k, (a, scene) in enumerate(self._idle):
+            if a == alias and scene.layout == layout:
+                return self._idle.pop(k)[1]
+        return None
+
+    def _give(self, scene) -> None:
+        """A scene whose result was read, kept for the next batch of its layout (the oldest dropped)."""
+        self._idle = (self._idle + [(scene.device.alias, scene)])[-self.IDLE_SCENES:]
 
     def device_name(self, device) -> str:
         import warp as wp
@@ -235,6 +267,9 @@ class MujocoCBackend:
     def device_name(self, device) -> str:
         return "cpu (MuJoCo C)"
 
+    def clear(self) -> None:
+        pass
+
     def task_device(self, device):
         return "cpu"
 
@@ -242,8 +277,11 @@ class MujocoCBackend:
 BACKENDS: dict[str, Backend] = {b.name: b for b in (NewtonBackend(), MujocoCBackend())}
 
 
-def get_backend(name: str) -> Backend:
-    """The backend called ``name`` (one of ``BACKENDS``); ValueError naming the choices otherwise."""
+def get_backend(name) -> Backend:
+    """The backend called ``name`` (one of ``BACKENDS``), or ``name`` itself if it is a backend (e.g.
+    ``NewtonBackend(reuse=False)``); ValueError naming the choices otherwise."""
+    if not isinstance(name, str) and hasattr(name, "prepare"):
+        return name
     if name not in BACKENDS:
         raise ValueError(f"unknown backend {name!r}; expected one of {sorted(BACKENDS)}")
     return BACKENDS[name]

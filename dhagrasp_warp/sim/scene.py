@@ -383,6 +383,8 @@ class BatchedScene:
                 templates[k] = _world_builder(objects[k], trials.sides, settings, hull_count, hands)
             builder.replicate(templates[k][0], int(b - a))
         template, self.object_body_local = templates[int(index[0])]
+        self.layout = scene_layout(geometry, trials, settings)
+        self._template = template
         self.model = builder.finalize(device=self.device)
         self._bodies_per_world = template.body_count
         self._write_trials(template)
@@ -405,6 +407,30 @@ class BatchedScene:
         is_object = (body >= 0) & (body % self._bodies_per_world == self.object_body_local)
         self._shape_is_object = wp.array(is_object.astype(np.int32), dtype=wp.int32, device=self.device)
         self._touching = wp.zeros(trials.world_count, dtype=wp.int32, device=self.device)
+
+    def rewrite(self, geometry, trials: TrialBatch) -> None:
+        """Take another batch of the same layout (:func:`scene_layout` equal): its palms, joint angles, targets,
+        friction and gravity written into the model, states and controls reset from the model as a new scene's
+        are, the solver told of the change and reset. The model, solver and CUDA graph are kept (their arrays are
+        written in place): the results are those of a scene built for ``trials``, without the build."""
+        import newton
+
+        if scene_layout(geometry, trials, self.settings) != self.layout:
+            raise ValueError("rewrite: the batch's layout (world count, hands, objects per world) is not the scene's")
+        self.trials = trials
+        self._write_trials(self._template)
+        for fresh, mine in ((self.model.state(), self.state_0), (self.model.state(), self.state_1),
+                            (self.model.control(), self.control)):
+            for name, value in vars(fresh).items():
+                if isinstance(value, wp.array):
+                    wp.copy(getattr(mine, name), value)
+        newton.eval_fk(self.model, self.model.joint_q, self.model.joint_qd, self.state_0)
+        flags = (newton.ModelFlags.JOINT_PROPERTIES | newton.ModelFlags.JOINT_DOF_PROPERTIES
+                 | newton.ModelFlags.SHAPE_PROPERTIES | newton.ModelFlags.MODEL_PROPERTIES)
+        self.solver.notify_model_changed(flags)
+        if hasattr(self.solver, "reset"):
+            self.solver.reset(self.state_0)
+        self._overflowed.zero_()
 
     def _write_trials(self, template) -> None:
         """Per-world palm placements, joint angles and targets, friction and gravity."""
@@ -552,7 +578,7 @@ class BatchedScene:
     def object_poses(self) -> np.ndarray:
         """(W, 7) object transforms (p, quat xyzw) in the object frame."""
         body_q = self.state_0.body_q.numpy().reshape(self.trials.world_count, self._bodies_per_world, 7)
-        return body_q[:, self.object_body_local]
+        return body_q[:, self.object_body_local].copy()   # on the CPU numpy() is a view, and a scene is reused
 
 
 def world_objects(geometry, trials: TrialBatch) -> tuple[list[ObjectGeometry], np.ndarray]:
@@ -571,6 +597,30 @@ def world_objects(geometry, trials: TrialBatch) -> tuple[list[ObjectGeometry], n
     if index.shape != (W,) or (W and (index.min() < 0 or index.max() >= len(objects))):
         raise ValueError(f"trials.object_index must be ({W},) indices into the {len(objects)} objects")
     return objects, index
+
+
+def scene_layout(geometry, trials: TrialBatch, settings: SimSettings) -> tuple:
+    """What a :class:`BatchedScene`'s model holds beyond the per-world trial data (palms, joints, targets,
+    friction, gravity): the settings, world count and hands, the hull padding, and each run of consecutive worlds'
+    object (its hulls, mass, centre of mass, inertia). Scenes of equal layouts take each other's batches
+    (:meth:`BatchedScene.rewrite`)."""
+    import hashlib
+
+    objects, index = world_objects(geometry, trials)
+
+    def key(g: ObjectGeometry) -> str:
+        h = hashlib.sha1()
+        for v, f in g.hulls:
+            h.update(np.ascontiguousarray(v, np.float64).tobytes())
+            h.update(np.ascontiguousarray(f, np.int64).tobytes())
+        h.update(np.asarray([g.mass, *np.ravel(g.com), *np.ravel(g.inertia)], np.float64).tobytes())
+        return h.hexdigest()
+
+    keys = [key(g) for g in objects]
+    starts = np.flatnonzero(np.r_[True, index[1:] != index[:-1]]) if len(index) else np.zeros(0, np.int64)
+    runs = tuple((keys[int(index[a])], int(b - a)) for a, b in zip(starts, np.r_[starts[1:], len(index)]))
+    padding = None if len(objects) == 1 else max(len(g.hulls) for g in objects)
+    return repr(sorted(vars(settings).items())), trials.world_count, tuple(trials.sides), padding, runs
 
 
 def world_com(geometry, trials: TrialBatch) -> np.ndarray:

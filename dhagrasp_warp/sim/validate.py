@@ -258,7 +258,9 @@ def validate_sets(sets: list[GraspSet], frictions=PAPER_FRICTIONS, settings: Sim
     mujoco_warp specialises kernels on the per-world arrays' sizes, and each new world count
     compiles anew (default: on CUDA). ``overlap``: each batch is prepared (model, solver, CUDA graph)
     before the last one's result is read, so on CUDA the host builds it while the GPU simulates the
-    last (:meth:`~.backends.Backend.prepare`; the same results). ``parts``: finished
+    last (:meth:`~.backends.Backend.prepare`; the same results); a batch of the same layout as a finished one
+    (e.g. the next grasps of one object) reuses its scene (``NewtonBackend(reuse=...)``; ``backend`` may be a
+    backend object as well as a name). ``parts``: finished
     batches are saved there and found again on a rerun (resume). ``record``: the object's motion
     of the first ``record`` trials (dataset order) is written to ``motion_dir``."""
     settings = settings or SimSettings()
@@ -362,6 +364,7 @@ def validate_sets(sets: list[GraspSet], frictions=PAPER_FRICTIONS, settings: Sim
         job.launch()
         pending = (k, job, worlds, objects, trials, start)
     settle()
+    engine.clear()   # the scenes kept for reuse (GPU memory) go with the run
     if not done:
         raise ValueError("nothing to validate: no grasps")
     codes = [c for count, batch_codes, *_ in plan for c in batch_codes]
