@@ -16,7 +16,8 @@
 #   ... gpu.sh checks                   # bench_invariance, the sample's SymOpt, sweep_packs, full_grids, step_sizes
 #   ... gpu.sh levers                   # the sample's SymOpt, trace_validate, then validate_levers (solver options, steps)
 #   ... gpu.sh overlap                  # OVERLAP_DATA=DIR: its sweep with batches built after and during the last one's
-#                                       # run, all its pairs (overlapped), trace_validate, then max_steps_bench
+#                                       # run, all its pairs (overlapped), scenes reused or not (1,024 worlds),
+#                                       # trace_validate, then max_steps_bench
 #   ... gpu.sh full_grids               # the full check's object grid at three steps and its stop at the threshold
 #                                       # (GRID_DATA: a dataset's kept pairs as well)
 #   ... gpu.sh profile                  # cProfile of the sample's and the 27 demo objects' SymOpt (SYMOPT_ARGS: more options)
@@ -451,6 +452,12 @@ overlap_sweep() {  # Table II's sweep of kept pairs (OVERLAP_DATA, default: the 
     --packs objects/serial,objects
   stage overlap_full "$(pick 420 300)" python benchmarks/bench_validate.py --sweep "$data" --device $DEV $all \
     --packs objects
+  # scenes reused for batches of one layout: at 1,024 worlds an (object, scale) group of the sample spans up to 7
+  # batches (at 4,096 at most 2, so nothing repeats); every batch built anew against the reuse, in one process
+  stage compile_reuse 300 python benchmarks/bench_validate.py --sweep "$data" --device $DEV $all \
+    --max-worlds $(pick 1024 72) --duration $(pick 0.05 0.01) --packs objects
+  stage reuse_sweep "$(pick 420 300)" python benchmarks/bench_validate.py --sweep "$data" --device $DEV $all \
+    --max-worlds $(pick 1024 72) --packs objects/fresh,objects
   TRACE_DATA=$data trace_validate
 }
 
