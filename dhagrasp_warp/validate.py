@@ -51,7 +51,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--max-worlds", type=cli.positive_int, default=4096, help="worlds per batched model (memory)")
     p.add_argument("--pack", choices=PACKS, default="objects",
                    help="objects: each batched model holds up to --max-worlds trials of any objects and scales; "
-                        "object: one model per object and scale (MuJoCo C and --ray always run per object; "
+                        "object: one model per object and scale (MuJoCo C and --ray always run per object); "
+                        "groups: one model per object and scale where it fills half a model, the smaller ones "
+                        "packed (Newton converts one world of a one-object model: a faster build; "
                         "default: %(default)s)")
     cli.add_max_grasps(p, "at most this many grasps per object (default: all)")
     p.add_argument("--duration", type=cli.positive_float, default=SimSettings.duration, help="seconds per trial")

@@ -132,6 +132,14 @@ def test_batches_span_objects_in_dataset_order(two_objects):
     per_object = plan_batches(sets, 6, 18, "object")
     assert [[(s.set_index, list(s.positions)) for s in b] for b in per_object] == [
         [(0, [0, 1])], [(1, [0])], [(1, [1])]]
+    # "groups": the box's 12 trials fill half of 18 worlds: a model of its own; the cross's two scales packed
+    groups = plan_batches(sets, 6, 18, "groups")
+    assert [[(s.set_index, s.scale, list(s.positions), s.first_world) for s in b] for b in groups] == [
+        [(0, 1.0, [0, 1], 0)], [(1, 1.0, [0], 0), (1, 4.0 / 3.0, [1], 6)]]
+    # a large group ends the packed batch before it: the batches stay in dataset order
+    between = plan_batches([sets[1], sets[0], sets[1]], 6, 18, "groups")
+    assert [[(s.set_index, list(s.positions)) for s in b] for b in between] == [
+        [(0, [0]), (0, [1])], [(1, [0, 1])], [(2, [0]), (2, [1])]]
 
 
 @pytest.mark.slow
@@ -148,6 +156,11 @@ def test_packed_validation_equals_the_per_object_path_and_resumes_after_kill_9(t
     np.testing.assert_array_equal(packed.anchors, single.anchors)
     np.testing.assert_allclose(packed.displacement, single.displacement, atol=1e-4)
     np.testing.assert_allclose(packed.rotation_deg, single.rotation_deg, atol=1e-2)
+    # "groups": the box's grasps in a model of their own, as on the per-object path, bit for bit
+    groups = validate_dataset(two_objects, [1.0], QUICK, "cpu", max_worlds=18, pack="groups")
+    np.testing.assert_array_equal(groups.displacement[:2], single.displacement[:2])
+    np.testing.assert_allclose(groups.displacement, single.displacement, atol=1e-4)
+    np.testing.assert_array_equal(groups.ours, single.ours)
     # the objects really differ inside one model: the 3 cm cross falls beside the held 4 cm box
     assert packed.success()[:, 0].tolist() == [True, False, False, True]
 
@@ -180,6 +193,10 @@ def test_short_batches_fill_up_to_a_power_of_two_grasps():
     assert batch_worlds(plan, 6, 24, "objects", True) == [24, 24]
     assert batch_worlds(plan, 6, 24, "objects", False) == batch_worlds(plan, 6, 24, "object", True) == [24, 18]
     assert batch_worlds(plan[:1], 6, 24, "objects", True) == [24]
+    # "groups": a batch of half a model or more keeps its size, a shorter one is filled
+    plan = [[BatchSegment(0, 1.0, np.arange(n))] for n in (5, 3, 1)]
+    assert batch_worlds(plan, 6, 48, "groups", True) == [30, 24, 6]
+    assert batch_worlds(plan, 6, 48, "objects", True) == [48, 24, 6]
 
 
 @pytest.mark.slow
@@ -238,6 +255,7 @@ def test_the_command_takes_pack():
 
     assert build_parser().parse_args(["DATA"]).pack == "objects"
     assert build_parser().parse_args(["DATA", "--pack", "object"]).pack == "object"
+    assert build_parser().parse_args(["DATA", "--pack", "groups"]).pack == "groups"
     with pytest.raises(SystemExit) as e:
         build_parser().parse_args(["DATA", "--pack", "worlds"])
     assert e.value.code == 2

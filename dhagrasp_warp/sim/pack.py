@@ -2,7 +2,8 @@
 
 Validation (:mod:`.validate`) cuts a run's grasps into batches, one Newton model each: with
 ``pack="objects"`` consecutive grasps of any objects and scales fill every model to ``max_worlds``
-worlds, with ``pack="object"`` each (object, scale) group is chunked on its own. A backend that
+worlds, with ``pack="object"`` each (object, scale) group is chunked on its own, with ``pack="groups"``
+the groups of at least half a model are chunked on their own and the smaller ones packed. A backend that
 simulates one object per call (``packs_objects`` False, MuJoCo C) always runs per object. The
 worlds of a packed model hold different objects through :class:`~.scene.BatchedScene`'s list of
 geometries (``TrialBatch.object_index``). See docs/validation.md.
@@ -17,7 +18,7 @@ import numpy as np
 from .backends import get_backend
 from .scene import TrialBatch
 
-PACKS = ("objects", "object")  # one model per batch of any objects and scales / per object and scale
+PACKS = ("objects", "object", "groups")  # any objects and scales / one per object and scale / large groups alone
 
 
 @dataclass
@@ -37,8 +38,11 @@ def plan_batches(sets: list, per_grasp: int, max_worlds: int,
     cut into consecutive batches of ``max_worlds // per_grasp`` grasps across objects, scales and
     hull counts (one model per batch; :func:`~.scene.padded_hulls`); ``"object"``: every (object,
     scale) group is split on its own into about equal chunks of at most ``max_worlds`` trials (one
-    model per chunk). Single-hand and dual-hand sets never share a batch (their worlds differ in
-    structure). ``sets``: :class:`~.validate.GraspSet` objects (their ``scale`` and ``left_pose`` are
+    model per chunk); ``"groups"``: a group of at least ``max_worlds // 2`` trials is chunked on its own as with
+    "object" (a model of one object and scale: Newton's MuJoCo conversion converts one world of it, not every
+    world's meshes), the smaller groups between them packed as with "objects" (a packed batch ends where a large
+    group begins, so the batches stay in dataset order). Single-hand and dual-hand sets never share a batch
+    (their worlds differ in structure). ``sets``: :class:`~.validate.GraspSet` objects (their ``scale`` and ``left_pose`` are
     read)."""
     if pack not in PACKS:
         raise ValueError(f"unknown pack {pack!r}; expected one of {PACKS}")
@@ -51,9 +55,13 @@ def plan_batches(sets: list, per_grasp: int, max_worlds: int,
     batches, current, room = [], [], cap
     for i, scale, rows in groups:
         first = None if not current else current[0].set_index
-        if current and (sets[i].left_pose is None) != (sets[first].left_pose is None):
+        alone = pack == "groups" and len(rows) * per_grasp >= max_worlds // 2
+        if current and (alone or (sets[i].left_pose is None) != (sets[first].left_pose is None)):
             batches.append(current)  # one- and two-hand worlds differ in structure: never in one model
             current, room = [], cap
+        if alone:
+            batches += [[BatchSegment(i, scale, chunk)] for chunk in _chunks(rows, per_grasp, max_worlds)]
+            continue
         while len(rows):
             take, rows = rows[:room], rows[room:]
             current.append(BatchSegment(i, scale, take, (cap - room) * per_grasp))

@@ -233,14 +233,18 @@ def filled_worlds(worlds: int, per_grasp: int, full: int) -> int:
 
 def batch_worlds(batches: list, per_grasp: int, max_worlds: int, pack: str, fill: bool) -> list[int]:
     """The world count each batch of a plan (:func:`~.pack.plan_batches`) simulates: its trials, filled up
-    (``fill``, in a packed run of several batches) with copies of its last world to :func:`filled_worlds`."""
-    full = max_worlds // per_grasp * per_grasp if fill and pack == "objects" and len(batches) > 1 else 0
-    return [filled_worlds(sum(len(seg.positions) for seg in b) * per_grasp, per_grasp, full) for b in batches]
+    (``fill``, in a packed run of several batches) with copies of its last world to :func:`filled_worlds`; with
+    ``pack="groups"`` only the batches of fewer than ``max_worlds // 2`` trials (the packed small groups): a large
+    group's chunks keep their size (filled to a power of two grasps, one of 0.6 of a model would simulate 1.7x
+    its trials)."""
+    full = max_worlds // per_grasp * per_grasp if fill and pack != "object" and len(batches) > 1 else 0
+    worlds = [sum(len(seg.positions) for seg in b) * per_grasp for b in batches]
+    return [filled_worlds(w, per_grasp, 0 if pack == "groups" and w >= max_worlds // 2 else full) for w in worlds]
 
 
 def default_fill(pack: str, device) -> bool:
     """``validate_sets``' default ``fill``: a packed run on CUDA."""
-    return pack == "objects" and _is_cuda(device)
+    return pack != "object" and _is_cuda(device)
 
 
 def validate_sets(sets: list[GraspSet], frictions=PAPER_FRICTIONS, settings: SimSettings | None = None,
@@ -252,7 +256,7 @@ def validate_sets(sets: list[GraspSet], frictions=PAPER_FRICTIONS, settings: Sim
     ``pack``: "objects" (default) fills each batched model with up to ``max_worlds`` trials of any
     objects and scales (:func:`plan_batches`); "object" builds one model per object and scale (the
     only way for a backend that simulates one object at a time, e.g. MuJoCo C, which always takes
-    it). ``fill``: in a packed run of several batches, a batch with fewer worlds than the others is
+    it); "groups" one model per object and scale for the groups of at least half a model, packing the rest. ``fill``: in a packed run of several batches, a batch with fewer worlds than the others is
     filled up with copies of its last world (their results dropped) to a power-of-two number of
     grasps (:func:`filled_worlds`), so the models of a run have a few world counts:
     mujoco_warp specialises kernels on the per-world arrays' sizes, and each new world count
