@@ -234,7 +234,14 @@ def trace_step(args, sets, frictions, settings, max_worlds: int) -> None:
     geometry = objects if len(objects) > 1 else objects[0]
     few = trials.take(np.arange(min(36, trials.world_count)))
     build_profile(lambda: BatchedScene(geometry, few, warm, args.device))   # compiles what a build launches, untimed
-    scene = build_profile(lambda: BatchedScene(geometry, trials, warm, args.device), show=True)
+    scene, mixed = build_profile(lambda: BatchedScene(geometry, trials, warm, args.device), show=True)
+    if len(objects) > 1:   # Newton converts one world of a model whose worlds share one mesh set, each world otherwise
+        print(f"the same {trials.world_count} worlds all of its first object and scale ({len(objects[0].hulls)} hulls, "
+              f"not padded to {max(len(g.hulls) for g in objects)}; a model of --pack groups):")
+        one = replace(trials, object_index=None)
+        BatchedScene(objects[0], one.take(np.arange(few.world_count)), warm, args.device)   # untimed, as above
+        _, alone = build_profile(lambda: BatchedScene(objects[0], one, warm, args.device), show=True)
+        print(f"the packed model's build / the one-object model's: {mixed / alone:.2f}x")
     scene.run()   # settled into the grasp: the contacts of a trial's steady state
     device, n = wp.get_device(args.device), args.trace_steps
     d = scene.solver.mjw_data
@@ -303,7 +310,8 @@ def profiled(build):
 
 
 def build_profile(build, show: bool = False):
-    """``build()`` under cProfile; with ``show``, its wall seconds and the cumulative seconds of BUILD_PARTS."""
+    """``build()`` under cProfile: (its result, wall seconds); with ``show``, they and the cumulative seconds of
+    BUILD_PARTS are printed."""
     out, wall, cumulative = profiled(build)
     if show:
         parts = {name: 0.0 for name in BUILD_PARTS}
@@ -312,7 +320,7 @@ def build_profile(build, show: bool = False):
                 parts[func] = max(parts[func], seconds)
         print(f"\nthe model's build: {wall:.2f} s (host, synchronized); cumulative seconds of its parts: "
               + ", ".join(f"{name} {seconds:.2f}" for name, seconds in parts.items()))
-    return out
+    return out, wall
 
 
 def build_while_simulating(geometry, trials, settings, device) -> None:

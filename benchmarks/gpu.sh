@@ -452,12 +452,16 @@ overlap_sweep() {  # Table II's sweep of kept pairs (OVERLAP_DATA, default: the 
     --packs objects/serial,objects
   stage overlap_full "$(pick 420 300)" python benchmarks/bench_validate.py --sweep "$data" --device $DEV $all \
     --packs objects
+  # the (object, scale) groups of at least half a model in models of their own (Newton converts one world of
+  # such a model) against every model packed, all kept pairs, in one process
+  stage groups_full "$(pick 480 300)" python benchmarks/bench_validate.py --sweep "$data" --device $DEV $all \
+    --packs objects,groups
   # scenes reused for batches of one layout: at 1,024 worlds an (object, scale) group of the sample spans up to 7
   # batches (at 4,096 at most 2, so nothing repeats); every batch built anew against the reuse, in one process
   stage compile_reuse 300 python benchmarks/bench_validate.py --sweep "$data" --device $DEV $all \
-    --max-worlds $(pick 1024 72) --duration $(pick 0.05 0.01) --packs objects
-  stage reuse_sweep "$(pick 420 300)" python benchmarks/bench_validate.py --sweep "$data" --device $DEV $all \
-    --max-worlds $(pick 1024 72) --packs objects/fresh,objects
+    --max-worlds $(pick 1024 72) --duration $(pick 0.05 0.01) --packs objects,groups
+  stage reuse_sweep "$(pick 480 300)" python benchmarks/bench_validate.py --sweep "$data" --device $DEV $all \
+    --max-worlds $(pick 1024 72) --packs objects/fresh,objects,groups
   TRACE_DATA=$data trace_validate
 }
 
