@@ -42,8 +42,8 @@ def plan_batches(sets: list, per_grasp: int, max_worlds: int,
     "object" (a model of one object and scale: Newton's MuJoCo conversion converts one world of it, not every
     world's meshes), the smaller groups between them packed as with "objects" (a packed batch ends where a large
     group begins, so the batches stay in dataset order). Single-hand and dual-hand sets never share a batch
-    (their worlds differ in structure). ``sets``: :class:`~.validate.GraspSet` objects (their ``scale`` and ``left_pose`` are
-    read)."""
+    (their worlds differ in structure). ``sets``: :class:`~.validate.GraspSet` objects (their ``scale`` and
+    ``left_pose`` are read)."""
     if pack not in PACKS:
         raise ValueError(f"unknown pack {pack!r}; expected one of {PACKS}")
     groups = [(i, float(scale), np.flatnonzero(gs.scale == scale))
@@ -56,8 +56,9 @@ def plan_batches(sets: list, per_grasp: int, max_worlds: int,
     for i, scale, rows in groups:
         first = None if not current else current[0].set_index
         alone = pack == "groups" and len(rows) * per_grasp >= max_worlds // 2
+        # a large group ends the packed batch before it; one- and two-hand worlds differ in structure: never one model
         if current and (alone or (sets[i].left_pose is None) != (sets[first].left_pose is None)):
-            batches.append(current)  # one- and two-hand worlds differ in structure: never in one model
+            batches.append(current)
             current, room = [], cap
         if alone:
             batches += [[BatchSegment(i, scale, chunk)] for chunk in _chunks(rows, per_grasp, max_worlds)]
