@@ -193,10 +193,13 @@ def test_short_batches_fill_up_to_a_power_of_two_grasps():
     assert batch_worlds(plan, 6, 24, "objects", True) == [24, 24]
     assert batch_worlds(plan, 6, 24, "objects", False) == batch_worlds(plan, 6, 24, "object", True) == [24, 18]
     assert batch_worlds(plan[:1], 6, 24, "objects", True) == [24]
-    # "groups": a batch of half a model or more keeps its size, a shorter one is filled
-    plan = [[BatchSegment(0, 1.0, np.arange(n))] for n in (5, 3, 1)]
-    assert batch_worlds(plan, 6, 48, "groups", True) == [30, 24, 6]
-    assert batch_worlds(plan, 6, 48, "objects", True) == [48, 24, 6]
+    # "groups": a large group's chunks (a group of half a model or more) are filled to its largest chunk (one
+    # layout), the packed batches of the small groups as with "objects"
+    plan = [[BatchSegment(0, 1.0, np.arange(n))] for n in (5, 4)] + [[BatchSegment(1, 1.0, np.arange(3))]] + [
+        [BatchSegment(2, 1.0, np.arange(2)), BatchSegment(3, 1.0, np.arange(2))], [BatchSegment(3, 1.0, np.arange(1))]]
+    assert batch_worlds(plan, 6, 48, "groups", True) == [30, 30, 24, 24, 6]
+    assert batch_worlds(plan, 6, 48, "groups", False) == [30, 24, 18, 24, 6]
+    assert batch_worlds(plan, 6, 48, "objects", True) == [48, 24, 24, 24, 6]
 
 
 @pytest.mark.slow

@@ -55,7 +55,7 @@ def plan_batches(sets: list, per_grasp: int, max_worlds: int,
     batches, current, room = [], [], cap
     for i, scale, rows in groups:
         first = None if not current else current[0].set_index
-        alone = pack == "groups" and len(rows) * per_grasp >= max_worlds // 2
+        alone = pack == "groups" and large_group(len(rows) * per_grasp, max_worlds)
         # a large group ends the packed batch before it; one- and two-hand worlds differ in structure: never one model
         if current and (alone or (sets[i].left_pose is None) != (sets[first].left_pose is None)):
             batches.append(current)
@@ -73,6 +73,11 @@ def plan_batches(sets: list, per_grasp: int, max_worlds: int,
     if current:
         batches.append(current)
     return batches
+
+
+def large_group(trials: int, max_worlds: int) -> bool:
+    """Whether an (object, scale) group of ``trials`` gets models of its own with ``pack="groups"``: half a model."""
+    return trials >= max_worlds // 2
 
 
 def _chunks(rows: np.ndarray, per_grasp: int, max_worlds: int) -> list[np.ndarray]:

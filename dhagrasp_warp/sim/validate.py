@@ -24,7 +24,7 @@ from ..store.reader import Dataset
 from .backends import get_backend
 from ..pose import JOINTS, POSE_DIM
 from ..rotation import xyzw_to_wxyz
-from .pack import concatenate, effective_pack, plan_batches
+from .pack import concatenate, effective_pack, large_group, plan_batches
 from .scene import DIRECTION_NAMES, DIRECTIONS, SimSettings, TrialBatch, object_geometry
 
 PAPER_FRICTIONS = (0.5, 1.0, 1.5, 2.0, 2.5, 3.0)
@@ -233,13 +233,26 @@ def filled_worlds(worlds: int, per_grasp: int, full: int) -> int:
 
 def batch_worlds(batches: list, per_grasp: int, max_worlds: int, pack: str, fill: bool) -> list[int]:
     """The world count each batch of a plan (:func:`~.pack.plan_batches`) simulates: its trials, filled up
-    (``fill``, in a packed run of several batches) with copies of its last world to :func:`filled_worlds`; with
-    ``pack="groups"`` only the batches of fewer than ``max_worlds // 2`` trials (the packed small groups): a large
-    group's chunks keep their size (filled to a power of two grasps, one of 0.6 of a model would simulate 1.7x
-    its trials)."""
+    (``fill``, in a packed run of several batches) with copies of its last world to :func:`filled_worlds`. With
+    ``pack="groups"`` that fill is for the packed batches of the small groups; a large group's chunks, which differ
+    by at most one grasp, are filled to its largest, so that they share one layout and a scene
+    (``NewtonBackend(reuse=True)``), rather than to a power of two grasps (one of 0.6 of a model would simulate
+    1.7x its trials)."""
     full = max_worlds // per_grasp * per_grasp if fill and pack != "object" and len(batches) > 1 else 0
     worlds = [sum(len(seg.positions) for seg in b) * per_grasp for b in batches]
-    return [filled_worlds(w, per_grasp, 0 if pack == "groups" and w >= max_worlds // 2 else full) for w in worlds]
+    if pack != "groups":
+        return [filled_worlds(w, per_grasp, full) for w in worlds]
+    trials = {}   # (set, scale) -> the group's trials: a large group's (plan_batches) are chunked on their own
+    for seg in (seg for b in batches for seg in b):
+        key = (seg.set_index, seg.scale)
+        trials[key] = trials.get(key, 0) + len(seg.positions) * per_grasp
+    group = [(b[0].set_index, b[0].scale) if large_group(trials[(b[0].set_index, b[0].scale)], max_worlds) else None
+             for b in batches]   # a large group's chunk, or None: a packed batch
+    largest = {}
+    for g, w in zip(group, worlds):
+        largest[g] = max(largest.get(g, 0), w)
+    return [filled_worlds(w, per_grasp, full) if g is None else largest[g] if fill else w
+            for g, w in zip(group, worlds)]
 
 
 def default_fill(pack: str, device) -> bool:
