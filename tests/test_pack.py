@@ -333,6 +333,27 @@ def test_a_scene_rewritten_for_another_batch_of_its_layout_gives_a_new_scenes_re
         scene.rewrite([b, a], second)   # the objects swapped between the worlds
 
 
+def test_a_rewritten_scene_of_one_object_takes_the_new_palms_and_constants():
+    """One object (Newton converts one world and replicates it): the palms are MuJoCo mocap bodies, and the
+    constants MuJoCo computes at the first world's palm (body_invweight0, ...) follow a rewrite, so the rewritten
+    scene's model and results are a new scene's, bit for bit (CPU); before, it kept its first batch's constants."""
+    box = object_geometry(*(lambda m: (m.vertices, m.faces))(trimesh.creation.box(extents=[0.04] * 3)), 1000.0)
+    near, far = pinch_poses(0.0), pinch_poses(0.004)
+    down = np.array([[0, 0, -1.0]] * 2)
+    first = TrialBatch(np.stack([near[0], far[0]]), np.stack([near[1], far[1]]), down, np.ones(2))
+    second = TrialBatch(np.stack([far[0], near[0]]), np.stack([far[1], near[1]]), down[:, [2, 1, 0]], np.ones(2))
+    short = SimSettings(duration=0.05)
+    scene = BatchedScene(box, first, short, "cpu")
+    scene.run()
+    scene.rewrite(box, second)
+    fresh = BatchedScene(box, second, short, "cpu")
+    for name in ("body_pos", "body_quat", "body_invweight0", "dof_invweight0", "actuator_acc0"):
+        np.testing.assert_array_equal(getattr(scene.solver.mjw_model, name).numpy(),
+                                      getattr(fresh.solver.mjw_model, name).numpy(), err_msg=name)
+    for got, want in zip(scene.run(), fresh.run()):
+        np.testing.assert_array_equal(got, want)
+
+
 def test_batches_of_one_layout_reuse_a_scene_with_the_same_results(two_objects):
     """validate_sets: three batches of two of the box's grasps have one layout; the second is prepared while the
     first runs (a second build), the third takes the first one's scene (rewritten, not built); the results equal

@@ -419,6 +419,7 @@ class BatchedScene:
             raise ValueError("rewrite: the batch's layout (world count, hands, objects per world) is not the scene's")
         self.trials = trials
         self._write_trials(self._template)
+        self._place_palm_bodies()
         for fresh, mine in ((self.model.state(), self.state_0), (self.model.state(), self.state_1),
                             (self.model.control(), self.control)):
             for name, value in vars(fresh).items():
@@ -431,6 +432,34 @@ class BatchedScene:
         if hasattr(self.solver, "reset"):
             self.solver.reset(self.state_0)
         self._overflowed.zero_()
+
+    def _place_palm_bodies(self) -> None:
+        """Write the first world's palm placements into mujoco_warp's ``body_pos`` / ``body_quat`` of the palms
+        in every world, as a new scene has them. Newton 1.8 makes each palm (a FIXED root joint) a MuJoCo mocap
+        body, placed per world through ``mocap_pos`` (which ``notify_model_changed`` writes); a new model's
+        ``body_pos`` of it is the template world's palm, and MuJoCo's constants (``body_invweight0``,
+        ``dof_invweight0``, ``actuator_acc0``: the constraints' regularisation) are computed there. A rewritten
+        scene would keep its first batch's, and its results would differ from a new scene's by ~1e-7 m. The
+        values are the compiler's: the position as it is, the quaternion normalised in double precision (wxyz)."""
+        import newton
+
+        if not hasattr(self.solver, "mjc_body_to_newton"):
+            return
+        m = self.model
+        joints = m.joint_count // m.world_count
+        joint_type, parent, child = (a.numpy()[:joints] for a in (m.joint_type, m.joint_parent, m.joint_child))
+        X_p, X_c = m.joint_X_p.numpy()[:joints], m.joint_X_c.numpy()[:joints]
+        first = self.solver.mjc_body_to_newton.numpy()[0]   # world 0's MuJoCo bodies -> Newton body
+        pos, quat = self.solver.mjw_model.body_pos.numpy(), self.solver.mjw_model.body_quat.numpy()
+        for j in np.flatnonzero((joint_type == newton.JointType.FIXED) & (parent < 0)):
+            if not np.allclose(X_c[j], [0, 0, 0, 0, 0, 0, 1]):
+                raise NotImplementedError("a palm joint with a child frame")
+            body = int(np.flatnonzero(first == child[j])[0])
+            q = X_p[j, 3:].astype(np.float64)
+            pos[:, body] = X_p[j, :3]
+            quat[:, body] = (q / np.linalg.norm(q))[[3, 0, 1, 2]]
+        self.solver.mjw_model.body_pos.assign(pos)
+        self.solver.mjw_model.body_quat.assign(quat)
 
     def _write_trials(self, template) -> None:
         """Per-world palm placements, joint angles and targets, friction and gravity."""
