@@ -355,9 +355,9 @@ def test_a_rewritten_scene_of_one_object_takes_the_new_palms_and_constants():
 
 
 def test_batches_of_one_layout_reuse_a_scene_with_the_same_results(two_objects):
-    """validate_sets: three batches of two of the box's grasps have one layout; the second is prepared while the
-    first runs (a second build), the third takes the first one's scene (rewritten, not built); the results equal
-    those of a run that builds every batch (CPU, bit for bit)."""
+    """validate_sets: three batches of two of the box's grasps have one layout; the second, prepared while the
+    first is in flight, waits for the first one's scene (rewritten at its launch, not built), and so does the
+    third; the results equal those of a run that builds every batch (CPU, bit for bit)."""
     from dhagrasp_warp.sim.backends import NewtonBackend
 
     box, _ = read_dataset(two_objects)
@@ -366,9 +366,9 @@ def test_batches_of_one_layout_reuse_a_scene_with_the_same_results(two_objects):
     reused, fresh = NewtonBackend(), NewtonBackend(reuse=False)
     a = validate_sets(sets, [1.0], short, "cpu", max_worlds=12, backend=reused)
     b = validate_sets(sets, [1.0], short, "cpu", max_worlds=12, backend=fresh)
-    assert (reused.builds, reused.rewrites) == (2, 1) and (fresh.builds, fresh.rewrites) == (3, 0)
+    assert (reused.builds, reused.rewrites) == (1, 2) and (fresh.builds, fresh.rewrites) == (3, 0)
     np.testing.assert_array_equal(a.displacement, b.displacement)
     np.testing.assert_array_equal(a.rotation_deg, b.rotation_deg)
     np.testing.assert_array_equal(a.contact, b.contact)
     validate_sets(sets, [1.0], short, "cpu", max_worlds=12, backend=reused)
-    assert reused.builds == 4   # nothing kept from the last run: its scenes went with it
+    assert reused.builds == 2   # nothing kept from the last run: its scenes went with it

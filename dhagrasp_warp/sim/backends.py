@@ -75,15 +75,21 @@ class _NewtonBatch:
     captured steps are queued by a thread of their own: the driver blocks a host thread whose launch queue is
     full, and the caller's thread is meant to build the next batch meanwhile."""
 
-    def __init__(self, scene, side, build_seconds: float, release=None):
+    def __init__(self, scene, side, build_seconds: float, release=None, make=None):
         self.scene, self.side, self.build_seconds, self.release = scene, side, build_seconds, release
+        self._make = make   # with scene None: makes the scene at launch (the one in flight, once its result is read)
         self._queuer, self._error = None, None
 
     def launch(self) -> None:
         import threading
+        import time
 
         import warp as wp
 
+        if self.scene is None:
+            t0 = time.perf_counter()
+            self.scene = self._make()
+            self.build_seconds += time.perf_counter() - t0
         if self.side is None:
             self.scene.launch()
             return
@@ -136,8 +142,10 @@ class NewtonBackend:
         # beside a running simulation (one H100, 2026-12-25), so it has CUDA's default priority
         self._side = {}
         # ``reuse``: a batch of the same layout as a finished one (scene_layout: the same objects per world, e.g. the
-        # next grasps of one object) takes that scene, rewritten (BatchedScene.rewrite), instead of a new build
-        self.reuse, self._idle = reuse, []   # idle: (device alias, scene), newest last
+        # next grasps of one object) takes that scene, rewritten (BatchedScene.rewrite), instead of a new build; one
+        # of the layout of a scene in flight (prepared, its result not read) waits for that scene: it is rewritten
+        # at launch, after the caller has read the last result (the device idle for a rewrite, not a second build)
+        self.reuse, self._idle, self._busy = reuse, [], []   # idle: (device alias, scene), newest last; busy: scenes
         self.builds = self.rewrites = 0   # batches prepared by a new build / by a rewritten scene (for benchmarks)
 
     def simulate(self, geometry, trials, settings, device=None, record=()) -> SimOutput:
@@ -175,22 +183,34 @@ class NewtonBackend:
             if d.alias not in self._side:
                 self._side[d.alias] = wp.Stream(d)
             side = self._side[d.alias]
+        layout = scene_layout(geometry, trials, settings) if self.reuse else None
+
+        def make():
+            scene = self._take(d.alias, layout) if self.reuse else None
+            # sync_enter=False: the side stream does not wait for the simulation already queued (Warp's default
+            # makes it wait, and the build's host reads then wait for that simulation too)
+            with wp.ScopedStream(side, sync_enter=False) if side is not None else contextlib.nullcontext():
+                if scene is not None:
+                    scene.rewrite(geometry, trials)
+                    self.rewrites += 1
+                else:
+                    scene = BatchedScene(geometry, trials, settings, d)
+                    scene.capture()
+                    self.builds += 1
+            if self.reuse:
+                self._busy.append(scene)
+            return scene
+
+        release = self._give if self.reuse else None
+        idle = any(a == d.alias and s.layout == layout for a, s in self._idle)
+        if self.reuse and not idle and any(s.device.alias == d.alias and s.layout == layout for s in self._busy):
+            return _NewtonBatch(None, side, 0.0, release, make)   # made at launch, from the scene in flight
         t0 = time.perf_counter()
-        scene = self._take(d.alias, scene_layout(geometry, trials, settings)) if self.reuse else None
-        # sync_enter=False: the side stream does not wait for the simulation already queued (Warp's default
-        # makes it wait, and the build's host reads then wait for that simulation too)
-        with wp.ScopedStream(side, sync_enter=False) if side is not None else contextlib.nullcontext():
-            if scene is not None:
-                scene.rewrite(geometry, trials)
-                self.rewrites += 1
-            else:
-                scene = BatchedScene(geometry, trials, settings, d)
-                scene.capture()
-                self.builds += 1
-        return _NewtonBatch(scene, side, time.perf_counter() - t0, self._give if self.reuse else None)
+        scene = make()
+        return _NewtonBatch(scene, side, time.perf_counter() - t0, release)
 
     def clear(self) -> None:
-        self._idle = []
+        self._idle, self._busy = [], []
 
     def _take(self, alias: str, layout):
         """An idle scene of ``layout`` on the device, taken out of the pool (None: none)."""
@@ -201,6 +221,7 @@ class NewtonBackend:
 
     def _give(self, scene) -> None:
         """A scene whose result was read, kept for the next batch of its layout (the oldest dropped)."""
+        self._busy = [s for s in self._busy if s is not scene]
         self._idle = (self._idle + [(scene.device.alias, scene)])[-self.IDLE_SCENES:]
 
     def device_name(self, device) -> str:

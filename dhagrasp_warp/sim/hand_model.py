@@ -16,6 +16,7 @@ their own frames). Files are written once per side into a cache folder keyed by 
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import os
 import pathlib
@@ -142,7 +143,13 @@ def hand_mjcf(side: str = "right", cache_dir: str | os.PathLike | None = None) -
 
 def finger_joint_names(side: str = "right") -> list[str]:
     """The 22 joint names of the generated hand in tree order (DexGraspNet's order)."""
-    return [j.get("name") for j in palm_body_element(side).iter("joint")]
+    return list(_joint_names(side))
+
+
+@functools.lru_cache(maxsize=2)
+def _joint_names(side: str) -> tuple[str, ...]:
+    # parsing the source MJCF takes ~0.3 s on the 2-core CPU, and every scene's trials are written by these names
+    return tuple(j.get("name") for j in palm_body_element(side).iter("joint"))
 
 
 def actuator_force_limits(side: str = "right") -> np.ndarray:

@@ -471,12 +471,12 @@ class BatchedScene:
         target = m.joint_target_q.numpy().reshape(W, -1)
         lower = m.joint_limit_lower.numpy().reshape(W, -1)
         upper = m.joint_limit_upper.numpy().reshape(W, -1)
-        labels = template.joint_label
+        labels, names = template.joint_label, finger_joint_names()
         for side, pose, goal in zip(t.sides, (t.right_pose, t.left_pose), (t.right_target, t.left_target)):
             mine = [j for j, label in enumerate(labels) if label.startswith(f"{side}/")]
             root = next(j for j in mine if template.joint_type[j] == newton.JointType.FIXED)
             X_p[:, root] = pose_transforms(pose)
-            for k, name in enumerate(finger_joint_names()):
+            for k, name in enumerate(names):
                 j = next(j for j in mine if labels[j].endswith("/" + name))
                 qi, di = template.joint_q_start[j], template.joint_qd_start[j]
                 q[:, qi] = np.clip(pose[:, 9 + k], lower[:, di], upper[:, di])
