@@ -143,7 +143,7 @@ def sweep(args) -> None:
         return trace_step(args, sets, frictions, settings, max_worlds)
     few = [s.rows(slice(None, 1)) for s in sets[:2]]
     variants = [_variant(v, settings) for v in args.packs.split(",")]
-    warm = {repr((pack, s)): (pack, replace(s, duration=s.dt * 4)) for _, pack, _, _, s in variants}
+    warm = {repr((pack, s)): (pack, replace(s, duration=s.dt * 4)) for _, pack, _, s in variants}
     for pack, s in warm.values():  # compile every kernel the paths and settings use, untimed
         validate_sets(few, frictions[:1], s, args.device, 6 * len(few), pack=pack)
     print("\n| packing | batches | models built / reused | trials | worlds simulated | end-to-end s | build s | rest s "
@@ -151,10 +151,12 @@ def sweep(args) -> None:
           f"{variants[0][0]} % | max abs. displacement diff. m |")
     print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     base = None
-    for name, pack, serial, fresh, s in [v for _ in range(args.repeat) for v in variants]:
-        backend = NewtonBackend(reuse=not fresh)
+    for name, pack, modes, s in [v for _ in range(args.repeat) for v in variants]:
+        backend = NewtonBackend(reuse="fresh" not in modes)
+        fill = True if "fill" in modes else default_fill(pack, args.device)
         t0 = time.perf_counter()
-        r = validate_sets(sets, frictions, s, args.device, max_worlds, backend=backend, pack=pack, overlap=not serial)
+        r = validate_sets(sets, frictions, s, args.device, max_worlds, backend=backend, pack=pack,
+                          overlap="serial" not in modes, fill=fill)
         total = time.perf_counter() - t0
         agree = diff = "-"
         if base is None:
@@ -164,7 +166,7 @@ def sweep(args) -> None:
             agree = f"{100 * same.mean():.2f}"
             diff = f"{np.abs(r.displacement - base.displacement).max():.2g}"
         plan = plan_batches(sets, 6 * len(frictions), max_worlds, pack)
-        worlds = sum(batch_worlds(plan, 6 * len(frictions), max_worlds, pack, default_fill(pack, args.device)))
+        worlds = sum(batch_worlds(plan, 6 * len(frictions), max_worlds, pack, fill))
         run = total - r.build_time
         print(f"| {name} | {len(plan)} | {backend.builds} / {backend.rewrites} | {r.trial_count} | {worlds} | "
               f"{total:.1f} | {r.build_time:.1f} | {run:.1f} | "
@@ -173,16 +175,16 @@ def sweep(args) -> None:
 
 
 def _variant(text: str, settings: SimSettings) -> tuple:
-    """A --packs entry PACK[/serial][/fresh][@NJMAX:NCONMAX][+FIELD=VALUE ...] -> (text, pack, serial, fresh,
+    """A --packs entry PACK[/serial][/fresh][/fill][@NJMAX:NCONMAX][+FIELD=VALUE ...] -> (text, pack, modes,
     settings): "objects/serial" builds each batch only after the last one's result; "/fresh" builds every batch
-    anew (no scene reused for a batch of the same layout); "@256:64" gives the solver 256 constraint rows and 64
-    contacts a world; "+tolerance=1e-6+substeps=12" changes those SimSettings fields."""
+    anew (no scene reused for a batch of the same layout); "/fill" fills short batches (the default on CUDA
+    only); "@256:64" gives the solver 256 constraint rows and 64 contacts a world; "+tolerance=1e-6+substeps=12" changes those SimSettings fields."""
     head, *fields = text.split("+")
     head, _, room = head.partition("@")
     pack, *modes = head.split("/")
-    if pack not in PACKS or not set(modes) <= {"serial", "fresh"}:
-        raise SystemExit(f"bench_validate: --packs entry {text!r}: expected PACK[/serial][/fresh][@NJMAX:NCONMAX]"
-                         f"[+FIELD=VALUE], PACK one of {PACKS}")
+    if pack not in PACKS or not set(modes) <= {"serial", "fresh", "fill"}:
+        raise SystemExit(f"bench_validate: --packs entry {text!r}: expected PACK[/serial][/fresh][/fill]"
+                         f"[@NJMAX:NCONMAX][+FIELD=VALUE], PACK one of {PACKS}")
     changes = {}
     if room:
         njmax, _, nconmax = room.partition(":")
@@ -198,7 +200,7 @@ def _variant(text: str, settings: SimSettings) -> tuple:
         settings = replace(settings, **{k: _parse(kinds[k], v) for k, v in changes.items()})
     except ValueError as e:
         raise SystemExit(f"bench_validate: --packs entry {text!r}: {e}") from None
-    return text, pack, "serial" in modes, "fresh" in modes, settings
+    return text, pack, frozenset(modes), settings
 
 
 def _parse(kind: type, value):
@@ -361,7 +363,8 @@ def main(argv=None) -> None:
     p.add_argument("--packs", default="object,objects",
                    help=f"packings for --sweep, in this order (of {','.join(PACKS)}; the first is the baseline the "
                         "verdicts are compared with; '<pack>/serial': without building the next batch while one "
-                        "simulates; '<pack>@NJMAX:NCONMAX': the solver's constraint rows and contacts a world)")
+                        "simulates; '/fresh': every batch built, none reused; '/fill': short batches filled, as on "
+                        "CUDA; '<pack>@NJMAX:NCONMAX': the solver's constraint rows and contacts a world)")
     p.add_argument("--repeat", type=int, default=1,
                    help="--sweep: run the packings this many times (later rounds: every world count compiled)")
     p.add_argument("--limit", type=int, default=None, help="--sweep: grasps per object (default: all; 1 on cpu)")
