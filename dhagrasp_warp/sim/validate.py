@@ -351,38 +351,40 @@ def validate_sets(sets: list[GraspSet], frictions=PAPER_FRICTIONS, settings: Sim
             if progress is not None:
                 progress(plan[k][0])
 
-    for k, (batch, target) in enumerate(zip(batches, targets)):
-        count, batch_codes, rows, want, name = plan[k]
-        part = None if parts is None or want else parts.load_part(name, rows, batch_codes)
-        if part is not None:
+    try:
+        for k, (batch, target) in enumerate(zip(batches, targets)):
+            count, batch_codes, rows, want, name = plan[k]
+            part = None if parts is None or want else parts.load_part(name, rows, batch_codes)
+            if part is not None:
+                settle()
+                done.append(part)
+                if progress is not None:
+                    progress(count)
+                continue
+            start = time.perf_counter()
+            objects, trials = batch_trials(batch, sets, poses, geometries, frictions, settings)
+            worlds = trials.world_count
+            if worlds < target:
+                trials = trials.take(np.minimum(np.arange(target), worlds - 1))
+            geometry = objects[0] if len(objects) == 1 else objects
+            live = {(seg.set_index, seg.scale) for seg in batch[-1:]}
+            geometries = {key: g for key, g in geometries.items() if key in live}
+            if want:   # recorded motion: stepped eagerly, alone
+                settle()
+                done.append(finish(k, engine.simulate(geometry, trials, settings, device, record=want), worlds, objects,
+                                   trials, start))
+                if progress is not None:
+                    progress(count)
+                continue
+            if not overlap:
+                settle()
+            job = engine.prepare(geometry, trials, settings, device)   # while the last batch still simulates
             settle()
-            done.append(part)
-            if progress is not None:
-                progress(count)
-            continue
-        start = time.perf_counter()
-        objects, trials = batch_trials(batch, sets, poses, geometries, frictions, settings)
-        worlds = trials.world_count
-        if worlds < target:
-            trials = trials.take(np.minimum(np.arange(target), worlds - 1))
-        geometry = objects[0] if len(objects) == 1 else objects
-        live = {(seg.set_index, seg.scale) for seg in batch[-1:]}
-        geometries = {key: g for key, g in geometries.items() if key in live}
-        if want:   # recorded motion: stepped eagerly, alone
-            settle()
-            done.append(finish(k, engine.simulate(geometry, trials, settings, device, record=want), worlds, objects,
-                               trials, start))
-            if progress is not None:
-                progress(count)
-            continue
-        if not overlap:
-            settle()
-        job = engine.prepare(geometry, trials, settings, device)   # while the last batch still simulates
+            job.launch()
+            pending = (k, job, worlds, objects, trials, start)
         settle()
-        job.launch()
-        pending = (k, job, worlds, objects, trials, start)
-    settle()
-    engine.clear()   # the scenes kept for reuse (GPU memory) go with the run
+    finally:
+        engine.clear()   # the scenes kept for reuse (GPU memory) go with the run, or with its error
     if not done:
         raise ValueError("nothing to validate: no grasps")
     codes = [c for count, batch_codes, *_ in plan for c in batch_codes]
