@@ -330,7 +330,7 @@ def build_while_simulating(geometry, trials, settings, device) -> None:
     while the same batch simulates (its full duration, queued as a sweep queues it): the wall seconds, and the
     functions whose own (self) seconds grew most, i.e. where the build waits (cProfile on Python 3.12 also sees
     the thread that queues the simulation's steps, blocked in ``capture_launch`` while the launch queue is full)."""
-    backend = NewtonBackend()
+    backend = NewtonBackend(reuse=False)   # a build each time: a scene of the same layout would be waited for
     build = lambda: backend.prepare(geometry, trials, settings, device)  # noqa: E731
     running = build()   # first: what the build compiles is compiled before the timed builds
     _, alone, before = profiled(build)
