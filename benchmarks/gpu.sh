@@ -16,7 +16,8 @@
 #   ... gpu.sh checks                   # bench_invariance, the sample's SymOpt, sweep_packs, full_grids, step_sizes
 #   ... gpu.sh levers                   # the sample's SymOpt, trace_validate, then validate_levers (solver options, steps)
 #   ... gpu.sh overlap                  # OVERLAP_DATA=DIR: its sweep with batches built after and during the last one's
-#                                       # run, all its pairs (overlapped), scenes reused or not (1,024 worlds),
+#                                       # run, all its pairs (overlapped; --pack objects against groups),
+#                                       # scenes reused or not (1,024 worlds),
 #                                       # trace_validate, then max_steps_bench
 #   ... gpu.sh full_grids               # the full check's object grid at three steps and its stop at the threshold
 #                                       # (GRID_DATA: a dataset's kept pairs as well)
