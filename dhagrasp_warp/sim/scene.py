@@ -376,12 +376,11 @@ class BatchedScene:
         templates = {}
         hands = _hands_builder(trials.sides, settings) if len(objects) > 1 else None
         builder = newton.ModelBuilder()
-        starts = np.flatnonzero(np.r_[True, index[1:] != index[:-1]])
-        for a, b in zip(starts, np.r_[starts[1:], len(index)]):
+        for a, b in object_runs(index):
             k = int(index[a])
             if k not in templates:
                 templates[k] = _world_builder(objects[k], trials.sides, settings, hull_count, hands)
-            builder.replicate(templates[k][0], int(b - a))
+            builder.replicate(templates[k][0], b - a)
         template, self.object_body_local = templates[int(index[0])]
         self.layout = scene_layout(geometry, trials, settings)
         self._template = template
@@ -628,6 +627,14 @@ def world_objects(geometry, trials: TrialBatch) -> tuple[list[ObjectGeometry], n
     return objects, index
 
 
+def object_runs(index: np.ndarray) -> list[tuple[int, int]]:
+    """The (start, stop) of each run of consecutive worlds of one object (``index``: each world's object)."""
+    if not len(index):
+        return []
+    starts = np.flatnonzero(np.r_[True, index[1:] != index[:-1]])
+    return [(int(a), int(b)) for a, b in zip(starts, np.r_[starts[1:], len(index)])]
+
+
 def scene_layout(geometry, trials: TrialBatch, settings: SimSettings) -> tuple:
     """What a :class:`BatchedScene`'s model holds beyond the per-world trial data (palms, joints, targets,
     friction, gravity): the settings, world count and hands, the hull padding, and each run of consecutive worlds'
@@ -646,8 +653,7 @@ def scene_layout(geometry, trials: TrialBatch, settings: SimSettings) -> tuple:
         return h.hexdigest()
 
     keys = [key(g) for g in objects]
-    starts = np.flatnonzero(np.r_[True, index[1:] != index[:-1]]) if len(index) else np.zeros(0, np.int64)
-    runs = tuple((keys[int(index[a])], int(b - a)) for a, b in zip(starts, np.r_[starts[1:], len(index)]))
+    runs = tuple((keys[int(index[a])], b - a) for a, b in object_runs(index))
     padding = None if len(objects) == 1 else max(len(g.hulls) for g in objects)
     return repr(sorted(vars(settings).items())), trials.world_count, tuple(trials.sides), padding, runs
 
