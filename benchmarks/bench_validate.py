@@ -153,7 +153,7 @@ def sweep(args) -> None:
     base = None
     for name, pack, modes, s in [v for _ in range(args.repeat) for v in variants]:
         backend = NewtonBackend(reuse="fresh" not in modes)
-        fill = True if "fill" in modes else default_fill(pack, args.device)
+        fill = "fill" in modes or default_fill(pack, args.device)
         t0 = time.perf_counter()
         r = validate_sets(sets, frictions, s, args.device, max_worlds, backend=backend, pack=pack,
                           overlap="serial" not in modes, fill=fill)
@@ -178,7 +178,8 @@ def _variant(text: str, settings: SimSettings) -> tuple:
     """A --packs entry PACK[/serial][/fresh][/fill][@NJMAX:NCONMAX][+FIELD=VALUE ...] -> (text, pack, modes,
     settings): "objects/serial" builds each batch only after the last one's result; "/fresh" builds every batch
     anew (no scene reused for a batch of the same layout); "/fill" fills short batches (the default on CUDA
-    only); "@256:64" gives the solver 256 constraint rows and 64 contacts a world; "+tolerance=1e-6+substeps=12" changes those SimSettings fields."""
+    only); "@256:64" gives the solver 256 constraint rows and 64 contacts a world; "+tolerance=1e-6+substeps=12"
+    changes those SimSettings fields."""
     head, *fields = text.split("+")
     head, _, room = head.partition("@")
     pack, *modes = head.split("/")
@@ -295,7 +296,8 @@ BUILD_PARTS = ("replicate", "finalize", "_write_trials", "_make_solver", "_conve
 
 
 def profiled(build):
-    """``build()`` under cProfile: (its result, wall seconds synchronized, {(file, line, name): (self s, cumulative s)})."""
+    """``build()`` under cProfile: (its result, wall seconds synchronized,
+    {(file, line, name): (self s, cumulative s)})."""
     import cProfile
     import pstats
 
