@@ -19,6 +19,8 @@
 #                                       # run, all its pairs (overlapped; --pack objects against groups),
 #                                       # scenes reused or not (1,024 worlds),
 #                                       # trace_validate, then max_steps_bench
+#   ... gpu.sh packs                    # PACKS_DATA=DIR: all its pairs by --pack objects, groups and object (twice),
+#                                       # the suite's CUDA tests, then scenes reused or not (1,024 worlds)
 #   ... gpu.sh full_grids               # the full check's object grid at three steps and its stop at the threshold
 #                                       # (GRID_DATA: a dataset's kept pairs as well)
 #   ... gpu.sh profile                  # cProfile of the sample's and the 27 demo objects' SymOpt (SYMOPT_ARGS: more options)
@@ -466,6 +468,21 @@ overlap_sweep() {  # Table II's sweep of kept pairs (OVERLAP_DATA, default: the 
   TRACE_DATA=$data trace_validate
 }
 
+packs_sweep() {  # all kept pairs of PACKS_DATA (default: the sample's SymOpt run) by the three packings in one process,
+  # twice (the first round pays the cold compile and each world count's first build; the second is the measured one),
+  # the CUDA tests of the suite, then the reuse stages of overlap_sweep (1,024 worlds)
+  local data=${PACKS_DATA:-$RUNS/dgn} all=$(pick "" "--limit 2")
+  stage packs_full "$(pick 900 300)" python benchmarks/bench_validate.py --sweep "$data" --device $DEV $all \
+    --packs objects,groups,object --repeat 2
+  stage cuda_tests 300 python -m pytest -o addopts= -p no:cacheprovider -q \
+    tests/test_validate.py::test_cuda_graph_replays_continue_the_odd_step tests/test_hand.py::test_cuda_matches_cpu \
+    tests/test_energies.py::test_cuda_matches_cpu
+  stage compile_reuse 300 python benchmarks/bench_validate.py --sweep "$data" --device $DEV $all \
+    --max-worlds $(pick 1024 72) --duration $(pick 0.05 0.01) --packs objects,groups
+  stage reuse_sweep "$(pick 480 300)" python benchmarks/bench_validate.py --sweep "$data" --device $DEV $all \
+    --max-worlds $(pick 1024 72) --packs objects/fresh,objects,groups
+}
+
 max_steps_bench() {  # SymOpt's step cap on the sample (DGN_SOURCES an object): kept pairs against time, 200 the baseline
   stage max_steps "$(pick 480 300)" python benchmarks/bench_max_steps.py --device $DEV --dexgraspnet "$DGN/dataset" \
     "$DGN/meshdata" --sources $(pick ${DGN_SOURCES:-130} 3) --caps $(pick 200,140,100,60 20,5) \
@@ -637,6 +654,11 @@ case "$1" in
     trace_validate
     validate_levers
     log "levers done"; touch "$RES/DONE" ;;
+  packs)   # packs_sweep on kept pairs made elsewhere (PACKS_DATA, e.g. .runs/dgn carried; copied first)
+    begin warp,newton
+    [ -d "${PACKS_DATA:-}" ] && { rm -rf "$RUNS/packs_data" && cp -r "$PACKS_DATA" "$RUNS/packs_data"; }
+    PACKS_DATA=$RUNS/packs_data packs_sweep
+    log "packs done"; touch "$RES/DONE" ;;
   overlap)   # overlap_sweep on kept pairs made elsewhere (OVERLAP_DATA, e.g. .runs/dgn carried; copied first)
     begin warp,newton
     [ -d "${OVERLAP_DATA:-}" ] && { rm -rf "$RUNS/overlap_data" && cp -r "$OVERLAP_DATA" "$RUNS/overlap_data"; }
