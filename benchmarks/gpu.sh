@@ -21,6 +21,7 @@
 #                                       # trace_validate, then max_steps_bench
 #   ... gpu.sh packs                    # PACKS_DATA=DIR: all its pairs by --pack objects, groups and object (twice),
 #                                       # the suite's CUDA tests, then scenes reused or not (1,024 worlds)
+#   ... gpu.sh reuse                    # PACKS_DATA=DIR: scenes reused on CUDA against every batch built (1,024 worlds)
 #   ... gpu.sh full_grids               # the full check's object grid at three steps and its stop at the threshold
 #                                       # (GRID_DATA: a dataset's kept pairs as well)
 #   ... gpu.sh profile                  # cProfile of the sample's and the 27 demo objects' SymOpt (SYMOPT_ARGS: more options)
@@ -483,6 +484,15 @@ packs_sweep() {  # all kept pairs of PACKS_DATA (default: the sample's SymOpt ru
     --max-worlds $(pick 1024 72) --packs objects/fresh,objects,groups
 }
 
+reuse_cuda() {  # a batch of the layout in flight builds a second scene on CUDA (the two rewritten in turn): every
+  # batch built against the reuse, bracketed (REUSE_GRASPS an object, 1,024 worlds), and test_pack's CUDA test
+  local data=${PACKS_DATA:-$RUNS/dgn} g=$(pick ${REUSE_GRASPS:-60} 1)
+  stage reuse_cuda "$(pick 420 300)" python benchmarks/bench_validate.py --sweep "$data" --device $DEV --limit $g \
+    --max-worlds $(pick 1024 72) --packs groups/fresh,groups,groups/fresh
+  stage cuda_test_pack 200 python -m pytest -o addopts= -p no:cacheprovider -q \
+    tests/test_pack.py::test_on_cuda_a_batch_of_the_layout_in_flight_builds_a_second_scene
+}
+
 max_steps_bench() {  # SymOpt's step cap on the sample (DGN_SOURCES an object): kept pairs against time, 200 the baseline
   stage max_steps "$(pick 480 300)" python benchmarks/bench_max_steps.py --device $DEV --dexgraspnet "$DGN/dataset" \
     "$DGN/meshdata" --sources $(pick ${DGN_SOURCES:-130} 3) --caps $(pick 200,140,100,60 20,5) \
@@ -654,6 +664,11 @@ case "$1" in
     trace_validate
     validate_levers
     log "levers done"; touch "$RES/DONE" ;;
+  reuse)   # reuse_cuda on kept pairs made elsewhere (PACKS_DATA, copied first)
+    begin warp,newton
+    [ -d "${PACKS_DATA:-}" ] && { rm -rf "$RUNS/packs_data" && cp -r "$PACKS_DATA" "$RUNS/packs_data"; }
+    PACKS_DATA=$RUNS/packs_data reuse_cuda
+    log "reuse done"; touch "$RES/DONE" ;;
   packs)   # packs_sweep on kept pairs made elsewhere (PACKS_DATA, e.g. .runs/dgn carried; copied first)
     begin warp,newton
     [ -d "${PACKS_DATA:-}" ] && { rm -rf "$RUNS/packs_data" && cp -r "$PACKS_DATA" "$RUNS/packs_data"; }

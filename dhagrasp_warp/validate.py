@@ -17,7 +17,7 @@ from . import cli
 from .distributed import TaskFailures, init_ray
 from .sim.backends import BACKENDS
 from .sim.distributed import validate_ray
-from .sim.pack import PACKS
+from .sim.pack import DEFAULT_PACK, PACKS
 from .sim.report import write_report
 from .sim.scene import DIRECTIONS, DRIVE_LIMITS, SimSettings
 from .sim.validate import (  # noqa: F401  (the library names this command used to export)
@@ -49,7 +49,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--backend", choices=sorted(BACKENDS), default="newton",
                    help="newton: batched Newton worlds (GPU or CPU); mujoco-c: MuJoCo's C engine, one trial at a time")
     p.add_argument("--max-worlds", type=cli.positive_int, default=4096, help="worlds per batched model (memory)")
-    p.add_argument("--pack", choices=PACKS, default="objects",
+    p.add_argument("--pack", choices=PACKS, default=DEFAULT_PACK,
                    help="objects: each batched model holds up to --max-worlds trials of any objects and scales; "
                         "object: one model per object and scale (MuJoCo C and --ray always run per object); "
                         "groups: one model per object and scale where it fills half a model, the smaller ones "

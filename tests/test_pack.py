@@ -256,9 +256,9 @@ def test_the_next_batch_is_built_while_the_last_one_simulates(two_objects, monke
 def test_the_command_takes_pack():
     from dhagrasp_warp.validate import build_parser
 
-    assert build_parser().parse_args(["DATA"]).pack == "objects"
+    assert build_parser().parse_args(["DATA"]).pack == "groups"
     assert build_parser().parse_args(["DATA", "--pack", "object"]).pack == "object"
-    assert build_parser().parse_args(["DATA", "--pack", "groups"]).pack == "groups"
+    assert build_parser().parse_args(["DATA", "--pack", "objects"]).pack == "objects"
     with pytest.raises(SystemExit) as e:
         build_parser().parse_args(["DATA", "--pack", "worlds"])
     assert e.value.code == 2
@@ -356,8 +356,8 @@ def test_a_rewritten_scene_of_one_object_takes_the_new_palms_and_constants():
 
 def test_batches_of_one_layout_reuse_a_scene_with_the_same_results(two_objects):
     """validate_sets: three batches of two of the box's grasps have one layout; the second, prepared while the
-    first is in flight, waits for the first one's scene (rewritten at its launch, not built), and so does the
-    third; the results equal those of a run that builds every batch (CPU, bit for bit)."""
+    first is in flight, waits on the CPU for the first one's scene (rewritten at its launch, not built), and so
+    does the third; the results equal those of a run that builds every batch (CPU, bit for bit)."""
     from dhagrasp_warp.sim.backends import NewtonBackend
 
     box, _ = read_dataset(two_objects)
@@ -372,3 +372,21 @@ def test_batches_of_one_layout_reuse_a_scene_with_the_same_results(two_objects):
     np.testing.assert_array_equal(a.contact, b.contact)
     validate_sets(sets, [1.0], short, "cpu", max_worlds=12, backend=reused)
     assert reused.builds == 2   # nothing kept from the last run: its scenes went with it
+
+
+@pytest.mark.skipif(not __import__("warp").is_cuda_available(), reason="needs CUDA")
+def test_on_cuda_a_batch_of_the_layout_in_flight_builds_a_second_scene(two_objects):
+    """On CUDA the batch prepared while the first of its layout simulates builds a scene of its own (on the side
+    stream, overlapped) rather than waiting; the third rewrites the first scene, the fourth the second; verdicts
+    as a run that builds every batch (GPU rounding aside: displacements within 1e-5 m)."""
+    from dhagrasp_warp.sim.backends import NewtonBackend
+
+    box, _ = read_dataset(two_objects)
+    sets = [box.rows(np.array([0, 1, 1, 0, 0, 1, 1, 0]))]
+    short = SimSettings(duration=0.05)
+    reused, fresh = NewtonBackend(), NewtonBackend(reuse=False)
+    a = validate_sets(sets, [1.0], short, "cuda:0", max_worlds=12, backend=reused)
+    b = validate_sets(sets, [1.0], short, "cuda:0", max_worlds=12, backend=fresh)
+    assert (reused.builds, reused.rewrites) == (2, 2) and (fresh.builds, fresh.rewrites) == (4, 0)
+    np.testing.assert_allclose(a.displacement, b.displacement, atol=1e-5)
+    np.testing.assert_array_equal(a.contact, b.contact)

@@ -142,9 +142,12 @@ class NewtonBackend:
         # beside a running simulation (one H100, 2026-12-25), so it has CUDA's default priority
         self._side = {}
         # ``reuse``: a batch of the same layout as a finished one (scene_layout: the same objects per world, e.g. the
-        # next grasps of one object) takes that scene, rewritten (BatchedScene.rewrite), instead of a new build; one
-        # of the layout of a scene in flight (prepared, its result not read) waits for that scene: it is rewritten
-        # at launch, after the caller has read the last result (the device idle for a rewrite, not a second build)
+        # next grasps of one object) takes that scene, rewritten (BatchedScene.rewrite), instead of a new build. One
+        # of the layout of a scene in flight (prepared, its result not read): on the CPU, where nothing runs beside
+        # the host, it waits for that scene and rewrites it at launch, after the caller has read the last result;
+        # on CUDA it builds a second scene on the side stream while the first simulates (waiting serialised the
+        # rewrites with the simulations: at 1,024 worlds on one H100, 2026-12-25, 8 rewrites made a sweep 1.2x
+        # slower), so a run of one layout builds two scenes and rewrites them in turn
         self.reuse, self._idle, self._busy = reuse, [], []   # idle: (device alias, scene), newest last; busy: scenes
         self.builds = self.rewrites = 0   # batches prepared by a new build / by a rewritten scene (for benchmarks)
 
@@ -203,7 +206,8 @@ class NewtonBackend:
 
         release = self._give if self.reuse else None
         idle = any(a == d.alias and s.layout == layout for a, s in self._idle)
-        if self.reuse and not idle and any(s.device.alias == d.alias and s.layout == layout for s in self._busy):
+        in_flight = any(s.device.alias == d.alias and s.layout == layout for s in self._busy)
+        if self.reuse and side is None and not idle and in_flight:
             return _NewtonBatch(None, side, 0.0, release, make)   # made at launch, from the scene in flight
         t0 = time.perf_counter()
         scene = make()

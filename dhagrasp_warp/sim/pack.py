@@ -3,7 +3,7 @@
 Validation (:mod:`.validate`) cuts a run's grasps into batches, one Newton model each: with
 ``pack="objects"`` consecutive grasps of any objects and scales fill every model to ``max_worlds``
 worlds, with ``pack="object"`` each (object, scale) group is chunked on its own, with ``pack="groups"``
-the groups of at least half a model are chunked on their own and the smaller ones packed. A backend that
+(``DEFAULT_PACK``) the groups of at least half a model are chunked on their own and the smaller ones packed. A backend that
 simulates one object per call (``packs_objects`` False, MuJoCo C) always runs per object. The
 worlds of a packed model hold different objects through :class:`~.scene.BatchedScene`'s list of
 geometries (``TrialBatch.object_index``). See docs/validation.md.
@@ -19,6 +19,10 @@ from .backends import get_backend
 from .scene import TrialBatch
 
 PACKS = ("objects", "object", "groups")  # any objects and scales / one per object and scale / large groups alone
+# the default packing: on one H100 (2026-12-25) the sample's 14,724 trials ran 1.10-1.16x faster end to end than
+# with "objects" (fewer and one-object builds; docs/performance.md), and at DexGraspNet's ~10,400 trials an (object,
+# scale) group nearly every model is one object's
+DEFAULT_PACK = "groups"
 
 
 @dataclass
@@ -32,7 +36,7 @@ class BatchSegment:
 
 
 def plan_batches(sets: list, per_grasp: int, max_worlds: int,
-                 pack: str = "objects") -> list[list[BatchSegment]]:
+                 pack: str = DEFAULT_PACK) -> list[list[BatchSegment]]:
     """The batches of a validation run, each a list of segments (one object and scale each), in
     dataset order: object, then scale (ascending), then grasp. ``pack="objects"``: the grasps are
     cut into consecutive batches of ``max_worlds // per_grasp`` grasps across objects, scales and

@@ -1,8 +1,9 @@
 """Grasp-holding validation of a dataset in Newton: six gravity directions x a friction sweep.
 
 The library behind ``python -m dhagrasp_warp.validate DATASET`` (its CLI: :mod:`dhagrasp_warp.validate`).
-Every (grasp, friction, direction) trial is one world of a batched Newton model (by default one model
-per ``max_worlds`` trials of any objects and scales; ``pack="object"``: one per object and scale).
+Every (grasp, friction, direction) trial is one world of a batched Newton model (by default, ``pack="groups"``,
+one model per (object, scale) group that fills half of ``max_worlds`` worlds, the smaller groups packed together;
+``pack="objects"``: any objects and scales in one model; ``pack="object"``: one per object and scale).
 Verdicts per trial: the anchors' rule (some hand-object contact remains at the end) and ours (the
 object moved less than 2 cm and turned less than 15 degrees). A grasp succeeds at a friction when
 all six directions pass. See docs/validation.md.
@@ -24,7 +25,7 @@ from ..store.reader import Dataset
 from .backends import get_backend
 from ..pose import JOINTS, POSE_DIM
 from ..rotation import xyzw_to_wxyz
-from .pack import concatenate, effective_pack, large_group, plan_batches
+from .pack import DEFAULT_PACK, concatenate, effective_pack, large_group, plan_batches
 from .scene import DIRECTION_NAMES, DIRECTIONS, SimSettings, TrialBatch, object_geometry
 
 PAPER_FRICTIONS = (0.5, 1.0, 1.5, 2.0, 2.5, 3.0)
@@ -263,14 +264,14 @@ def default_fill(pack: str, device) -> bool:
 def validate_sets(sets: list[GraspSet], frictions=PAPER_FRICTIONS, settings: SimSettings | None = None,
                   device=None, max_worlds: int = 4096, backend: str = "newton", progress=None,
                   parts: PartStore | None = None, record: int = 0, motion_dir=None,
-                  pack: str = "objects", fill: bool | None = None, overlap: bool = True) -> ValidationResult:
+                  pack: str = DEFAULT_PACK, fill: bool | None = None, overlap: bool = True) -> ValidationResult:
     """Run every grasp x friction x direction trial of ``sets``; ``progress(n)`` is called per batch.
 
-    ``pack``: "objects" (default) fills each batched model with up to ``max_worlds`` trials of any
+    ``pack``: "objects" fills each batched model with up to ``max_worlds`` trials of any
     objects and scales (:func:`plan_batches`); "object" builds one model per object and scale (the
     only way for a backend that simulates one object at a time, e.g. MuJoCo C, which always takes
-    it); "groups" one model per object and scale for the groups of at least half a model, packing the
-    rest. ``fill``: in a packed run of several batches, a batch with fewer worlds than the others is
+    it); "groups" (default, ``DEFAULT_PACK``) one model per object and scale for the groups of at least half a
+    model, packing the rest. ``fill``: in a packed run of several batches, a batch with fewer worlds than the others is
     filled up with copies of its last world (their results dropped) to a power-of-two number of
     grasps (:func:`filled_worlds`), so the models of a run have a few world counts:
     mujoco_warp specialises kernels on the per-world arrays' sizes, and each new world count
@@ -450,7 +451,7 @@ def write_motion(folder, code: str, rows: np.ndarray, frictions, motion: dict, s
 
 
 def run_key(frictions, settings: SimSettings, backend: str, max_worlds: int, limit, what: str,
-            pack: str = "objects") -> dict:
+            pack: str = DEFAULT_PACK) -> dict:
     """Everything that changes a validation run's finished batches (the resume check). ``contacts`` names the
     pairs that may touch: batches of Newton runs before 2026-12-24 let the two hands collide (no such key)."""
     return {"frictions": [float(f) for f in frictions], "settings": asdict(settings), "backend": backend,
@@ -527,7 +528,7 @@ def values_of(result: ValidationResult, stored: dict[str, np.ndarray]) -> np.nda
 def validate_dataset(folder, frictions=PAPER_FRICTIONS, settings: SimSettings | None = None, device=None,
                      max_worlds: int = 4096, limit: int | None = None, backend: str = "newton",
                      progress=None, parts: PartStore | None = None, record: int = 0, motion_dir=None,
-                     sources: bool = False, pack: str = "objects") -> ValidationResult:
+                     sources: bool = False, pack: str = DEFAULT_PACK) -> ValidationResult:
     """Validate the grasps of a dataset folder (at most ``limit`` grasps per object); ``sources``:
     its single-hand baseline instead (:func:`source_sets`)."""
     sets = source_sets(folder) if sources else read_dataset(folder)
