@@ -485,9 +485,10 @@ packs_sweep() {  # all kept pairs of PACKS_DATA (default: the sample's SymOpt ru
 }
 
 reuse_cuda() {  # a batch of the layout in flight builds a second scene on CUDA (the two rewritten in turn): every
-  # batch built against the reuse, bracketed (REUSE_GRASPS an object, 1,024 worlds), and test_pack's CUDA test
-  local data=${PACKS_DATA:-$RUNS/dgn} g=$(pick ${REUSE_GRASPS:-60} 1)
-  stage reuse_cuda "$(pick 420 300)" python benchmarks/bench_validate.py --sweep "$data" --device $DEV --limit $g \
+  # batch built against the reuse, bracketed (all pairs, or REUSE_GRASPS an object; 1,024 worlds: at 60 grasps an
+  # object no group of the sample spans three batches, so nothing is rewritten), and test_pack's CUDA test
+  local data=${PACKS_DATA:-$RUNS/dgn} lim=$(pick "${REUSE_GRASPS:+--limit $REUSE_GRASPS}" "--limit 1")
+  stage reuse_cuda "$(pick 600 300)" python benchmarks/bench_validate.py --sweep "$data" --device $DEV $lim \
     --max-worlds $(pick 1024 72) --packs groups/fresh,groups,groups/fresh
   stage cuda_test_pack 200 python -m pytest -o addopts= -p no:cacheprovider -q \
     tests/test_pack.py::test_on_cuda_a_batch_of_the_layout_in_flight_builds_a_second_scene
