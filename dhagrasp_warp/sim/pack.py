@@ -3,8 +3,8 @@
 Validation (:mod:`.validate`) cuts a run's grasps into batches, one Newton model each: with
 ``pack="objects"`` consecutive grasps of any objects and scales fill every model to ``max_worlds``
 worlds, with ``pack="object"`` each (object, scale) group is chunked on its own, with ``pack="groups"``
-(``DEFAULT_PACK``) the groups of at least half a model are chunked on their own and the smaller ones packed. A backend that
-simulates one object per call (``packs_objects`` False, MuJoCo C) always runs per object. The
+(``DEFAULT_PACK``) the groups of at least half a model are chunked on their own and the smaller ones packed.
+A backend that simulates one object per call (``packs_objects`` False, MuJoCo C) always runs per object. The
 worlds of a packed model hold different objects through :class:`~.scene.BatchedScene`'s list of
 geometries (``TrialBatch.object_index``). See docs/validation.md.
 """

@@ -271,8 +271,8 @@ def validate_sets(sets: list[GraspSet], frictions=PAPER_FRICTIONS, settings: Sim
     objects and scales (:func:`plan_batches`); "object" builds one model per object and scale (the
     only way for a backend that simulates one object at a time, e.g. MuJoCo C, which always takes
     it); "groups" (default, ``DEFAULT_PACK``) one model per object and scale for the groups of at least half a
-    model, packing the rest. ``fill``: in a packed run of several batches, a batch with fewer worlds than the others is
-    filled up with copies of its last world (their results dropped) to a power-of-two number of
+    model, packing the rest. ``fill``: in a packed run of several batches, a batch with fewer worlds than the
+    others is filled up with copies of its last world (their results dropped) to a power-of-two number of
     grasps (:func:`filled_worlds`), so the models of a run have a few world counts:
     mujoco_warp specialises kernels on the per-world arrays' sizes, and each new world count
     compiles anew (default: on CUDA). ``overlap``: each batch is prepared (model, solver, CUDA graph)
