@@ -353,3 +353,28 @@ def test_command_line_train_and_sample(trained, tmp_path, capsys):
     assert p.texts == data.texts[:4] and torch.all((p.D.norm(dim=-1) - p.M).abs() < 1e-5)  # unit where on, else 0
     assert main(["sample", "--object", "demo-hammer-000", "--checkpoint", str(out), "--text", "juggle it"]) == 2
     assert "names no object part" in capsys.readouterr().err
+
+
+def test_hand_text_needs_a_hands_encoder_and_gives_each_hand_its_own_vector():
+    """``hand_text``: each hand's half of a hands: embedding, projected, is added to that hand's 6 slots; the
+    hand-swapped instruction changes each hand's vector; stored configs without the field
+    load with it off."""
+    from dataclasses import replace
+
+    with pytest.raises(ValueError, match="hands:"):
+        Text2DirConfig(text_encoder="hash", hand_text=True)
+    assert Text2DirConfig.from_json({"text_encoder": "hands:hash"}).hand_text is False
+    torch.manual_seed(0)
+    cfg = replace(TINY, text_encoder="hands:hash", hand_text=True)
+    model = Text2Dir(cfg, Vocabulary.demo()).eval()
+    texts = ["right bottle lid, left bottle body", "right bottle body, left bottle lid"]
+    points = torch.nn.functional.normalize(torch.randn(2, cfg.n_points, 3), dim=-1)   # unit sphere points
+    *_, hand = model.condition(points, torch.zeros(2), model.encode_text(texts))
+    assert hand.shape == (2, 2, cfg.width)
+    assert not torch.allclose(hand[0], hand[1])   # the swap changes what each hand's slots get
+    *_, dropped = model.condition(points, torch.zeros(2), model.encode_text(texts), torch.tensor([True, True]))
+    torch.testing.assert_close(dropped, model.null_hand.expand(2, -1, -1))
+    D, M = model.sample(points[0], 0.0, texts[0], n=2, seed=0)
+    assert D.shape == (2, 2, 6, 3) and M.shape == (2, 2, 6)
+    assert model.condition(points, torch.zeros(2), torch.randn(2, 512))[-1].shape == (2, 2, cfg.width)
+    assert Text2Dir(TINY, Vocabulary.demo()).condition(points, torch.zeros(2), torch.randn(2, 256))[-1] is None

@@ -63,6 +63,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="patches the point encoder groups them into (its object tokens)")
     t.add_argument("--point-k", type=cli.positive_int, default=Text2DirConfig.point_k,
                    help="points per patch (nearest to each patch centre; at most --points)")
+    t.add_argument("--hand-text", action="store_true",
+                   help="add each hand's own text embedding to that hand's slots (needs a hands: encoder)")
     t.add_argument("--quiet", action="store_true", help="no progress bars")
     t.add_argument("--force", action="store_true", help="overwrite a checkpoint in --out without --resume")
     s = sub.add_parser("sample", help="sample affordance directions for an object and a text")
@@ -113,7 +115,8 @@ def _model_config(args) -> Text2DirConfig:
     if args.points > TrainConfig.n_surface:
         raise ValueError(f"--points {args.points}: at most the {TrainConfig.n_surface} surface samples kept per object")
     return Text2DirConfig(text_encoder=args.text_encoder, width=args.width, layers=args.layers, steps=args.steps,
-                          n_points=args.points, point_groups=args.point_groups, point_k=args.point_k)
+                          n_points=args.points, point_groups=args.point_groups, point_k=args.point_k,
+                          hand_text=args.hand_text)
 
 
 def _check(args) -> None:

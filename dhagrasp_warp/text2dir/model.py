@@ -72,6 +72,10 @@ class Text2DirConfig:
     p_uncond: float = 0.1
     guidance: float = 5.0  # default classifier-free guidance weight w at sampling (chosen on held-out objects,
     # docs/results.md "Test-time adaptation, longer"; checkpoints trained before 2026-12-22 keep their 2.0)
+    # each hand's own view of the text (a hands: encoder's half) projected and added to that hand's 6 slots, besides
+    # the shared text tokens: with the shared tokens alone the swapped cross-part instructions came out the same
+    # (docs/results.md, 2026-12-25); off in checkpoints trained before
+    hand_text: bool = False
 
     def __post_init__(self):
         if self.width % self.heads:
@@ -81,6 +85,8 @@ class Text2DirConfig:
                              f"(got {self.steps}, {self.p_uncond}, {self.lambda_mask})")
         if self.n_points < self.point_k:
             raise ValueError(f"Text2DirConfig.n_points ({self.n_points}) must be >= point_k ({self.point_k})")
+        if self.hand_text and not self.text_encoder.startswith("hands:"):
+            raise ValueError(f"Text2DirConfig.hand_text needs a hands: text encoder, got {self.text_encoder!r}")
 
     @classmethod
     def from_json(cls, d: dict) -> Text2DirConfig:
@@ -152,6 +158,9 @@ class Text2Dir(nn.Module):
         self.cond = nn.Sequential(nn.Linear(4 * w, w), nn.GELU(), nn.Linear(w, w))
         self.null_obj = nn.Parameter(torch.zeros(cfg.point_groups + 1, w))
         self.null_text = nn.Parameter(torch.zeros(cfg.text_tokens, w))
+        if cfg.hand_text:   # each hand's half of the hands: embedding -> a vector added to that hand's slots
+            self.hand_text_proj = nn.Linear(self.text_encoder.dim // HANDS, w)
+            self.null_hand = nn.Parameter(torch.zeros(HANDS, w))
         self.slot = nn.Parameter(0.02 * torch.randn(HANDS * PARTS, w))
         self.inp = nn.Linear(4, w)
         self.blocks = nn.ModuleList(Block(w, cfg.heads) for _ in range(cfg.layers))
@@ -176,22 +185,29 @@ class Text2Dir(nn.Module):
         return torch.stack([self._text_cache[t] for t in texts]).to(self.slot.device)
 
     def condition(self, points, log_scale, text_emb, drop=None):
-        """Object tokens (B, G+1, W), text tokens (B, L, W) and the object/text vector (B, 2W);
-        rows where ``drop`` is True get the learned null condition."""
+        """Object tokens (B, G+1, W), text tokens (B, L, W), the object/text vector (B, 2W) and, with
+        ``hand_text``, each hand's text vector (B, 2, W) (else None); rows where ``drop`` is True get the
+        learned null condition."""
         tokens, glob = self.points(points - points.mean(dim=1, keepdim=True))
         scale = self.scale_proj(log_scale[:, None].float())
         obj = torch.cat((self.obj_proj(tokens), scale[:, None]), dim=1)
         txt = self.text_proj(text_emb).view(len(text_emb), self.cfg.text_tokens, -1)
+        hand = self.hand_text_proj(text_emb.view(len(text_emb), HANDS, -1)) if self.cfg.hand_text else None
         if drop is not None:
             obj = torch.where(drop[:, None, None], self.null_obj.expand_as(obj), obj)
             txt = torch.where(drop[:, None, None], self.null_text.expand_as(txt), txt)
-        return obj, txt, torch.cat((obj.mean(dim=1), txt.mean(dim=1)), dim=-1)
+            if hand is not None:
+                hand = torch.where(drop[:, None, None], self.null_hand.expand_as(hand), hand)
+        return obj, txt, torch.cat((obj.mean(dim=1), txt.mean(dim=1)), dim=-1), hand
 
-    def eps(self, x, t, obj, txt, vec):
-        """Predicted noise (B, 12, 4) of noisy slots x (B, 12, 4) at integer steps t (B,)."""
+    def eps(self, x, t, obj, txt, vec, hand=None):
+        """Predicted noise (B, 12, 4) of noisy slots x (B, 12, 4) at integer steps t (B,); ``hand`` (B, 2, W):
+        each hand's text vector, added to its 6 slots (``hand_text``)."""
         temb = self.time_mlp(timestep_embedding(t, self.cfg.width))
         cond = self.cond(torch.cat((vec, temb, obj[:, -1]), dim=-1))
         h = self.inp(x) + self.slot + cond[:, None]
+        if hand is not None:
+            h = h + hand.repeat_interleave(PARTS, dim=1)
         for block in self.blocks:
             h = block(h, obj, txt, cond)
         return self.out(h)
@@ -249,14 +265,14 @@ class Text2Dir(nn.Module):
         w = self.cfg.guidance if guidance is None else float(guidance)
         was_training = self.training
         self.eval()
-        obj, txt, vec = self.condition(p[None].expand(2, -1, -1), torch.full((2,), float(log_scale), device=dev),
-                                       self.encode_text([template, template]), torch.tensor([False, True], device=dev))
-        obj, txt, vec = (c.repeat_interleave(n, dim=0) for c in (obj, txt, vec))
+        cond = self.condition(p[None].expand(2, -1, -1), torch.full((2,), float(log_scale), device=dev),
+                              self.encode_text([template, template]), torch.tensor([False, True], device=dev))
+        obj, txt, vec, hand = (None if c is None else c.repeat_interleave(n, dim=0) for c in cond)
         ab = self.alpha_bar
         x = torch.randn(n, HANDS * PARTS, 4, device=dev, generator=g)
         for i in reversed(range(self.cfg.steps)):
             t = torch.full((2 * n,), i, device=dev, dtype=torch.long)
-            e_c, e_u = self.eps(x.repeat(2, 1, 1), t, obj, txt, vec).chunk(2)
+            e_c, e_u = self.eps(x.repeat(2, 1, 1), t, obj, txt, vec, hand).chunk(2)
             x = reverse_step(x, e_u + w * (e_c - e_u), i, ab, torch.randn(x.shape, device=dev, generator=g))
         self.train(was_training)
         x = x.reshape(n, HANDS, PARTS, 4)
