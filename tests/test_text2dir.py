@@ -356,16 +356,19 @@ def test_command_line_train_and_sample(trained, tmp_path, capsys):
 
 
 def test_hand_text_needs_a_hands_encoder_and_gives_each_hand_its_own_vector():
-    """``hand_text``: each hand's half of a hands: embedding, projected, is added to that hand's 6 slots; the
-    hand-swapped instruction changes each hand's vector; stored configs without the field
-    load with it off."""
+    """``hand_text`` (default: on with a hands: encoder): each hand's half of a hands: embedding, projected, is
+    added to that hand's 6 slots; the hand-swapped instruction changes each hand's vector; stored configs without
+    the field load with it off."""
     from dataclasses import replace
 
     with pytest.raises(ValueError, match="hands:"):
         Text2DirConfig(text_encoder="hash", hand_text=True)
-    assert Text2DirConfig.from_json({"text_encoder": "hands:hash"}).hand_text is False
+    assert Text2DirConfig().hand_text is True and Text2DirConfig(text_encoder="hash").hand_text is False
+    assert Text2DirConfig(hand_text=False).hand_text is False
+    assert Text2DirConfig.from_json({"text_encoder": "hands:hash"}).hand_text is False   # predates the field
     torch.manual_seed(0)
-    cfg = replace(TINY, text_encoder="hands:hash", hand_text=True)
+    cfg = replace(TINY, text_encoder="hands:hash", hand_text=None)
+    assert cfg.hand_text is True
     model = Text2Dir(cfg, Vocabulary.demo()).eval()
     texts = ["right bottle lid, left bottle body", "right bottle body, left bottle lid"]
     points = torch.nn.functional.normalize(torch.randn(2, cfg.n_points, 3), dim=-1)   # unit sphere points

@@ -63,8 +63,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="patches the point encoder groups them into (its object tokens)")
     t.add_argument("--point-k", type=cli.positive_int, default=Text2DirConfig.point_k,
                    help="points per patch (nearest to each patch centre; at most --points)")
-    t.add_argument("--hand-text", action="store_true",
-                   help="add each hand's own text embedding to that hand's slots (needs a hands: encoder)")
+    t.add_argument("--hand-text", action=argparse.BooleanOptionalAction, default=None,
+                   help="add each hand's own text embedding to that hand's slots (default: on with a hands: "
+                        "encoder; --no-hand-text: the shared text tokens alone, as checkpoints before 2026-12-25)")
     t.add_argument("--quiet", action="store_true", help="no progress bars")
     t.add_argument("--force", action="store_true", help="overwrite a checkpoint in --out without --resume")
     s = sub.add_parser("sample", help="sample affordance directions for an object and a text")

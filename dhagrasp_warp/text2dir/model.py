@@ -73,9 +73,10 @@ class Text2DirConfig:
     guidance: float = 5.0  # default classifier-free guidance weight w at sampling (chosen on held-out objects,
     # docs/results.md "Test-time adaptation, longer"; checkpoints trained before 2026-12-22 keep their 2.0)
     # each hand's own view of the text (a hands: encoder's half) projected and added to that hand's 6 slots, besides
-    # the shared text tokens: with the shared tokens alone the swapped cross-part instructions came out the same
-    # (docs/results.md, 2026-12-25); off in checkpoints trained before
-    hand_text: bool = False
+    # the shared text tokens: with the shared tokens alone the swapped cross-part instructions came out the same, and
+    # on a validation split dir_d rose from 65.9 to 89.1 % with it (docs/results.md, 2026-12-25). None (default): on
+    # with a hands: encoder, off otherwise; off in checkpoints trained before (from_json)
+    hand_text: bool | None = None
 
     def __post_init__(self):
         if self.width % self.heads:
@@ -85,13 +86,18 @@ class Text2DirConfig:
                              f"(got {self.steps}, {self.p_uncond}, {self.lambda_mask})")
         if self.n_points < self.point_k:
             raise ValueError(f"Text2DirConfig.n_points ({self.n_points}) must be >= point_k ({self.point_k})")
-        if self.hand_text and not self.text_encoder.startswith("hands:"):
+        hands = self.text_encoder.startswith("hands:")
+        if self.hand_text and not hands:
             raise ValueError(f"Text2DirConfig.hand_text needs a hands: text encoder, got {self.text_encoder!r}")
+        if self.hand_text is None:
+            object.__setattr__(self, "hand_text", hands)   # frozen: the default resolved once, as stored
 
     @classmethod
     def from_json(cls, d: dict) -> Text2DirConfig:
-        """A stored config; one without ``text_encoder`` predates the MiniLM default: hash."""
-        return cls(**{"text_encoder": "hash", **{f.name: d[f.name] for f in fields(cls) if f.name in d}})
+        """A stored config; one without ``text_encoder`` predates the MiniLM default: hash; one without
+        ``hand_text`` predates it: off."""
+        return cls(**{"text_encoder": "hash", "hand_text": False,
+                      **{f.name: d[f.name] for f in fields(cls) if f.name in d}})
 
 
 def cosine_alpha_bar(steps: int) -> torch.Tensor:
