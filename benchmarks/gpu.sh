@@ -22,6 +22,7 @@
 #   ... gpu.sh packs                    # PACKS_DATA=DIR: all its pairs by --pack objects, groups and object (twice),
 #                                       # the suite's CUDA tests, then scenes reused or not (1,024 worlds)
 #   ... gpu.sh reuse                    # PACKS_DATA=DIR: scenes reused on CUDA against every batch built (1,024 worlds)
+#   ... gpu.sh d2g_reuse                # d2g_only's Dir2Grasp stages (no bench_step), Newton compiling beside, then reuse
 #   ... gpu.sh full_grids               # the full check's object grid at three steps and its stop at the threshold
 #                                       # (GRID_DATA: a dataset's kept pairs as well)
 #   ... gpu.sh profile                  # cProfile of the sample's and the 27 demo objects' SymOpt (SYMOPT_ARGS: more options)
@@ -670,6 +671,16 @@ case "$1" in
     [ -d "${PACKS_DATA:-}" ] && { rm -rf "$RUNS/packs_data" && cp -r "$PACKS_DATA" "$RUNS/packs_data"; }
     PACKS_DATA=$RUNS/packs_data reuse_cuda
     log "reuse done"; touch "$RES/DONE" ;;
+  d2g_reuse)   # d2g_scale on .runs/learn_data.tgz (as d2g_only) while Newton compiles beside, then reuse_cuda (PACKS_DATA)
+    begin warp,newton
+    [ -d "${PACKS_DATA:-}" ] && { rm -rf "$RUNS/packs_data" && cp -r "$PACKS_DATA" "$RUNS/packs_data"; }
+    tar xzf .runs/learn_data.tgz -C "$RUNS" || { log ".runs/learn_data.tgz missing"; touch "$RES/DONE"; exit 1; }
+    TRAIN=$(tr '\n' ' ' <"$RUNS/split/train.txt"); HELD=$(tr '\n' ' ' <"$RUNS/split/test.txt")
+    D2G_TRAIN=${D2G_TRAIN:-$RUNS/d2g_train.txt}
+    warm_validate   # in the background; d2g_scale's wait ends it before the timed reuse stages
+    d2g_scale
+    PACKS_DATA=$RUNS/packs_data reuse_cuda
+    log "d2g_reuse done"; touch "$RES/DONE" ;;
   packs)   # packs_sweep on kept pairs made elsewhere (PACKS_DATA, e.g. .runs/dgn carried; copied first)
     begin warp,newton
     [ -d "${PACKS_DATA:-}" ] && { rm -rf "$RUNS/packs_data" && cp -r "$PACKS_DATA" "$RUNS/packs_data"; }
