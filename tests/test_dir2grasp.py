@@ -63,8 +63,9 @@ def hands():
     return DualHands.build(256)
 
 
-def test_training_set_labels(tset):
+def test_training_set_labels(tset, dataset):
     assert len(tset) == 3 and tset.pose.shape == (3, 2, 31)
+    assert tset.meta["dataset"] == dataset.name, "the folder's name, not the training machine's path"
     assert tset.contact.shape == (3, 256, 2) and tset.part.shape == (3, 256, 2)
     assert bool(tset.mask.any(-1).all()), "every seed hand touches the object"
     norms = tset.directions.norm(dim=-1)

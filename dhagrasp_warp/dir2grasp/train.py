@@ -121,7 +121,7 @@ def build_training_set(folder, n_points: int = 2048, device="cpu", codes=None, s
         normals=torch.stack(out["normals"]),
         diameter=torch.tensor(out["diameter"], dtype=torch.float32, device=device),
         **{k: torch.cat(out[k]) for k in ("cloud", "row", "pose", "contact", "part", "directions", "mask")},
-        meta={"dataset": str(folder), "n_points": n_points, "seed": seed, "contact": contact_cfg.to_json()})
+        meta={"dataset": Path(folder).name, "n_points": n_points, "seed": seed, "contact": contact_cfg.to_json()})
 
 
 def held_out_split(folder, codes=None, fraction: float = 0.1, seed: int = 0) -> tuple[list[str], list[str]]:
