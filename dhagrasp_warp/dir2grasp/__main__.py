@@ -129,11 +129,13 @@ def predict_writer(data, out, settings: dict, directions=None, force: bool = Fal
 
 
 def predict(data, model, out, codes=None, tta=None, device="cpu", seed: int = 0, directions=None,
-            force: bool = False, writer: DatasetWriter | None = None) -> int:
+            force: bool = False, writer: DatasetWriter | None = None, progress: bool = False) -> int:
     """Write one generated grasp per grasp of ``data`` to the dataset folder ``out``, from that grasp's
     own affordance directions (its contact labels) or, with ``directions`` (a dataset folder with the
-    same grasps, e.g. Text2Dir's predictions), from those. The grasps' LABEL_KEYS are carried over."""
+    same grasps, e.g. Text2Dir's predictions), from those. The grasps' LABEL_KEYS are carried over.
+    ``progress``: a bar over the objects."""
     import torch
+    from tqdm import tqdm
 
     from ..generate import generate
     from .train import build_training_set
@@ -142,7 +144,7 @@ def predict(data, model, out, codes=None, tta=None, device="cpu", seed: int = 0,
     writer = writer or predict_writer(data, out, settings, directions, force)
     ds, given = Dataset(data), None if directions is None else Dataset(directions)
     entries, total, empty = [], 0, []
-    for code in codes or ds.codes:
+    for code in tqdm(codes or ds.codes, desc="predicting", unit="obj", disable=not progress):
         src = ds.grasps(code)
         if len(src.get("right_pose", ())) == 0:   # nothing to regenerate (e.g. labels whose balancing dropped them all)
             empty.append(code)
@@ -212,7 +214,7 @@ def _main(argv=None) -> int:
         _check_predict_inputs(args)
         model = Dir2Grasp.load(args.dir2grasp, args.device)
         n = predict(args.data, model, args.out, args.objects, tta, args.device, args.seed, args.directions_from,
-                    writer=writer)
+                    writer=writer, progress=True)
         print(f"wrote {n} grasps to {args.out}")
     return 0
 
