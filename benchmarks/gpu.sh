@@ -22,6 +22,7 @@
 #   ... gpu.sh packs                    # PACKS_DATA=DIR: all its pairs by --pack objects, groups and object (twice),
 #                                       # the suite's CUDA tests, then scenes reused or not (1,024 worlds)
 #   ... gpu.sh reuse                    # PACKS_DATA=DIR: scenes reused on CUDA against every batch built (1,024 worlds)
+#   ... gpu.sh contacts                 # PACKS_DATA=DIR: one contact a convex pair (multiccd off) against the default
 #   ... gpu.sh d2g_reuse                # d2g_only's Dir2Grasp stages (no bench_step), Newton compiling beside, then reuse
 #   ... gpu.sh full_grids               # the full check's object grid at three steps and its stop at the threshold
 #                                       # (GRID_DATA: a dataset's kept pairs as well)
@@ -442,6 +443,15 @@ validate_levers() {  # the validation step's levers on Table II's sweep of the s
     --limit $g --packs objects,objects+tolerance=1e-6,objects+ls_iterations=10,objects+jacobian=dense,objects+ccd_iterations=12,objects+iterations=20
   stage sweep_steps "$(pick 300 300)" python benchmarks/bench_validate.py --sweep "$RUNS/dgn" --device $DEV \
     --limit $g --packs objects,objects+substeps=12,objects+substeps=10
+  contacts_sweep "$RUNS/dgn"
+}
+
+contacts_sweep() {  # contacts_sweep DIR: one contact a convex pair (multiccd off: the narrow phase, 59 % of a step,
+  # searches less) against MuJoCo's multi-point contacts (the default), the baseline before and after, all pairs
+  # of DIR at 4,096 worlds (or SWEEP_GRASPS an object)
+  local lim=$(pick "${SWEEP_GRASPS:+--limit $SWEEP_GRASPS}" "--limit 1")
+  stage sweep_contacts "$(pick 540 300)" python benchmarks/bench_validate.py --sweep "$1" --device $DEV $lim \
+    --packs groups,groups+multiccd=false,groups
 }
 
 overlap_sweep() {  # Table II's sweep of kept pairs (OVERLAP_DATA, default: the sample's SymOpt run) with each batch built
@@ -671,6 +681,11 @@ case "$1" in
     [ -d "${PACKS_DATA:-}" ] && { rm -rf "$RUNS/packs_data" && cp -r "$PACKS_DATA" "$RUNS/packs_data"; }
     PACKS_DATA=$RUNS/packs_data reuse_cuda
     log "reuse done"; touch "$RES/DONE" ;;
+  contacts)   # contacts_sweep on kept pairs made elsewhere (PACKS_DATA, copied first)
+    begin warp,newton
+    [ -d "${PACKS_DATA:-}" ] && { rm -rf "$RUNS/packs_data" && cp -r "$PACKS_DATA" "$RUNS/packs_data"; }
+    contacts_sweep "$RUNS/packs_data"
+    log "contacts done"; touch "$RES/DONE" ;;
   d2g_reuse)   # d2g_scale on .runs/learn_data.tgz (as d2g_only) while Newton compiles beside, then reuse_cuda (PACKS_DATA)
     begin warp,newton
     [ -d "${PACKS_DATA:-}" ] && { rm -rf "$RUNS/packs_data" && cp -r "$PACKS_DATA" "$RUNS/packs_data"; }

@@ -187,15 +187,18 @@ def test_solver_options_reach_both_simulators():
     s = SimSettings()
     assert (s.tolerance, s.ls_tolerance, s.ccd_iterations) == (default.tolerance, default.ls_tolerance,
                                                                  default.ccd_iterations)
-    changed = SimSettings(tolerance=1e-6, ls_tolerance=0.02, ccd_iterations=12, jacobian="dense")
+    multi = int(mujoco.mjtDisableBit.mjDSBL_MULTICCD)   # MuJoCo 3.17: multi-point contacts on unless disabled
+    assert not mujoco.MjModel.from_xml_string(scene_xml(box_geometry, ("right",), s)).opt.disableflags & multi
+    changed = SimSettings(tolerance=1e-6, ls_tolerance=0.02, ccd_iterations=12, jacobian="dense", multiccd=False)
     opt = mujoco.MjModel.from_xml_string(scene_xml(box_geometry, ("right",), changed)).opt
     assert (opt.tolerance, opt.ls_tolerance, opt.ccd_iterations, opt.jacobian) == (1e-6, 0.02, 12,
                                                                                   mujoco.mjtJacobian.mjJAC_DENSE)
+    assert opt.disableflags & multi
     pose = np.concatenate([np.zeros(3), [1.0, 0, 0, 0, 1.0, 0], np.zeros(22)])[None]
     trials = TrialBatch(pose, None, np.array([[0.0, 0.0, -1.0]]), np.ones(1))
     solver = BatchedScene(box_geometry, trials, replace(changed, duration=0.01), "cpu").solver
     mjw = solver.mjw_model.opt
-    assert mjw.ccd_iterations == 12 and not solver.mjw_model.is_sparse
+    assert mjw.ccd_iterations == 12 and not solver.mjw_model.is_sparse and int(mjw.disableflags) & multi
     assert np.allclose(mjw.tolerance.numpy(), 1e-6) and np.allclose(mjw.ls_tolerance.numpy(), 0.02)
 
 

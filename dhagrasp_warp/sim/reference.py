@@ -39,7 +39,7 @@ def scene_xml(geometry: ObjectGeometry, sides: tuple[str, ...], settings: SimSet
         tolerance=f"{settings.tolerance:.9g}", ls_tolerance=f"{settings.ls_tolerance:.9g}",
         ccd_iterations=str(settings.ccd_iterations), jacobian=settings.jacobian,
     )
-    ET.SubElement(option, "flag", multiccd="enable")
+    ET.SubElement(option, "flag", multiccd="enable" if settings.multiccd else "disable")
     ET.SubElement(doc, "default").append(ET.Element("geom", solref=solref))
     asset = ET.SubElement(doc, "asset")
     world = ET.SubElement(doc, "worldbody")

@@ -57,6 +57,7 @@ class SimSettings:
     tolerance: float = 1e-8  # MuJoCo's defaults: the solver's and the line search's early-termination tolerances
     ls_tolerance: float = 0.01
     ccd_iterations: int = 35  # MuJoCo's default: GJK / EPA iterations of the convex-convex contacts
+    multiccd: bool = True  # MuJoCo's multi-point convex contacts (up to 4 a pair); False: one a pair, a cheaper search
     jacobian: str = "auto"
     nconmax: int = 256  # contacts per world (multi-point convex contacts: up to 4 per geom pair)
     njmax: int = 1024  # constraint rows per world (3 per elliptic contact, joint limits)
@@ -676,5 +677,5 @@ def _make_solver(model, settings: SimSettings):
         iterations=settings.iterations, ls_iterations=settings.ls_iterations, tolerance=settings.tolerance,
         ls_tolerance=settings.ls_tolerance, ccd_iterations=settings.ccd_iterations, jacobian=settings.jacobian,
         use_mujoco_contacts=True,
-        nconmax=settings.nconmax, njmax=settings.njmax, enable_multiccd=True,
+        nconmax=settings.nconmax, njmax=settings.njmax, enable_multiccd=settings.multiccd,
     )
