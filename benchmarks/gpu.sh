@@ -158,12 +158,12 @@ d2g_scale() {  # Dir2Grasp on SymOpt data made elsewhere: $RUNS/sem_symopt (trai
   for v in d2g_tta:d2g: d2g_notta:d2g:--no-tta d2g_notau:d2g_notau: d2g_notau_notta:d2g_notau:--no-tta d2g_nomaps:d2g_nomaps:; do
     IFS=: read -r out ckpt flag <<<"$v"
     [ -e "$RES/$ckpt.pt" ] || continue
-    stage "predict_$out" 300 python -m dhagrasp_warp.dir2grasp predict "$RUNS/sem" --dir2grasp "$RES/$ckpt.pt" \
+    stage "predict_$out" 600 python -m dhagrasp_warp.dir2grasp predict "$RUNS/sem" --dir2grasp "$RES/$ckpt.pt" \
       --out "$RUNS/$out" --objects $HELD --device $DEV $flag ${TTA_STEPS:+--tta-steps $TTA_STEPS} &
   done
-  [ -d "$RUNS/t2d_pred" ] && stage predict_full 300 python -m dhagrasp_warp.dir2grasp predict "$RUNS/sem" --dir2grasp "$RES/d2g.pt" \
+  [ -d "$RUNS/t2d_pred" ] && stage predict_full 600 python -m dhagrasp_warp.dir2grasp predict "$RUNS/sem" --dir2grasp "$RES/d2g.pt" \
     --out "$RUNS/full" --objects $HELD --device $DEV --directions-from "$RUNS/t2d_pred" ${TTA_STEPS:+--tta-steps $TTA_STEPS} &   # text -> grasp
-  [ -d "$RUNS/t2d_pred" ] && stage predict_full_notta 300 python -m dhagrasp_warp.dir2grasp predict "$RUNS/sem" --dir2grasp "$RES/d2g.pt" \
+  [ -d "$RUNS/t2d_pred" ] && stage predict_full_notta 600 python -m dhagrasp_warp.dir2grasp predict "$RUNS/sem" --dir2grasp "$RES/d2g.pt" \
     --out "$RUNS/d2g_full_notta" --objects $HELD --device $DEV --directions-from "$RUNS/t2d_pred" --no-tta &
   wait
 }
@@ -549,7 +549,7 @@ PY
   for v in d2g_tta:d2g: d2g_notta:d2g:--no-tta d2g_nomaps:d2g_nomaps:; do
     IFS=: read -r out ckpt flag <<<"$v"
     [ -e "$RES/$ckpt.pt" ] || continue
-    stage "predict_$out" 300 python -m dhagrasp_warp.dir2grasp predict "$sem" --dir2grasp "$RES/$ckpt.pt" \
+    stage "predict_$out" 600 python -m dhagrasp_warp.dir2grasp predict "$sem" --dir2grasp "$RES/$ckpt.pt" \
       --out "$RUNS/$out" --objects $heldl --device $DEV $flag ${TTA_STEPS:+--tta-steps $TTA_STEPS} &
   done
   wait
@@ -560,6 +560,17 @@ warm_validate() {  # Newton's and mujoco_warp's kernels compiled in the backgrou
   stage warm_validate 900 python benchmarks/bench_validate.py --device $DEV --worlds 6 --duration 0.05 \
     --mujoco-c-trials 1 &
   warm=$!
+}
+
+packs_data() {  # PACKS_DATA (kept pairs made elsewhere, carried) copied to $RUNS/packs_data before the call ends
+  [ -d "${PACKS_DATA:-}" ] && { rm -rf "$RUNS/packs_data" && cp -r "$PACKS_DATA" "$RUNS/packs_data"; }
+  return 0
+}
+
+learn_data() {  # .runs/learn_data.tgz (sem_symopt/, sem/, t2d_pred/, split/, d2g_train.txt) into $RUNS: TRAIN, HELD, D2G_TRAIN
+  tar xzf .runs/learn_data.tgz -C "$RUNS" || { log ".runs/learn_data.tgz missing"; touch "$RES/DONE"; exit 1; }
+  TRAIN=$(tr '\n' ' ' <"$RUNS/split/train.txt"); HELD=$(tr '\n' ' ' <"$RUNS/split/test.txt")
+  D2G_TRAIN=${D2G_TRAIN:-$RUNS/d2g_train.txt}
 }
 
 keep_dgn() {  # each device call refreshes the working tree and drops ignored paths it does not carry (.dgn): a copy
@@ -678,27 +689,25 @@ case "$1" in
     log "levers done"; touch "$RES/DONE" ;;
   reuse)   # reuse_cuda on kept pairs made elsewhere (PACKS_DATA, copied first)
     begin warp,newton
-    [ -d "${PACKS_DATA:-}" ] && { rm -rf "$RUNS/packs_data" && cp -r "$PACKS_DATA" "$RUNS/packs_data"; }
+    packs_data
     PACKS_DATA=$RUNS/packs_data reuse_cuda
     log "reuse done"; touch "$RES/DONE" ;;
   contacts)   # contacts_sweep on kept pairs made elsewhere (PACKS_DATA, copied first)
     begin warp,newton
-    [ -d "${PACKS_DATA:-}" ] && { rm -rf "$RUNS/packs_data" && cp -r "$PACKS_DATA" "$RUNS/packs_data"; }
+    packs_data
     contacts_sweep "$RUNS/packs_data"
     log "contacts done"; touch "$RES/DONE" ;;
   d2g_reuse)   # d2g_scale on .runs/learn_data.tgz (as d2g_only) while Newton compiles beside, then reuse_cuda (PACKS_DATA)
     begin warp,newton
-    [ -d "${PACKS_DATA:-}" ] && { rm -rf "$RUNS/packs_data" && cp -r "$PACKS_DATA" "$RUNS/packs_data"; }
-    tar xzf .runs/learn_data.tgz -C "$RUNS" || { log ".runs/learn_data.tgz missing"; touch "$RES/DONE"; exit 1; }
-    TRAIN=$(tr '\n' ' ' <"$RUNS/split/train.txt"); HELD=$(tr '\n' ' ' <"$RUNS/split/test.txt")
-    D2G_TRAIN=${D2G_TRAIN:-$RUNS/d2g_train.txt}
+    packs_data
+    learn_data
     warm_validate   # in the background; d2g_scale's wait ends it before the timed reuse stages
     d2g_scale
     PACKS_DATA=$RUNS/packs_data reuse_cuda
     log "d2g_reuse done"; touch "$RES/DONE" ;;
   packs)   # packs_sweep on kept pairs made elsewhere (PACKS_DATA, e.g. .runs/dgn carried; copied first)
     begin warp,newton
-    [ -d "${PACKS_DATA:-}" ] && { rm -rf "$RUNS/packs_data" && cp -r "$PACKS_DATA" "$RUNS/packs_data"; }
+    packs_data
     PACKS_DATA=$RUNS/packs_data packs_sweep
     log "packs done"; touch "$RES/DONE" ;;
   overlap)   # overlap_sweep on kept pairs made elsewhere (OVERLAP_DATA, e.g. .runs/dgn carried; copied first)
@@ -728,9 +737,7 @@ case "$1" in
   d2g_only)   # bench_step alone on the GPU, then d2g_scale on .runs/learn_data.tgz (sem_symopt, sem, t2d_pred, split/, d2g_train.txt)
     begin warp,trimesh
     keep_dgn
-    tar xzf .runs/learn_data.tgz -C "$RUNS" || { log ".runs/learn_data.tgz missing"; touch "$RES/DONE"; exit 1; }
-    TRAIN=$(tr '\n' ' ' <"$RUNS/split/train.txt"); HELD=$(tr '\n' ' ' <"$RUNS/split/test.txt")
-    D2G_TRAIN=${D2G_TRAIN:-$RUNS/d2g_train.txt}
+    learn_data
     [ "${STEP:-1}" = 1 ] && step_bench        # STEP=0: without bench_step (a short device budget)
     [ "${SAMPLE:-0}" = 1 ] && symopt_sample   # SAMPLE=1: the sample's SymOpt (timed) before the training
     d2g_scale
