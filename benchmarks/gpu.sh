@@ -563,8 +563,9 @@ warm_validate() {  # Newton's and mujoco_warp's kernels compiled in the backgrou
 }
 
 packs_data() {  # PACKS_DATA (kept pairs made elsewhere, carried) copied to $RUNS/packs_data before the call ends
-  [ -d "${PACKS_DATA:-}" ] && { rm -rf "$RUNS/packs_data" && cp -r "$PACKS_DATA" "$RUNS/packs_data"; }
-  return 0
+  [ -d "${PACKS_DATA:-}" ] || { log "PACKS_DATA=DIR (a dataset of kept pairs) is not a folder: '${PACKS_DATA:-}'"
+                                touch "$RES/DONE"; exit 1; }
+  rm -rf "$RUNS/packs_data" && cp -r "$PACKS_DATA" "$RUNS/packs_data"
 }
 
 learn_data() {  # .runs/learn_data.tgz (sem_symopt/, sem/, t2d_pred/, split/, d2g_train.txt) into $RUNS: TRAIN, HELD, D2G_TRAIN
