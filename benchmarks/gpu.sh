@@ -22,7 +22,10 @@
 #   ... gpu.sh packs                    # PACKS_DATA=DIR: all its pairs by --pack objects, groups and object (twice),
 #                                       # the suite's CUDA tests, then scenes reused or not (1,024 worlds)
 #   ... gpu.sh reuse                    # PACKS_DATA=DIR: scenes reused on CUDA against every batch built (1,024 worlds)
-#   ... gpu.sh contacts                 # PACKS_DATA=DIR: one contact a convex pair (multiccd off) against the default
+#   ... gpu.sh contacts                 # PACKS_DATA=DIR: one contact a convex pair (multiccd off) and a smaller
+#                                       # solver room against the defaults
+#   ... gpu.sh full_contacts            # PACKS_DATA=DIR: Dir2Grasp with and without an unsegmented pool (d2g_full),
+#                                       # Newton compiling beside, then contacts
 #   ... gpu.sh d2g_reuse                # d2g_only's Dir2Grasp stages (no bench_step), Newton compiling beside, then reuse
 #   ... gpu.sh full_grids               # the full check's object grid at three steps and its stop at the threshold
 #                                       # (GRID_DATA: a dataset's kept pairs as well)
@@ -447,11 +450,29 @@ validate_levers() {  # the validation step's levers on Table II's sweep of the s
 }
 
 contacts_sweep() {  # contacts_sweep DIR: one contact a convex pair (multiccd off: the narrow phase, 59 % of a step,
-  # searches less) against MuJoCo's multi-point contacts (the default), the baseline before and after, all pairs
-  # of DIR at 4,096 worlds (or SWEEP_GRASPS an object)
+  # searches less) and the smaller solver room (njmax 256, nconmax 128; 64 overflowed the broad phase on the CPU: mujoco_warp's kernels span njmax rows a
+  # world) against the defaults, the baseline before and after, all pairs of DIR at 4,096 worlds (or SWEEP_GRASPS
+  # an object)
   local lim=$(pick "${SWEEP_GRASPS:+--limit $SWEEP_GRASPS}" "--limit 1")
-  stage sweep_contacts "$(pick 540 300)" python benchmarks/bench_validate.py --sweep "$1" --device $DEV $lim \
-    --packs groups,groups+multiccd=false,groups
+  stage sweep_contacts "$(pick 780 300)" python benchmarks/bench_validate.py --sweep "$1" --device $DEV $lim \
+    --packs groups,groups+multiccd=false,groups@256:128,groups
+}
+
+full_data() {  # .runs/full_data.tgz into $RUNS/full: fullmix/ (a labelled set's SymOpt pairs merged with an
+  # unsegmented pool's, `dataset merge`), sem_train.txt, full_train.txt (those objects and the pool's) and val.txt
+  # (the held-out objects of both trainings); before the call that carried it ends
+  tar xzf .runs/full_data.tgz -C "$RUNS" || { log ".runs/full_data.tgz missing"; touch "$RES/DONE"; exit 1; }
+}
+
+d2g_full() {  # Dir2Grasp on the labelled set's pairs alone (d2g_sem) and with the unsegmented pool's (d2g_full: the
+  # paper's DualHands-Full stage), side by side, D2G_MIN minutes each, the same held-out objects; predicted elsewhere
+  local m=$(pick $D2G_MIN 0.05) lim=$(pick $((D2G_MIN * 60 + 180)) 300) val=$(tr '\n' ' ' <"$RUNS/full/val.txt")
+  for v in sem full; do
+    stage "train_d2g_$v" $lim python -m dhagrasp_warp.dir2grasp train "$RUNS/full/fullmix" --out "$RES/d2g_$v.pt" \
+      --device $DEV --epochs 2000 --max-minutes $m --objects $(tr '\n' ' ' <"$RUNS/full/${v}_train.txt") \
+      --val-objects $val &
+  done
+  wait
 }
 
 overlap_sweep() {  # Table II's sweep of kept pairs (OVERLAP_DATA, default: the sample's SymOpt run) with each batch built
@@ -698,6 +719,14 @@ case "$1" in
     packs_data
     contacts_sweep "$RUNS/packs_data"
     log "contacts done"; touch "$RES/DONE" ;;
+  full_contacts)   # d2g_full (.runs/full_data.tgz) while Newton compiles beside, then contacts_sweep (PACKS_DATA)
+    begin warp,newton
+    packs_data
+    full_data
+    warm_validate   # in the background; d2g_full's wait ends it before the timed sweep
+    d2g_full
+    contacts_sweep "$RUNS/packs_data"
+    log "full_contacts done"; touch "$RES/DONE" ;;
   d2g_reuse)   # d2g_scale on .runs/learn_data.tgz (as d2g_only) while Newton compiles beside, then reuse_cuda (PACKS_DATA)
     begin warp,newton
     packs_data

@@ -30,8 +30,8 @@ def split_objects(codes: Sequence[str], categories: Mapping[str, str] | None = N
                   test_fraction: float = 0.2, seed: int = 0) -> tuple[list[str], list[str]]:
     """(train codes, test codes), disjoint, covering ``codes``, each sorted.
 
-    ``categories`` maps a code to its category (codes missing from it, or no mapping, form one
-    group). Per group of n objects, round(test_fraction * n) of them (at least 1 when n >= 2, at
+    ``categories`` maps a code to its category (codes missing from it or mapped to None, or no
+    mapping, form one group). Per group of n objects, round(test_fraction * n) of them (at least 1 when n >= 2, at
     most n - 1) are drawn for the test side by ``numpy.random.default_rng([seed, group index])``,
     groups in sorted order: the same codes and seed give the same split."""
     if not 0.0 < test_fraction < 1.0:
@@ -42,7 +42,7 @@ def split_objects(codes: Sequence[str], categories: Mapping[str, str] | None = N
         raise ValueError(f"duplicate object codes: {', '.join(dup[:5])}")
     groups: dict[str, list[str]] = {}
     for c in codes:
-        groups.setdefault((categories or {}).get(c, ""), []).append(c)
+        groups.setdefault((categories or {}).get(c) or "", []).append(c)   # None (no category) as missing
     train, test = [], []
     for gi, name in enumerate(sorted(groups)):
         members = sorted(groups[name])

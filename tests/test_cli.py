@@ -105,6 +105,7 @@ COUNTS = [  # issue 20: meaningless numbers, each refused before any work
     ("dir2grasp", ["train", "DATA", "--out", "x.pt", "--val-fraction", "1.5"], "--val-fraction"),
     ("dir2grasp", ["train", "DATA", "--out", "x.pt", "--patience", "0"], "--patience"),
     ("dir2grasp", ["train", "DATA", "--out", "x.pt", "--patience", "3"], "--patience"),   # without --val-fraction
+    ("dir2grasp", ["train", "DATA", "--out", "x.pt", "--val-fraction", "0.1", "--val-objects", "a"], "--val-objects"),
     ("symopt", ["--out", "x", "--refine-steps", "0"], "--refine-steps"),
     ("dir2grasp", ["predict", "DATA", "--dir2grasp", "x.pt", "--out", "x", "--tta-lr", "0"], "--tta-lr"),
     ("dir2grasp", ["predict", "DATA", "--dir2grasp", "x.pt", "--out", "x", "--tta-steps", "0"], "--tta-steps"),

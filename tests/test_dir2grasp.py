@@ -133,7 +133,8 @@ def test_a_stopped_run_resumes_to_the_uninterrupted_result(tset, tmp_path):
 def test_held_out_objects_select_the_best_epoch_and_resume_with_it(tmp_path):
     """With a held-out set of other objects each epoch records its L2 there, the model returned has the weights of
     the epoch where it was lowest (re-measured here), patience stops the run, and a resumed run keeps its best."""
-    from dhagrasp_warp.dir2grasp.train import LossBatches, held_out_loss, held_out_split
+    from dhagrasp_warp.dataset import DatasetError
+    from dhagrasp_warp.dir2grasp.train import LossBatches, given_held_out, held_out_loss, held_out_split
 
     data = make_dataset(tmp_path / "data", codes=(CODE, "demo-bottle-001", "demo-hammer-000", "demo-hammer-001"))
     fit, held = held_out_split(data, fraction=0.5, seed=0)
@@ -161,6 +162,11 @@ def test_held_out_objects_select_the_best_epoch_and_resume_with_it(tmp_path):
         assert torch.equal(a, b)
     with pytest.raises(ValueError, match="held_out differ"):
         train(ts, TINY, LossConfig(), cfg, state=tmp_path / "cut.pt", resume=True)
+    # held-out objects given by name (--val-objects): the same split, whatever else the folder holds
+    assert given_held_out(data, None, list(reversed(held))) == (fit, sorted(held))
+    assert given_held_out(data, fit[:1] + held, held) == (fit[:1], sorted(held))
+    with pytest.raises(DatasetError, match="every training object"):
+        given_held_out(data, held, held)
 
 
 def test_precomputed_centres_give_the_same_output(tset):

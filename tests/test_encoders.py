@@ -108,6 +108,8 @@ def test_splits_are_by_object_and_cover_every_category(tmp_path):
     assert splits_main([str(tmp_path / "nowhere"), "--out", str(tmp_path / "t")]) == 2
     with pytest.raises(ValueError, match="duplicate"):
         split_objects(["a", "a"])
+    # a manifest's category null (DexGraspNet objects without one) is no category, as a missing one
+    assert split_objects(["a", "b", "c"], {"a": None, "b": "x"}, 0.5, 0) == split_objects(["a", "b", "c"], {"b": "x"}, 0.5, 0)
 
 
 def test_a_validation_split_of_the_training_side(tmp_path, capsys):

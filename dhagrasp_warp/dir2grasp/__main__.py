@@ -55,8 +55,12 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--val-fraction", type=cli.positive_float, default=None, metavar="F",
                    help="hold out this share of each category's training objects (by object) and keep the weights of "
                         "the epoch with the lowest held-out L2 (default: none held out, the last epoch's weights)")
+    t.add_argument("--val-objects", nargs="+", default=None, metavar="CODE",
+                   help="instead of --val-fraction: hold out exactly these objects (e.g. a validation split's "
+                        "test.txt; left out of the training objects), the same way")
     t.add_argument("--patience", type=cli.positive_int, default=None, metavar="N",
-                   help="with --val-fraction: stop after N epochs without a lower held-out L2 (default: no stop)")
+                   help="with --val-fraction or --val-objects: stop after N epochs without a lower held-out L2 "
+                        "(default: no stop)")
     q = sub.add_parser("predict", help="regenerate a dataset's grasps from their own directions")
     q.add_argument("data", help="dual-hand dataset folder")
     q.add_argument("--dir2grasp", required=True, help="checkpoint")
@@ -91,9 +95,13 @@ def _check(args) -> None:
             check_checkpoint(path, args.resume, args.force)
         if args.val_fraction is not None and not args.val_fraction < 1:
             raise cli.InputError(f"--val-fraction: a share of the objects below 1, got {args.val_fraction}")
-        if args.patience is not None and args.val_fraction is None:
-            raise cli.InputError("--patience needs --val-fraction (a held-out set to be patient about)")
+        if args.val_fraction is not None and args.val_objects:
+            raise cli.InputError("--val-fraction and --val-objects: give one of them (both choose the held-out objects)")
+        if args.patience is not None and args.val_fraction is None and not args.val_objects:
+            raise cli.InputError("--patience needs --val-fraction or --val-objects (a held-out set to be patient about)")
     cli.check_dataset(args.data, args.objects, "DATA")
+    if args.command == "train" and args.val_objects:
+        cli.check_dataset(args.data, args.val_objects, "DATA")
     if args.command == "predict":
         cli.check_out_dir(args.out)
 
@@ -183,7 +191,7 @@ def _main(argv=None) -> int:
     if args.command == "train":
         from ..resume import write_loss_history
         from .losses import LossConfig
-        from .train import TrainConfig, build_training_set, held_out_split, train
+        from .train import TrainConfig, build_training_set, given_held_out, held_out_split, train
 
         model_cfg = Dir2GraspConfig(n_points=args.points, width=args.width,
                                     scale_translation=not args.no_translation_scaling)
@@ -192,8 +200,11 @@ def _main(argv=None) -> int:
                           hand_points=args.hand_points, seed=args.seed, max_minutes=args.max_minutes,
                           checkpoint_minutes=args.checkpoint_minutes, patience=args.patience)
         codes, val = args.objects, None
-        if args.val_fraction is not None:
-            codes, held = held_out_split(args.data, args.objects, args.val_fraction, args.seed)
+        if args.val_fraction is not None or args.val_objects:
+            if args.val_objects:
+                codes, held = given_held_out(args.data, args.objects, args.val_objects)
+            else:
+                codes, held = held_out_split(args.data, args.objects, args.val_fraction, args.seed)
             val = build_training_set(args.data, args.points, args.device, held, args.seed, progress=True)
         ts = build_training_set(args.data, args.points, args.device, codes, args.seed, progress=True)
         model, history = train(ts, model_cfg, loss_cfg, cfg, args.device, progress=True,

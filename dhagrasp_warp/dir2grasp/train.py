@@ -138,6 +138,18 @@ def held_out_split(folder, codes=None, fraction: float = 0.1, seed: int = 0) -> 
     return split_objects(codes, {c: entries[c].get("category", "") for c in codes}, fraction, seed)
 
 
+def given_held_out(folder, codes, held) -> tuple[list[str], list[str]]:
+    """(training codes, held-out codes): the dataset folder's objects ``codes`` (default all) less ``held``, and
+    ``held`` (objects chosen elsewhere, e.g. a validation split, so that runs on other data hold out the same)."""
+    held = sorted(set(held))
+    if not held:
+        raise DatasetError(f"{folder}: no held-out objects given")
+    train = [c for c in (list(codes) if codes else Dataset(folder).codes) if c not in set(held)]
+    if not train:
+        raise DatasetError(f"{folder}: every training object is held out")
+    return train, held
+
+
 class BestEpoch:
     """The held-out set's best epoch so far: its number, held-out L_2 and the model weights then (on the CPU);
     a part of the :class:`~dhagrasp_warp.resume.TrainingState`, so that a resumed run keeps its best."""
