@@ -465,12 +465,13 @@ full_data() {  # .runs/full_data.tgz into $RUNS/full: fullmix/ (a labelled set's
 }
 
 d2g_full() {  # Dir2Grasp on the labelled set's pairs alone (d2g_sem) and with the unsegmented pool's (d2g_full: the
-  # paper's DualHands-Full stage), side by side, D2G_MIN minutes each, the same held-out objects; predicted elsewhere
+  # paper's DualHands-Full stage), side by side, D2G_MIN minutes each, the same held-out objects (D2G_SEED: the
+  # training seed); predicted elsewhere
   local m=$(pick $D2G_MIN 0.05) lim=$(pick $((D2G_MIN * 60 + 180)) 300) val=$(tr '\n' ' ' <"$RUNS/full/val.txt")
   for v in sem full; do
     stage "train_d2g_$v" $lim python -m dhagrasp_warp.dir2grasp train "$RUNS/full/fullmix" --out "$RES/d2g_$v.pt" \
       --device $DEV --epochs 2000 --max-minutes $m --objects $(tr '\n' ' ' <"$RUNS/full/${v}_train.txt") \
-      --val-objects $val &
+      --val-objects $val ${D2G_SEED:+--seed $D2G_SEED} &
   done
   wait
 }
