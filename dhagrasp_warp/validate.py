@@ -60,6 +60,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--substeps", type=cli.positive_int, default=SimSettings.substeps,
                    help="steps per 1/60 s frame (default %(default)s; 12 simulated 1.21x faster and changed 0.9 %% of "
                    "the Table II verdicts on the DexGraspNet sample, docs/performance.md)")
+    p.add_argument("--single-contact", action="store_true",
+                   help="one contact a convex geom pair (MuJoCo's multiccd off; default: up to 4, the protocol's): "
+                        "1.08x on one H200, 0.38 %% of the Table II verdicts changed on the DexGraspNet sample, "
+                        "docs/performance.md")
     p.add_argument("--density", type=cli.positive_float, default=SimSettings.density, help="object density (kg/m^3)")
     p.add_argument("--iterations", type=cli.positive_int, default=SimSettings.iterations,
                    help="MuJoCo solver iterations")
@@ -89,6 +93,14 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def settings_from_args(args: argparse.Namespace) -> SimSettings:
+    """The simulation settings the command's options name (the rest: SimSettings' defaults)."""
+    return SimSettings(duration=args.duration, substeps=args.substeps, density=args.density,
+                       iterations=args.iterations, solver=args.solver, squeeze=args.squeeze,
+                       cuda_graph=not args.no_graph, drive_limit=args.drive_limit,
+                       stored_squeeze=not args.grasp_targets, multiccd=not args.single_contact)
+
+
 def explain(result: ValidationResult) -> str:
     """What the printed success rates mean and how many trials they rest on."""
     n, f, k = len(result.codes), len(result.frictions), len(set(result.codes))
@@ -113,10 +125,7 @@ def _main(argv=None) -> int:
 
     from tqdm import tqdm
 
-    settings = SimSettings(duration=args.duration, substeps=args.substeps, density=args.density,
-                           iterations=args.iterations, solver=args.solver, squeeze=args.squeeze,
-                           cuda_graph=not args.no_graph, drive_limit=args.drive_limit,
-                           stored_squeeze=not args.grasp_targets)
+    settings = settings_from_args(args)
     baseline = None
     if args.ray and (args.sources or args.record):
         raise ValueError("--sources and --record run without --ray")

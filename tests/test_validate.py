@@ -200,6 +200,10 @@ def test_solver_options_reach_both_simulators():
     mjw = solver.mjw_model.opt
     assert mjw.ccd_iterations == 12 and not solver.mjw_model.is_sparse and int(mjw.disableflags) & multi
     assert np.allclose(mjw.tolerance.numpy(), 1e-6) and np.allclose(mjw.ls_tolerance.numpy(), 0.02)
+    from dhagrasp_warp.validate import build_parser, settings_from_args   # the command's options name them too
+
+    assert settings_from_args(build_parser().parse_args(["DATA"])) == replace(s, squeeze=0.0)
+    assert not settings_from_args(build_parser().parse_args(["DATA", "--single-contact"])).multiccd
 
 
 def test_trial_order_verdicts_and_report(tmp_path):
