@@ -143,6 +143,13 @@ def test_corrupt_npz_is_one_line_naming_the_file(capsys, tmp_path, name, argv, f
     assert snapshot(data) == before and not (tmp_path / "out").exists()
 
 
+def test_held_out_objects_not_in_the_dataset_are_one_line(capsys, tmp_path):
+    data = box_dataset(tmp_path / "data")
+    argv = ["train", str(data), "--out", str(tmp_path / "out.pt"), "--val-objects", "nosuch"]
+    one_line_error(capsys, "dir2grasp", argv, "no object 'nosuch'")
+    assert not (tmp_path / "out.pt").exists()
+
+
 def test_describe_names_the_file_of_a_bad_zip(tmp_path):
     path = tmp_path / "cut.npz"
     np.savez(path, a=np.arange(100))

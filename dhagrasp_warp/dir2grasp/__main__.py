@@ -199,12 +199,12 @@ def _main(argv=None) -> int:
         cfg = TrainConfig(epochs=args.epochs, batch_size=args.batch_size, lr=args.lr,
                           hand_points=args.hand_points, seed=args.seed, max_minutes=args.max_minutes,
                           checkpoint_minutes=args.checkpoint_minutes, patience=args.patience)
-        codes, val = args.objects, None
-        if args.val_fraction is not None or args.val_objects:
-            if args.val_objects:
-                codes, held = given_held_out(args.data, args.objects, args.val_objects)
-            else:
-                codes, held = held_out_split(args.data, args.objects, args.val_fraction, args.seed)
+        codes, held, val = args.objects, None, None
+        if args.val_objects:
+            codes, held = given_held_out(args.data, args.objects, args.val_objects)
+        elif args.val_fraction is not None:
+            codes, held = held_out_split(args.data, args.objects, args.val_fraction, args.seed)
+        if held is not None:
             val = build_training_set(args.data, args.points, args.device, held, args.seed, progress=True)
         ts = build_training_set(args.data, args.points, args.device, codes, args.seed, progress=True)
         model, history = train(ts, model_cfg, loss_cfg, cfg, args.device, progress=True,

@@ -141,13 +141,13 @@ def held_out_split(folder, codes=None, fraction: float = 0.1, seed: int = 0) -> 
 def given_held_out(folder, codes, held) -> tuple[list[str], list[str]]:
     """(training codes, held-out codes): the dataset folder's objects ``codes`` (default all) less ``held``, and
     ``held`` (objects chosen elsewhere, e.g. a validation split, so that runs on other data hold out the same)."""
-    held = sorted(set(held))
-    if not held:
+    drop = set(held)
+    if not drop:
         raise DatasetError(f"{folder}: no held-out objects given")
-    train = [c for c in (list(codes) if codes else Dataset(folder).codes) if c not in set(held)]
+    train = [c for c in (list(codes) if codes else Dataset(folder).codes) if c not in drop]
     if not train:
         raise DatasetError(f"{folder}: every training object is held out")
-    return train, held
+    return train, sorted(drop)
 
 
 class BestEpoch:
