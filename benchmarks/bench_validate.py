@@ -32,6 +32,9 @@ A ``--packs`` entry ``objects@256:64`` runs the packed path with 256 constraint 
 for that entry: its verdicts against the first entry's say what the change costs. ``objects/fresh`` builds every
 batch anew; by default a batch of the same layout as a finished one (the next grasps of one object) takes its
 scene, rewritten (the "models built / reused" column).
+``--repeat-grasps K`` runs each object's grasps K times over (a throughput figure only, its verdicts repeated),
+so that a small sample's (object, scale) groups reach a full DexGraspNet object's size (~1,460 pairs, ~10,400
+Table II trials a group): the models of such a job are nearly all one group's, which Newton converts one world of.
 ``--sweep ... --trace``: instead of the sweep, one step of its first packed model, settled into the grasps,
 broken down by mujoco_warp's stages (its event tracer, CUDA) and by kernel (torch.profiler, CUDA), with the
 solver's iterations (a step lasts as long as its slowest world's), constraint rows and contacts a world; and the
@@ -135,6 +138,10 @@ def sweep(args) -> None:
         raise SystemExit("bench_validate: no grasps in " + " ".join(args.sweep))
     if limit is not None:
         sets = [s.rows(slice(None, limit)) for s in sets]
+    if args.repeat_grasps < 1:
+        raise SystemExit(f"bench_validate: --repeat-grasps must be at least 1, got {args.repeat_grasps}")
+    if args.repeat_grasps > 1:   # throughput at a full object's size: the same grasps, K times over
+        sets = [s.rows(np.tile(np.arange(len(s.right_pose)), args.repeat_grasps)) for s in sets]
     grasps = sum(len(s.right_pose) for s in sets)
     scales = sum(len(np.unique(s.scale)) for s in sets)
     print(f"{len(sets)} objects, {scales} (object, scale) groups, {grasps} grasps, {len(frictions)} frictions: "
@@ -370,6 +377,9 @@ def main(argv=None) -> None:
     p.add_argument("--repeat", type=int, default=1,
                    help="--sweep: run the packings this many times (later rounds: every world count compiled)")
     p.add_argument("--limit", type=int, default=None, help="--sweep: grasps per object (default: all; 1 on cpu)")
+    p.add_argument("--repeat-grasps", type=int, default=1, metavar="K",
+                   help="--sweep: each object's grasps (after --limit) K times over, for groups of a full DexGraspNet "
+                        "object's size (default: %(default)s)")
     p.add_argument("--frictions", default=None, help="--sweep: comma-separated (default: Table II's; 1.0 on cpu)")
     p.add_argument("--max-worlds", type=int, default=None,
                    help="--sweep: worlds per model (default: the command's 4096; 2 grasps' trials on cpu)")

@@ -24,6 +24,8 @@
 #   ... gpu.sh reuse                    # PACKS_DATA=DIR: scenes reused on CUDA against every batch built (1,024 worlds)
 #   ... gpu.sh contacts                 # PACKS_DATA=DIR: one contact a convex pair (multiccd off) and a smaller
 #                                       # solver room against the defaults
+#   ... gpu.sh real_size                # PACKS_DATA=DIR: its sweep with each object's pairs REPEAT times over (groups of
+#                                       # a full DexGraspNet object's size), --pack object against groups
 #   ... gpu.sh full_contacts            # PACKS_DATA=DIR: Dir2Grasp with and without an unsegmented pool (d2g_full),
 #                                       # Newton compiling beside, then contacts
 #   ... gpu.sh d2g_reuse                # d2g_only's Dir2Grasp stages (no bench_step), Newton compiling beside, then reuse
@@ -458,6 +460,14 @@ contacts_sweep() {  # contacts_sweep DIR: one contact a convex pair (multiccd of
     --packs groups,groups+multiccd=false,groups@256:128,groups
 }
 
+real_size_sweep() {  # real_size_sweep DIR: Table II's sweep of DIR's pairs, each object's REPEAT (default 4) times over,
+  # so that the (object, scale) groups reach a full DexGraspNet object's size and nearly every model is one group's
+  # (a throughput figure; the per-object path, --pack object, as the baseline in the same process)
+  local k=$(pick ${REPEAT:-4} 2) lim=$(pick "" "--limit 1")
+  stage sweep_real_size "$(pick 1200 300)" python benchmarks/bench_validate.py --sweep "$1" --device $DEV $lim \
+    --repeat-grasps $k --packs object,groups
+}
+
 full_data() {  # .runs/full_data.tgz into $RUNS/full: fullmix/ (a labelled set's SymOpt pairs merged with an
   # unsegmented pool's, `dataset merge`), sem_train.txt, full_train.txt (those objects and the pool's) and val.txt
   # (the held-out objects of both trainings); before the call that carried it ends
@@ -720,6 +730,12 @@ case "$1" in
     packs_data
     contacts_sweep "$RUNS/packs_data"
     log "contacts done"; touch "$RES/DONE" ;;
+  real_size)   # real_size_sweep on kept pairs made elsewhere (PACKS_DATA), Newton compiling first
+    begin warp,newton
+    packs_data
+    warm_validate; wait $warm
+    real_size_sweep "$RUNS/packs_data"
+    log "real_size done"; touch "$RES/DONE" ;;
   full_contacts)   # d2g_full (.runs/full_data.tgz) while Newton compiles beside, then contacts_sweep (PACKS_DATA)
     begin warp,newton
     packs_data
