@@ -9,6 +9,7 @@ process. The pairs are SymOpt's own (sources filtered, mirrored, paired and scor
     python benchmarks/bench_step.py --dexgraspnet DATASET MESHDATA  # a DexGraspNet folder's objects instead
     python benchmarks/bench_step.py --device cuda --sync-check      # where a step waits for the GPU (torch's syncs)
     python benchmarks/bench_step.py --device cuda --profile         # a step's GPU time against its wall time
+    python benchmarks/bench_step.py --device cuda --graph           # the step as one captured CUDA graph
 
 Prints ms a step, object-mesh queries a step with the box tests (the share of points that reach a mesh
 query), the ratio, and whether E and its gradient are bit-identical between the two.
@@ -131,6 +132,41 @@ def profile_steps(fn, n: int) -> None:
     print(events.table(sort_by="self_cpu_time_total", row_limit=15))
 
 
+def graph_step(fn, device: str, repeat: int) -> None:
+    """``fn()`` (a step: E and its gradient) captured as one CUDA graph (torch.cuda.graph, with Warp told of the
+    capture so that its launches on torch's stream join it) against the eager step: ms a step each, and the largest
+    difference between the replay's outputs and an eager step's (atomic sums may round otherwise). A step whose
+    capture fails (a host sync or an allocation that cannot be captured) prints why."""
+    import warp as wp
+
+    eager = timed(fn, device, repeat)
+    ref = fn()
+    side = torch.cuda.Stream()
+    side.wait_stream(torch.cuda.current_stream())
+    with torch.cuda.stream(side):   # torch's rule: warm-up iterations on a side stream before the capture
+        for _ in range(3):
+            fn()
+    torch.cuda.current_stream().wait_stream(side)
+    graph, wdev = torch.cuda.CUDAGraph(), wp.get_device(device)
+    try:
+        with torch.cuda.graph(graph):
+            stream = wp.stream_from_torch(torch.cuda.current_stream())
+            wp.capture_begin(wdev, stream=stream, external=True)
+            try:
+                out = fn()
+            finally:
+                wp.capture_end(wdev, stream=stream)
+    except Exception as e:   # a benchmark: say what stopped the capture
+        print(f"the step could not be captured as a CUDA graph: {type(e).__name__}: {e}")
+        return
+    replay = timed(graph.replay, device, repeat)
+    graph.replay()
+    torch.cuda.synchronize()
+    diff = max(float((a - b).abs().max()) for a, b in zip(ref, out))
+    print(f"eager {1e3 * eager:.2f} ms a step, one CUDA graph {1e3 * replay:.2f} ms ({eager / replay:.2f}x); "
+          f"largest difference of E and dE/dpose from an eager step {diff:.3g}")
+
+
 def queried(sdf: MeshSDFSet, points: torch.Tensor, scale, obj, cap: float) -> tuple[int, int]:
     """(points in their object's box, points within the cap of it) of the hand points: the queries of
     E_pho's depth and of E_dis' capped distance with the box tests."""
@@ -156,6 +192,9 @@ def main():
     p.add_argument("--sync-check", action="store_true", help="cuda: list where 3 steps wait for the GPU, then stop")
     p.add_argument("--profile", action="store_true",
                    help="cuda: 5 steps under torch.profiler (GPU busy time against wall time, top kernels), then stop")
+    p.add_argument("--graph", action="store_true",
+                   help="cuda: the step captured as one CUDA graph against the eager step (the launch latency that "
+                        "sets the step's floor at small batches), then stop")
     a = p.parse_args()
     torch.set_num_threads(a.threads)
     cuda = a.device.startswith("cuda")
@@ -178,6 +217,12 @@ def main():
         print(f"synchronizing calls in 3 steps on {name}: {sum(sites.values())}")
         for key, n in sorted(sites.items(), key=lambda kv: -kv[1]):
             print(f"{n:5d}  {key}")
+        return
+    if a.graph:
+        if not cuda:
+            p.error("--graph needs --device cuda")
+        print(f"SymOpt step on {name}: {len(x)} pairs of {len(works)} objects, start poses")
+        graph_step(lambda: step(culled, x, scale, obj), a.device, repeat)
         return
     if a.profile:
         if not cuda:

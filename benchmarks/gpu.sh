@@ -24,6 +24,7 @@
 #   ... gpu.sh reuse                    # PACKS_DATA=DIR: scenes reused on CUDA against every batch built (1,024 worlds)
 #   ... gpu.sh contacts                 # PACKS_DATA=DIR: one contact a convex pair (multiccd off) and a smaller
 #                                       # solver room against the defaults
+#   ... gpu.sh graph                    # SymOpt's step as one CUDA graph against the eager step (DGN's pairs)
 #   ... gpu.sh real_size                # PACKS_DATA=DIR: its sweep with each object's pairs REPEAT times over (groups of
 #                                       # a full DexGraspNet object's size), --pack object against groups
 #   ... gpu.sh full_contacts            # PACKS_DATA=DIR: Dir2Grasp with and without an unsegmented pool (d2g_full),
@@ -347,6 +348,16 @@ step_bench() {  # SymOpt's step on real pairs, with and without the box tests be
     --objects 9 --repeat $(pick 20 1) --warm-steps $(pick 20 2)
   [ -d "$DGN" ] && stage bench_step_dgn "$(pick 200 200)" python benchmarks/bench_step.py --device $DEV \
     --pairs $(pick 4096 16) --dexgraspnet "$DGN/dataset" "$DGN/meshdata" --repeat $(pick 20 1) --warm-steps $(pick 20 2)
+}
+
+step_graph() {  # SymOpt's step captured as one CUDA graph against the eager step (bench_step --graph) at 64, 1,024
+  # and 4,096 pairs of DGN's objects (else the demo objects'): how much of the step's floor is launch latency
+  [ "$S" = 1 ] && return 0   # (SMOKE: CUDA graphs need CUDA)
+  local src=""
+  [ -d "$DGN" ] && src="--dexgraspnet $DGN/dataset $DGN/meshdata"
+  for n in 64 1024 4096; do
+    stage step_graph_$n 200 python benchmarks/bench_step.py --device $DEV --pairs $n $src --graph
+  done
 }
 
 step_sizes() {  # SymOpt's step at batches of 64 to 4,096 of the sample's pairs: where a step stops being latency
@@ -730,6 +741,11 @@ case "$1" in
     packs_data
     contacts_sweep "$RUNS/packs_data"
     log "contacts done"; touch "$RES/DONE" ;;
+  graph)   # step_graph alone (no Newton: nothing compiles beside the latency it measures)
+    begin warp
+    keep_dgn
+    step_graph
+    log "graph done"; touch "$RES/DONE" ;;
   real_size)   # real_size_sweep on kept pairs made elsewhere (PACKS_DATA), Newton compiling first
     begin warp,newton
     packs_data
