@@ -11,6 +11,10 @@ pairs a second, the ratios to the first cap, and the seconds of each pipeline st
 
     python benchmarks/bench_max_steps.py --dexgraspnet DATASET MESHDATA --sources 40 --caps 200,140,100,60
     python benchmarks/bench_max_steps.py --device cuda --dexgraspnet DATASET MESHDATA --sources 130 --plot cap.png
+    python benchmarks/bench_max_steps.py --dexgraspnet DATASET MESHDATA --field refine_steps --caps 50,25,12
+
+``--field NAME`` sweeps another integer setting of SymOptConfig the same way (e.g. ``refine_steps``, the Adam
+steps of each refinement round of the full check), ``--caps`` then giving its values.
 """
 
 from __future__ import annotations
@@ -36,16 +40,16 @@ def _caps(text: str) -> list[int]:
     return caps
 
 
-def sweep(sources, cfg: SymOptConfig, caps: list[int], device: str, out: Path) -> list[dict]:
-    """The job at every cap (one stream of all objects), its figures per cap."""
+def sweep(sources, cfg: SymOptConfig, caps: list[int], device: str, out: Path, field: str = "max_steps") -> list[dict]:
+    """The job at every value ``caps`` of the setting ``field`` (one stream of all objects), its figures per value."""
     from dhagrasp_warp.symopt import run_symopt
 
     # the warm-up keeps pairs, so that every stage's kernels (full check, balance, squeeze) compile before the timed runs
-    run_symopt(sources[:1], out / "warm", replace(cfg, max_sources=10, max_steps=caps[0]), device, progress=False)
+    run_symopt(sources[:1], out / "warm", replace(cfg, max_sources=10, **{field: caps[0]}), device, progress=False)
     rows = []
     for cap in caps:
         t0 = time.perf_counter()
-        report = run_symopt(sources, out / f"cap-{cap}", replace(cfg, max_steps=cap), device, progress=False,
+        report = run_symopt(sources, out / f"cap-{cap}", replace(cfg, **{field: cap}), device, progress=False,
                             stream_objects=len(sources))
         seconds = time.perf_counter() - t0
         stages = {}
@@ -59,11 +63,12 @@ def sweep(sources, cfg: SymOptConfig, caps: list[int], device: str, out: Path) -
     return rows
 
 
-def plot(rows: list[dict], path: str, title: str) -> None:
+def plot(rows: list[dict], path: str, title: str, name: str = "--max-steps") -> None:
     rows = sorted(rows, key=lambda r: r["cap"])
+    label = "--max-steps (Adam steps at most a pair)" if name == "--max-steps" else name
+    heading = "SymOpt's step cap" if name == "--max-steps" else f"SymOpt's {name}"
     fig, _, twin = two_axis_figure([r["cap"] for r in rows], [r["kept"] for r in rows], [r["kept_rate"] for r in rows],
-                                   "--max-steps (Adam steps at most a pair)", "kept pairs",
-                                   "kept pairs a second (end to end)", f"SymOpt's step cap: {title}")
+                                   label, "kept pairs", "kept pairs a second (end to end)", f"{heading}: {title}")
     twin.set_ylim(0, max(max(r["kept_rate"] for r in rows) * 1.15, 1e-3))
     save_figure(fig, path)
 
@@ -75,7 +80,9 @@ def main(argv=None) -> None:
     p.add_argument("--objects", type=int, default=0, help="demo objects as well (default: %(default)s)")
     p.add_argument("--sources", type=int, default=40, help="right-hand sources an object (default: %(default)s)")
     p.add_argument("--caps", type=_caps, default=[200, 140, 100, 60],
-                   help="step caps, the first the baseline (default: 200,140,100,60)")
+                   help="step caps (values of --field), the first the baseline (default: 200,140,100,60)")
+    p.add_argument("--field", default="max_steps",
+                   help="the integer SymOptConfig setting swept (default: %(default)s, the step cap)")
     p.add_argument("--plot", metavar="PNG", help="draw kept pairs and kept pairs a second against the cap")
     p.add_argument("--title", default="", help="the machine and date, for the plot's title")
     a = p.parse_args(argv)
@@ -83,14 +90,16 @@ def main(argv=None) -> None:
         p.error("nothing to run: give --dexgraspnet GRASPS MESHES and/or --objects N")
     if a.sources < 1:
         p.error(f"--sources must be positive, got {a.sources}")
+    if not isinstance(getattr(SymOptConfig, a.field, None), int) or isinstance(getattr(SymOptConfig, a.field), bool):
+        p.error(f"--field {a.field}: not an integer setting of SymOptConfig")
     sources = job_sources(a.dexgraspnet, a.objects)
     cfg = SymOptConfig(max_sources=a.sources)
     with tempfile.TemporaryDirectory() as tmp:
-        rows = sweep(sources, cfg, a.caps, a.device, Path(tmp))
-    base = rows[0]
-    print(f"\nSymOpt's step cap on {a.device}, {len(sources)} objects, {a.sources} sources an object, one stream "
-          f"(the real job end to end; baseline: --max-steps {base['cap']})")
-    print("| --max-steps | proposals | optimised | kept | kept vs baseline | s | optimise s | proposals/s | kept/s | "
+        rows = sweep(sources, cfg, a.caps, a.device, Path(tmp), a.field)
+    base, name = rows[0], "--" + a.field.replace("_", "-")
+    print(f"\nSymOpt's {name} on {a.device}, {len(sources)} objects, {a.sources} sources an object, one stream "
+          f"(the real job end to end; baseline: {name} {base['cap']})")
+    print(f"| {name} | proposals | optimised | kept | kept vs baseline | s | optimise s | proposals/s | kept/s | "
           "kept/s vs baseline |\n|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     for r in rows:
         print(f"| {r['cap']} | {r['proposals']} | {r['optimised']} | {r['kept']} | "
@@ -98,11 +107,11 @@ def main(argv=None) -> None:
               f"{r['rate']:.2f} | {r['kept_rate']:.3f} | {r['kept_rate'] / max(base['kept_rate'], 1e-12):.2f}x |")
     names = list(dict.fromkeys(n for r in rows for n in r["stages"]))
     print("\nseconds by stage (summed over the objects; the stream's stages of several objects may overlap)")
-    print("| --max-steps | " + " | ".join(names) + " |\n|---:|" + "---:|" * len(names))
+    print(f"| {name} | " + " | ".join(names) + " |\n|---:|" + "---:|" * len(names))
     for r in rows:
         print(f"| {r['cap']} | " + " | ".join(f"{r['stages'].get(n, 0.0):.1f}" for n in names) + " |")
     if a.plot:
-        plot(rows, a.plot, a.title or a.device)
+        plot(rows, a.plot, a.title or a.device, name)
         print(f"wrote {a.plot}")
 
 
