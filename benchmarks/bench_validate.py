@@ -121,6 +121,8 @@ def subset(trials: TrialBatch, n: int) -> TrialBatch:
 
 def sweep(args) -> None:
     """Table 3: the Table II sweep of ``args.sweep`` per packing (see the module docstring)."""
+    if args.repeat_grasps < 1:
+        raise SystemExit(f"bench_validate: --repeat-grasps must be at least 1, got {args.repeat_grasps}")
     cpu = args.device == "cpu"
     limit = args.limit if args.limit is not None else (1 if cpu else None)
     default = "1.0" if cpu else ",".join(map(str, PAPER_FRICTIONS))
@@ -138,8 +140,6 @@ def sweep(args) -> None:
         raise SystemExit("bench_validate: no grasps in " + " ".join(args.sweep))
     if limit is not None:
         sets = [s.rows(slice(None, limit)) for s in sets]
-    if args.repeat_grasps < 1:
-        raise SystemExit(f"bench_validate: --repeat-grasps must be at least 1, got {args.repeat_grasps}")
     if args.repeat_grasps > 1:   # throughput at a full object's size: the same grasps, K times over
         sets = [s.rows(np.tile(np.arange(len(s.right_pose)), args.repeat_grasps)) for s in sets]
     grasps = sum(len(s.right_pose) for s in sets)
