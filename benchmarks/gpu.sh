@@ -463,9 +463,9 @@ validate_levers() {  # the validation step's levers on Table II's sweep of the s
 }
 
 contacts_sweep() {  # contacts_sweep DIR: one contact a convex pair (multiccd off: the narrow phase, 59 % of a step,
-  # searches less) and the smaller solver room (njmax 256, nconmax 128; 64 overflowed the broad phase on the CPU: mujoco_warp's kernels span njmax rows a
-  # world) against the defaults, the baseline before and after, all pairs of DIR at 4,096 worlds (or SWEEP_GRASPS
-  # an object)
+  # searches less) and the smaller solver room (njmax 256, nconmax 128: mujoco_warp's kernels span njmax rows a
+  # world; nconmax 64 overflowed the broad phase on the CPU) against the defaults, the baseline before and after,
+  # all pairs of DIR at 4,096 worlds (or SWEEP_GRASPS an object)
   local lim=$(pick "${SWEEP_GRASPS:+--limit $SWEEP_GRASPS}" "--limit 1")
   stage sweep_contacts "$(pick 780 300)" python benchmarks/bench_validate.py --sweep "$1" --device $DEV $lim \
     --packs groups,groups+multiccd=false,groups@256:128,groups
@@ -482,7 +482,7 @@ real_size_sweep() {  # real_size_sweep DIR: Table II's sweep of DIR's pairs, eac
 full_data() {  # .runs/full_data.tgz into $RUNS/full: fullmix/ (a labelled set's SymOpt pairs merged with an
   # unsegmented pool's, `dataset merge`), sem_train.txt, full_train.txt (those objects and the pool's) and val.txt
   # (the held-out objects of both trainings); before the call that carried it ends
-  tar xzf .runs/full_data.tgz -C "$RUNS" || { log ".runs/full_data.tgz missing"; touch "$RES/DONE"; exit 1; }
+  runs_tgz full_data
 }
 
 d2g_full() {  # Dir2Grasp on the labelled set's pairs alone (d2g_sem) and with the unsegmented pool's (d2g_full: the
@@ -611,8 +611,12 @@ packs_data() {  # PACKS_DATA (kept pairs made elsewhere, carried) copied to $RUN
   rm -rf "$RUNS/packs_data" && cp -r "$PACKS_DATA" "$RUNS/packs_data"
 }
 
+runs_tgz() {  # runs_tgz NAME: .runs/NAME.tgz (carried) unpacked into $RUNS, or the chain stops in one line
+  tar xzf ".runs/$1.tgz" -C "$RUNS" || { log ".runs/$1.tgz missing"; touch "$RES/DONE"; exit 1; }
+}
+
 learn_data() {  # .runs/learn_data.tgz (sem_symopt/, sem/, t2d_pred/, split/, d2g_train.txt) into $RUNS: TRAIN, HELD, D2G_TRAIN
-  tar xzf .runs/learn_data.tgz -C "$RUNS" || { log ".runs/learn_data.tgz missing"; touch "$RES/DONE"; exit 1; }
+  runs_tgz learn_data
   TRAIN=$(tr '\n' ' ' <"$RUNS/split/train.txt"); HELD=$(tr '\n' ' ' <"$RUNS/split/test.txt")
   D2G_TRAIN=${D2G_TRAIN:-$RUNS/d2g_train.txt}
 }
