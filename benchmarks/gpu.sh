@@ -27,6 +27,8 @@
 #   ... gpu.sh graph                    # SymOpt's step as one CUDA graph against the eager step (DGN's pairs)
 #   ... gpu.sh real_size                # PACKS_DATA=DIR: its sweep with each object's pairs REPEAT times over (groups of
 #                                       # a full DexGraspNet object's size), --pack object against groups
+#   ... gpu.sh real_job                 # PACKS_DATA=DIR: graph and the sample's SymOpt with every source (Newton
+#                                       # compiling beside), then real_size
 #   ... gpu.sh full_contacts            # PACKS_DATA=DIR: Dir2Grasp with and without an unsegmented pool (d2g_full),
 #                                       # Newton compiling beside, then contacts
 #   ... gpu.sh d2g_reuse                # d2g_only's Dir2Grasp stages (no bench_step), Newton compiling beside, then reuse
@@ -471,6 +473,18 @@ contacts_sweep() {  # contacts_sweep DIR: one contact a convex pair (multiccd of
     --packs groups,groups+multiccd=false,groups@256:128,groups
 }
 
+real_job_symopt() {  # the sample's SymOpt with every source (its real size: about three batches of 4,096, so the
+  # batches stay full), then at 130 sources an object (the size of the earlier figures), on the same machine
+  stage import_dgn 300 python -m dhagrasp_warp.dataset import "$DGN/dataset" --meshes "$DGN/meshdata" \
+    --format dexgraspnet --trust-pickle --out "$RUNS/dgn_import"
+  stage symopt_dgn_all 900 python -m dhagrasp_warp.symopt --grasps "$RUNS/dgn_import" --device $DEV --batch-size 4096 \
+    $(pick "" "--max-sources 8") --out "$RUNS/dgn" --no-progress --stream-objects 4
+  cp "$RUNS/dgn/manifest.json" "$RES/manifest_dgn_all.json" 2>/dev/null
+  stage symopt_dgn_130 900 python -m dhagrasp_warp.symopt --grasps "$RUNS/dgn_import" --device $DEV --batch-size 4096 \
+    --max-sources $(pick 130 6) --out "$RUNS/dgn130" --no-progress --stream-objects 4
+  cp "$RUNS/dgn130/manifest.json" "$RES/manifest_dgn_130.json" 2>/dev/null
+}
+
 real_size_sweep() {  # real_size_sweep DIR: Table II's sweep of DIR's pairs, each object's REPEAT (default 4) times over,
   # so that the (object, scale) groups reach a full DexGraspNet object's size and nearly every model is one group's
   # (a throughput figure; the per-object path, --pack object, as the baseline in the same process)
@@ -750,6 +764,17 @@ case "$1" in
     keep_dgn
     step_graph
     log "graph done"; touch "$RES/DONE" ;;
+  real_job)   # the real job at its size: Newton compiling in the background while SymOpt's step is timed as a CUDA
+    # graph and the sample's SymOpt runs with every source, then real_size_sweep (PACKS_DATA, REPEAT)
+    begin warp,newton
+    packs_data
+    keep_dgn
+    warm_validate
+    step_graph
+    real_job_symopt
+    wait $warm
+    real_size_sweep "$RUNS/packs_data"
+    log "real_job done"; touch "$RES/DONE" ;;
   real_size)   # real_size_sweep on kept pairs made elsewhere (PACKS_DATA), Newton compiling first
     begin warp,newton
     packs_data
