@@ -12,9 +12,11 @@ pairs a second, the ratios to the first cap, and the seconds of each pipeline st
     python benchmarks/bench_max_steps.py --dexgraspnet DATASET MESHDATA --sources 40 --caps 200,140,100,60
     python benchmarks/bench_max_steps.py --device cuda --dexgraspnet DATASET MESHDATA --sources 130 --plot cap.png
     python benchmarks/bench_max_steps.py --dexgraspnet DATASET MESHDATA --field refine_steps --caps 50,25,12
+    python benchmarks/bench_max_steps.py --dexgraspnet DATASET MESHDATA --field stall_steps --caps 0,80,60,40
 
 ``--field NAME`` sweeps another integer setting of SymOptConfig the same way (e.g. ``refine_steps``, the Adam
-steps of each refinement round of the full check), ``--caps`` then giving its values.
+steps of each refinement round of the full check, or ``stall_steps``, the stall test, 0 off), ``--caps`` then
+giving its values.
 """
 
 from __future__ import annotations
@@ -34,9 +36,12 @@ from dhagrasp_warp.symopt import SymOptConfig  # noqa: E402
 
 
 def _caps(text: str) -> list[int]:
-    caps = [int(c) for c in text.split(",")]
-    if not caps or min(caps) < 1:
-        raise argparse.ArgumentTypeError(f"--caps: positive step counts, got {text!r}")
+    try:
+        caps = [int(c) for c in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--caps: integers, got {text!r}") from None
+    if not caps or min(caps) < 0:
+        raise argparse.ArgumentTypeError(f"--caps: step counts >= 0, got {text!r}")
     return caps
 
 
@@ -92,8 +97,13 @@ def main(argv=None) -> None:
         p.error(f"--sources must be positive, got {a.sources}")
     if not isinstance(getattr(SymOptConfig, a.field, None), int) or isinstance(getattr(SymOptConfig, a.field), bool):
         p.error(f"--field {a.field}: not an integer setting of SymOptConfig")
-    sources = job_sources(a.dexgraspnet, a.objects)
     cfg = SymOptConfig(max_sources=a.sources)
+    for v in a.caps:   # each value a valid setting (e.g. --max-steps at least 1, --stall-steps 0: off) before any work
+        try:
+            replace(cfg, **{a.field: v})
+        except ValueError as e:
+            p.error(f"--caps {v}: {e}")
+    sources = job_sources(a.dexgraspnet, a.objects)
     with tempfile.TemporaryDirectory() as tmp:
         rows = sweep(sources, cfg, a.caps, a.device, Path(tmp), a.field)
     base, name = rows[0], "--" + a.field.replace("_", "-")

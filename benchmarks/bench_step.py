@@ -152,8 +152,9 @@ def graph_step(fn, device: str, repeat: int) -> None:
         with torch.cuda.graph(graph):
             stream = wp.stream_from_torch(torch.cuda.current_stream())
             wp.capture_begin(wdev, stream=stream, external=True)
-            try:
-                out = fn()
+            try:   # Warp's own allocations on the capturing stream too (else: not permitted while it captures)
+                with wp.ScopedStream(stream, sync_enter=False):
+                    out = fn()
             finally:
                 wp.capture_end(wdev, stream=stream)
     except Exception as e:   # a benchmark: say what stopped the capture

@@ -29,6 +29,8 @@
 #                                       # a full DexGraspNet object's size), --pack object against groups
 #   ... gpu.sh real_job                 # PACKS_DATA=DIR: graph and the sample's SymOpt with every source (Newton
 #                                       # compiling beside), then real_size
+#   ... gpu.sh stall                    # graph, then the stall test and the refinement's step count swept on the
+#                                       # sample with every source (bench_max_steps --field)
 #   ... gpu.sh full_contacts            # PACKS_DATA=DIR: Dir2Grasp with and without an unsegmented pool (d2g_full),
 #                                       # Newton compiling beside, then contacts
 #   ... gpu.sh d2g_reuse                # d2g_only's Dir2Grasp stages (no bench_step), Newton compiling beside, then reuse
@@ -485,6 +487,16 @@ real_job_symopt() {  # the sample's SymOpt with every source (its real size: abo
   cp "$RUNS/dgn130/manifest.json" "$RES/manifest_dgn_130.json" 2>/dev/null
 }
 
+stall_sweep() {  # the stall test (--stall-steps, 0 off: the baseline) and the refinement rounds' step count, each
+  # swept on the sample with every source (the real job end to end, bench_max_steps --field; one process each)
+  local title="$(cut -d, -f1 "$RES/gpu.txt" 2>/dev/null), $(date -u +%F)"
+  stage sweep_stall 900 python benchmarks/bench_max_steps.py --device $DEV --dexgraspnet "$DGN/dataset" \
+    "$DGN/meshdata" --sources $(pick 1000 6) --field stall_steps --caps $(pick 0,80,60,40 0,3) \
+    --plot "$RES/stall_steps.png" --title "$title"
+  stage sweep_refine_steps 900 python benchmarks/bench_max_steps.py --device $DEV --dexgraspnet "$DGN/dataset" \
+    "$DGN/meshdata" --sources $(pick 1000 6) --field refine_steps --caps $(pick 50,25,12 50,5)
+}
+
 real_size_sweep() {  # real_size_sweep DIR: Table II's sweep of DIR's pairs, each object's REPEAT (default 4) times over,
   # so that the (object, scale) groups reach a full DexGraspNet object's size and nearly every model is one group's
   # (a throughput figure; the per-object path, --pack object, as the baseline in the same process)
@@ -764,6 +776,12 @@ case "$1" in
     keep_dgn
     step_graph
     log "graph done"; touch "$RES/DONE" ;;
+  stall)   # step_graph, then stall_sweep (no Newton)
+    begin warp
+    keep_dgn
+    step_graph
+    stall_sweep
+    log "stall done"; touch "$RES/DONE" ;;
   real_job)   # the real job at its size: Newton compiling in the background while SymOpt's step is timed as a CUDA
     # graph and the sample's SymOpt runs with every source, then real_size_sweep (PACKS_DATA, REPEAT)
     begin warp,newton

@@ -193,3 +193,45 @@ def test_stream_syncing_every_few_steps_gives_the_same_pairs(hands, one_thread):
     assert sum(len(a["steps"]) for a, _ in every) > 0
     with pytest.raises(ValueError, match="sync_every must be at least 1"):
         run(0)
+
+
+def test_stall_stop_counts_updates_since_the_lowest_depth():
+    from dhagrasp_warp.symopt.core import stall_stop
+
+    best, best_at = torch.full((2,), float("inf")), torch.zeros(2, dtype=torch.int64)
+    seen = []
+    for c, d in enumerate([[5.0, 5.0], [4.0, 5.0], [4.0, 6.0], [4.5, 5.0], [3.0, 5.0]]):
+        seen.append(stall_stop(torch.tensor(d), torch.full((2,), c), best, best_at, 3).tolist())
+    # row 0 reaches new lows at 0, 1 and 4; row 1 only at 0 (equal is no new low): stalled from 3 updates on
+    assert seen == [[False, False], [False, False], [False, False], [False, True], [False, True]]
+    assert best.tolist() == [3.0, 5.0] and best_at.tolist() == [4, 0]
+    assert not stall_stop(torch.tensor([9.0, 9.0]), torch.full((2,), 50), best, best_at, 0).any()   # 0: off
+    with pytest.raises(ValueError, match="stall_steps must be 0"):
+        SymOptConfig(stall_steps=-1)
+
+
+def test_stall_stop_ends_pairs_early_and_keeps_the_others_as_they_were(hands, one_thread):
+    """A stalled pair stops, not kept; every other pair runs as without the test, so the pairs kept with it are
+    pairs kept without it, bit for bit; the stream (syncing every few steps) gives the per-object path's pairs."""
+    from dhagrasp_warp.symopt.core import optimise_pairs, prepare_object, score_works
+
+    cfg = replace(CFG, stall_steps=3)
+    stalled = 0
+    for obj, pose, scale in _inputs(CODES[:2]):
+        w = prepare_object(obj, pose, scale, hands, cfg, "cpu", score=False)
+        score_works([w], cfg)
+        args = (w.rp[w.pairs[0]], w.lp[w.pairs[1]], torch.as_tensor(w.scale[w.pairs[0]], dtype=torch.float32))
+        base, stall = optimise_pairs(w.energy, *args, CFG), optimise_pairs(w.energy, *args, cfg)
+        assert (stall["steps"] <= base["steps"]).all() and not (stall["kept"] & ~base["kept"]).any()
+        early = stall["steps"] < base["steps"]
+        assert not stall["kept"][early].any()
+        same = ~early
+        for k in ("right_pose", "left_pose", "kept", "depth_hh", "depth_ho"):
+            assert np.array_equal(stall[k][same], base[k][same]), k
+        stalled += int(early.sum())
+    assert stalled > 0
+    inputs = _inputs(CODES[:2])
+    for (obj, pose, scale), (arrays, counts, _, _, _) in zip(inputs, symopt_objects(inputs, hands, cfg, sync_every=3)):
+        ref, ref_counts, _ = symopt_object(obj, pose, scale, hands, cfg)
+        _assert_same(ref, arrays)
+        assert _counts(counts) == _counts(ref_counts)

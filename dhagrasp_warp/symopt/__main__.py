@@ -73,6 +73,9 @@ def build_parser() -> argparse.ArgumentParser:
                      help="Adam steps at most per pair; a pair not within the threshold by then is discarded (default: "
                      "%(default)s; 60 kept 7 %% fewer pairs of the DexGraspNet sample in 0.6x the time on the 2-core "
                      "CPU, docs/performance.md)")
+    run.add_argument("--stall-steps", type=cli.non_negative_int, default=D.stall_steps, metavar="N",
+                     help="a pair whose sampled depth has not reached a new low in N Adam steps stops there, not kept "
+                          "(default: %(default)s, off; docs/performance.md measures what 60 saves and loses)")
     run.add_argument("--lr", type=cli.positive_float, default=D.lr, help="Adam step size (default: %(default)s)")
     run.add_argument("--lambda-phh", type=cli.non_negative_float, default=D.lambda_phh, help="weight of E_phh (default: %(default)s)")
     run.add_argument("--lambda-pho", type=cli.non_negative_float, default=D.lambda_pho, help="weight of E_pho (default: %(default)s)")
@@ -170,6 +173,7 @@ def main(argv=None) -> int:
     from .run import dataset_sources, demo_sources, dexgraspnet_sources, run_symopt, symopt_writer
 
     cfg = SymOptConfig(lambda_phh=args.lambda_phh, lambda_pho=args.lambda_pho, lr=args.lr, max_steps=args.max_steps,
+                       stall_steps=args.stall_steps,
                        depth_threshold=args.depth_threshold, discard_depth=args.discard_depth,
                        source_pen=args.source_pen, n_object_points=args.object_points, hand_points=args.hand_points,
                        batch_size=args.batch_size, seed=args.seed, max_sources=args.max_sources, energy=args.energy,

@@ -60,6 +60,8 @@ class SymOptConfig:
     lambda_pho: float = 1.0
     lr: float = 1e-3                     # Adam step on pose entries (m, rot6d units, rad)
     max_steps: int = 200
+    stall_steps: int = 0                 # > 0: a pair whose sampled depth (the larger of depth_hh, depth_ho) has not
+                                         # reached a new low in this many steps stops, not kept (0: off; stall_stop)
     depth_threshold: float = 1.5e-3      # keep: max depth of any hand point in the object / other hand
     discard_depth: float = 1.0e-2        # drop pairs whose initial hand-hand depth exceeds this
     source_pen: float = 1e-3             # drop sources with DexGraspNet's E_pen above this (capsules, sum)
@@ -98,6 +100,8 @@ class SymOptConfig:
     def __post_init__(self):
         if self.max_steps < 1 or self.refine_steps < 1:
             raise ValueError(f"max_steps and refine_steps must be at least 1, got {self.max_steps}, {self.refine_steps}")
+        if self.stall_steps < 0:
+            raise ValueError(f"stall_steps must be 0 (off) or positive, got {self.stall_steps}")
         if self.energy not in ("paper", "contact"):
             raise ValueError(f"energy must be 'paper' or 'contact', got {self.energy!r}")
 
@@ -193,6 +197,22 @@ def normalise_pose(pose: torch.Tensor) -> torch.Tensor:
     return torch.cat((pose[:, TRANSLATION], matrix_to_rot6d(rot6d_to_matrix(pose[:, ROT6D])), pose[:, JOINTS]), 1)
 
 
+def stall_stop(depth: torch.Tensor, count: torch.Tensor, best: torch.Tensor, best_at: torch.Tensor,
+               stall_steps: int) -> torch.Tensor:
+    """The stall test of rows measured after ``count`` (R,) updates with sampled depths ``depth`` (R,) (the larger of
+    depth_hh and depth_ho): each row's lowest depth so far ``best`` and the update count it was reached at
+    ``best_at`` are updated in place, and rows whose lowest depth is ``stall_steps`` or more updates old are
+    returned True (all False with ``stall_steps`` 0). A pair's own numbers alone decide, so its stop does not
+    depend on its batch. Measured on the DexGraspNet sample (docs/performance.md): such pairs rarely reach the
+    threshold later, and they are most of the optimisation's work where they run to ``max_steps``."""
+    lower = depth < best
+    best.copy_(torch.where(lower, depth, best))
+    best_at.copy_(torch.where(lower, count, best_at))
+    if stall_steps <= 0:
+        return torch.zeros_like(lower)
+    return count - best_at >= stall_steps
+
+
 def optimise_pairs(energy: PairEnergy, right_pose: torch.Tensor, left_pose: torch.Tensor, scale: torch.Tensor,
                    cfg: SymOptConfig, record_every: int = 0, record_pairs: int = 16) -> dict:
     """Adam on E of each pair (poses (B, 31), object scales (B,)) with a per-pair early stop (paper
@@ -217,6 +237,8 @@ def optimise_pairs(energy: PairEnergy, right_pose: torch.Tensor, left_pose: torc
     init = torch.zeros(2, B, device=x.device)
     steps = torch.zeros(B, dtype=torch.int64, device=x.device)
     active = torch.arange(B, device=x.device)
+    best = torch.full((B,), float("inf"), device=x.device)   # the stall test's lowest depth and its step, per pair
+    best_at = torch.zeros(B, dtype=torch.int64, device=x.device)
     frames = []
     for step in range(cfg.max_steps + 1):
         if record_every > 0 and step % record_every == 0:
@@ -225,7 +247,10 @@ def optimise_pairs(energy: PairEnergy, right_pose: torch.Tensor, left_pose: torc
         terms[:, active] = torch.stack((e_phh, e_pho, d_hh, d_ho)).detach()
         if step == 0:
             init[:] = terms[:2]
-        running = ~done
+        b, b_at = best[active], best_at[active]
+        stalled = stall_stop(torch.maximum(d_hh, d_ho).detach(), steps[active], b, b_at, cfg.stall_steps)
+        best[active], best_at[active] = b, b_at
+        running = ~(done | stalled)
         if step == cfg.max_steps or not bool(running.any()):
             break
         (e * running).sum().backward()

@@ -29,7 +29,7 @@ from ..energies import MeshSDFSet
 from ..pose import LEFT, LEFT_JOINTS, POSE_DIM, RIGHT, RIGHT_JOINTS
 from .adam import RowAdam
 from .core import (NO_POINTS, ObjectWork, PairEnergy, SymOptConfig, empty_arrays, finish_works, kept_arrays,
-                   normalise_pose, prepare_object, score_works, share_seconds, trajectory_rows)
+                   normalise_pose, prepare_object, score_works, share_seconds, stall_stop, trajectory_rows)
 
 
 def optimise_stream(energy: PairEnergy, right_pose: torch.Tensor, left_pose: torch.Tensor, scale: torch.Tensor,
@@ -58,6 +58,7 @@ def optimise_stream(energy: PairEnergy, right_pose: torch.Tensor, left_pose: tor
         x=torch.zeros(R, 2 * POSE_DIM, device=dev),          # each row's current poses, moments and update count
         m=torch.zeros(R, 2 * POSE_DIM, device=dev), v=torch.zeros(R, 2 * POSE_DIM, device=dev),
         count=torch.zeros(R, dtype=torch.int64, device=dev),
+        best=torch.zeros(R, device=dev), best_at=torch.zeros(R, dtype=torch.int64, device=dev),   # stall test
         final=torch.zeros(P, 2 * POSE_DIM, device=dev),       # each pair's poses, terms and steps when it finished
         terms=torch.zeros(4, P, device=dev),                  # e_phh, e_pho, depth_hh, depth_ho
         init=torch.zeros(2, P, device=dev), steps=torch.zeros(P, dtype=torch.int64, device=dev))
@@ -72,6 +73,7 @@ def optimise_stream(energy: PairEnergy, right_pose: torch.Tensor, left_pose: tor
             rows = torch.as_tensor(free, device=dev)
             new = torch.arange(waiting, waiting + len(free), device=dev)
             state.x[rows], state.m[rows], state.v[rows], state.count[rows] = start[new], 0.0, 0.0, 0
+            state.best[rows], state.best_at[rows] = float("inf"), 0
             item[free] = np.arange(waiting, waiting + len(free))
             waiting += len(free)
         occupied = np.flatnonzero(item >= 0)
@@ -103,13 +105,16 @@ def optimise_stream(energy: PairEnergy, right_pose: torch.Tensor, left_pose: tor
 @dataclass
 class _StreamState:
     """What changes during a stream: per row (R) the poses ``x`` (right, left), Adam moments and update
-    count; per pair (P) its final poses, terms (``terms``: e_phh, e_pho, depth_hh, depth_ho; ``init``:
+    count, and the stall test's lowest depth and its count (:func:`~dhagrasp_warp.symopt.core.stall_stop`);
+    per pair (P) its final poses, terms (``terms``: e_phh, e_pho, depth_hh, depth_ho; ``init``:
     e_phh, e_pho at its first evaluation) and steps."""
 
     x: torch.Tensor
     m: torch.Tensor
     v: torch.Tensor
     count: torch.Tensor
+    best: torch.Tensor
+    best_at: torch.Tensor
     final: torch.Tensor
     terms: torch.Tensor
     init: torch.Tensor
@@ -138,7 +143,11 @@ class _Stepper:
         e, e_phh, e_pho, d_hh, d_ho, done = self.energy.terms(r, l, self.scale[pairs], obj)
         now = torch.stack((e_phh, e_pho, d_hh, d_ho)).detach()
         c = s.count[rows]
-        stop = done | (c >= cfg.max_steps)
+        best, best_at = s.best[rows], s.best_at[rows]
+        stalled = stall_stop(torch.maximum(d_hh, d_ho).detach(), c, best, best_at, cfg.stall_steps)
+        s.best[rows] = torch.where(live, best, s.best[rows])   # rows not live keep theirs (measured, never moved)
+        s.best_at[rows] = torch.where(live, best_at, s.best_at[rows])
+        stop = done | (c >= cfg.max_steps) | stalled
         newly = live & stop                                # a pair that stops is kept as it was measured
         if self.frames:                                    # recorded pairs: poses after 0, k, 2k, ... updates
             lv, cc = live.cpu().numpy(), c.cpu().numpy()
