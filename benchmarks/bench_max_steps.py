@@ -52,9 +52,9 @@ def sweep(sources, cfg: SymOptConfig, caps: list[int], device: str, out: Path, f
     # the warm-up keeps pairs, so that every stage's kernels (full check, balance, squeeze) compile before the timed runs
     run_symopt(sources[:1], out / "warm", replace(cfg, max_sources=10, **{field: caps[0]}), device, progress=False)
     rows = []
-    for cap in caps:
+    for i, cap in enumerate(caps):   # a folder a row: a value given twice (the baseline again) runs again
         t0 = time.perf_counter()
-        report = run_symopt(sources, out / f"cap-{cap}", replace(cfg, **{field: cap}), device, progress=False,
+        report = run_symopt(sources, out / f"row-{i}-{cap}", replace(cfg, **{field: cap}), device, progress=False,
                             stream_objects=len(sources))
         seconds = time.perf_counter() - t0
         stages = {}
