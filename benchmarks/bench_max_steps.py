@@ -29,7 +29,7 @@ from dataclasses import replace
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_symopt import job_sources  # noqa: E402
+from bench_symopt import check_job_args, job_parser, job_sources  # noqa: E402
 from plot_steps import save_figure, two_axis_figure  # noqa: E402
 
 from dhagrasp_warp.symopt import SymOptConfig  # noqa: E402
@@ -45,17 +45,20 @@ def _caps(text: str) -> list[int]:
     return caps
 
 
-def sweep(sources, cfg: SymOptConfig, caps: list[int], device: str, out: Path, field: str = "max_steps") -> list[dict]:
-    """The job at every value ``caps`` of the setting ``field`` (one stream of all objects), its figures per value."""
+def sweep(sources, cfg: SymOptConfig, caps: list[int], device: str, out: Path, field: str = "max_steps",
+          workers: int = 1) -> list[dict]:
+    """The job at every value ``caps`` of the setting ``field`` (one stream of all objects), its figures per value;
+    ``workers``: processes for the balance, as the CLI's ``--workers``."""
     from dhagrasp_warp.symopt import run_symopt
 
     # the warm-up keeps pairs, so that every stage's kernels (full check, balance, squeeze) compile before the timed runs
-    run_symopt(sources[:1], out / "warm", replace(cfg, max_sources=10, **{field: caps[0]}), device, progress=False)
+    run_symopt(sources[:1], out / "warm", replace(cfg, max_sources=10, **{field: caps[0]}), device, progress=False,
+               workers=workers)
     rows = []
     for i, cap in enumerate(caps):   # a folder a row: a value given twice (the baseline again) runs again
         t0 = time.perf_counter()
         report = run_symopt(sources, out / f"row-{i}-{cap}", replace(cfg, **{field: cap}), device, progress=False,
-                            stream_objects=len(sources))
+                            stream_objects=len(sources), workers=workers)
         seconds = time.perf_counter() - t0
         stages = {}
         for o in report.objects:
@@ -79,22 +82,21 @@ def plot(rows: list[dict], path: str, title: str, name: str = "--max-steps") -> 
 
 
 def main(argv=None) -> None:
-    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    p.add_argument("--device", default="cpu")
-    p.add_argument("--dexgraspnet", nargs=2, metavar=("GRASPS", "MESHES"), help="a DexGraspNet folder (trusted)")
-    p.add_argument("--objects", type=int, default=0, help="demo objects as well (default: %(default)s)")
-    p.add_argument("--sources", type=int, default=40, help="right-hand sources an object (default: %(default)s)")
+    p = job_parser(__doc__.split("\n")[0])
     p.add_argument("--caps", type=_caps, default=[200, 140, 100, 60],
                    help="step caps (values of --field), the first the baseline (default: 200,140,100,60)")
     p.add_argument("--field", default="max_steps",
                    help="the integer SymOptConfig setting swept (default: %(default)s, the step cap)")
+    p.add_argument("--workers", type=int, help="processes for the balance (default: the usable cores, as the CLI's)")
     p.add_argument("--plot", metavar="PNG", help="draw kept pairs and kept pairs a second against the cap")
     p.add_argument("--title", default="", help="the machine and date, for the plot's title")
     a = p.parse_args(argv)
-    if not a.dexgraspnet and a.objects < 1:
-        p.error("nothing to run: give --dexgraspnet GRASPS MESHES and/or --objects N")
-    if a.sources < 1:
-        p.error(f"--sources must be positive, got {a.sources}")
+    check_job_args(p, a)
+    if a.workers is None:
+        from dhagrasp_warp.pool import usable_cores
+        a.workers = usable_cores()
+    if a.workers < 1:
+        p.error(f"--workers must be positive, got {a.workers}")
     if not isinstance(getattr(SymOptConfig, a.field, None), int) or isinstance(getattr(SymOptConfig, a.field), bool):
         p.error(f"--field {a.field}: not an integer setting of SymOptConfig")
     cfg = SymOptConfig(max_sources=a.sources)
@@ -105,7 +107,7 @@ def main(argv=None) -> None:
             p.error(f"--caps {v}: {e}")
     sources = job_sources(a.dexgraspnet, a.objects)
     with tempfile.TemporaryDirectory() as tmp:
-        rows = sweep(sources, cfg, a.caps, a.device, Path(tmp), a.field)
+        rows = sweep(sources, cfg, a.caps, a.device, Path(tmp), a.field, a.workers)
     base, name = rows[0], "--" + a.field.replace("_", "-")
     print(f"\nSymOpt's {name} on {a.device}, {len(sources)} objects, {a.sources} sources an object, one stream "
           f"(the real job end to end; baseline: {name} {base['cap']})")

@@ -106,6 +106,25 @@ def job_sources(dexgraspnet, n_demo: int) -> list:
     return sources + demo_sources()[:n_demo]
 
 
+def job_parser(description: str) -> argparse.ArgumentParser:
+    """A parser with the real job's inputs (``--device``, ``--dexgraspnet``, ``--objects``, ``--sources``), for the
+    benchmarks that sweep a setting over it; check them with :func:`check_job_args`."""
+    p = argparse.ArgumentParser(description=description)
+    p.add_argument("--device", default="cpu")
+    p.add_argument("--dexgraspnet", nargs=2, metavar=("GRASPS", "MESHES"), help="a DexGraspNet folder (trusted)")
+    p.add_argument("--objects", type=int, default=0, help="demo objects as well (default: %(default)s)")
+    p.add_argument("--sources", type=int, default=40, help="right-hand sources an object (default: %(default)s)")
+    return p
+
+
+def check_job_args(p: argparse.ArgumentParser, a: argparse.Namespace) -> None:
+    """One line and exit code 2 (``p.error``) for a job with nothing to run or no sources."""
+    if not a.dexgraspnet and a.objects < 1:
+        p.error("nothing to run: give --dexgraspnet GRASPS MESHES and/or --objects N")
+    if a.sources < 1:
+        p.error(f"--sources must be positive, got {a.sources}")
+
+
 def _same_grasps(a: Path, b: Path) -> tuple[int, int]:
     """(objects whose grasp files are byte-identical in datasets a and b, objects in a)."""
     files = sorted((a / "grasps").glob("*.npz"))
