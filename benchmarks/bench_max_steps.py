@@ -46,9 +46,9 @@ def _caps(text: str) -> list[int]:
 
 
 def sweep(sources, cfg: SymOptConfig, caps: list[int], device: str, out: Path, field: str = "max_steps",
-          workers: int = 1) -> list[dict]:
+          workers: int = 1, sync_every: int = 1) -> list[dict]:
     """The job at every value ``caps`` of the setting ``field`` (one stream of all objects), its figures per value;
-    ``workers``: processes for the balance, as the CLI's ``--workers``."""
+    ``workers``: processes for the balance, ``sync_every``: the stream's host syncs, as the CLI's options."""
     from dhagrasp_warp.symopt import run_symopt
 
     # the warm-up keeps pairs, so that every stage's kernels (full check, balance, squeeze) compile before the timed runs
@@ -58,7 +58,7 @@ def sweep(sources, cfg: SymOptConfig, caps: list[int], device: str, out: Path, f
     for i, cap in enumerate(caps):   # a folder a row: a value given twice (the baseline again) runs again
         t0 = time.perf_counter()
         report = run_symopt(sources, out / f"row-{i}-{cap}", replace(cfg, **{field: cap}), device, progress=False,
-                            stream_objects=len(sources), workers=workers)
+                            stream_objects=len(sources), workers=workers, sync_every=sync_every)
         seconds = time.perf_counter() - t0
         stages = {}
         for o in report.objects:
@@ -88,6 +88,7 @@ def main(argv=None) -> None:
     p.add_argument("--field", default="max_steps",
                    help="the integer SymOptConfig setting swept (default: %(default)s, the step cap)")
     p.add_argument("--workers", type=int, help="processes for the balance (default: the usable cores, as the CLI's)")
+    p.add_argument("--sync-every", type=int, help="steps between the stream's host syncs (default: the CLI's)")
     p.add_argument("--plot", metavar="PNG", help="draw kept pairs and kept pairs a second against the cap")
     p.add_argument("--title", default="", help="the machine and date, for the plot's title")
     a = p.parse_args(argv)
@@ -95,8 +96,11 @@ def main(argv=None) -> None:
     if a.workers is None:
         from dhagrasp_warp.pool import usable_cores
         a.workers = usable_cores()
-    if a.workers < 1:
-        p.error(f"--workers must be positive, got {a.workers}")
+    if a.sync_every is None:
+        from dhagrasp_warp.symopt.__main__ import SYNC_EVERY_CUDA
+        a.sync_every = SYNC_EVERY_CUDA if a.device.startswith("cuda") else 1
+    if a.workers < 1 or a.sync_every < 1:
+        p.error(f"--workers and --sync-every must be positive, got {a.workers}, {a.sync_every}")
     if not isinstance(getattr(SymOptConfig, a.field, None), int) or isinstance(getattr(SymOptConfig, a.field), bool):
         p.error(f"--field {a.field}: not an integer setting of SymOptConfig")
     cfg = SymOptConfig(max_sources=a.sources)
@@ -107,7 +111,7 @@ def main(argv=None) -> None:
             p.error(f"--caps {v}: {e}")
     sources = job_sources(a.dexgraspnet, a.objects)
     with tempfile.TemporaryDirectory() as tmp:
-        rows = sweep(sources, cfg, a.caps, a.device, Path(tmp), a.field, a.workers)
+        rows = sweep(sources, cfg, a.caps, a.device, Path(tmp), a.field, a.workers, a.sync_every)
     base, name = rows[0], "--" + a.field.replace("_", "-")
     print(f"\nSymOpt's {name} on {a.device}, {len(sources)} objects, {a.sources} sources an object, one stream "
           f"(the real job end to end; baseline: {name} {base['cap']})")
