@@ -348,10 +348,12 @@ class _HandDepth(torch.autograd.Function):
         depth = torch.empty(B, N, dtype=torch.float32, device=points.device)
         link = torch.empty(B, N, dtype=torch.int32, device=points.device)
         grad_local = torch.empty_like(points)
+        box = torch.empty(2, B, 3, dtype=torch.float32, device=points.device)   # the hands' world boxes (scratch)
         order = _order(points.reshape(-1, 3), hsdf.sort_points, group_size=N)  # per hand: shared link frames
         hand_sdf.hand_depth(hsdf.links, _wp(points, dtype=wp.vec3), _wp(order), _wp(link_T, dtype=wp.mat44),
                             _wp(depth), _wp(link), _wp(grad_local, dtype=wp.vec3),
-                            cull=hsdf.cull, stream=_stream(points.device))
+                            cull=hsdf.cull, stream=_stream(points.device),
+                            hand_lower=_wp(box[0], dtype=wp.vec3), hand_upper=_wp(box[1], dtype=wp.vec3))
         ctx.hsdf = hsdf
         ctx.save_for_backward(points, link_T, link, grad_local)
         return depth

@@ -281,11 +281,15 @@ def hand_depth_pair_gradient_kernel(
             grad_T[b, l] = grad_T[b, l] + dT
 
 
-def hand_depth(links: LinkMeshes, points, order, link_T, depth, link, grad_local, cull: bool = True, stream=None):
-    """Depth of points (B, N) inside the hand posed by link_T (B, L); see ``hand_depth_kernel``."""
+def hand_depth(links: LinkMeshes, points, order, link_T, depth, link, grad_local, cull: bool = True, stream=None,
+               hand_lower=None, hand_upper=None):
+    """Depth of points (B, N) inside the hand posed by link_T (B, L); see ``hand_depth_kernel``. ``hand_lower`` /
+    ``hand_upper`` (B,) vec3: scratch for the posed hands' world boxes (allocated here if not given; a caller
+    whose launches are captured into a CUDA graph passes its own, so that the call allocates nothing)."""
     device = links.ids.device
-    hand_lower = wp.empty(points.shape[0], dtype=wp.vec3, device=device)
-    hand_upper = wp.empty(points.shape[0], dtype=wp.vec3, device=device)
+    if hand_lower is None or hand_upper is None:
+        hand_lower = wp.empty(points.shape[0], dtype=wp.vec3, device=device)
+        hand_upper = wp.empty(points.shape[0], dtype=wp.vec3, device=device)
     if cull:
         wp.launch(hand_bounds_kernel, dim=points.shape[0], inputs=[links.lower, links.upper, link_T],
                   outputs=[hand_lower, hand_upper], device=device, stream=stream)
