@@ -216,7 +216,7 @@ def test_stall_stop_ends_pairs_early_and_keeps_the_others_as_they_were(hands, on
     from dhagrasp_warp.symopt.core import optimise_pairs, prepare_object, score_works
 
     cfg = replace(CFG, stall_steps=3)
-    stalled = 0
+    stalled, counted = 0, []
     for obj, pose, scale in _inputs(CODES[:2]):
         w = prepare_object(obj, pose, scale, hands, cfg, "cpu", score=False)
         score_works([w], cfg)
@@ -229,9 +229,12 @@ def test_stall_stop_ends_pairs_early_and_keeps_the_others_as_they_were(hands, on
         for k in ("right_pose", "left_pose", "kept", "depth_hh", "depth_ho"):
             assert np.array_equal(stall[k][same], base[k][same]), k
         stalled += int(early.sum())
+        counted.append(int((~stall["kept"] & (stall["steps"] < cfg.max_steps)).sum()))   # the manifest's "stalled"
     assert stalled > 0
     inputs = _inputs(CODES[:2])
-    for (obj, pose, scale), (arrays, counts, _, _, _) in zip(inputs, symopt_objects(inputs, hands, cfg, sync_every=3)):
+    streamed = symopt_objects(inputs, hands, cfg, sync_every=3)
+    for (obj, pose, scale), (arrays, counts, _, _, _), n in zip(inputs, streamed, counted):
         ref, ref_counts, _ = symopt_object(obj, pose, scale, hands, cfg)
         _assert_same(ref, arrays)
-        assert _counts(counts) == _counts(ref_counts)
+        assert _counts(counts) == _counts(ref_counts) and counts["stalled"] == n
+    assert "stalled" not in symopt_object(*inputs[0], hands, CFG)[1]   # off: no count

@@ -518,6 +518,14 @@ def symopt_object(obj, right_pose: np.ndarray, scale: np.ndarray, hands: DualHan
     return arrays, work.counts, work.plane
 
 
+def count_optimised(counts: dict, res: dict, cfg: SymOptConfig) -> None:
+    """Add an optimisation's pairs (``res``: :func:`optimise_pairs`' arrays) to ``counts``: ``optimised`` (those
+    that made a step) and, with the stall test on, ``stalled`` (those it stopped: not kept, before ``max_steps``)."""
+    counts["optimised"] += int((res["steps"] > 0).sum())
+    if cfg.stall_steps:
+        counts["stalled"] = counts.get("stalled", 0) + int((~res["kept"] & (res["steps"] < cfg.max_steps)).sum())
+
+
 def kept_arrays(res: dict, pairs: np.ndarray, scale: np.ndarray) -> dict:
     """The kept rows of an optimisation's result ``res`` (:func:`optimise_pairs`' dict) of pairs (2, B) of
     source rows at the sources' scales (N,), with ``right_source``, ``left_source`` and ``scale`` added."""
@@ -544,7 +552,7 @@ def _optimise_batches(energy: PairEnergy, rp: torch.Tensor, lp: torch.Tensor, sc
         if every:
             trajectory = {key: res.pop(key) for key in ("trajectory_right", "trajectory_left")}
             trajectory["sources"] = np.stack((bi, bj))[:, :record[1]]
-        counts["optimised"] += int((res["steps"] > 0).sum())
+        count_optimised(counts, res, cfg)
         parts.append(kept_arrays(res, np.stack((bi, bj)), scale))
         tick(len(bi))
     arrays = {key: np.concatenate([p[key] for p in parts]) for key in parts[0]} if parts else empty_arrays()

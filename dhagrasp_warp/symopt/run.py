@@ -170,6 +170,8 @@ def finish_run(writer: DatasetWriter, report: RunReport, device: str, wall_time:
     report.empty = writer.empty(report.objects)
     keys = ("sources", "sources_dropped", "proposals", "discarded", "optimised", "kept")
     report.totals = {k: int(sum(o[k] for o in report.objects)) for k in keys}
+    if any("stalled" in o for o in report.objects):   # the stall test was on (SymOptConfig.stall_steps)
+        report.totals["stalled"] = int(sum(o.get("stalled", 0) for o in report.objects))
     seconds = sum(o["seconds"] for o in report.objects)
     report.totals["proposals_per_s"] = report.totals["proposals"] / seconds if seconds > 0 else 0.0
     kept = report.totals["kept"]

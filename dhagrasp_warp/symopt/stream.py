@@ -28,8 +28,9 @@ from ..dual_hands import DualHands
 from ..energies import MeshSDFSet
 from ..pose import LEFT, LEFT_JOINTS, POSE_DIM, RIGHT, RIGHT_JOINTS
 from .adam import RowAdam
-from .core import (NO_POINTS, ObjectWork, PairEnergy, SymOptConfig, empty_arrays, finish_works, kept_arrays,
-                   normalise_pose, prepare_object, score_works, share_seconds, stall_stop, trajectory_rows)
+from .core import (NO_POINTS, ObjectWork, PairEnergy, SymOptConfig, count_optimised, empty_arrays, finish_works,
+                   kept_arrays, normalise_pose, prepare_object, score_works, share_seconds, stall_stop,
+                   trajectory_rows)
 
 
 def optimise_stream(energy: PairEnergy, right_pose: torch.Tensor, left_pose: torch.Tensor, scale: torch.Tensor,
@@ -232,7 +233,7 @@ def optimise_works(works: list[ObjectWork], cfg: SymOptConfig, tick=None,
             k = min(first, n)
             trajectory = _trajectory([frames[r] for r in rows[:k]], mine["steps"][:k], w.pairs[:, :k], every,
                                      int(mine["steps"][:min(cfg.batch_size, n)].max()))
-        w.counts["optimised"] += int((mine["steps"] > 0).sum())
+        count_optimised(w.counts, mine, cfg)
         out.append((kept_arrays(mine, w.pairs, w.scale) if n else empty_arrays(), trajectory))
     return out
 
