@@ -205,7 +205,6 @@ def test_stall_stop_counts_updates_since_the_lowest_depth():
     # row 0 reaches new lows at 0, 1 and 4; row 1 only at 0 (equal is no new low): stalled from 3 updates on
     assert seen == [[False, False], [False, False], [False, False], [False, True], [False, True]]
     assert best.tolist() == [3.0, 5.0] and best_at.tolist() == [4, 0]
-    assert not stall_stop(torch.tensor([9.0, 9.0]), torch.full((2,), 50), best, best_at, 0).any()   # 0: off
     with pytest.raises(ValueError, match="stall_steps must be 0"):
         SymOptConfig(stall_steps=-1)
 

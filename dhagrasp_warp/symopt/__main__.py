@@ -214,9 +214,10 @@ def main(argv=None) -> int:
         print(f"{PROG}: error: {e}", file=sys.stderr)
         return 1
     t = report.totals
+    stalled = f", {t['stalled']} stalled" if "stalled" in t else ""   # the stall test was on
     print(f"SymOpt on {args.device}: {len(report.objects)} objects, {t['sources']} sources "
           f"({t['sources_dropped']} dropped), {t['proposals']} proposals, {t['discarded']} discarded, "
-          f"{t['optimised']} optimised{', %d stalled' % t['stalled'] if 'stalled' in t else ''}, {t['kept']} kept, mean steps {t['mean_steps']:.1f}, "
+          f"{t['optimised']} optimised{stalled}, {t['kept']} kept, mean steps {t['mean_steps']:.1f}, "
           f"{t['proposals_per_s']:.3g} proposals per second of optimisation, {report.wall_time:.0f} s wall; "
           f"{len(report.skipped)} skipped; {len(report.empty)} kept 0"
           f"{' (rerun with --retry-empty to try them again)' if report.empty else ''} -> {args.out}")

@@ -201,15 +201,13 @@ def stall_stop(depth: torch.Tensor, count: torch.Tensor, best: torch.Tensor, bes
                stall_steps: int) -> torch.Tensor:
     """The stall test of rows measured after ``count`` (R,) updates with sampled depths ``depth`` (R,) (the larger of
     depth_hh and depth_ho): each row's lowest depth so far ``best`` and the update count it was reached at
-    ``best_at`` are updated in place, and rows whose lowest depth is ``stall_steps`` or more updates old are
-    returned True (all False with ``stall_steps`` 0). A pair's own numbers alone decide, so its stop does not
+    ``best_at`` are updated in place, and rows whose lowest depth is ``stall_steps`` (> 0; the loops call this only
+    with the test on) or more updates old are returned True. A pair's own numbers alone decide, so its stop does not
     depend on its batch. Measured on the DexGraspNet sample (docs/performance.md): such pairs rarely reach the
     threshold later, and they are most of the optimisation's work where they run to ``max_steps``."""
     lower = depth < best
     best.copy_(torch.where(lower, depth, best))
     best_at.copy_(torch.where(lower, count, best_at))
-    if stall_steps <= 0:
-        return torch.zeros_like(lower)
     return count - best_at >= stall_steps
 
 
@@ -247,10 +245,11 @@ def optimise_pairs(energy: PairEnergy, right_pose: torch.Tensor, left_pose: torc
         terms[:, active] = torch.stack((e_phh, e_pho, d_hh, d_ho)).detach()
         if step == 0:
             init[:] = terms[:2]
-        b, b_at = best[active], best_at[active]
-        stalled = stall_stop(torch.maximum(d_hh, d_ho).detach(), steps[active], b, b_at, cfg.stall_steps)
-        best[active], best_at[active] = b, b_at
-        running = ~(done | stalled)
+        running = ~done
+        if cfg.stall_steps:
+            b, b_at = best[active], best_at[active]
+            running &= ~stall_stop(torch.maximum(d_hh, d_ho).detach(), steps[active], b, b_at, cfg.stall_steps)
+            best[active], best_at[active] = b, b_at
         if step == cfg.max_steps or not bool(running.any()):
             break
         (e * running).sum().backward()

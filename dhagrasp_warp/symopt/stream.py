@@ -144,11 +144,12 @@ class _Stepper:
         e, e_phh, e_pho, d_hh, d_ho, done = self.energy.terms(r, l, self.scale[pairs], obj)
         now = torch.stack((e_phh, e_pho, d_hh, d_ho)).detach()
         c = s.count[rows]
-        best, best_at = s.best[rows], s.best_at[rows]
-        stalled = stall_stop(torch.maximum(d_hh, d_ho).detach(), c, best, best_at, cfg.stall_steps)
-        s.best[rows] = torch.where(live, best, s.best[rows])   # rows not live keep theirs (measured, never moved)
-        s.best_at[rows] = torch.where(live, best_at, s.best_at[rows])
-        stop = done | (c >= cfg.max_steps) | stalled
+        stop = done | (c >= cfg.max_steps)
+        if cfg.stall_steps:
+            best, best_at = s.best[rows], s.best_at[rows]
+            stop |= stall_stop(torch.maximum(d_hh, d_ho).detach(), c, best, best_at, cfg.stall_steps)
+            s.best[rows] = torch.where(live, best, s.best[rows])   # rows not live keep theirs (measured, never moved)
+            s.best_at[rows] = torch.where(live, best_at, s.best_at[rows])
         newly = live & stop                                # a pair that stops is kept as it was measured
         if self.frames:                                    # recorded pairs: poses after 0, k, 2k, ... updates
             lv, cc = live.cpu().numpy(), c.cpu().numpy()
