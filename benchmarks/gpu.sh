@@ -31,6 +31,8 @@
 #                                       # compiling beside), then real_size
 #   ... gpu.sh stall                    # graph, then the stall test and the refinement's step count swept on the
 #                                       # sample with every source (bench_max_steps --field)
+#   ... gpu.sh stall_e2e                # graph, the sample's SymOpt by the CLI with and without --stall-steps 60,
+#                                       # then the refinement's step count (the baseline before and after)
 #   ... gpu.sh full_contacts            # PACKS_DATA=DIR: Dir2Grasp with and without an unsegmented pool (d2g_full),
 #                                       # Newton compiling beside, then contacts
 #   ... gpu.sh d2g_reuse                # d2g_only's Dir2Grasp stages (no bench_step), Newton compiling beside, then reuse
@@ -497,6 +499,18 @@ stall_sweep() {  # the stall test (--stall-steps, 0 off: the baseline) and the r
     "$DGN/meshdata" --sources $(pick 1000 6) --field refine_steps --caps $(pick 50,25,12 50,5)
 }
 
+stall_cli() {  # the sample's SymOpt with every source by the CLI, the defaults before and after --stall-steps 60
+  # (the balance's pool and the host syncs as a user runs it; kept pairs against wall time)
+  stage import_dgn 300 python -m dhagrasp_warp.dataset import "$DGN/dataset" --meshes "$DGN/meshdata" \
+    --format dexgraspnet --trust-pickle --out "$RUNS/dgn_import"
+  for run in off:0 stall:60 again:0; do
+    stage symopt_dgn_${run%%:*} 900 python -m dhagrasp_warp.symopt --grasps "$RUNS/dgn_import" --device $DEV \
+      --batch-size 4096 $(pick "" "--max-sources 6") --stream-objects 4 --stall-steps ${run##*:} \
+      --out "$RUNS/dgn_${run%%:*}" --no-progress
+    cp "$RUNS/dgn_${run%%:*}/manifest.json" "$RES/manifest_dgn_${run%%:*}.json" 2>/dev/null
+  done
+}
+
 real_size_sweep() {  # real_size_sweep DIR: Table II's sweep of DIR's pairs, each object's REPEAT (default 4) times over,
   # so that the (object, scale) groups reach a full DexGraspNet object's size and nearly every model is one group's
   # (a throughput figure; the per-object path, --pack object, as the baseline in the same process)
@@ -776,6 +790,14 @@ case "$1" in
     keep_dgn
     step_graph
     log "graph done"; touch "$RES/DONE" ;;
+  stall_e2e)   # step_graph, then stall_cli (the CLI end to end), then the refinement's step count (no Newton)
+    begin warp
+    keep_dgn
+    step_graph
+    stall_cli
+    stage sweep_refine_steps 900 python benchmarks/bench_max_steps.py --device $DEV --dexgraspnet "$DGN/dataset" \
+      "$DGN/meshdata" --sources $(pick 1000 6) --field refine_steps --caps $(pick 50,25,12,50 50,5)
+    log "stall_e2e done"; touch "$RES/DONE" ;;
   stall)   # step_graph, then stall_sweep (no Newton)
     begin warp
     keep_dgn
