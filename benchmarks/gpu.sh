@@ -97,6 +97,11 @@ if [ -n "${SPLIT:-}" ]; then   # a split by object (python -m dhagrasp_warp.spli
   TRAIN=$(tr '\n' ' ' <"$SPLIT/train.txt"); HELD=$(tr '\n' ' ' <"$SPLIT/test.txt")
 fi
 
+import_dgn() {  # import_dgn [OUT]: DGN's DexGraspNet files as a dataset (default $RUNS/dgn_import)
+  stage import_dgn 300 python -m dhagrasp_warp.dataset import "$DGN/dataset" --meshes "$DGN/meshdata" \
+    --format dexgraspnet --trust-pickle --out "${1:-$RUNS/dgn_import}"
+}
+
 symopt_bench() {  # the issue's setting (200 sources that pass the filter), then the real sample
   stage bench_symopt_demo "$(pick 300 400)" python benchmarks/bench_symopt.py --device $DEV --objects 1 \
     --sources $(pick 200 6) --no-grids-baseline
@@ -193,8 +198,7 @@ fidelity() {  # Table II of the fidelity work: the contact rule, agreement, base
   local dur=$(pick "" "--duration 0.05") demo=$(pick "" "--objects demo-bottle-000 --max-sources 4")
   local dgn=$RUNS/dgn_import V="python -m dhagrasp_warp.validate" S="python -m dhagrasp_warp.symopt"
   # DexGraspNet's .npy into the project's format once, so that --sources can read the single-hand sources
-  stage import_dgn 300 python -m dhagrasp_warp.dataset import "$DGN/dataset" --meshes "$DGN/meshdata" \
-    --format dexgraspnet --trust-pickle --out "$dgn"
+  import_dgn "$dgn"
   stage warm_newton 900 $V "$dgn" --device $DEV --max-grasps 1 --friction 1.0 --out "$RUNS/warm" $dur &
   local warm=$!
   stage symopt_dgn 900 $S --grasps "$dgn" --device $DEV --batch-size 4096 --max-sources $n --out "$RUNS/dgn" \
@@ -238,8 +242,7 @@ fidelity() {  # Table II of the fidelity work: the contact rule, agreement, base
 profile_symopt() {  # where SymOpt's wall time goes on this card: a short warm-up (kernels compiled), then the
   # sample's SymOpt (DGN_SOURCES) and the 27 demo objects under cProfile, each profile summarised by profile_summary.py
   if [ "${PROFILE_DGN:-1}" = 1 ]; then   # PROFILE_DGN=0: the demo set's profile alone (its kernels compiled in it)
-    stage import_dgn 300 python -m dhagrasp_warp.dataset import "$DGN/dataset" --meshes "$DGN/meshdata" \
-      --format dexgraspnet --trust-pickle --out "$RUNS/dgn_import"
+    import_dgn
     stage warm_dgn 400 python -m dhagrasp_warp.symopt --grasps "$RUNS/dgn_import" --device $DEV --batch-size 4096 \
       --max-sources $(pick 12 4) --out "$RUNS/dgn_warm" --no-progress --stream-objects 4
     stage profile_dgn 600 python -m cProfile -o "$RES/profile_dgn.prof" -m dhagrasp_warp.symopt --grasps "$RUNS/dgn_import" \
@@ -261,8 +264,7 @@ ab_symopt() {  # the sample's (DGN_SOURCES) and the demo set's SymOpt by an earl
   # on this machine, AB_ROUNDS times; compare_datasets.py on each pair of outputs; bench_step's sync check and profile
   [ -n "${BASE_SITE:-}" ] || { log "ab_symopt needs BASE_SITE"; return; }
   local SY="python -m dhagrasp_warp.symopt --device $DEV --batch-size 4096 --no-progress" B="env PYTHONPATH=$BASE_SITE:${PYTHONPATH:-}"
-  stage import_dgn 300 python -m dhagrasp_warp.dataset import "$DGN/dataset" --meshes "$DGN/meshdata" \
-    --format dexgraspnet --trust-pickle --out "$RUNS/dgn_import"
+  import_dgn
   stage warm_dgn 400 $SY --grasps "$RUNS/dgn_import" --max-sources $(pick 12 4) --out "$RUNS/dgn_warm" --stream-objects 4
   [ "${WARM_BASE:-1}" = 1 ] && stage warm_dgn_base 400 $B $SY --grasps "$RUNS/dgn_import" --max-sources $(pick 12 4) --out "$RUNS/dgn_warm_base" \
     --stream-objects 4   # the earlier version's kernels compiled too, if they differ (WARM_BASE=0: they do not)
@@ -321,8 +323,7 @@ sys.argv[0] = 'symopt'; runpy.run_module('dhagrasp_warp.symopt', run_name='__mai
 stream_vs_objects() {  # the sample's SymOpt as one stream of its 4 objects and object by object (--stream-objects 1),
   # compared pair by pair (the issue's "same kept pairs" between the batched and the per-object path)
   local SY="python -m dhagrasp_warp.symopt --device $DEV --batch-size 4096 --no-progress --grasps $RUNS/dgn_import"
-  stage import_dgn 300 python -m dhagrasp_warp.dataset import "$DGN/dataset" --meshes "$DGN/meshdata" \
-    --format dexgraspnet --trust-pickle --out "$RUNS/dgn_import"
+  import_dgn
   stage warm_dgn 400 $SY --max-sources $(pick 12 4) --out "$RUNS/dgn_warm" --stream-objects 4
   for k in 4 1; do
     stage sv_dgn_$k 600 $SY --max-sources $(pick ${DGN_SOURCES:-130} 6) --out "$RUNS/sv_dgn_$k" --stream-objects $k
@@ -343,8 +344,7 @@ invariance_bench() {  # bench_invariance (a pair's step alone, in 32, 256 and 4,
 symopt_real() { symopt_sample; symopt_demo_set; }   # the throughput issue's job: the real sample, then the 27 demo objects
 
 symopt_sample() {  # SymOpt on the real sample, its 4 objects in one stream
-  stage import_dgn 300 python -m dhagrasp_warp.dataset import "$DGN/dataset" --meshes "$DGN/meshdata" \
-    --format dexgraspnet --trust-pickle --out "$RUNS/dgn_import"
+  import_dgn
   stage symopt_dgn 900 python -m dhagrasp_warp.symopt --grasps "$RUNS/dgn_import" --device $DEV --batch-size 4096 \
     --max-sources $(pick ${DGN_SOURCES:-130} 6) --out "$RUNS/dgn" --no-progress --stream-objects 4
 }
@@ -479,8 +479,7 @@ contacts_sweep() {  # contacts_sweep DIR: one contact a convex pair (multiccd of
 
 real_job_symopt() {  # the sample's SymOpt with every source (its real size: about three batches of 4,096, so the
   # batches stay full), then at 130 sources an object (the size of the earlier figures), on the same machine
-  stage import_dgn 300 python -m dhagrasp_warp.dataset import "$DGN/dataset" --meshes "$DGN/meshdata" \
-    --format dexgraspnet --trust-pickle --out "$RUNS/dgn_import"
+  import_dgn
   stage symopt_dgn_all 900 python -m dhagrasp_warp.symopt --grasps "$RUNS/dgn_import" --device $DEV --batch-size 4096 \
     $(pick "" "--max-sources 8") --out "$RUNS/dgn" --no-progress --stream-objects 4
   cp "$RUNS/dgn/manifest.json" "$RES/manifest_dgn_all.json" 2>/dev/null
@@ -495,14 +494,18 @@ stall_sweep() {  # the stall test (--stall-steps, 0 off: the baseline) and the r
   stage sweep_stall 900 python benchmarks/bench_max_steps.py --device $DEV --dexgraspnet "$DGN/dataset" \
     "$DGN/meshdata" --sources $(pick 1000 6) --field stall_steps --caps $(pick 0,80,60,40 0,3) \
     --plot "$RES/stall_steps.png" --title "$title"
+  refine_steps_sweep 50,25,12
+}
+
+refine_steps_sweep() {  # refine_steps_sweep CAPS: the refinement rounds' step count swept on the sample with every
+  # source (bench_max_steps --field refine_steps; the first value the baseline)
   stage sweep_refine_steps 900 python benchmarks/bench_max_steps.py --device $DEV --dexgraspnet "$DGN/dataset" \
-    "$DGN/meshdata" --sources $(pick 1000 6) --field refine_steps --caps $(pick 50,25,12 50,5)
+    "$DGN/meshdata" --sources $(pick 1000 6) --field refine_steps --caps $(pick "$1" 50,5)
 }
 
 stall_cli() {  # the sample's SymOpt with every source by the CLI, the defaults before and after --stall-steps 60
   # (the balance's pool and the host syncs as a user runs it; kept pairs against wall time)
-  stage import_dgn 300 python -m dhagrasp_warp.dataset import "$DGN/dataset" --meshes "$DGN/meshdata" \
-    --format dexgraspnet --trust-pickle --out "$RUNS/dgn_import"
+  import_dgn
   for run in off:0 stall:60 again:0; do
     stage symopt_dgn_${run%%:*} 900 python -m dhagrasp_warp.symopt --grasps "$RUNS/dgn_import" --device $DEV \
       --batch-size 4096 $(pick "" "--max-sources 6") --stream-objects 4 --stall-steps ${run##*:} \
@@ -795,8 +798,7 @@ case "$1" in
     keep_dgn
     step_graph
     stall_cli
-    stage sweep_refine_steps 900 python benchmarks/bench_max_steps.py --device $DEV --dexgraspnet "$DGN/dataset" \
-      "$DGN/meshdata" --sources $(pick 1000 6) --field refine_steps --caps $(pick 50,25,12,50 50,5)
+    refine_steps_sweep 50,25,12,50
     log "stall_e2e done"; touch "$RES/DONE" ;;
   stall)   # step_graph, then stall_sweep (no Newton)
     begin warp
