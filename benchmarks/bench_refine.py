@@ -9,9 +9,9 @@ the baseline); ``--baseline`` / ``--new`` set other SymOptConfig fields (KEY=VAL
     python benchmarks/bench_refine.py --baseline refine_steps=200 --new refine_steps=50   # the round's step cap
 
 Prints per object the pairs failing the first full check, still failing after each refinement round, failing the
-contact rule afterwards and the balance, the kept pairs and the seconds of the full check; then the totals, the
-ratio of wall times, and how many kept pairs the two runs share (the pairs that pass the first check are the same
-poses in both: the refinement moves only the others).
+contact rule afterwards and the balance, the kept pairs, the seconds of the full check's dense passes and of its
+refinement rounds; then the totals, the ratio of wall times, and how many kept pairs the two runs share (the pairs
+that pass the first check are the same poses in both: the refinement moves only the others).
 """
 
 from __future__ import annotations
@@ -23,8 +23,14 @@ from dataclasses import replace
 from dhagrasp_warp.dual_hands import DualHands
 from dhagrasp_warp.symopt import SymOptConfig, dataset_sources, demo_sources, dexgraspnet_sources, symopt_objects
 
-KEYS = ("failed_full_first", "failed_full_after_4096", "failed_full_after_16384", "failed_contact",
-        "failed_balance", "kept")
+
+def count_keys(outs) -> list:
+    """The counts' columns: the first check, each refinement round's failures (as many rounds as either run had),
+    then the contact rule, the balance and the kept pairs."""
+    rounds = sorted({int(key.rsplit("_", 1)[1]) for out in outs for o in out for key in o[1]
+                     if key.startswith("failed_full_after_")})
+    return (["failed_full_first"] + [f"failed_full_after_{n}" for n in rounds]
+            + ["failed_contact", "failed_balance", "kept"])
 
 
 def sources(a) -> list:
@@ -40,14 +46,23 @@ def sources(a) -> list:
 
 
 def overrides(pairs: list[str]) -> dict:
-    """KEY=VALUE strings -> SymOptConfig fields, each value of its field's default's type."""
+    """KEY=VALUE strings -> SymOptConfig fields, each value of its field's default's type (a tuple's items
+    comma-separated: ``refine_points=1024,4096,16384``)."""
     out, defaults = {}, SymOptConfig()
     for pair in pairs:
         key, _, value = pair.partition("=")
         if not hasattr(defaults, key):
             raise SystemExit(f"bench_refine: no SymOptConfig field {key!r}")
         default = getattr(defaults, key)
-        out[key] = value.lower() in ("1", "true", "yes") if isinstance(default, bool) else type(default)(value)
+        try:
+            if isinstance(default, bool):
+                out[key] = value.lower() in ("1", "true", "yes")
+            elif isinstance(default, tuple):
+                out[key] = tuple(type(default[0])(v) for v in value.split(","))
+            else:
+                out[key] = type(default)(value)
+        except ValueError:
+            raise SystemExit(f"bench_refine: {key}={value!r} is not of its field's type")
     return out
 
 
@@ -90,22 +105,23 @@ def main() -> None:
     runs = {}
     for name, c in configs:
         runs[name] = run(inputs, hands, c, a.device)
+    keys = count_keys([out for out, _ in runs.values()])
     print(f"{len(srcs)} objects, {a.sources} sources each, {a.device}")
-    print("| object | run | " + " | ".join(KEYS) + " | full check s |")
-    print("| --- | --- |" + " ---: |" * (len(KEYS) + 1))
+    print("| object | run | " + " | ".join(keys) + " | full check s | refinement s |")
+    print("| --- | --- |" + " ---: |" * (len(keys) + 2))
     for k, s in enumerate(srcs):
         for name, (out, _) in runs.items():
             counts = out[k][1]
-            cells = [str(counts.get(key, "")) for key in KEYS]
-            full = counts["stage_seconds"].get("full check", 0)
-            print(f"| {s.code} | {name} | " + " | ".join(cells) + f" | {full:.1f} |")
+            cells = [str(counts.get(key, "")) for key in keys]
+            full, refined = (counts["stage_seconds"].get(key, 0) for key in ("full check", "refinement"))
+            print(f"| {s.code} | {name} | " + " | ".join(cells) + f" | {full:.1f} | {refined:.1f} |")
     (base, t_base), (new, t_new) = runs.values()
     for name, (out, t) in runs.items():
         kept = sum(o[1]["kept"] for o in out)
         proposals = sum(o[1]["proposals"] for o in out)
-        full = sum(o[1]["stage_seconds"].get("full check", 0) for o in out)
+        full, refined = (sum(o[1]["stage_seconds"].get(key, 0) for o in out) for key in ("full check", "refinement"))
         print(f"{name}: {kept} kept of {proposals} proposals, {t:.1f} s wall ({proposals / t:.2f} proposals/s), "
-              f"full check {full:.1f} s")
+              f"full check {full:.1f} s (its dense passes) + refinement {refined:.1f} s")
     shared = sum(len(pair_ids(b[0]) & pair_ids(n[0])) for b, n in zip(base, new))
     print(f"ratio ({names[0]} / {names[1]}) of wall times: {t_base / t_new:.2f}x; kept pairs in both: {shared}")
 

@@ -29,6 +29,9 @@ from dhagrasp_warp.energies import MeshSDF, MeshSDFSet
 from dhagrasp_warp.pose import LEFT, RIGHT
 from dhagrasp_warp.symopt import SymOptConfig
 from dhagrasp_warp.symopt.core import PairEnergy, prepare_object, score_works
+from dhagrasp_warp.terms import e_phh_both, object_depth
+
+GRAPH_PARTS = ("step", "order", "phh", "pho")
 
 
 def sources(a) -> list:
@@ -70,6 +73,48 @@ def step(energy: PairEnergy, x: torch.Tensor, scale, obj):
     e = energy.terms(r, l, scale, obj)[0]
     e.sum().backward()
     return e.detach(), torch.cat((r.grad, l.grad), 1)
+
+
+def warmed(energy: PairEnergy, x: torch.Tensor, scale, obj, steps: int, lr: float) -> torch.Tensor:
+    """The poses ``x`` after ``steps`` Adam steps on E with the library's step size (the batch mid-run)."""
+    x = x.clone().requires_grad_(True)
+    opt = torch.optim.Adam([x], lr=lr)
+    for _ in range(steps):
+        opt.zero_grad()
+        energy.terms(x[:, RIGHT], x[:, LEFT], scale, obj)[0].sum().backward()
+        opt.step()
+    return x.detach()
+
+
+def graph_part(part: str, energy: PairEnergy, x: torch.Tensor, scale, obj):
+    """The function ``--graph-part`` captures: the whole step, or one piece of its forward pass on the batch's
+    posed hand points (``order``: the Morton order of E_phh's points, Warp's key kernel and radix sort; ``phh``:
+    E_phh both ways; ``pho``: the hand points' depths in their objects), to find the piece that stops a capture."""
+    if part == "step":
+        return lambda: step(energy, x, scale, obj)
+    import warp as wp
+
+    from dhagrasp_warp.kernels import morton
+
+    hands = energy.hands
+    with torch.no_grad():
+        Tr, Tl = hands.right.link_transforms(x[:, RIGHT]), hands.left.link_transforms(x[:, LEFT])
+        pr, pl = hands.posed_points(Tr, Tl)
+    if part == "phh":
+        return lambda: e_phh_both(hands, Tr, Tl, pr, pl)
+    if part == "pho":
+        return lambda: (object_depth(energy.sdf, torch.cat((pr, pl), 1), scale, obj),)
+    flat = pl.reshape(-1, 3).contiguous()
+    keys = torch.empty(2 * len(flat), dtype=torch.int64, device=flat.device)
+    order = torch.empty(2 * len(flat), dtype=torch.int32, device=flat.device)
+    bounds = torch.stack((flat.amin(0), flat.amax(0)))
+
+    def run():
+        stream = wp.stream_from_torch(torch.cuda.current_stream())
+        morton.spatial_order(wp.from_torch(flat, dtype=wp.vec3), wp.from_torch(bounds, dtype=wp.vec3), pl.shape[1],
+                             wp.from_torch(keys), wp.from_torch(order), stream=stream)
+        return (order[:len(flat)].float(),)
+    return run
 
 
 def timed(fn, device: str, repeat: int) -> float:
@@ -140,7 +185,7 @@ def graph_step(fn, device: str, repeat: int) -> None:
     import warp as wp
 
     eager = timed(fn, device, repeat)
-    ref = fn()
+    ref = [r.clone() for r in fn()]
     side = torch.cuda.Stream()
     side.wait_stream(torch.cuda.current_stream())
     with torch.cuda.stream(side):   # torch's rule: warm-up iterations on a side stream before the capture
@@ -192,7 +237,11 @@ def main():
                         "the same results for any)")
     p.add_argument("--sync-check", action="store_true", help="cuda: list where 3 steps wait for the GPU, then stop")
     p.add_argument("--profile", action="store_true",
-                   help="cuda: 5 steps under torch.profiler (GPU busy time against wall time, top kernels), then stop")
+                   help="cuda: 5 steps under torch.profiler (GPU busy time against wall time, top kernels) at the start "
+                        "poses and after --warm-steps, then stop")
+    p.add_argument("--graph-part", choices=GRAPH_PARTS, default="step",
+                   help="with --graph: capture only this piece (default: %(default)s, the whole step; run each in its "
+                        "own process: a failed capture can leave the device unusable)")
     p.add_argument("--graph", action="store_true",
                    help="cuda: the step captured as one CUDA graph against the eager step (the launch latency that "
                         "sets the step's floor at small batches), then stop")
@@ -222,27 +271,24 @@ def main():
     if a.graph:
         if not cuda:
             p.error("--graph needs --device cuda")
-        print(f"SymOpt step on {name}: {len(x)} pairs of {len(works)} objects, start poses")
-        graph_step(lambda: step(culled, x, scale, obj), a.device, repeat)
+        print(f"SymOpt step on {name}: {len(x)} pairs of {len(works)} objects, start poses, captured: {a.graph_part}")
+        graph_step(graph_part(a.graph_part, culled, x, scale, obj), a.device, repeat)
         return
-    if a.profile:
+    if a.profile:   # at the start poses, then mid-run (most of a run's steps are of poses like these)
         if not cuda:
             p.error("--profile needs --device cuda")
-        profile_steps(lambda: step(culled, x, scale, obj), 5)
+        for label in ("start", f"after {a.warm_steps} steps"):
+            if label != "start":
+                x = warmed(culled, x, scale, obj, a.warm_steps, cfg.lr)
+            print(f"SymOpt step on {name}: {len(x)} pairs of {len(works)} objects, {label} poses")
+            profile_steps(lambda: step(culled, x, scale, obj), 5)
         return
     print(f"SymOpt step on {name}: {len(x)} pairs of {len(works)} objects, {cfg.hand_points} points a hand, "
           f"hand grids of {1e3 * a.hand_grid:g} mm")
     print(f"{'poses':22} {'culled ms':>10} {'all ms':>9} {'ratio':>6} {'in box %':>9} {'in cap %':>9} {'same':>5}")
     for label in ("start", f"after {a.warm_steps} steps"):
-        if label != "start":                    # Adam on E for warm_steps steps, with the library's step size
-            x = x.clone().requires_grad_(True)
-            opt = torch.optim.Adam([x], lr=cfg.lr)
-            for _ in range(a.warm_steps):
-                opt.zero_grad()
-                e = culled.terms(x[:, RIGHT], x[:, LEFT], scale, obj)[0]
-                e.sum().backward()
-                opt.step()
-            x = x.detach()
+        if label != "start":
+            x = warmed(culled, x, scale, obj, a.warm_steps, cfg.lr)
         t_cull = timed(lambda: step(culled, x, scale, obj), a.device, repeat)
         t_all = timed(lambda: step(plain, x, scale, obj), a.device, repeat)
         (ea, ga), (eb, gb) = step(culled, x, scale, obj), step(plain, x, scale, obj)

@@ -31,8 +31,9 @@
 #                                       # compiling beside), then real_size
 #   ... gpu.sh stall                    # graph, then the stall test and the refinement's step count swept on the
 #                                       # sample with every source (bench_max_steps --field)
-#   ... gpu.sh stall_e2e                # graph, the sample's SymOpt by the CLI with and without --stall-steps 60,
-#                                       # then the refinement's step count (the baseline before and after)
+#   ... gpu.sh stall_e2e                # graph (and its pieces), a full batch's step profiled, the sample's SymOpt
+#                                       # by the CLI with and without --stall-steps 60, then the refinement's step
+#                                       # count (the baseline before and after)
 #   ... gpu.sh full_contacts            # PACKS_DATA=DIR: Dir2Grasp with and without an unsegmented pool (d2g_full),
 #                                       # Newton compiling beside, then contacts
 #   ... gpu.sh d2g_reuse                # d2g_only's Dir2Grasp stages (no bench_step), Newton compiling beside, then reuse
@@ -304,7 +305,7 @@ ab_symopt() {  # the sample's (DGN_SOURCES) and the demo set's SymOpt by an earl
     --dataset "$RUNS/ab_dgn_new_1"
   [ "$S" = 1 ] || [ "${PROFILE:-1}" = 0 ] && return 0   # (SMOKE: no CUDA for the two below; PROFILE=0: not wanted)
   stage sync_check 300 python benchmarks/bench_step.py --device $DEV --dexgraspnet "$DGN/dataset" "$DGN/meshdata" --sync-check
-  stage step_profile 300 python benchmarks/bench_step.py --device $DEV --dexgraspnet "$DGN/dataset" "$DGN/meshdata" --profile
+  step_profile 4096
 }
 
 determinism() {  # DET=1: the sample's SymOpt twice more with torch's deterministic algorithms (warn_only: the warnings
@@ -356,13 +357,25 @@ step_bench() {  # SymOpt's step on real pairs, with and without the box tests be
     --pairs $(pick 4096 16) --dexgraspnet "$DGN/dataset" "$DGN/meshdata" --repeat $(pick 20 1) --warm-steps $(pick 20 2)
 }
 
-step_graph() {  # SymOpt's step captured as one CUDA graph against the eager step (bench_step --graph) at 64, 1,024
-  # and 4,096 pairs of DGN's objects (else the demo objects'): how much of the step's floor is launch latency
+step_graph() {  # SymOpt's step captured as one CUDA graph against the eager step (bench_step --graph) at 64 and
+  # 4,096 pairs of DGN's objects (else the demo objects'): how much of the step's floor is launch latency
   [ "$S" = 1 ] && return 0   # (SMOKE: CUDA graphs need CUDA)
   local src=""
   [ -d "$DGN" ] && src="--dexgraspnet $DGN/dataset $DGN/meshdata"
-  for n in 64 1024 4096; do
+  for part in order phh pho; do   # its pieces first, each in its own process: which one stops a capture
+    stage step_graph_$part 150 python benchmarks/bench_step.py --device $DEV --pairs 1024 $src --graph --graph-part $part
+  done
+  for n in 64 4096; do
     stage step_graph_$n 200 python benchmarks/bench_step.py --device $DEV --pairs $n $src --graph
+  done
+}
+
+step_profile() {  # step_profile N...: where a step of N of DGN's pairs goes (torch.profiler at the start poses and
+  # after 20 steps: the kernels' GPU time against the wall, kernel launches a step)
+  [ "$S" = 1 ] && return 0   # (SMOKE: the profile needs CUDA)
+  for n in "$@"; do
+    stage step_profile_$n 200 python benchmarks/bench_step.py --device $DEV --pairs $n --dexgraspnet "$DGN/dataset" \
+      "$DGN/meshdata" --profile --warm-steps 20
   done
 }
 
@@ -374,11 +387,7 @@ step_sizes() {  # SymOpt's step at batches of 64 to 4,096 of the sample's pairs:
   done
   python benchmarks/plot_steps.py "$RES" --out "$RES/symopt-step.png" --title "$(cut -d, -f1 "$RES/gpu.txt"), $(date +%F)" \
     >"$RES/plot_steps.txt" 2>&1
-  [ "$S" = 1 ] && return 0   # (SMOKE: the profile needs CUDA)
-  for n in 256 4096; do
-    stage step_profile_$n 200 python benchmarks/bench_step.py --device $DEV --pairs $n --dexgraspnet "$DGN/dataset" \
-      "$DGN/meshdata" --profile
-  done
+  step_profile 256 4096
 }
 
 full_grids() {  # the full check's object grid at 1/64, 1/128 and 1/256 of the box diagonal (bench_full_check), on
@@ -504,13 +513,16 @@ refine_steps_sweep() {  # refine_steps_sweep CAPS: the refinement rounds' step c
 }
 
 stall_cli() {  # the sample's SymOpt with every source by the CLI, the defaults before and after --stall-steps 60
-  # (the balance's pool and the host syncs as a user runs it; kept pairs against wall time)
+  # and --stall-steps 60 with every pair in one batch (--batch-size 16384: fewer, larger steps; a pair's trajectory
+  # is its own, so the same pairs) (the balance's pool and the host syncs as a user runs it; kept pairs against wall)
   import_dgn
-  for run in off:0 stall:60 again:0; do
-    stage symopt_dgn_${run%%:*} 900 python -m dhagrasp_warp.symopt --grasps "$RUNS/dgn_import" --device $DEV \
-      --batch-size 4096 $(pick "" "--max-sources 6") --stream-objects 4 --stall-steps ${run##*:} \
-      --out "$RUNS/dgn_${run%%:*}" --no-progress
-    cp "$RUNS/dgn_${run%%:*}/manifest.json" "$RES/manifest_dgn_${run%%:*}.json" 2>/dev/null
+  local name stall batch
+  for run in off:0:4096 stall:60:4096 big:60:16384 again:0:4096; do
+    IFS=: read -r name stall batch <<<"$run"
+    stage symopt_dgn_$name 900 python -m dhagrasp_warp.symopt --grasps "$RUNS/dgn_import" --device $DEV \
+      --batch-size $(pick $batch 16) $(pick "" "--max-sources 6") --stream-objects 4 --stall-steps $stall \
+      --out "$RUNS/dgn_$name" --no-progress
+    cp "$RUNS/dgn_$name/manifest.json" "$RES/manifest_dgn_$name.json" 2>/dev/null
   done
 }
 
@@ -793,10 +805,12 @@ case "$1" in
     keep_dgn
     step_graph
     log "graph done"; touch "$RES/DONE" ;;
-  stall_e2e)   # step_graph, then stall_cli (the CLI end to end), then the refinement's step count (no Newton)
+  stall_e2e)   # step_graph, step_profile, then stall_cli (the CLI end to end), then the refinement's step count
+    # (no Newton)
     begin warp
     keep_dgn
     step_graph
+    step_profile 4096
     stall_cli
     refine_steps_sweep 50,25,12,50
     log "stall_e2e done"; touch "$RES/DONE" ;;

@@ -126,6 +126,9 @@ def test_stream_with_full_check_and_squeeze_equals_per_object_path(hands, one_th
         _assert_same(ref, arrays)
         assert _counts(counts) == _counts(ref_counts) and "failed_contact" in counts and "right_squeeze" in arrays
         refined += counts.get("failed_full_first", 0) > 0 and "failed_full_after_1024" in counts
+        # the dense checks and the refinement rounds timed apart, the latter only for objects with pairs refined
+        assert set(counts["stage_seconds"]) == set(ref_counts["stage_seconds"])
+        assert ("refinement" in counts["stage_seconds"]) == (counts.get("failed_full_first", 0) > 0)
     assert refined >= 2   # the refinement rounds of several objects ran as one stream (refine_stream)
 
 

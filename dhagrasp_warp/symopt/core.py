@@ -442,9 +442,9 @@ def finish_object(work: ObjectWork, arrays: dict, cfg: SymOptConfig, stage=None,
 def finish_works(works: list[ObjectWork], arrays: list[dict], cfg: SymOptConfig, stage=None, workers: int = 1,
                  refine=None) -> list[dict]:
     """:func:`finish_object` of several objects: the full check's refinement rounds optimise the failing pairs of
-    all of them together (``refine``, see :func:`accept_full_many`; its time shared by the pairs checked), the
-    balance's linear programs of all of them in one call (:func:`accept_balance_many`), every other step runs
-    object by object. The same arrays and counts as :func:`finish_object` on each."""
+    all of them together (``refine``, see :func:`accept_full_many`; its seconds, stage ``refinement``, shared by the
+    pairs refined, those of the dense checks, ``full check``, by the pairs checked), the balance's linear programs
+    of all of them in one call (:func:`accept_balance_many`), every other step runs object by object. The same arrays and counts as :func:`finish_object` on each."""
     out, contacts, clocks = list(arrays), [], [StageClock(w.seconds, stage) for w in works]
     for k, (w, clock) in enumerate(zip(works, clocks)):
         w.counts["kept_sampled"] = int(len(out[k]["right_pose"]))
@@ -462,10 +462,20 @@ def finish_works(works: list[ObjectWork], arrays: list[dict], cfg: SymOptConfig,
                                                        stop_above=cfg.depth_threshold), out[k],
                   works[k].counts, partial(refine_object_points, works[k].obj, float(works[k].scale.max()), cfg))
                  for k in full]
-        sizes = [len(out[k]["right_pose"]) for k in full]
-        for k, a in zip(full, accept_full_many(items, cfg, refine)):
+        sizes, spent = [len(out[k]["right_pose"]) for k in full], []
+
+        def timed_refine(*args):   # the refinement rounds' optimisation, timed apart from the dense checks
+            t = time.perf_counter()
+            res = (refine or refine_batches)(*args)
+            spent.append(time.perf_counter() - t)
+            return res
+
+        for k, a in zip(full, accept_full_many(items, cfg, timed_refine)):
             out[k] = a
-        share_seconds([works[k] for k in full], "full check", time.perf_counter() - t0, sizes)
+        share_seconds([works[k] for k in full], "full check", time.perf_counter() - t0 - sum(spent), sizes)
+        refined = [works[k] for k in full if works[k].counts["failed_full_first"]]
+        if spent:   # shared by the pairs refined (objects with none have no such stage, as on their own)
+            share_seconds(refined, "refinement", sum(spent), [w.counts["failed_full_first"] for w in refined])
     for k, (w, clock) in enumerate(zip(works, clocks)):
         if cfg.full_check:   # the full check's refinement moved some poses: the rule again, on the final ones
             if k not in full:
