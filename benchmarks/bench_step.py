@@ -30,6 +30,7 @@ from dhagrasp_warp.pose import LEFT, RIGHT
 from dhagrasp_warp.symopt import SymOptConfig
 from dhagrasp_warp.symopt.core import PairEnergy, prepare_object, score_works
 from dhagrasp_warp.terms import e_phh_both, object_depth
+from dhagrasp_warp.warp_torch import warp_stream
 
 GRAPH_PARTS = ("step", "order", "phh", "pho")
 
@@ -110,7 +111,7 @@ def graph_part(part: str, energy: PairEnergy, x: torch.Tensor, scale, obj):
     bounds = torch.stack((flat.amin(0), flat.amax(0)))
 
     def run():
-        stream = wp.stream_from_torch(torch.cuda.current_stream())
+        stream = warp_stream(flat.device)
         morton.spatial_order(wp.from_torch(flat, dtype=wp.vec3), wp.from_torch(bounds, dtype=wp.vec3), pl.shape[1],
                              wp.from_torch(keys), wp.from_torch(order), stream=stream)
         return (order[:len(flat)].float(),)
@@ -195,7 +196,7 @@ def graph_step(fn, device: str, repeat: int) -> None:
     graph, wdev = torch.cuda.CUDAGraph(), wp.get_device(device)
     try:
         with torch.cuda.graph(graph):
-            stream = wp.stream_from_torch(torch.cuda.current_stream())
+            stream = warp_stream(torch.device(device))
             wp.capture_begin(wdev, stream=stream, external=True)
             try:   # Warp's own allocations on the capturing stream too (else: not permitted while it captures)
                 with wp.ScopedStream(stream, sync_enter=False):

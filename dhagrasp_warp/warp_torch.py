@@ -11,7 +11,18 @@ def warp_view(t: torch.Tensor, dtype=None) -> wp.array:
     return wp.from_torch(t, dtype=dtype, requires_grad=False)
 
 
+_STREAMS: dict = {}   # torch's CUDA stream handle -> the one Warp stream that wraps it (made when first asked)
+
+
 def warp_stream(device: torch.device):
     """The Warp stream of torch's current CUDA stream on ``device`` (None on the CPU), so launches order with
-    torch's work."""
-    return wp.stream_from_torch(device) if device.type == "cuda" else None
+    torch's work. One wrapper a torch stream, kept: a Warp wrapper of an outside stream unregisters that stream in
+    Warp when it is destroyed (its event, a capture begun on it, the radix sort's scratch memory kept for it), so a
+    wrapper made afresh for every launch would drop all three after each one."""
+    if device.type != "cuda":
+        return None
+    stream = torch.cuda.current_stream(device)
+    found = _STREAMS.get(stream.cuda_stream)
+    if found is None:
+        found = _STREAMS[stream.cuda_stream] = wp.stream_from_torch(stream)   # holds ``stream`` alive
+    return found

@@ -318,6 +318,40 @@ def test_cuda_matches_cpu(ellipsoid):
     torch.testing.assert_close(e_pho(gpu, q[None]).cpu(), e_pho(cpu, p[None]), atol=64 * TOL, rtol=0)
 
 
+@pytest.mark.skipif(not (torch.cuda.is_available() and wp.is_cuda_available()), reason="needs CUDA")
+def test_one_warp_stream_a_torch_stream_stays_registered(ellipsoid):
+    """The wrappers' Warp stream of torch's stream is made once and kept: a Warp wrapper of an outside stream
+    unregisters it when destroyed (and a capture begun on it with it), so one made per launch broke CUDA graphs."""
+    from dhagrasp_warp.warp_torch import warp_stream
+
+    dev = torch.device("cuda:0")
+    assert warp_stream(torch.device("cpu")) is None
+    first = warp_stream(dev)
+    assert warp_stream(dev) is first and first.cuda_stream == torch.cuda.current_stream(dev).cuda_stream
+    side = torch.cuda.Stream(dev)
+    with torch.cuda.stream(side):
+        assert warp_stream(dev).cuda_stream == side.cuda_stream and warp_stream(dev) is not first
+    v, f, _ = ellipsoid
+    gpu = MeshSDF(v, f, device="cuda:0", check_finite=False)   # (the finite check reads a value back: no capture)
+    q = near_points(np.random.default_rng(21), v, f, 64).float().cuda()
+    ref = gpu(q).clone()
+    graph = torch.cuda.CUDAGraph()
+    side.wait_stream(torch.cuda.current_stream(dev))
+    with torch.cuda.stream(side):   # torch's rule: a warm-up on a side stream before the capture
+        gpu(q)
+    torch.cuda.current_stream(dev).wait_stream(side)
+    with torch.cuda.graph(graph):   # Warp's launches join torch's capture, and Warp's end of it finds its stream
+        stream = warp_stream(dev)
+        wp.capture_begin(wp.get_device("cuda:0"), stream=stream, external=True)
+        try:
+            out = gpu(q)
+        finally:
+            wp.capture_end(wp.get_device("cuda:0"), stream=stream)
+    graph.replay()
+    torch.cuda.synchronize()
+    assert torch.equal(out, ref)
+
+
 def _raises_before_launch(message, fn, *args):
     with pytest.raises(ValueError, match=message) as info:
         fn(*args)
