@@ -31,7 +31,7 @@
 #                                       # compiling beside), then real_size
 #   ... gpu.sh stall                    # graph, then the stall test and the refinement's step count swept on the
 #                                       # sample with every source (bench_max_steps --field)
-#   ... gpu.sh stream_fix               # BASE_SITE=DIR: the CUDA stream tests, the step by both versions, then graph
+#   ... gpu.sh stream_fix               # BASE_SITE=DIR: the CUDA stream tests, the graph, the step by both versions
 #   ... gpu.sh stall_e2e                # graph (and its pieces), a full batch's step profiled, the sample's SymOpt
 #                                       # by the CLI with and without --stall-steps 60, then the refinement's step
 #                                       # count (the baseline before and after)
@@ -363,7 +363,7 @@ step_graph() {  # SymOpt's step captured as one CUDA graph against the eager ste
   [ "$S" = 1 ] && return 0   # (SMOKE: CUDA graphs need CUDA)
   local src=""
   [ -d "$DGN" ] && src="--dexgraspnet $DGN/dataset $DGN/meshdata"
-  for part in order phh pho; do   # its pieces first, each in its own process: which one stops a capture
+  for part in ${GRAPH_PARTS-order phh pho}; do   # its pieces first, each in its own process: which one stops a capture
     stage step_graph_$part 150 python benchmarks/bench_step.py --device $DEV --pairs 1024 $src --graph --graph-part $part
   done
   for n in 64 4096; do
@@ -372,10 +372,11 @@ step_graph() {  # SymOpt's step captured as one CUDA graph against the eager ste
 }
 
 stream_ab() {  # SymOpt's step by an earlier version (BASE_SITE, installed apart) and this one at 64 and 4,096 of DGN's
-  # pairs, one after the other on this machine (the warp_stream wrappers kept a torch stream, not made per launch)
+  # pairs (AB_PAIRS), one after the other on this machine (the warp_stream wrappers kept a torch stream, not made per
+  # launch)
   [ -n "${BASE_SITE:-}" ] || { log "stream_ab needs BASE_SITE"; return; }
   local B="env PYTHONPATH=$BASE_SITE:${PYTHONPATH:-}"
-  for n in 64 4096; do
+  for n in ${AB_PAIRS:-64 4096}; do
     for v in base new; do
       local run=""; [ $v = base ] && run=$B
       stage step_${v}_$n 200 $run python benchmarks/bench_step.py --device $DEV --dexgraspnet "$DGN/dataset" \
@@ -828,12 +829,12 @@ case "$1" in
     stall_cli
     refine_steps_sweep 50,25,12,50
     log "stall_e2e done"; touch "$RES/DONE" ;;
-  stream_fix)   # the CUDA tests of the wrappers' stream, stream_ab (BASE_SITE), then step_graph (no Newton)
+  stream_fix)   # the CUDA tests of the wrappers' stream, step_graph, then stream_ab (BASE_SITE) (no Newton)
     begin warp
     keep_dgn
     [ "$S" = 1 ] || stage cuda_tests 300 python -m pytest -o addopts= -p no:cacheprovider -q tests/test_energies.py -k "stream or cuda"
+    step_graph   # (GRAPH_PARTS="": the whole step alone)
     stream_ab
-    step_graph
     log "stream_fix done"; touch "$RES/DONE" ;;
   stall)   # step_graph, then stall_sweep (no Newton)
     begin warp
