@@ -79,6 +79,18 @@ class DualHands:
         return self.right_points(right_T), self.left_points(left_T)
 
     @cached_property
+    def fingertip_split(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """(order, back) of both hands' surface points concatenated, right then left: ``order`` (2 Nh,) the
+        fingertip points first (right's, then left's), then the others, each in its points' order; ``back`` its
+        inverse permutation (index tensors on the device, made once: no host sync in a step)."""
+        n = self.right.local_points.shape[0]
+        tips = torch.cat((self.right.fingertip_index, self.left.fingertip_index + n))
+        others = torch.ones(2 * n, dtype=torch.bool, device=tips.device)
+        others[tips] = False
+        order = torch.cat((tips, torch.arange(2 * n, device=tips.device)[others]))
+        return order, torch.argsort(order)
+
+    @cached_property
     def collision(self) -> HandCollision:
         """The right hand's collision capsules (DexGraspNet's E_pen)."""
         return HandCollision(self.right)

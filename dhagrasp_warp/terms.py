@@ -16,7 +16,9 @@ function              term                                equation              
 ``e_pho_phh``         E_pho + E_phh (one way)             L_pen (IV-B2); E_pen, Eq. 6    Dir2Grasp L_pen, TTA
 ``e_con``             E_con, fingertip contact            DHAGrasp Eq. 6                 TTA
 ``e_d``               E_D, affordance directions          DHAGrasp Eq. 6                 TTA
-``e_dis``             E_dis on fingertips, capped         DexGraspNet E_dis, capped      SymOpt (energy="contact")
+``e_dis``             E_dis on fingertips, capped         DexGraspNet E_dis, capped      the reference of e_pho_dis
+``e_pho_dis``         object_depth and e_dis, one query   DHAGrasp Eq. 2; DexGraspNet    SymOpt (energy="contact")
+                      of each fingertip point             E_dis, capped
 ``fingertip_gap``     fingertip distance (a measure)      --                             SymOpt (stored tip_gap)
 ``e_pen_capsules``    E_pen, object in the primitives     DexGraspNet E_pen              SymOpt filter, seed measure
 ``e_pen_spheres``     E_pen surrogate on spheres          DexGraspNet E_pen (surrogate)  seed search
@@ -35,6 +37,7 @@ from __future__ import annotations
 from typing import TYPE_CHECKING
 
 import torch
+import warp as wp
 
 from .collision import HandCollision, e_pen
 from .contact import NUM_PARTS
@@ -46,7 +49,7 @@ if TYPE_CHECKING:
     from .seed_energy import Spheres
 
 __all__ = ["contact_distance", "e_con", "e_d", "e_dis", "e_pen_capsules", "e_pen_spheres", "e_phh", "e_phh_both",
-           "e_pho", "e_pho_phh", "e_poh_both", "fingertip_gap", "force_closure", "joint_violation", "object_depth",
+           "e_pho", "e_pho_dis", "e_pho_phh", "e_poh_both", "fingertip_gap", "force_closure", "joint_violation", "object_depth",
            "object_sdf", "self_penetration"]
 
 
@@ -150,6 +153,39 @@ def e_dis(hands: DualHands, sdf: MeshSDF | MeshSDFSet, pr: torch.Tensor, pl: tor
     pts = torch.cat((pr.index_select(1, hands.right.fingertip_index), pl.index_select(1, hands.left.fingertip_index)), 1)
     d = object_sdf(sdf, pts, scale, object_index, within=cap).clamp_min(0)   # points beyond the cap: unqueried
     return row_sum(torch.where(d < cap, d, torch.zeros_like(d)))
+
+
+def e_pho_dis(hands: DualHands, sdf: MeshSDF | MeshSDFSet, pr: torch.Tensor, pl: torch.Tensor, scale: torch.Tensor,
+              cap: float, object_index: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    """:func:`object_depth` of both hands' points ``torch.cat((pr, pl), 1)`` (B, 2N) (E_pho's per-point depths, Eq. 2)
+    and :func:`e_dis` (B,), with each fingertip point queried once: its signed distance within ``cap``
+    (:func:`object_sdf` ``within``) gives its E_dis distance and, where it lies in the object's box (the depth
+    kernel's own test), its depth; the other points go to the depth kernel alone. The same values and gradients,
+    bit for bit, as the two functions apart (tests/test_terms.py), for one mesh query of the points nearest the
+    surface instead of two."""
+    order, back = hands.fingertip_split
+    n_tips = len(hands.right.fingertip_index) + len(hands.left.fingertip_index)
+    pts = torch.cat((pr, pl), 1).index_select(1, order)
+    tips, rest = pts[:, :n_tips], pts[:, n_tips:]
+    sd = object_sdf(sdf, tips, scale, object_index, within=cap)
+    depth_tips = (-sd).clamp_min(0)
+    if sdf.cull:   # the depth kernel's box test (without it, MeshSDF.depth is this clamp of every point's distance)
+        lower, upper = object_boxes(sdf, object_index, len(scale))
+        q = tips / scale[:, None, None]                  # object_sdf's unit-scale points, the bits it queried
+        in_box = ((q >= lower[:, None]) & (q <= upper[:, None])).all(-1)
+        depth_tips = torch.where(in_box, depth_tips, torch.zeros_like(sd))
+    depth = torch.cat((depth_tips, object_depth(sdf, rest, scale, object_index)), 1).index_select(1, back)
+    d = sd.clamp_min(0)
+    return depth, row_sum(torch.where(d < cap, d, torch.zeros_like(d)))
+
+
+def object_boxes(sdf: MeshSDF | MeshSDFSet, object_index: torch.Tensor | None, rows: int):
+    """Each row's unit-scale object box, the mesh queries' own (lower, upper), (B, 3) each."""
+    meshes = sdf.tri if isinstance(sdf, MeshSDF) else sdf.meshes
+    lower, upper = (wp.to_torch(a) for a in (meshes.lowers, meshes.uppers))
+    if object_index is None:
+        return lower.expand(rows, 3), upper.expand(rows, 3)
+    return lower[object_index], upper[object_index]
 
 
 def e_dis_links(link_distance: torch.Tensor, gap: float, cap: float) -> torch.Tensor:

@@ -103,6 +103,42 @@ def hands():
     return DualHands.build(CFG.hand_points, "cpu", CFG.seed)
 
 
+def test_e_pho_dis_equals_object_depth_and_e_dis_bit_for_bit(hands, one_thread):
+    """SymOpt's E_pho depths and E_dis with each fingertip point queried once (terms.e_pho_dis) give the values and
+    the gradients of object_depth and e_dis apart, to the bit: a MeshSDFSet with rows of two objects, one MeshSDF, and
+    one without the box tests; on demo seeds, some fingertip points inside the object, some within the cap outside."""
+    from dhagrasp_warp.hand import mirror_pose
+    from dhagrasp_warp.terms import e_dis, e_pho_dis, object_depth
+
+    inputs = _inputs(CODES[:2])
+    g = torch.Generator().manual_seed(3)
+    rp = torch.cat([torch.as_tensor(p[:6], dtype=torch.float32) for _, p, _ in inputs])
+    rp[:, :3] += 4e-3 * torch.randn(len(rp), 3, generator=g)          # some fingertips in, some out
+    lp = mirror_pose(rp, torch.tensor([1.0, 0.0, 0.0]))
+    scale = torch.cat([torch.as_tensor(sc[:6], dtype=torch.float32) for _, _, sc in inputs])
+    obj = torch.repeat_interleave(torch.arange(2), 6)
+    cap, tips = 5e-3, hands.right.fingertip_index
+    sdfs = [MeshSDF(o.vertices, o.faces, check_finite=False) for o, _, _ in inputs]
+    plain = MeshSDF(inputs[0][0].vertices, inputs[0][0].faces, check_finite=False, cull=False)
+    for sdf, rows, index in ((MeshSDFSet(sdfs, check_finite=False), slice(None), obj), (sdfs[0], slice(0, 6), None),
+                             (plain, slice(0, 6), None)):
+        got = []
+        for fused in (True, False):
+            pr = hands.right.surface_points(rp[rows]).detach().requires_grad_()
+            pl = hands.left.surface_points(lp[rows]).detach().requires_grad_()
+            if fused:
+                depth, dis = e_pho_dis(hands, sdf, pr, pl, scale[rows], cap, index)
+            else:
+                depth = object_depth(sdf, torch.cat((pr, pl), 1), scale[rows], index)
+                dis = e_dis(hands, sdf, pr, pl, scale[rows], cap, index)
+            (depth.sum(-1) * 100.0 + 7.0 * dis).sum().backward()
+            got.append((depth, dis, pr.grad, pl.grad))
+        for a, b in zip(*got):
+            assert torch.equal(a, b)
+        d_tips = got[0][0][:, tips]
+        assert (d_tips > 0).any() and (got[0][1] > 0).any()
+
+
 def test_stream_equals_per_object_path_bit_for_bit(hands, one_thread):
     inputs = _inputs(CODES[:2])
     ticks = []

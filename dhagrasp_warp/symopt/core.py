@@ -47,7 +47,7 @@ from ..mirror import MirrorPlane, find_mirror_plane, surface_centroid
 from ..pose import JOINTS, LEFT, LEFT_JOINTS, POSE_DIM, RIGHT, RIGHT_JOINTS, ROT6D, TRANSLATION
 from ..rotation import matrix_to_rot6d, rot6d_to_matrix
 from ..squeeze import squeeze_pairs
-from ..terms import (e_dis, e_dis_links, e_pen_capsules, e_phh_both, e_poh_both, fingertip_gap, object_depth,
+from ..terms import (e_dis_links, e_pen_capsules, e_pho_dis, e_phh_both, e_poh_both, fingertip_gap, object_depth,
                      object_sdf)
 from .adam import RowAdam
 
@@ -146,11 +146,14 @@ class PairEnergy:
         Tl = self.hands.left.link_transforms(left_pose)
         pr, pl = self.hands.posed_points(Tr, Tl)
         e_phh, depth_hh = e_phh_both(self.hands, Tr, Tl, pr, pl)
-        d_o = object_depth(self.sdf, torch.cat((pr, pl), 1), scale, object_index)
+        if cfg.energy == "contact" and cfg.lambda_dis:   # E_pho's depths and E_dis, each fingertip point queried once
+            d_o, dis = e_pho_dis(self.hands, self.sdf, pr, pl, scale, cfg.contact_cap, object_index)
+        else:
+            d_o, dis = object_depth(self.sdf, torch.cat((pr, pl), 1), scale, object_index), None
         e_pho, depth_ho = row_sum(d_o), d_o.amax(-1)
         energy = cfg.lambda_phh * e_phh + cfg.lambda_pho * e_pho
-        if cfg.energy == "contact" and cfg.lambda_dis:
-            energy = energy + cfg.lambda_dis * e_dis(self.hands, self.sdf, pr, pl, scale, cfg.contact_cap, object_index)
+        if dis is not None:
+            energy = energy + cfg.lambda_dis * dis
         done = (depth_hh <= cfg.depth_threshold) & (depth_ho <= cfg.depth_threshold)
         if self.object_points is not None:
             rows = self.object_points[0 if object_index is None else object_index]
