@@ -17,6 +17,7 @@ import warp as wp
 
 from dhagrasp_warp.kernels import full_check, hand_sdf, mesh_sdf, morton, posed_points, reduce
 from dhagrasp_warp.warp_torch import warp_stream as _stream
+from dhagrasp_warp.warp_torch import warp_tensor
 from dhagrasp_warp.warp_torch import warp_view as _wp
 
 CHAMFER_CHUNK = 1 << 24  # pairwise distances held at once by chamfer_distance
@@ -182,6 +183,10 @@ class MeshSDF:
         return self._distance(points, lambda tri, p, order, dist, grad, stream: mesh_sdf.near_signed_distance(
             tri, p, order, _wp(r), row_len, dist, grad, stream=stream))
 
+    def boxes(self, rows: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """The mesh's axis-aligned box, the box tests' own (lower, upper), for ``rows`` batch rows: (rows, 3) each."""
+        return tuple(warp_tensor(a).expand(rows, 3) for a in (self.tri.lowers, self.tri.uppers))
+
     def closest(self, points: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(..., 3) -> closest surface points (..., 3) and their faces' unit normals (..., 3); no grad."""
         x = _query(points, "points", self.device, self.check_finite).reshape(-1, 3)
@@ -274,6 +279,10 @@ class MeshSDFSet:
         return self._distance(points, object_index, lambda meshes, p, order, dist, grad, stream, rows, per_row:
                               mesh_sdf.near_signed_distance(meshes, p, order, _wp(r), row_len, dist, grad,
                                                             stream=stream, rows=rows, per_row=per_row))
+
+    def boxes(self, object_index: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Each row's mesh's axis-aligned box, the box tests' own (lower, upper): (B, 3) each."""
+        return tuple(warp_tensor(a)[object_index] for a in (self.meshes.lowers, self.meshes.uppers))
 
     def closest(self, points: torch.Tensor, object_index: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(B, ..., 3), (B,) -> closest points on each row's object and their faces' unit normals; no grad."""

@@ -37,7 +37,6 @@ from __future__ import annotations
 from typing import TYPE_CHECKING
 
 import torch
-import warp as wp
 
 from .collision import HandCollision, e_pen
 from .contact import NUM_PARTS
@@ -49,8 +48,8 @@ if TYPE_CHECKING:
     from .seed_energy import Spheres
 
 __all__ = ["contact_distance", "e_con", "e_d", "e_dis", "e_pen_capsules", "e_pen_spheres", "e_phh", "e_phh_both",
-           "e_pho", "e_pho_dis", "e_pho_phh", "e_poh_both", "fingertip_gap", "force_closure", "joint_violation", "object_depth",
-           "object_sdf", "self_penetration"]
+           "e_pho", "e_pho_dis", "e_pho_phh", "e_poh_both", "fingertip_gap", "force_closure", "joint_violation",
+           "object_depth", "object_sdf", "self_penetration"]
 
 
 # --- DHAGrasp: E_phh, E_pho (Eq. 1-2), L_pen / E_pen (Sec. IV-B2, Eq. 6) -------------------------------------------
@@ -161,7 +160,7 @@ def e_pho_dis(hands: DualHands, sdf: MeshSDF | MeshSDFSet, pr: torch.Tensor, pl:
     and :func:`e_dis` (B,), with each fingertip point queried once: its signed distance within ``cap``
     (:func:`object_sdf` ``within``) gives its E_dis distance and, where it lies in the object's box (the depth
     kernel's own test), its depth; the other points go to the depth kernel alone. The same values and gradients,
-    bit for bit, as the two functions apart (tests/test_terms.py), for one mesh query of the points nearest the
+    bit for bit, as the two functions apart (tests/test_stream.py), for one mesh query of the points nearest the
     surface instead of two."""
     order, back = hands.fingertip_split
     n_tips = len(hands.right.fingertip_index) + len(hands.left.fingertip_index)
@@ -170,22 +169,13 @@ def e_pho_dis(hands: DualHands, sdf: MeshSDF | MeshSDFSet, pr: torch.Tensor, pl:
     sd = object_sdf(sdf, tips, scale, object_index, within=cap)
     depth_tips = (-sd).clamp_min(0)
     if sdf.cull:   # the depth kernel's box test (without it, MeshSDF.depth is this clamp of every point's distance)
-        lower, upper = object_boxes(sdf, object_index, len(scale))
+        lower, upper = sdf.boxes(len(scale)) if object_index is None else sdf.boxes(object_index)
         q = tips / scale[:, None, None]                  # object_sdf's unit-scale points, the bits it queried
         in_box = ((q >= lower[:, None]) & (q <= upper[:, None])).all(-1)
         depth_tips = torch.where(in_box, depth_tips, torch.zeros_like(sd))
     depth = torch.cat((depth_tips, object_depth(sdf, rest, scale, object_index)), 1).index_select(1, back)
     d = sd.clamp_min(0)
     return depth, row_sum(torch.where(d < cap, d, torch.zeros_like(d)))
-
-
-def object_boxes(sdf: MeshSDF | MeshSDFSet, object_index: torch.Tensor | None, rows: int):
-    """Each row's unit-scale object box, the mesh queries' own (lower, upper), (B, 3) each."""
-    meshes = sdf.tri if isinstance(sdf, MeshSDF) else sdf.meshes
-    lower, upper = (wp.to_torch(a) for a in (meshes.lowers, meshes.uppers))
-    if object_index is None:
-        return lower.expand(rows, 3), upper.expand(rows, 3)
-    return lower[object_index], upper[object_index]
 
 
 def e_dis_links(link_distance: torch.Tensor, gap: float, cap: float) -> torch.Tensor:

@@ -11,6 +11,11 @@ def warp_view(t: torch.Tensor, dtype=None) -> wp.array:
     return wp.from_torch(t, dtype=dtype, requires_grad=False)
 
 
+def warp_tensor(a: wp.array) -> torch.Tensor:
+    """Torch view of a Warp array (same memory, no gradient)."""
+    return wp.to_torch(a, requires_grad=False)
+
+
 _STREAMS: dict = {}   # torch's CUDA stream handle -> the one Warp stream that wraps it (made when first asked)
 
 

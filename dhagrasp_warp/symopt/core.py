@@ -447,7 +447,8 @@ def finish_works(works: list[ObjectWork], arrays: list[dict], cfg: SymOptConfig,
     """:func:`finish_object` of several objects: the full check's refinement rounds optimise the failing pairs of
     all of them together (``refine``, see :func:`accept_full_many`; its seconds, stage ``refinement``, shared by the
     pairs refined, those of the dense checks, ``full check``, by the pairs checked), the balance's linear programs
-    of all of them in one call (:func:`accept_balance_many`), every other step runs object by object. The same arrays and counts as :func:`finish_object` on each."""
+    of all of them in one call (:func:`accept_balance_many`), every other step runs object by object. The same
+    arrays and counts as :func:`finish_object` on each."""
     out, contacts, clocks = list(arrays), [], [StageClock(w.seconds, stage) for w in works]
     for k, (w, clock) in enumerate(zip(works, clocks)):
         w.counts["kept_sampled"] = int(len(out[k]["right_pose"]))
