@@ -62,7 +62,7 @@ def overrides(pairs: list[str]) -> dict:
             else:
                 out[key] = type(default)(value)
         except ValueError:
-            raise SystemExit(f"bench_refine: {key}={value!r} is not of its field's type")
+            raise SystemExit(f"bench_refine: {key}={value!r} is not of its field's type") from None
     return out
 
 

@@ -244,8 +244,8 @@ def main():
                    help="with --graph: capture only this piece (default: %(default)s, the whole step; run each in its "
                         "own process: a failed capture can leave the device unusable)")
     p.add_argument("--graph", action="store_true",
-                   help="cuda: the step captured as one CUDA graph against the eager step (the launch latency that "
-                        "sets the step's floor at small batches), then stop")
+                   help="cuda: the step captured as one CUDA graph against the eager step (how much of a step is "
+                        "launch latency), then stop")
     a = p.parse_args()
     torch.set_num_threads(a.threads)
     cuda = a.device.startswith("cuda")
