@@ -150,7 +150,12 @@ def e_dis(hands: DualHands, sdf: MeshSDF | MeshSDFSet, pr: torch.Tensor, pl: tor
     inside (E_pho's side), so it pulls hands back to contact and never through -> (B,).
     ``object_index``: each row's object of a :class:`MeshSDFSet` (see :func:`object_sdf`)."""
     pts = torch.cat((pr.index_select(1, hands.right.fingertip_index), pl.index_select(1, hands.left.fingertip_index)), 1)
-    d = object_sdf(sdf, pts, scale, object_index, within=cap).clamp_min(0)   # points beyond the cap: unqueried
+    return _capped_sum(object_sdf(sdf, pts, scale, object_index, within=cap), cap)   # beyond the cap: unqueried
+
+
+def _capped_sum(distance: torch.Tensor, cap: float) -> torch.Tensor:
+    """E_dis from signed distances (B, T): each point's distance outside (0 inside), counted only below ``cap``."""
+    d = distance.clamp_min(0)
     return row_sum(torch.where(d < cap, d, torch.zeros_like(d)))
 
 
@@ -174,8 +179,7 @@ def e_pho_dis(hands: DualHands, sdf: MeshSDF | MeshSDFSet, pr: torch.Tensor, pl:
         in_box = ((q >= lower[:, None]) & (q <= upper[:, None])).all(-1)
         depth_tips = torch.where(in_box, depth_tips, torch.zeros_like(sd))
     depth = torch.cat((depth_tips, object_depth(sdf, rest, scale, object_index)), 1).index_select(1, back)
-    d = sd.clamp_min(0)
-    return depth, row_sum(torch.where(d < cap, d, torch.zeros_like(d)))
+    return depth, _capped_sum(sd, cap)
 
 
 def e_dis_links(link_distance: torch.Tensor, gap: float, cap: float) -> torch.Tensor:
