@@ -10,6 +10,7 @@ process. The pairs are SymOpt's own (sources filtered, mirrored, paired and scor
     python benchmarks/bench_step.py --device cuda --sync-check      # where a step waits for the GPU (torch's syncs)
     python benchmarks/bench_step.py --device cuda --profile         # a step's GPU time against its wall time
     python benchmarks/bench_step.py --device cuda --graph           # the step as one captured CUDA graph
+    python benchmarks/bench_step.py --object-grids 32,64,128        # the step by the objects' grid size (the first: baseline)
 
 Prints ms a step, object-mesh queries a step with the box tests (the share of points that reach a mesh
 query), the ratio, and whether E and its gradient are bit-identical between the two.
@@ -224,6 +225,40 @@ def queried(sdf: MeshSDFSet, points: torch.Tensor, scale, obj, cap: float) -> tu
     return int((gap == 0).sum()), int((gap <= cap / scale[:, None]).sum())
 
 
+def object_grids(a, hands, cfg, works, x, scale, obj, repeat: int) -> None:
+    """The step with the objects' distance grids of each of ``a.object_grids`` nodes along their longest side
+    (the first: the baseline), at the start poses and after ``--warm-steps``: ms a step, the grids' build s, the
+    ratio to the baseline and whether E and its gradient equal the baseline's bit for bit."""
+    from dhagrasp_warp.symopt.core import object_grid_nodes   # (here: the script also runs on earlier versions)
+
+    name = torch.cuda.get_device_name() if a.device.startswith("cuda") else "cpu"
+    print(f"SymOpt step on {name}: {len(x)} pairs of {len(works)} objects, by the objects' grid (SymOpt's on "
+          f"{a.device}: {object_grid_nodes(a.device)} nodes)")
+    energies = {}
+    for nodes in a.object_grids:
+        t0 = time.perf_counter()
+        sdfs = [MeshSDF(w.obj.vertices, w.obj.faces, a.device, check_finite=False, grid_nodes=nodes) for w in works]
+        energies[nodes] = (PairEnergy(hands, MeshSDFSet(sdfs, check_finite=False), cfg), time.perf_counter() - t0)
+    base = a.object_grids[0]
+    print(f"{'poses':22} {'grid nodes':>10} {'build s':>8} {'ms a step':>10} {'ratio':>6} {'same':>5}")
+    for label in ("start", f"after {a.warm_steps} steps"):
+        if label != "start":
+            x = warmed(energies[base][0], x, scale, obj, a.warm_steps, cfg.lr)
+        ref = step(energies[base][0], x, scale, obj)
+        t = {n: timed(lambda: step(e, x, scale, obj), a.device, repeat) for n, (e, _) in energies.items()}
+        for n, (e, build) in energies.items():
+            got = step(e, x, scale, obj)
+            same = torch.equal(got[0], ref[0]) and torch.equal(got[1], ref[1])
+            print(f"{label:22} {n:10d} {build:8.2f} {1e3 * t[n]:10.2f} {t[base] / t[n]:6.2f} {str(same):>5}")
+
+
+def node_counts(text: str) -> list[int]:
+    counts = [int(v) for v in text.split(",")]
+    if not counts or min(counts) < 2:
+        raise argparse.ArgumentTypeError(f"expected node counts >= 2 separated by commas, got {text!r}")
+    return counts
+
+
 def main():
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
@@ -246,6 +281,9 @@ def main():
     p.add_argument("--graph", action="store_true",
                    help="cuda: the step captured as one CUDA graph against the eager step (how much of a step is "
                         "launch latency), then stop")
+    p.add_argument("--object-grids", type=node_counts, metavar="N,N,...",
+                   help="the step with the objects' distance grids of these node counts along the longest side (the "
+                        "first the baseline; SymOpt's: core.object_grid_nodes of the device), then stop")
     a = p.parse_args()
     torch.set_num_threads(a.threads)
     cuda = a.device.startswith("cuda")
@@ -274,6 +312,9 @@ def main():
             p.error("--graph needs --device cuda")
         print(f"SymOpt step on {name}: {len(x)} pairs of {len(works)} objects, start poses, captured: {a.graph_part}")
         graph_step(graph_part(a.graph_part, culled, x, scale, obj), a.device, repeat)
+        return
+    if a.object_grids:
+        object_grids(a, hands, cfg, works, x, scale, obj, repeat)
         return
     if a.profile:   # at the start poses, then mid-run (most of a run's steps are of poses like these)
         if not cuda:

@@ -32,6 +32,8 @@
 #   ... gpu.sh stall                    # graph, then the stall test and the refinement's step count swept on the
 #                                       # sample with every source (bench_max_steps --field)
 #   ... gpu.sh stream_fix               # BASE_SITE=DIR: the CUDA stream tests, the graph, the step by both versions
+#   ... gpu.sh grid_e2e                 # the step by the objects' grid size; the step by BASE_OLD=DIR and this version;
+#                                       # then ab (BASE_SITE=DIR) on the sample with every source and the demo set
 #   ... gpu.sh stall_e2e                # graph (and its pieces), a full batch's step profiled, the sample's SymOpt
 #                                       # by the CLI with and without --stall-steps 60, then the refinement's step
 #                                       # count (the baseline before and after)
@@ -301,8 +303,8 @@ ab_symopt() {  # the sample's (DGN_SOURCES) and the demo set's SymOpt by an earl
   fi
   [ "${DET:-0}" = 1 ] && determinism
   # the full check with and without pruning by the pair's deepest so far: the demo's deep start pairs, then kept pairs
-  stage full_check_start 300 python benchmarks/bench_full_check.py --device $DEV --pairs $(pick 1024 4)
-  stage full_check_kept 300 python benchmarks/bench_full_check.py --device $DEV --pairs $(pick 1024 4) \
+  [ "${FULL_CHECKS:-1}" = 1 ] && stage full_check_start 300 python benchmarks/bench_full_check.py --device $DEV --pairs $(pick 1024 4)
+  [ "${FULL_CHECKS:-1}" = 1 ] && stage full_check_kept 300 python benchmarks/bench_full_check.py --device $DEV --pairs $(pick 1024 4) \
     --dataset "$RUNS/ab_dgn_new_1"
   [ "$S" = 1 ] || [ "${PROFILE:-1}" = 0 ] && return 0   # (SMOKE: no CUDA for the two below; PROFILE=0: not wanted)
   stage sync_check 300 python benchmarks/bench_step.py --device $DEV --dexgraspnet "$DGN/dataset" "$DGN/meshdata" --sync-check
@@ -382,6 +384,16 @@ stream_ab() {  # SymOpt's step by an earlier version (BASE_SITE, installed apart
       stage step_${v}_$n 200 $run python benchmarks/bench_step.py --device $DEV --dexgraspnet "$DGN/dataset" \
         "$DGN/meshdata" --pairs $(pick $n 16) --repeat $(pick 20 1) --warm-steps $(pick 20 2)
     done
+  done
+}
+
+step_grids() {  # SymOpt's step on 4,096 of DGN's pairs with the objects' grids of 32 to 256 nodes (bench_step
+  # --object-grids, one process, 32 the baseline; E and its gradient compared bit for bit)
+  stage step_grids 300 python benchmarks/bench_step.py --device $DEV --dexgraspnet "$DGN/dataset" "$DGN/meshdata" \
+    --pairs $(pick 4096 16) --repeat $(pick 20 1) --warm-steps $(pick 20 2) --object-grids $(pick 32,64,128,256 32,64)
+  for h in $(pick "0.001 0.0005" "0.002"); do   # the hand links' grid step (1 mm: CUDA's default), a process each
+    stage step_hand_grid_$h 300 python benchmarks/bench_step.py --device $DEV --dexgraspnet "$DGN/dataset" \
+      "$DGN/meshdata" --pairs $(pick 4096 16) --repeat $(pick 20 1) --warm-steps $(pick 20 2) --hand-grid $h
   done
 }
 
@@ -836,6 +848,14 @@ case "$1" in
     step_graph   # (GRAPH_PARTS="": the whole step alone)
     stream_ab
     log "stream_fix done"; touch "$RES/DONE" ;;
+  grid_e2e)   # step_grids; the step by BASE_OLD (an earlier version, installed apart) and this one (stream_ab); then
+    # ab_symopt against BASE_SITE (the version just before the change) on the sample with every source and the demo set
+    begin warp
+    keep_dgn
+    step_grids
+    [ -n "${BASE_OLD:-}" ] && BASE_SITE=$BASE_OLD AB_PAIRS=${AB_PAIRS:-4096} stream_ab
+    DGN_SOURCES=${DGN_SOURCES:-1000} FULL_CHECKS=0 ab_symopt
+    log "grid_e2e done"; touch "$RES/DONE" ;;
   stall)   # step_graph, then stall_sweep (no Newton)
     begin warp
     keep_dgn

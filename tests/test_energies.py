@@ -1,6 +1,7 @@
 """Torch wrappers: values against float64 references, gradients against finite differences,
 zero-copy and no host round trips, input validation."""
 
+import itertools
 import os
 
 import numpy as np
@@ -103,8 +104,8 @@ def test_depth_is_the_clamped_signed_distance_bit_for_bit(ellipsoid):
     # they prove without the winding number): the same, bit for bit, on the ellipsoid, the union of boxes and a box with one side open (a hole: no bound near it)
     box = trimesh.creation.box((0.08, 0.05, 0.06))
     opened = (np.asarray(box.vertices), np.asarray(box.faces)[2:])
-    for vv, ff in ((v, f), (v2, f2), opened):
-        plain, gridded = MeshSDF(vv, ff), MeshSDF(vv, ff, grid_nodes=12)
+    for (vv, ff), nodes in itertools.product(((v, f), (v2, f2), opened), (12, 64)):   # 64: SymOpt's finer grids
+        plain, gridded = MeshSDF(vv, ff), MeshSDF(vv, ff, grid_nodes=nodes)
         deep = 0.3 * vv[rng.choice(len(vv), 200)] + 0.7 * vv.mean(0)   # mostly deep inside: the grid proves it
         p = torch.tensor(np.concatenate([points_near(rng, vv, ff, 600), rng.uniform(-0.2, 0.2, (200, 3)), deep]))[None]
         for near in (False, True):   # near: the same within the radius; beyond it, the true value or none (1e6)

@@ -384,7 +384,7 @@ def prepare_object(obj, right_pose: np.ndarray, scale: np.ndarray, hands: DualHa
                   max_projection=float(projection.max(initial=0.0)), sources_dropped=0, proposals=0, discarded=0,
                   optimised=0, kept=0)
     energy = PairEnergy(hands, MeshSDF(obj.vertices, obj.faces, device=device, check_finite=False,
-                                       grid_nodes=OBJECT_GRID_NODES), cfg)
+                                       grid_nodes=object_grid_nodes(device)), cfg)
     rp = torch.as_tensor(right_pose, dtype=torch.float32, device=device)
     lp = torch.zeros_like(rp)                            # mirrors of the sources that pass the filter
     groups = []                                          # source rows of each scale that passed the filter
@@ -588,8 +588,18 @@ def trajectory_rows(trajectory: dict, arrays: dict) -> dict:
 
 
 FULL_KEYS = ("depth_ho_full", "depth_hh_full", "depth_oh_full")
-OBJECT_GRID_NODES = 32   # nodes along the longest side of each object's signed-distance grid (fewer mesh queries)
+OBJECT_GRID_NODES = 32         # nodes along the longest side of each object's signed-distance grid on the CPU
+OBJECT_GRID_NODES_CUDA = 128   # the same on CUDA (object_grid_nodes)
 PROJECTION_TOL = 1.0e-6  # rad: a source whose joints moved more than this onto the limits counts as projected
+
+
+def object_grid_nodes(device) -> int:
+    """Nodes along the longest side of the signed-distance grid each object gets for SymOpt's step (E_pho's depths,
+    E_dis): a finer grid proves more points outside and more signs (fewer mesh and winding-number queries), for a
+    longer build once an object. 128 on CUDA, where it builds in well under a second; 32 on the CPU, where 128
+    takes about 3 s an object of the DexGraspNet sample, more than a short run's steps give back (docs/performance.md).
+    The results are the same for any count (``kernels/mesh_sdf``)."""
+    return OBJECT_GRID_NODES_CUDA if str(device).startswith("cuda") else OBJECT_GRID_NODES
 
 
 def project_sources(hand: ShadowHand, right_pose: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
