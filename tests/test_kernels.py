@@ -357,6 +357,29 @@ def test_grid_built_coarse_first_equals_every_node_queried():
     assert signs == [True, True, False, False, True, True]   # (the open box's nodes are all near its hole)
 
 
+def test_unbound_near_holes_marks_the_nodes_of_every_node_queried():
+    """grids.unbound_near_holes queries only the nodes in each hole's box grown by its reach: the nodes it marks
+    are those a query of every node marks (a real hand link with holes, the palm's seven; grids of 1 and 3 mm)."""
+    from scipy.spatial import cKDTree
+
+    from dhagrasp_warp.hand import ShadowHand
+    from dhagrasp_warp.kernels import grids
+
+    for k in (2, 20):
+        v, f = ShadowHand("right").link_meshes[k]
+        lower = np.asarray(v, np.float32).min(0) - 2e-3
+        for spacing in (1.0e-3, 3.0e-3):
+            dims = (np.floor((np.asarray(v).max(0) + 2e-3 - lower) / spacing) + 2).astype(np.int32)
+            nodes = grids.grid_nodes(lower, dims, spacing)
+            got = grids.unbound_near_holes(np.zeros(len(nodes), np.float32), nodes, v, f, spacing)
+            ref = np.zeros(len(nodes), bool)
+            for points, perimeter in grids.holes(v, f):
+                reach = 0.5 * perimeter + spacing * np.sqrt(3.0) + 1.0e-3
+                ref |= cKDTree(points).query(nodes, distance_upper_bound=reach)[0] < reach
+            assert 0 < ref.sum() < len(nodes)
+            np.testing.assert_array_equal(got < grids.NO_BOUND, ref)
+
+
 def test_build_link_meshes_names_the_bad_link():
     box = trimesh.creation.box()
     with pytest.raises(ValueError, match=r"link_meshes\[1\]"):

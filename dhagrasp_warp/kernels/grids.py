@@ -30,7 +30,10 @@ def unbound_near_holes(values: np.ndarray, nodes: np.ndarray, vertices, faces, s
 
     for points, perimeter in holes(vertices, faces):
         reach = 0.5 * perimeter + spacing * np.sqrt(3.0) + 1.0e-3
-        values[cKDTree(points).query(nodes, distance_upper_bound=reach)[0] < reach] = 2.0 * NO_BOUND
+        # only the nodes in the hole's box grown by the reach can be that close (a hole is small, the grid not)
+        near = np.flatnonzero(((nodes >= points.min(0) - reach) & (nodes <= points.max(0) + reach)).all(axis=1))
+        close = cKDTree(points).query(nodes[near], distance_upper_bound=reach)[0] < reach
+        values[near[close]] = 2.0 * NO_BOUND
     return values
 
 
