@@ -291,6 +291,9 @@ def main():
     cfg = SymOptConfig()
     a.hand_grid = a.hand_grid or hand_grid_spacing(a.device)
     hands = DualHands.build(cfg.hand_points, a.device, cfg.seed, grid_spacing=a.hand_grid)
+    t0 = time.perf_counter()
+    _ = hands.right_sdf, hands.left_sdf   # built on first use: here, to time them
+    hand_build = time.perf_counter() - t0
     works = prepared(a, hands, cfg)
     rp, lp, scale, obj = batch(works, n, a.device)
     culled = PairEnergy(hands, MeshSDFSet([w.energy.sdf for w in works], check_finite=False), cfg)
@@ -326,7 +329,7 @@ def main():
             profile_steps(lambda: step(culled, x, scale, obj), 5)
         return
     print(f"SymOpt step on {name}: {len(x)} pairs of {len(works)} objects, {cfg.hand_points} points a hand, "
-          f"hand grids of {1e3 * a.hand_grid:g} mm")
+          f"hand grids of {1e3 * a.hand_grid:g} mm (both hands' SDFs built in {hand_build:.2f} s)")
     print(f"{'poses':22} {'culled ms':>10} {'all ms':>9} {'ratio':>6} {'in box %':>9} {'in cap %':>9} {'same':>5}")
     for label in ("start", f"after {a.warm_steps} steps"):
         if label != "start":
