@@ -32,6 +32,7 @@
 #   ... gpu.sh stall                    # graph, then the stall test and the refinement's step count swept on the
 #                                       # sample with every source (bench_max_steps --field)
 #   ... gpu.sh stream_fix               # BASE_SITE=DIR: the CUDA stream tests, the graph, the step by both versions
+#   ... gpu.sh hand_e2e                 # the step by the hand links' grid step; then ab (BASE_SITE=DIR), AB_ROUNDS times
 #   ... gpu.sh grid_e2e                 # the step by the objects' grid size; the step by BASE_OLD=DIR and this version;
 #                                       # then ab (BASE_SITE=DIR) on the sample with every source and the demo set
 #   ... gpu.sh stall_e2e                # graph (and its pieces), a full batch's step profiled, the sample's SymOpt
@@ -856,6 +857,17 @@ case "$1" in
     [ -n "${BASE_OLD:-}" ] && BASE_SITE=$BASE_OLD AB_PAIRS=${AB_PAIRS:-4096} stream_ab
     DGN_SOURCES=${DGN_SOURCES:-1000} FULL_CHECKS=0 ab_symopt
     log "grid_e2e done"; touch "$RES/DONE" ;;
+  hand_e2e)   # the step with the hand links' grids of 1 and 0.5 mm (step_grids' second half, the SDF builds timed),
+    # then ab_symopt against BASE_SITE (the version before the hands' finer grid) on the sample with every source
+    # and the demo set, AB_ROUNDS times
+    begin warp
+    keep_dgn
+    for h in 0.001 0.0005; do
+      stage step_hand_grid_$h 300 python benchmarks/bench_step.py --device $DEV --dexgraspnet "$DGN/dataset" \
+        "$DGN/meshdata" --pairs $(pick 4096 16) --repeat $(pick 20 1) --warm-steps $(pick 20 2) --hand-grid $(pick $h 0.002)
+    done
+    DGN_SOURCES=${DGN_SOURCES:-1000} FULL_CHECKS=0 PROFILE=${PROFILE:-0} ab_symopt
+    log "hand_e2e done"; touch "$RES/DONE" ;;
   stall)   # step_graph, then stall_sweep (no Newton)
     begin warp
     keep_dgn
