@@ -2,6 +2,10 @@
 its microseconds a pair-step over the number of pairs, from the bench_step logs of a results folder.
 
     python benchmarks/plot_steps.py RES --out docs/img/symopt-step.png [--title "one H100, 2026-12-24"]
+    python benchmarks/plot_steps.py RES/step_grids.txt --grids --out docs/img/symopt-object-grid.png
+
+With ``--grids`` the input is one log of ``bench_step.py --object-grids`` (``gpu.sh step_grids``): ms a step at the
+start poses and mid-run, and the grids' build seconds, over the objects' grid size.
 
 RES holds ``step_<pairs>.txt`` (bench_step's output, one file a batch size); the row "after 20 steps" (the
 step with the box tests, the default) is plotted. Prints the table it plots.
@@ -24,6 +28,39 @@ def read_steps(folder) -> list[tuple[int, float]]:
             continue
         rows.append((int(match.group(1)), float(line.split()[3])))
     return sorted(rows)
+
+
+def read_grids(path) -> dict:
+    """{poses label: [(nodes, build s, ms a step)]} of a ``bench_step.py --object-grids`` log."""
+    rows: dict = {}
+    for line in Path(path).read_text().splitlines():
+        match = re.fullmatch(r"(start|after \d+ steps)\s+(\d+)\s+([\d.]+)\s+([\d.]+)\s+[\d.]+\s+\w+", line.strip())
+        if match:
+            rows.setdefault(match.group(1), []).append((int(match.group(2)), float(match.group(3)),
+                                                        float(match.group(4))))
+    return rows
+
+
+def plot_grids(path, out: str, title: str) -> None:
+    rows = read_grids(path)
+    if len(rows) < 2 or any(len(r) < 2 for r in rows.values()):
+        raise SystemExit(f"{path}: no bench_step --object-grids table with two poses and two grid sizes")
+    labels = list(rows)
+    nodes = [n for n, _, _ in rows[labels[0]]]
+    build = [b for _, b, _ in rows[labels[0]]]
+    print("| nodes | build s | " + " | ".join(f"{k} ms" for k in labels) + " |")
+    for i, n in enumerate(nodes):
+        print(f"| {n} | {build[i]:.2f} | " + " | ".join(f"{rows[k][i][2]:.2f}" for k in labels) + " |")
+    fig, ax, twin = two_axis_figure(nodes, [t for _, _, t in rows[labels[-1]]], build,
+                                    "nodes along the object's longest side", "ms a step", "grids' build s",
+                                    f"SymOpt's step by the objects' grid{': ' + title if title else ''}")
+    ax.plot(nodes, [t for _, _, t in rows[labels[0]]], "o:", color="tab:blue")
+    ax.set_ylim(0, max(t for r in rows.values() for _, _, t in r) * 1.15)
+    ax.legend([labels[-1], labels[0]], fontsize=8, loc="lower left")
+    ax.set_xscale("log", base=2)
+    ax.set_xticks(nodes, [str(n) for n in nodes])
+    save_figure(fig, out)
+    print(f"wrote {out}")
 
 
 def two_axis_figure(x, left, right, xlabel: str, left_label: str, right_label: str, title: str):
@@ -54,10 +91,13 @@ def save_figure(fig, path) -> None:
 
 def main(argv=None) -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    p.add_argument("results", help="a folder of bench_step logs (step_<pairs>.txt)")
+    p.add_argument("results", help="a folder of bench_step logs (step_<pairs>.txt), or with --grids one log")
+    p.add_argument("--grids", action="store_true", help="plot a bench_step --object-grids log instead")
     p.add_argument("--out", required=True, help="the PNG to write")
     p.add_argument("--title", default="", help="the card and date, for the figure's title")
     a = p.parse_args(argv)
+    if a.grids:
+        return plot_grids(a.results, a.out, a.title)
     rows = read_steps(a.results)
     if len(rows) < 2:
         p.error(f"{a.results}: fewer than two step_<pairs>.txt logs with an 'after' row")
