@@ -273,8 +273,8 @@ ab_symopt() {  # the sample's (DGN_SOURCES) and the demo set's SymOpt by an earl
   stage warm_dgn 400 $SY --grasps "$RUNS/dgn_import" --max-sources $(pick 12 4) --out "$RUNS/dgn_warm" --stream-objects 4
   [ "${WARM_BASE:-1}" = 1 ] && stage warm_dgn_base 400 $B $SY --grasps "$RUNS/dgn_import" --max-sources $(pick 12 4) --out "$RUNS/dgn_warm_base" \
     --stream-objects 4   # the earlier version's kernels compiled too, if they differ (WARM_BASE=0: they do not)
-  for v in base new; do   # SymOpt's step on the sample's pairs (bench_step) by each version
-    local run=""; [ $v = base ] && run=$B
+  for v in $([ "${AB_STEP:-1}" = 1 ] && echo base new); do   # SymOpt's step on the sample's pairs (bench_step) by each
+    local run=""; [ $v = base ] && run=$B   # version (AB_STEP=0: not)
     stage ab_step_$v 300 $run python benchmarks/bench_step.py --device $DEV --dexgraspnet "$DGN/dataset" "$DGN/meshdata" \
       --pairs $(pick 4096 16) --repeat $(pick 20 1) --warm-steps $(pick 20 2)
   done
