@@ -14,7 +14,7 @@ from .hand import ShadowHand
 from .kernels.hand_sdf import GRID_SPACING
 
 
-GRID_SPACING_CUDA = 0.5e-3   # the hand links' grid step on a GPU (GRID_SPACING, 2 mm, on the CPU)
+GRID_SPACING_CUDA = 1.0e-3   # the hand links' grid step on a GPU (GRID_SPACING, 2 mm, on the CPU)
 
 
 def hand_grid_spacing(device) -> float:
