@@ -392,7 +392,12 @@ step_grids() {  # SymOpt's step on 4,096 of DGN's pairs with the objects' grids 
   # --object-grids, one process, 32 the baseline; E and its gradient compared bit for bit)
   stage step_grids 300 python benchmarks/bench_step.py --device $DEV --dexgraspnet "$DGN/dataset" "$DGN/meshdata" \
     --pairs $(pick 4096 16) --repeat $(pick 20 1) --warm-steps $(pick 20 2) --object-grids $(pick 32,64,128,256 32,64)
-  for h in $(pick "0.001 0.0005" "0.002"); do   # the hand links' grid step (1 mm: CUDA's default), a process each
+  step_hand_grids
+}
+
+step_hand_grids() {  # SymOpt's step on 4,096 of DGN's pairs with the hand links' grids of 1 mm (CUDA's default) and
+  # 0.5 mm, a process each (bench_step prints the hands' SDF build seconds too)
+  for h in $(pick "0.001 0.0005" "0.002"); do
     stage step_hand_grid_$h 300 python benchmarks/bench_step.py --device $DEV --dexgraspnet "$DGN/dataset" \
       "$DGN/meshdata" --pairs $(pick 4096 16) --repeat $(pick 20 1) --warm-steps $(pick 20 2) --hand-grid $h
   done
@@ -857,15 +862,11 @@ case "$1" in
     [ -n "${BASE_OLD:-}" ] && BASE_SITE=$BASE_OLD AB_PAIRS=${AB_PAIRS:-4096} stream_ab
     DGN_SOURCES=${DGN_SOURCES:-1000} FULL_CHECKS=0 ab_symopt
     log "grid_e2e done"; touch "$RES/DONE" ;;
-  hand_e2e)   # the step with the hand links' grids of 1 and 0.5 mm (step_grids' second half, the SDF builds timed),
-    # then ab_symopt against BASE_SITE (the version before the hands' finer grid) on the sample with every source
-    # and the demo set, AB_ROUNDS times
+  hand_e2e)   # step_hand_grids (HAND_STEPS=0: not), then ab_symopt against BASE_SITE (the version before the hands'
+    # finer grid) on the sample with every source and the demo set, AB_ROUNDS times
     begin warp
     keep_dgn
-    for h in 0.001 0.0005; do
-      stage step_hand_grid_$h 300 python benchmarks/bench_step.py --device $DEV --dexgraspnet "$DGN/dataset" \
-        "$DGN/meshdata" --pairs $(pick 4096 16) --repeat $(pick 20 1) --warm-steps $(pick 20 2) --hand-grid $(pick $h 0.002)
-    done
+    [ "${HAND_STEPS:-1}" = 1 ] && step_hand_grids
     DGN_SOURCES=${DGN_SOURCES:-1000} FULL_CHECKS=0 PROFILE=${PROFILE:-0} ab_symopt
     log "hand_e2e done"; touch "$RES/DONE" ;;
   stall)   # step_graph, then stall_sweep (no Newton)
