@@ -358,8 +358,8 @@ def test_grid_built_coarse_first_equals_every_node_queried():
 
 
 def test_unbound_near_holes_marks_the_nodes_of_every_node_queried():
-    """grids.unbound_near_holes queries only the nodes in each hole's box grown by its reach: the nodes it marks
-    are those a query of every node marks (a real hand link with holes, the palm's seven; grids of 1 and 3 mm)."""
+    """grids.unbound_near_holes measures only the nodes in each hole's box grown by its reach: the nodes it marks
+    are those a query of every node marks (real hand links with holes, the palm's seven; grids of 1 and 3 mm)."""
     from scipy.spatial import cKDTree
 
     from dhagrasp_warp.hand import ShadowHand
@@ -371,7 +371,7 @@ def test_unbound_near_holes_marks_the_nodes_of_every_node_queried():
         for spacing in (1.0e-3, 3.0e-3):
             dims = (np.floor((np.asarray(v).max(0) + 2e-3 - lower) / spacing) + 2).astype(np.int32)
             nodes = grids.grid_nodes(lower, dims, spacing)
-            got = grids.unbound_near_holes(np.zeros(len(nodes), np.float32), nodes, v, f, spacing)
+            got = grids.unbound_near_holes(np.zeros(len(nodes), np.float32), lower, dims, spacing, v, f)
             ref = np.zeros(len(nodes), bool)
             for points, perimeter in grids.holes(v, f):
                 reach = 0.5 * perimeter + spacing * np.sqrt(3.0) + 1.0e-3

@@ -18,22 +18,36 @@ NO_BOUND = -1.0e6  # grid values below this carry no bound (nodes near a mesh ho
 
 def grid_nodes(lower, dims, spacing: float) -> np.ndarray:
     """(prod(dims), 3) float32: the nodes lower + spacing * (i, j, k), k fastest."""
-    ijk = np.stack(np.meshgrid(*[np.arange(n) for n in dims], indexing="ij"), -1).reshape(-1, 3)
+    return _nodes(lower, _ijk([0, 0, 0], np.asarray(dims) - 1), spacing)
+
+
+def _ijk(first, last) -> np.ndarray:
+    """(n, 3) int: the node indices (i, j, k) from ``first`` to ``last`` (inclusive), k fastest."""
+    return np.stack(np.meshgrid(*[np.arange(a, b + 1) for a, b in zip(first, last)], indexing="ij"), -1).reshape(-1, 3)
+
+
+def _nodes(lower, ijk: np.ndarray, spacing: float) -> np.ndarray:
     return (np.asarray(lower, np.float32) + spacing * ijk).astype(np.float32)
 
 
-def unbound_near_holes(values: np.ndarray, nodes: np.ndarray, vertices, faces, spacing: float) -> np.ndarray:
-    """``values`` (the signed distance at ``nodes``) with the nodes near a hole set to ``2 * NO_BOUND``: the
-    winding-number sign of a mesh with holes flips off the surface on a cap spanning each hole, where s
-    jumps; nodes closer to a hole than half its perimeter plus a cell and 1 mm carry no bound."""
+def unbound_near_holes(values: np.ndarray, lower, dims, spacing: float, vertices, faces) -> np.ndarray:
+    """``values`` (the signed distance at the :func:`grid_nodes` of ``lower``, ``dims``, ``spacing``) with the nodes
+    near a hole set to ``2 * NO_BOUND``: the winding-number sign of a mesh with holes flips off the surface on a
+    cap spanning each hole, where s jumps; nodes closer to a hole than half its perimeter plus a cell and 1 mm
+    carry no bound. Only the nodes in each hole's box grown by that reach (and a node more, for rounding) are
+    measured: a hole is small, the grid not."""
     from scipy.spatial import cKDTree
 
+    dims = np.asarray(dims)
     for points, perimeter in holes(vertices, faces):
         reach = 0.5 * perimeter + spacing * np.sqrt(3.0) + 1.0e-3
-        # only the nodes in the hole's box grown by the reach can be that close (a hole is small, the grid not)
-        near = np.flatnonzero(((nodes >= points.min(0) - reach) & (nodes <= points.max(0) + reach)).all(axis=1))
-        close = cKDTree(points).query(nodes[near], distance_upper_bound=reach)[0] < reach
-        values[near[close]] = 2.0 * NO_BOUND
+        first = np.maximum(np.floor((points.min(0) - reach - lower) / spacing) - 1, 0).astype(np.int64)
+        last = np.minimum(np.ceil((points.max(0) + reach - lower) / spacing) + 1, dims - 1).astype(np.int64)
+        if (last < first).any():
+            continue
+        ijk = _ijk(first, last)
+        close = cKDTree(points).query(_nodes(lower, ijk, spacing), distance_upper_bound=reach)[0] < reach
+        values[((ijk[close, 0] * dims[1] + ijk[close, 1]) * dims[2] + ijk[close, 2])] = 2.0 * NO_BOUND
     return values
 
 

@@ -132,7 +132,7 @@ def distance_grid(tri: TriMesh, vertices, faces, lower, dims, spacing: float, de
     else:
         signed_distance(tri, points, wp.array(np.arange(count, dtype=np.int32), device=device), dist,
                         wp.empty(count, dtype=wp.vec3, device=device))
-    return unbound_near_holes(dist.numpy(), nodes, vertices, faces, spacing)
+    return unbound_near_holes(dist.numpy(), lower, dims, spacing, vertices, faces)
 
 
 @wp.func
