@@ -41,10 +41,8 @@ def read_grids(path) -> dict:
     return rows
 
 
-def plot_grids(path, out: str, title: str) -> None:
-    rows = read_grids(path)
-    if len(rows) < 2 or any(len(r) < 2 for r in rows.values()):
-        raise SystemExit(f"{path}: no bench_step --object-grids table with two poses and two grid sizes")
+def plot_grids(rows: dict, out: str, title: str) -> None:
+    """Draw :func:`read_grids`' rows (two poses, two grid sizes at least) into ``out``."""
     labels = list(rows)
     nodes = [n for n, _, _ in rows[labels[0]]]
     build = [b for _, b, _ in rows[labels[0]]]
@@ -97,7 +95,10 @@ def main(argv=None) -> None:
     p.add_argument("--title", default="", help="the card and date, for the figure's title")
     a = p.parse_args(argv)
     if a.grids:
-        return plot_grids(a.results, a.out, a.title)
+        rows = read_grids(a.results) if Path(a.results).is_file() else {}
+        if len(rows) < 2 or any(len(r) < 2 for r in rows.values()):
+            p.error(f"{a.results}: not a bench_step --object-grids log with two poses and two grid sizes")
+        return plot_grids(rows, a.out, a.title)
     rows = read_steps(a.results)
     if len(rows) < 2:
         p.error(f"{a.results}: fewer than two step_<pairs>.txt logs with an 'after' row")
