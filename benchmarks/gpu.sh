@@ -32,7 +32,8 @@
 #   ... gpu.sh stall                    # graph, then the stall test and the refinement's step count swept on the
 #                                       # sample with every source (bench_max_steps --field)
 #   ... gpu.sh stream_fix               # BASE_SITE=DIR: the CUDA stream tests, the graph, the step by both versions
-#   ... gpu.sh hand_e2e                 # the step by the hand links' grid step; then ab (BASE_SITE=DIR), AB_ROUNDS times
+#   ... gpu.sh hand_e2e                 # the step by the hand links' grid step; then the CLI with --hand-grid 0.5
+#                                       # against the default before and after, on the sample and the demo set
 #   ... gpu.sh grid_e2e                 # the step by the objects' grid size; the step by BASE_OLD=DIR and this version;
 #                                       # then ab (BASE_SITE=DIR) on the sample with every source and the demo set
 #   ... gpu.sh stall_e2e                # graph (and its pieces), a full batch's step profiled, the sample's SymOpt
@@ -400,6 +401,30 @@ step_hand_grids() {  # SymOpt's step on 4,096 of DGN's pairs with the hand links
   for h in $(pick "0.001 0.0005" "0.002"); do
     stage step_hand_grid_$h 300 python benchmarks/bench_step.py --device $DEV --dexgraspnet "$DGN/dataset" \
       "$DGN/meshdata" --pairs $(pick 4096 16) --repeat $(pick 20 1) --warm-steps $(pick 20 2) --hand-grid $h
+  done
+}
+
+hand_cli() {  # the CLI on the sample with every source (DGN_SOURCES) and on the demo set (DEMO=0: not) with the hand
+  # links' default grid, with --hand-grid 0.5 and with the default again (the baseline before and after), each pair of
+  # datasets compared (the same pairs, bit for bit, expected)
+  local SY="python -m dhagrasp_warp.symopt --device $DEV --batch-size 4096 --no-progress" run opt job
+  import_dgn
+  stage warm_dgn 400 $SY --grasps "$RUNS/dgn_import" --max-sources $(pick 12 4) --out "$RUNS/dgn_warm" --stream-objects 4
+  for job in dgn demo; do
+    [ $job = demo ] && [ "${DEMO:-1}" != 1 ] && continue
+    for run in default half default_again; do
+      opt=""; [ $run = half ] && opt="--hand-grid $(pick 0.5 3)"
+      if [ $job = dgn ]; then
+        stage hand_dgn_$run 600 $SY --grasps "$RUNS/dgn_import" --max-sources $(pick ${DGN_SOURCES:-1000} 6) \
+          --out "$RUNS/hand_dgn_$run" --stream-objects 4 $opt
+      else
+        stage hand_demo_$run 600 $SY --out "$RUNS/hand_demo_$run" --stream-objects 27 --max-sources $(pick 10 5) \
+          $(pick "" "--objects demo-bottle-000") $opt
+      fi
+      cp "$RUNS/hand_${job}_$run/manifest.json" "$RES/hand_${job}_${run}_manifest.json" 2>/dev/null
+    done
+    python benchmarks/compare_datasets.py "$RUNS/hand_${job}_default" "$RUNS/hand_${job}_half" \
+      >"$RES/hand_${job}_compare.txt" 2>&1
   done
 }
 
@@ -862,12 +887,11 @@ case "$1" in
     [ -n "${BASE_OLD:-}" ] && BASE_SITE=$BASE_OLD AB_PAIRS=${AB_PAIRS:-4096} stream_ab
     DGN_SOURCES=${DGN_SOURCES:-1000} FULL_CHECKS=0 ab_symopt
     log "grid_e2e done"; touch "$RES/DONE" ;;
-  hand_e2e)   # step_hand_grids (HAND_STEPS=0: not), then ab_symopt against BASE_SITE (the version before the hands'
-    # finer grid) on the sample with every source and the demo set, AB_ROUNDS times
+  hand_e2e)   # step_hand_grids (HAND_STEPS=0: not), then hand_cli (no Newton)
     begin warp
     keep_dgn
     [ "${HAND_STEPS:-1}" = 1 ] && step_hand_grids
-    DGN_SOURCES=${DGN_SOURCES:-1000} FULL_CHECKS=0 PROFILE=${PROFILE:-0} ab_symopt
+    hand_cli
     log "hand_e2e done"; touch "$RES/DONE" ;;
   stall)   # step_graph, then stall_sweep (no Newton)
     begin warp

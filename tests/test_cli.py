@@ -113,6 +113,7 @@ COUNTS = [  # issue 20: meaningless numbers, each refused before any work
     ("generate", ["--object", "demo-bottle-000", "--text", "t", "--out", "x", "--guidance", "-1"], "--guidance"),
     ("generate", ["--object", "demo-bottle-000", "--text", "t", "--out", "x", "-n", "0"], "-n"),
     ("render", ["--out", "x.png", "--index", "-1"], "--index"),
+    ("symopt", ["--out", "x", "--hand-grid", "0"], "--hand-grid"),
 ]
 
 

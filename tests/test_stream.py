@@ -174,7 +174,8 @@ def test_cli_stream_objects_gives_the_same_dataset_and_resumes(tmp_path, one_thr
             "--save-trajectories", "3", "--trajectory-every", "3"]
     one, three = tmp_path / "one", tmp_path / "three"
     assert symopt_main([*args, "--out", str(one)]) == 0
-    assert symopt_main([*args, "--out", str(three), "--stream-objects", "3", "--sync-every", "4"]) == 0
+    assert symopt_main([*args, "--out", str(three), "--stream-objects", "3", "--sync-every", "4",
+                        "--hand-grid", "3"]) == 0   # the hand links' grid step changes no value either
     assert sorted(p.name for p in (one / "trajectories").iterdir()) == \
         sorted(p.name for p in (three / "trajectories").iterdir()) != []
     for code in CODES:

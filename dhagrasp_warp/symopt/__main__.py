@@ -68,6 +68,10 @@ def build_parser() -> argparse.ArgumentParser:
     run = p.add_argument_group("optimisation")
     run.add_argument("--device", default="cpu", help="cpu or cuda[:N] (default: %(default)s)")
     run.add_argument("--batch-size", type=cli.positive_int, default=D.batch_size, help="pairs per batch (default: %(default)s)")
+    run.add_argument("--hand-grid", type=cli.positive_float, default=None, metavar="MM",
+                     help="step of the hand links' distance grids in millimetres: the same results for any step; a "
+                          "finer one builds longer, once a run, and spares more of E_phh's mesh queries (default: 1 on "
+                          "CUDA, 2 on the CPU; docs/performance.md measures 0.5 on an H200)")
     run.add_argument("--seed", type=int, default=D.seed, help="seed of the surface samples (default: %(default)s)")
     run.add_argument("--max-steps", type=cli.positive_int, default=D.max_steps,
                      help="Adam steps at most per pair; a pair not within the threshold by then is discarded (default: "
@@ -209,7 +213,8 @@ def main(argv=None) -> int:
                             record=(args.trajectory_every if args.save_trajectories else 0, args.save_trajectories),
                             stream_objects=args.stream_objects,
                             sync_every=args.sync_every or (SYNC_EVERY_CUDA if args.device.startswith("cuda") else 1),
-                            workers=args.workers or usable_cores())
+                            workers=args.workers or usable_cores(),
+                            hand_grid=args.hand_grid and args.hand_grid * 1.0e-3)
     except TaskFailures as e:
         print(f"{PROG}: error: {e}", file=sys.stderr)
         return 1

@@ -63,11 +63,12 @@ class SymOptJob:
     record: tuple[int, int] = (0, 0)   # (every, K): write trajectories/<code>.npz of the first K pairs
     sync_every: int = 1                # the stream's host syncs (run_many; the same results for any value)
     workers: int = 1                   # processes for the balance's linear programs (the same results)
+    hand_grid: float | None = None     # the hand links' grid step (m; None: the device's; the same results)
 
     def setup(self, device: str) -> DualHands:
         if self.workers > 1 and str(device).startswith("cuda"):
             warm_balance_pool(self.workers)   # the balance's processes start beside the GPU work, not when first needed
-        return DualHands.build(self.cfg.hand_points, device, self.cfg.seed)
+        return DualHands.build(self.cfg.hand_points, device, self.cfg.seed, grid_spacing=self.hand_grid or "auto")
 
     def load(self, src: Source) -> tuple:
         """One source's (object, right_pose (N, 31), scale (N,)), checked; bad input raises."""
@@ -129,7 +130,8 @@ def run_symopt(sources: Iterable[Source], out: str | Path, cfg: SymOptConfig, de
                skip_bad: bool = False, inputs: dict | None = None, progress: bool = True, *,
                input_paths=(), force: bool = False, retry_empty: bool = False, ray: bool = False,
                max_retries: int = 3, max_in_flight: int = 256, record: tuple[int, int] = (0, 0),
-               stream_objects: int = 1, sync_every: int = 1, workers: int = 1) -> RunReport:
+               stream_objects: int = 1, sync_every: int = 1, workers: int = 1,
+               hand_grid: float | None = None) -> RunReport:
     """Run SymOpt on every source and write the dataset folder ``out`` (resuming a previous run).
     ``record = (every, K)``: also write ``trajectories/<code>.npz``, every ``every``-th step of the
     first K pairs of each object (what ``scenes export --trajectory`` and the viewer play back).
@@ -143,17 +145,19 @@ def run_symopt(sources: Iterable[Source], out: str | Path, cfg: SymOptConfig, de
     or, with ``ray``, one Ray task per group of objects, the host learning which pairs stopped once every ``sync_every`` steps
     (:func:`~dhagrasp_warp.symopt.stream.optimise_stream`; the same results for any value). ``workers``:
     processes for the balance's linear programs of each object (spawned: a script that calls this with
-    ``workers`` > 1 needs the ``if __name__ == "__main__":`` guard; the same results for any number)."""
+    ``workers`` > 1 needs the ``if __name__ == "__main__":`` guard; the same results for any number). ``hand_grid``:
+    the step (m) of the hand links' distance grids (default: the device's, ``dual_hands.hand_grid_spacing``; the same
+    results for any step, a finer one building longer once a process and querying fewer links in E_phh)."""
     sources = list(sources)
     paths = [*input_paths, *(s.origin for s in sources if s.origin and Path(s.origin).exists())]
     writer = symopt_writer(out, cfg, inputs, paths, force, retry_empty)
     start = time.perf_counter()
     if stream_objects > 1:
-        job = SymOptJob(cfg, record, sync_every, 1 if ray else workers)   # a Ray task has one core
+        job = SymOptJob(cfg, record, sync_every, 1 if ray else workers, hand_grid)   # a Ray task has one core
         result = run_groups(sources, job, writer, device, stream_objects, skip_bad=skip_bad, progress=progress,
                             postfix="kept", ray=ray, max_retries=max_retries, max_in_flight=max_in_flight)
     else:
-        job = SymOptJob(cfg, record, workers=1 if ray else workers)   # a Ray task has one core
+        job = SymOptJob(cfg, record, workers=1 if ray else workers, hand_grid=hand_grid)   # a Ray task has one core
         result = run_objects(sources, job, writer, device, skip_bad=skip_bad, progress=progress, ray=ray,
                              postfix="kept", max_retries=max_retries, max_in_flight=max_in_flight)
     report = finish_run(writer, RunReport(skipped=result.skipped), device, time.perf_counter() - start,
