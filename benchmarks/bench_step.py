@@ -225,13 +225,12 @@ def queried(sdf: MeshSDFSet, points: torch.Tensor, scale, obj, cap: float) -> tu
     return int((gap == 0).sum()), int((gap <= cap / scale[:, None]).sum())
 
 
-def object_grids(a, hands, cfg, works, x, scale, obj, repeat: int) -> None:
+def object_grids(a, name: str, hands, cfg, works, x, scale, obj, repeat: int) -> None:
     """The step with the objects' distance grids of each of ``a.object_grids`` nodes along their longest side
     (the first: the baseline), at the start poses and after ``--warm-steps``: ms a step, the grids' build s, the
     ratio to the baseline and whether E and its gradient equal the baseline's bit for bit."""
     from dhagrasp_warp.symopt.core import object_grid_nodes   # (here: the script also runs on earlier versions)
 
-    name = torch.cuda.get_device_name() if a.device.startswith("cuda") else "cpu"
     print(f"SymOpt step on {name}: {len(x)} pairs of {len(works)} objects, by the objects' grid (SymOpt's on "
           f"{a.device}: {object_grid_nodes(a.device)} nodes)")
     energies = {}
@@ -317,7 +316,7 @@ def main():
         graph_step(graph_part(a.graph_part, culled, x, scale, obj), a.device, repeat)
         return
     if a.object_grids:
-        object_grids(a, hands, cfg, works, x, scale, obj, repeat)
+        object_grids(a, name, hands, cfg, works, x, scale, obj, repeat)
         return
     if a.profile:   # at the start poses, then mid-run (most of a run's steps are of poses like these)
         if not cuda:
