@@ -1,12 +1,13 @@
-"""Cost of SymOpt's balance test per pair (not a test): ``metrics.balance_friction`` as SymOpt calls it
-(the decision at the threshold, then the least friction on [0, threshold]) against the full search over
-[0, 3] in the same process, on the contacts of real kept pairs.
+"""Cost of SymOpt's balance test per pair (not a test): ``metrics.balance_friction`` as SymOpt calls it (the
+decision at the threshold, then the least friction on [0, threshold]) by its HiGHS model changed in place between
+the programs (``solver="highs"``, the default) against scipy's ``linprog`` afresh for each program (``"linprog"``,
+the version before), and the full search over [0, 3], in the same process, on the contacts of real kept pairs.
 
     python benchmarks/bench_balance.py DATASET [--threshold 0.25] [--share 0.35] [--max-pairs 40]
 
 DATASET is a SymOpt dataset folder; the contacts are SymOpt's own (``symopt.core.primitive_contacts``:
 the collision primitives, links within 2 mm); threshold and share default to SymOpt's. Prints the time
-per pair of each way and their ratio, and how many pairs pass.
+per pair of each way, their ratios to the first, how many pairs pass, and whether the two solvers' values agree.
 """
 
 import argparse
@@ -46,17 +47,24 @@ def main() -> None:
     a = ap.parse_args()
     cfg = SymOptConfig(balance_friction=a.threshold, balance_share=a.share)
     pairs = contacts(a.dataset, a.max_pairs, cfg)
+    ways = ((f"[0, {a.threshold}], linprog", a.threshold, "linprog"),   # the baseline: the version before
+            (f"[0, {a.threshold}], HiGHS model", a.threshold, "highs"),
+            ("[0, 3], HiGHS model", BALANCE_MAX_MU, "highs"))
     timed = {}
-    for name, upper in (("full search [0, 3]", BALANCE_MAX_MU), (f"SymOpt's, [0, {a.threshold}]", a.threshold)):
+    for name, upper, solver in ways:
         t0 = time.perf_counter()
-        mu = np.array([balance_friction(p, n, a.share, upper=upper) for p, n in pairs])
+        mu = np.array([balance_friction(p, n, a.share, upper=upper, solver=solver) for p, n in pairs])
         timed[name] = ((time.perf_counter() - t0) / len(pairs), mu)
-    (_, (base, mu_full)), (_, (ours, mu_ours)) = timed.items()
+    base = timed[ways[0][0]][0]
     for name, (t, mu) in timed.items():
-        print(f"{name:>22}: {1e3 * t:7.1f} ms a pair, {int((mu <= a.threshold).sum())} of {len(pairs)} pass")
-    differ = int(((mu_full <= a.threshold) != (mu_ours <= a.threshold)).sum())
-    print(f"speed-up {base / ours:.2f}x; verdicts differ on {differ} of {len(pairs)} pairs (the full search stops "
-          f"within its 0.01 tolerance above the least friction, so a pair just under the threshold can read above it)")
+        print(f"{name:>26}: {1e3 * t:7.2f} ms a pair ({base / t:5.2f}x), {int((mu <= a.threshold).sum())} of "
+              f"{len(pairs)} pass")
+    same = np.array_equal(timed[ways[0][0]][1], timed[ways[1][0]][1])
+    differ = int(((timed[ways[2][0]][1] <= a.threshold) != (timed[ways[1][0]][1] <= a.threshold)).sum())
+    print(f"the two solvers' values: {'the same' if same else 'DIFFERENT'}; the full search's verdicts differ on "
+          f"{differ} of {len(pairs)} pairs (it stops within its 0.01 tolerance above the least friction, so a pair "
+          f"just under the threshold can read above it)")
+
 
 if __name__ == "__main__":
     main()

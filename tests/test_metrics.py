@@ -321,6 +321,26 @@ def test_balance_friction_of_simple_grips():
     assert balance_friction(pinch, np.array([[0, 0, 1.0], [0, 0, -1.0]])) == 0.0
 
 
+def test_balance_friction_by_one_highs_model_equals_a_fresh_linprog_a_program():
+    """The HiGHS model changed in place between the bisection's programs gives the values of scipy's ``linprog``
+    solving each program afresh, on contact sets of 2 to 16 contacts with normals tilted off the centre (some
+    balance without friction, some need some, some cannot balance below the upper bound)."""
+    from dhagrasp_warp.balance import balance_friction
+
+    rng = np.random.default_rng(11)
+    found = set()
+    for k in range(40):
+        p = rng.normal(size=(2 + k % 15, 3)) * 0.03
+        n = -p / np.linalg.norm(p, axis=1, keepdims=True) + rng.normal(size=p.shape) * (0.1 + 0.05 * (k % 8))
+        for upper in (0.25, 3.0):
+            mu = balance_friction(p, n, 0.35, upper=upper)
+            assert mu == balance_friction(p, n, 0.35, upper=upper, solver="linprog")
+            found.add("zero" if mu == 0 else "inf" if np.isinf(mu) else "some")
+    assert found == {"zero", "inf", "some"}
+    with pytest.raises(ValueError, match="solver"):
+        balance_friction(p, n, solver="simplex")
+
+
 def _contact_sets(seed: int, n: int, vary: bool = False) -> list:
     """n contact sets (points, inward normals toward their centre) of 4 contacts (4 to 6 with ``vary``)."""
     rng = np.random.default_rng(seed)
