@@ -32,9 +32,9 @@
 #   ... gpu.sh stall                    # graph, then the stall test and the refinement's step count swept on the
 #                                       # sample with every source (bench_max_steps --field)
 #   ... gpu.sh stream_fix               # BASE_SITE=DIR: the CUDA stream tests, the graph, the step by both versions
-#   ... gpu.sh balance_e2e              # BASE_SITE=DIR: ab on the sample with every source and the demo set, then
-#                                       # the CLI with --hand-grid 0.5 and the defaults again, bench_balance, the step
-#                                       # by the hand links' grid step, the demo set's SymOpt under cProfile
+#   ... gpu.sh balance_e2e              # BASE_SITE=DIR: the sample with every source, then the demo set, by DIR's
+#                                       # version, this one, with --hand-grid 0.5, this one again; bench_balance; the
+#                                       # step by the hand links' grid step; the demo set's SymOpt under cProfile
 #   ... gpu.sh hand_e2e                 # the step by the hand links' grid step; then the CLI with --hand-grid 0.5
 #                                       # against the default before and after, on the sample and the demo set
 #   ... gpu.sh grid_e2e                 # the step by the objects' grid size; the step by BASE_OLD=DIR and this version;
@@ -431,23 +431,38 @@ hand_cli() {  # the CLI on the sample with every source (DGN_SOURCES) and on the
   done
 }
 
-balance_hand() {  # after ab_symopt (its ab_*_new_1: this version's defaults): the sample with every source
-  # (DGN_SOURCES) and the demo set by the CLI with --hand-grid 0.5, then at the defaults again (the baseline after),
-  # each compared with ab_*_new_1 (the same pairs, bit for bit, expected); bench_balance on the sample's kept pairs
-  local SY="python -m dhagrasp_warp.symopt --device $DEV --batch-size 4096 --no-progress" run opt job
-  for run in half again; do
-    opt=""; [ $run = half ] && opt="--hand-grid $(pick 0.5 3)"
-    stage hand_dgn_$run 600 $SY --grasps "$RUNS/dgn_import" --max-sources $(pick ${DGN_SOURCES:-1000} 6) \
-      --out "$RUNS/hand_dgn_$run" --stream-objects 4 $opt
-    stage hand_demo_$run 600 $SY --out "$RUNS/hand_demo_$run" --stream-objects 27 --max-sources $(pick 10 5) \
-      $(pick "" "--objects demo-bottle-000") $opt
-    for job in dgn demo; do
-      cp "$RUNS/hand_${job}_$run/manifest.json" "$RES/hand_${job}_${run}_manifest.json" 2>/dev/null
-      python benchmarks/compare_datasets.py "$RUNS/ab_${job}_new_1" "$RUNS/hand_${job}_$run" \
-        >"$RES/hand_${job}_${run}_compare.txt" 2>&1
+balance_hand() {  # the sample with every source (DGN_SOURCES), then the demo set, by the CLI: BASE_SITE's version
+  # (the one before the balance's HiGHS model, installed apart), this one, this one with --hand-grid 0.5, and this
+  # one again (the baseline after), each compared with this one's first (compare_datasets.py: the same pairs, bit for
+  # bit, expected); bench_balance on the sample's kept pairs between the two jobs (the sample's runs first: the device
+  # time may end before the demo set's)
+  [ -n "${BASE_SITE:-}" ] || { log "balance_hand needs BASE_SITE"; return; }
+  local SY="python -m dhagrasp_warp.symopt --device $DEV --batch-size 4096 --no-progress" B="env PYTHONPATH=$BASE_SITE:${PYTHONPATH:-}"
+  local run job args
+  import_dgn
+  stage warm_dgn 400 $SY --grasps "$RUNS/dgn_import" --max-sources $(pick 12 4) --out "$RUNS/dgn_warm" --stream-objects 4
+  stage warm_dgn_base 400 $B $SY --grasps "$RUNS/dgn_import" --max-sources $(pick 12 4) --out "$RUNS/dgn_warm_base" \
+    --stream-objects 4
+  for job in dgn demo; do
+    [ $job = demo ] && stage bench_balance 300 python benchmarks/bench_balance.py "$RUNS/bh_dgn_new" --max-pairs $(pick 400 10)
+    if [ $job = dgn ]; then
+      args="--grasps $RUNS/dgn_import --max-sources $(pick ${DGN_SOURCES:-1000} 6) --stream-objects 4"
+    else
+      args="--stream-objects 27 --max-sources $(pick 10 5) $(pick "" "--objects demo-bottle-000")"
+    fi
+    for run in base new half again; do
+      case $run in
+        base) stage bh_${job}_$run 600 $B $SY $args --out "$RUNS/bh_${job}_$run" ;;
+        half) stage bh_${job}_$run 600 $SY $args --out "$RUNS/bh_${job}_$run" --hand-grid $(pick 0.5 3) ;;
+        *) stage bh_${job}_$run 600 $SY $args --out "$RUNS/bh_${job}_$run" ;;
+      esac
+      cp "$RUNS/bh_${job}_$run/manifest.json" "$RES/bh_${job}_${run}_manifest.json" 2>/dev/null
+    done
+    for run in base half again; do
+      python benchmarks/compare_datasets.py "$RUNS/bh_${job}_new" "$RUNS/bh_${job}_$run" \
+        >"$RES/bh_${job}_${run}_compare.txt" 2>&1
     done
   done
-  stage bench_balance 300 python benchmarks/bench_balance.py "$RUNS/ab_dgn_new_1" --max-pairs $(pick 400 10)
 }
 
 step_profile() {  # step_profile N...: where a step of N of DGN's pairs goes (torch.profiler at the start poses and
@@ -909,12 +924,10 @@ case "$1" in
     [ -n "${BASE_OLD:-}" ] && BASE_SITE=$BASE_OLD AB_PAIRS=${AB_PAIRS:-4096} stream_ab
     DGN_SOURCES=${DGN_SOURCES:-1000} FULL_CHECKS=0 ab_symopt
     log "grid_e2e done"; touch "$RES/DONE" ;;
-  balance_e2e)   # ab_symopt against BASE_SITE (the version before the balance's HiGHS model) on the sample with
-    # every source and the demo set, then balance_hand (--hand-grid 0.5 and the defaults again), step_hand_grids, and
-    # the demo set's SymOpt under cProfile
+  balance_e2e)   # balance_hand (BASE_SITE: the version before the balance's HiGHS model), step_hand_grids, and the
+    # demo set's SymOpt under cProfile
     begin warp
     keep_dgn
-    DGN_SOURCES=${DGN_SOURCES:-1000} AB_STEP=0 FULL_CHECKS=0 PROFILE=0 ab_symopt
     balance_hand
     step_hand_grids
     PROFILE_DGN=0 profile_symopt   # the demo set's SymOpt under cProfile: where its latency goes
