@@ -441,8 +441,8 @@ balance_hand() {  # the sample with every source (DGN_SOURCES), then the demo se
   local run job args
   import_dgn
   stage warm_dgn 400 $SY --grasps "$RUNS/dgn_import" --max-sources $(pick 12 4) --out "$RUNS/dgn_warm" --stream-objects 4
-  stage warm_dgn_base 400 $B $SY --grasps "$RUNS/dgn_import" --max-sources $(pick 12 4) --out "$RUNS/dgn_warm_base" \
-    --stream-objects 4
+  [ "${WARM_BASE:-1}" = 1 ] && stage warm_dgn_base 400 $B $SY --grasps "$RUNS/dgn_import" --max-sources $(pick 12 4) \
+    --out "$RUNS/dgn_warm_base" --stream-objects 4   # WARM_BASE=0: the versions' kernels are the same (compiled once)
   for job in dgn demo; do
     [ $job = demo ] && stage bench_balance 300 python benchmarks/bench_balance.py "$RUNS/bh_dgn_new" --max-pairs $(pick 400 10)
     if [ $job = dgn ]; then
