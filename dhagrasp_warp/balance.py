@@ -3,9 +3,9 @@ can hold each other in equilibrium (:func:`balance_friction`, linear programs), 
 (:func:`balance_frictions`).
 
 numpy, scipy and highspy (HiGHS, the solver behind scipy's ``linprog``, used directly) only, no torch: the pool's
-spawned processes import this module (and what it imports) to run their shares; with torch (through :mod:`dhagrasp_warp.metrics`, where these lived) a process took 7-10 s to be
-ready on the 2-core development machine under load, with this module and scipy 2 s (2026-12-24), and SymOpt
-starts one a core beside its GPU work. Re-exported by :mod:`dhagrasp_warp.metrics`, with the paper's metrics.
+spawned processes import this module (and what it imports) to run their shares; with torch (through
+:mod:`dhagrasp_warp.metrics`, where these lived) a process took 7-10 s to be ready on the 2-core development
+machine under load, with this module and scipy 2 s (2026-12-24), and SymOpt starts one a core beside its GPU work. Re-exported by :mod:`dhagrasp_warp.metrics`, with the paper's metrics.
 """
 
 from __future__ import annotations
@@ -76,7 +76,7 @@ def _linprog_feasible(program: dict, mu: float) -> bool:
 class _HighsProgram:
     """One contact set's :func:`balance_program` as a HiGHS model (``highspy``), made once: each call changes the
     friction's coefficients in place and solves again from the last basis, which spares the setup of a fresh
-    solve per friction (about five sixths of a program's time through ``linprog``; bench_balance.py)."""
+    solve per friction (about four fifths of a program's time through ``linprog``; bench_balance.py)."""
 
     def __init__(self, program: dict):
         import highspy
