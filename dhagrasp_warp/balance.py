@@ -5,7 +5,8 @@ can hold each other in equilibrium (:func:`balance_friction`, linear programs), 
 numpy, scipy and highspy (HiGHS, the solver behind scipy's ``linprog``, used directly) only, no torch: the pool's
 spawned processes import this module (and what it imports) to run their shares; with torch (through
 :mod:`dhagrasp_warp.metrics`, where these lived) a process took 7-10 s to be ready on the 2-core development
-machine under load, with this module and scipy 2 s (2026-12-24), and SymOpt starts one a core beside its GPU work. Re-exported by :mod:`dhagrasp_warp.metrics`, with the paper's metrics.
+machine under load, with this module and scipy 2 s (2026-12-24), and SymOpt starts one a core beside its GPU work.
+Re-exported by :mod:`dhagrasp_warp.metrics`, with the paper's metrics.
 """
 
 from __future__ import annotations
