@@ -11,6 +11,7 @@ per pair of each way, their ratios to the first, how many pairs pass, and whethe
 """
 
 import argparse
+import sys
 import time
 
 import numpy as np
@@ -19,6 +20,7 @@ from dhagrasp_warp.dual_hands import DualHands
 from dhagrasp_warp.energies import MeshSDF
 from dhagrasp_warp.metrics import BALANCE_MAX_MU, balance_friction
 from dhagrasp_warp.sim.validate import read_dataset
+from dhagrasp_warp.store.errors import DatasetError
 from dhagrasp_warp.symopt.core import PairEnergy, SymOptConfig, primitive_contacts
 
 
@@ -46,7 +48,11 @@ def main() -> None:
     ap.add_argument("--max-pairs", type=int, default=40)
     a = ap.parse_args()
     cfg = SymOptConfig(balance_friction=a.threshold, balance_share=a.share)
-    pairs = contacts(a.dataset, a.max_pairs, cfg)
+    try:
+        pairs = contacts(a.dataset, a.max_pairs, cfg)
+    except DatasetError as e:   # not a dataset, or one that kept no pair: one line, exit 2
+        print(f"bench_balance: {e}", file=sys.stderr)
+        sys.exit(2)
     ways = ((f"[0, {a.threshold}], linprog", a.threshold, "linprog"),   # the baseline: the version before
             (f"[0, {a.threshold}], HiGHS model", a.threshold, "highs"),
             ("[0, 3], HiGHS model", BALANCE_MAX_MU, "highs"))
