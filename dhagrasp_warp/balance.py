@@ -83,7 +83,7 @@ class _HighsProgram:
         import highspy
         from scipy.sparse import csc_matrix
 
-        self.highspy = highspy
+        self.optimal = highspy.HighsModelStatus.kOptimal   # a program with a solution (its cost is 0)
         inf = highspy.kHighsInf
         K = len(program["c"]) // 3
         a = csc_matrix(np.vstack((program["A_eq"], program["A_ub"])))
@@ -106,7 +106,7 @@ class _HighsProgram:
         for r, c in self.cells:
             self.h.changeCoeff(r, c, -mu * _COS8)
         self.h.run()
-        return self.h.getModelStatus() == self.highspy.HighsModelStatus.kOptimal
+        return self.h.getModelStatus() == self.optimal
 
 
 def balance_friction(points, normals, min_share: float = 0.2, tolerance: float = 1e-2,
