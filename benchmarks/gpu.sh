@@ -275,7 +275,7 @@ ab_symopt() {  # the sample's (DGN_SOURCES) and the demo set's SymOpt by an earl
   local SY="python -m dhagrasp_warp.symopt --device $DEV --batch-size 4096 --no-progress" B="env PYTHONPATH=$BASE_SITE:${PYTHONPATH:-}"
   import_dgn
   stage warm_dgn 400 $SY --grasps "$RUNS/dgn_import" --max-sources $(pick 12 4) --out "$RUNS/dgn_warm" --stream-objects 4
-  [ "${WARM_BASE:-1}" = 1 ] && stage warm_dgn_base 400 $B $SY --grasps "$RUNS/dgn_import" --max-sources $(pick 12 4) --out "$RUNS/dgn_warm_base" \
+  [ -n "${BASE_SITE:-}" ] && [ "${WARM_BASE:-1}" = 1 ] && stage warm_dgn_base 400 $B $SY --grasps "$RUNS/dgn_import" --max-sources $(pick 12 4) --out "$RUNS/dgn_warm_base" \
     --stream-objects 4   # the earlier version's kernels compiled too, if they differ (WARM_BASE=0: they do not)
   for v in $([ "${AB_STEP:-1}" = 1 ] && echo base new); do   # SymOpt's step on the sample's pairs (bench_step) by each
     local run=""; [ $v = base ] && run=$B   # version (AB_STEP=0: not)
@@ -407,50 +407,27 @@ step_hand_grids() {  # SymOpt's step on 4,096 of DGN's pairs with the hand links
   done
 }
 
-hand_cli() {  # the CLI on the sample with every source (DGN_SOURCES) and on the demo set (DEMO=0: not) with the hand
-  # links' default grid, with --hand-grid 0.5 and with the default again (the baseline before and after), each pair of
-  # datasets compared (the same pairs, bit for bit, expected)
-  local SY="python -m dhagrasp_warp.symopt --device $DEV --batch-size 4096 --no-progress" run opt job
-  import_dgn
-  stage warm_dgn 400 $SY --grasps "$RUNS/dgn_import" --max-sources $(pick 12 4) --out "$RUNS/dgn_warm" --stream-objects 4
-  for job in dgn demo; do
-    [ $job = demo ] && [ "${DEMO:-1}" != 1 ] && continue
-    for run in default half default_again; do
-      opt=""; [ $run = half ] && opt="--hand-grid $(pick 0.5 3)"
-      if [ $job = dgn ]; then
-        stage hand_dgn_$run 600 $SY --grasps "$RUNS/dgn_import" --max-sources $(pick ${DGN_SOURCES:-1000} 6) \
-          --out "$RUNS/hand_dgn_$run" --stream-objects 4 $opt
-      else
-        stage hand_demo_$run 600 $SY --out "$RUNS/hand_demo_$run" --stream-objects 27 --max-sources $(pick 10 5) \
-          $(pick "" "--objects demo-bottle-000") $opt
-      fi
-      cp "$RUNS/hand_${job}_$run/manifest.json" "$RES/hand_${job}_${run}_manifest.json" 2>/dev/null
-    done
-    python benchmarks/compare_datasets.py "$RUNS/hand_${job}_default" "$RUNS/hand_${job}_half" \
-      >"$RES/hand_${job}_compare.txt" 2>&1
-  done
-}
-
-balance_hand() {  # the sample with every source (DGN_SOURCES), then the demo set, by the CLI: BASE_SITE's version
-  # (the one before the balance's HiGHS model, installed apart), this one, this one with --hand-grid 0.5, and this
-  # one again (the baseline after), each compared with this one's first (compare_datasets.py: the same pairs, bit for
-  # bit, expected); bench_balance on the sample's kept pairs between the two jobs (the sample's runs first: the device
-  # time may end before the demo set's)
-  [ -n "${BASE_SITE:-}" ] || { log "balance_hand needs BASE_SITE"; return; }
-  local SY="python -m dhagrasp_warp.symopt --device $DEV --batch-size 4096 --no-progress" B="env PYTHONPATH=$BASE_SITE:${PYTHONPATH:-}"
+hand_cli() {  # the sample with every source (DGN_SOURCES), then the demo set (DEMO=0: not), by the CLI: BASE_SITE's
+  # version (installed apart; unset: not run), this one, this one with --hand-grid 0.5, and this one again (the
+  # baseline after), each compared with this one's first (compare_datasets.py: the same pairs, bit for bit, expected);
+  # bench_balance on the sample's kept pairs between the two jobs (the sample's runs first: the device time may end
+  # before the demo set's)
+  local SY="python -m dhagrasp_warp.symopt --device $DEV --batch-size 4096 --no-progress" B="env PYTHONPATH=${BASE_SITE:-}:${PYTHONPATH:-}"
+  local runs="new half again"; [ -n "${BASE_SITE:-}" ] && runs="base $runs"
   local run job args
   import_dgn
   stage warm_dgn 400 $SY --grasps "$RUNS/dgn_import" --max-sources $(pick 12 4) --out "$RUNS/dgn_warm" --stream-objects 4
-  [ "${WARM_BASE:-1}" = 1 ] && stage warm_dgn_base 400 $B $SY --grasps "$RUNS/dgn_import" --max-sources $(pick 12 4) \
+  [ -n "${BASE_SITE:-}" ] && [ "${WARM_BASE:-1}" = 1 ] && stage warm_dgn_base 400 $B $SY --grasps "$RUNS/dgn_import" --max-sources $(pick 12 4) \
     --out "$RUNS/dgn_warm_base" --stream-objects 4   # WARM_BASE=0: the versions' kernels are the same (compiled once)
   for job in dgn demo; do
+    [ $job = demo ] && [ "${DEMO:-1}" != 1 ] && continue
     [ $job = demo ] && stage bench_balance 300 python benchmarks/bench_balance.py "$RUNS/bh_dgn_new" --max-pairs $(pick 400 10)
     if [ $job = dgn ]; then
       args="--grasps $RUNS/dgn_import --max-sources $(pick ${DGN_SOURCES:-1000} 6) --stream-objects 4"
     else
       args="--stream-objects 27 --max-sources $(pick 10 5) $(pick "" "--objects demo-bottle-000")"
     fi
-    for run in base new half again; do
+    for run in $runs; do
       case $run in
         base) stage bh_${job}_$run 600 $B $SY $args --out "$RUNS/bh_${job}_$run" ;;
         half) stage bh_${job}_$run 600 $SY $args --out "$RUNS/bh_${job}_$run" --hand-grid $(pick 0.5 3) ;;
@@ -458,7 +435,7 @@ balance_hand() {  # the sample with every source (DGN_SOURCES), then the demo se
       esac
       cp "$RUNS/bh_${job}_$run/manifest.json" "$RES/bh_${job}_${run}_manifest.json" 2>/dev/null
     done
-    for run in base half again; do
+    for run in ${runs/new /}; do
       python benchmarks/compare_datasets.py "$RUNS/bh_${job}_new" "$RUNS/bh_${job}_$run" \
         >"$RES/bh_${job}_${run}_compare.txt" 2>&1
     done
@@ -924,11 +901,12 @@ case "$1" in
     [ -n "${BASE_OLD:-}" ] && BASE_SITE=$BASE_OLD AB_PAIRS=${AB_PAIRS:-4096} stream_ab
     DGN_SOURCES=${DGN_SOURCES:-1000} FULL_CHECKS=0 ab_symopt
     log "grid_e2e done"; touch "$RES/DONE" ;;
-  balance_e2e)   # balance_hand (BASE_SITE: the version before the balance's HiGHS model), step_hand_grids, and the
+  balance_e2e)   # hand_cli (BASE_SITE: the version before the balance's HiGHS model), step_hand_grids, and the
     # demo set's SymOpt under cProfile
     begin warp
     keep_dgn
-    balance_hand
+    [ -n "${BASE_SITE:-}" ] || { log "balance_e2e needs BASE_SITE"; touch "$RES/DONE"; exit 1; }
+    hand_cli
     step_hand_grids
     PROFILE_DGN=0 profile_symopt   # the demo set's SymOpt under cProfile: where its latency goes
     log "balance_e2e done"; touch "$RES/DONE" ;;
